@@ -1,0 +1,373 @@
+"""The tensegrity model in node-distance and minimal coordinates, and its linearisation.
+
+Dynamics (eq. 2): H r'' = D^T f(delta, delta_dot, rho) + F_ext + H g, with f the
+member law of :mod:`tenseg_gym.kernel`. In minimal coordinates (eq. 11-14, corrected):
+
+    z = N^T delta,   z'' = N^T D H^-1 (D^T f + F_ext),   M r_C'' = sum F_ext + M g
+
+with N an orthonormal basis of col(D). The state is x = [z, z_dot] (2 n_z,),
+n_z = (n-1) dim; the centre of mass r_C is the part of r that delta cannot see.
+
+Controls u (k,) are changes of the rest lengths (m) of the k actuated members, in
+member order; u = 0 is the structure's own rest lengths.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from . import kernel
+from .coordinates import (
+    Ordering,
+    Pairs,
+    column_space_basis,
+    flat_index,
+    flatten,
+    node_distance_matrix,
+    pair_list,
+    unflatten,
+)
+from .structure import Structure
+
+Damping = Literal["axial", "vector"]
+
+
+@dataclass(frozen=True)
+class Linearization:
+    """x' ~ A x + B u + c near (x0, u0), in minimal coordinates x = [z, z_dot].
+
+    A (2 n_z, 2 n_z), B (2 n_z, k), c (2 n_z,) with c = F(x0, u0) - A x0 - B u0 (the
+    discrepancy at the linearisation point, non-zero away from equilibrium).
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    c: np.ndarray
+    x0: np.ndarray
+    u0: np.ndarray
+    model: TensegrityModel
+
+    def output_matrix(self, C1: np.ndarray, C2: np.ndarray | None = None) -> np.ndarray:
+        """C = [C1 N, C2 N] for y = C1 delta + C2 delta_dot (eq. 17-21)."""
+        return self.model.output_matrix(C1, C2)
+
+
+class TensegrityModel:
+    """Dynamics of a :class:`Structure` in node-distance coordinates.
+
+    Args:
+        structure: the structure.
+        pairs: ``"all"`` (the paper: every node pair) or ``"members"`` (sparse).
+        ordering: ``"node-major"`` (eq. 5-7) or ``"axis-major"`` (eq. 8-10).
+        damping: ``"axial"`` (only the length rate is damped; conserves angular momentum)
+            or ``"vector"`` (the paper's eq. 4: the whole relative velocity is damped,
+            which also damps rigid rotation, so angular momentum decays). Default: the
+            structure's ``defaults["damping"]``, else ``"axial"``.
+        gravity: None (off), a float g in m/s^2 along -y (2-D) / -z (3-D), or a (dim,) vector.
+        external_forces: None or (n, dim) constant node forces in N.
+
+    Attributes (all in the chosen ordering): ``D`` (P*dim, n*dim), ``N`` (P*dim, n_z),
+    ``position_map`` (n*dim, n_z) from z to node positions relative to the centre of
+    mass, ``member_map`` (m*dim, n_z) from z to member vectors (member-major),
+    ``force_map`` (n_z, m*dim) from member forces to z''.
+    """
+
+    def __init__(
+        self,
+        structure: Structure,
+        pairs: Pairs = "all",
+        ordering: Ordering = "node-major",
+        damping: Damping | None = None,
+        gravity: float | np.ndarray | None = None,
+        external_forces: np.ndarray | None = None,
+    ) -> None:
+        if not isinstance(structure, Structure):
+            raise TypeError(f"structure must be a Structure, got {type(structure).__name__}")
+        damping = damping or structure.defaults.get("damping", "axial")
+        if damping not in ("axial", "vector"):
+            raise ValueError(f"damping must be 'axial' or 'vector', got {damping!r}")
+        if ordering not in ("node-major", "axis-major"):
+            raise ValueError(f"ordering must be 'node-major' or 'axis-major', got {ordering!r}")
+        self.structure = structure
+        self.pairs_mode: Pairs = pairs
+        self.ordering: Ordering = ordering
+        self.damping: Damping = damping
+        n, dim = structure.n_nodes, structure.dim
+        self.n_nodes, self.dim, self.n_members = n, dim, structure.n_members
+        self.n_z = (n - 1) * dim
+        self.state_dim = 2 * self.n_z
+
+        # kernel arrays (member order)
+        self.pi = structure.member_array("i").astype(np.int64)
+        self.pj = structure.member_array("j").astype(np.int64)
+        self.stiffness = structure.member_array("stiffness").astype(float)
+        self.rest_length = structure.member_array("rest_length").astype(float)
+        self.damping_coefficient = structure.member_array("damping").astype(float)
+        self.one_sided = np.array([m.one_sided for m in structure.members], dtype=np.bool_)
+        self.axial = damping == "axial"
+        self.actuated = structure.actuated_indices
+        self.n_controls = len(self.actuated)
+        self.masses = structure.masses.astype(float)
+        self.inv_mass = 1.0 / self.masses
+        self.gravity = _gravity_vector(gravity, dim)
+        self.external_forces = _external(external_forces, n, dim)
+
+        # node-distance coordinates and minimal coordinates
+        member_pairs = np.stack([self.pi, self.pj], axis=1)
+        self.pairs = pair_list(n, member_pairs, pairs)
+        self.D = node_distance_matrix(n, dim, self.pairs, ordering)
+        self.N = column_space_basis(self.D, self.n_z)
+        weights = np.kron(self.masses / self.masses.sum(), np.ones(dim))
+        weights = flatten(unflatten(weights, dim, "node-major"), ordering)
+        # r relative to the centre of mass from delta: pinv(D) then remove the mean translation
+        translation = flatten(np.broadcast_to(np.eye(dim), (n, dim, dim)).swapaxes(0, 1), ordering)
+        d_pinv = np.linalg.pinv(self.D)
+        centre = np.eye(n * dim) - translation.T @ (translation * weights)
+        self.position_map = centre @ d_pinv @ self.N
+        # member force (m, dim) -> node force (ordered); its transpose maps r to member vectors
+        index = flat_index(n, dim, ordering)
+        self.member_to_node = np.zeros((n * dim, self.n_members * dim))
+        for k in range(self.n_members):
+            for a in range(dim):
+                self.member_to_node[index[self.pj[k], a], k * dim + a] += 1.0
+                self.member_to_node[index[self.pi[k], a], k * dim + a] -= 1.0
+        self.member_map = self.member_to_node.T @ self.position_map
+        inv_mass_flat = flatten(np.repeat(self.inv_mass[:, None], dim, axis=1), ordering)
+        self.dynamics_map = self.N.T @ self.D * inv_mass_flat  # N^T D H^-1, (n_z, n*dim)
+        self.force_map = self.dynamics_map @ self.member_to_node
+
+    # ----------------------------------------------------------- coordinates
+    def flatten(self, r: np.ndarray) -> np.ndarray:
+        """(n, dim) -> (n*dim,) in this model's ordering."""
+        return flatten(self._positions(r, "r"), self.ordering)
+
+    def unflatten(self, vector: np.ndarray) -> np.ndarray:
+        """(n*dim,) in this model's ordering -> (n, dim)."""
+        return unflatten(np.asarray(vector, dtype=float), self.dim, self.ordering)
+
+    def delta(self, r: np.ndarray) -> np.ndarray:
+        """Node-distance coordinates delta = D r, (P*dim,) in m."""
+        return self.D @ self.flatten(r)
+
+    def z(self, r: np.ndarray) -> np.ndarray:
+        """Minimal coordinates z = N^T delta, (n_z,) in m."""
+        return self.N.T @ self.delta(r)
+
+    def com(self, r: np.ndarray) -> np.ndarray:
+        """Centre of mass (dim,) of node positions r (n, dim) (or velocities: its velocity)."""
+        return self.masses @ self._positions(r, "r") / self.masses.sum()
+
+    def state(self, r: np.ndarray, v: np.ndarray | None = None) -> np.ndarray:
+        """x = [z, z_dot] (2 n_z,) from node positions and velocities (n, dim)."""
+        v = np.zeros_like(self._positions(r, "r")) if v is None else v
+        return np.concatenate([self.z(r), self.z(v)])
+
+    def node_positions(self, z: np.ndarray, com: np.ndarray | None = None) -> np.ndarray:
+        """(n, dim) node positions from z (n_z,), with centre of mass ``com`` (default 0)."""
+        z = self._vector(z, self.n_z, "z")
+        r = self.unflatten(self.position_map @ z)
+        return r if com is None else r + np.asarray(com, dtype=float)
+
+    def positions_from_state(
+        self, x: np.ndarray, com: np.ndarray | None = None, com_velocity: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(r, v), each (n, dim), from x = [z, z_dot] and the centre of mass motion."""
+        x = self._vector(x, self.state_dim, "x")
+        r = self.node_positions(x[: self.n_z], com)
+        v = self.node_positions(x[self.n_z :], com_velocity)
+        return r, v
+
+    def output_matrix(self, C1: np.ndarray, C2: np.ndarray | None = None) -> np.ndarray:
+        """C = [C1 N, C2 N] (p, 2 n_z) for y = C1 delta + C2 delta_dot (eq. 17-21)."""
+        C1 = np.atleast_2d(np.asarray(C1, dtype=float))
+        rows = self.D.shape[0]
+        if C1.shape[1] != rows:
+            raise ValueError(f"C1 must have {rows} columns (len(delta)), got shape {C1.shape}")
+        C2 = np.zeros_like(C1) if C2 is None else np.atleast_2d(np.asarray(C2, dtype=float))
+        if C2.shape != C1.shape:
+            raise ValueError(f"C2 must have the shape of C1 {C1.shape}, got {C2.shape}")
+        return np.hstack([C1 @ self.N, C2 @ self.N])
+
+    # --------------------------------------------------------------- physics
+    def rest_lengths(self, u: np.ndarray | None = None) -> np.ndarray:
+        """(m,) rest lengths in m under control u (k,) (rest-length changes of actuated members)."""
+        rest = self.rest_length.copy()
+        if u is not None:
+            rest[self.actuated] += self.check_control(u)
+        return rest
+
+    def check_control(self, u: np.ndarray) -> np.ndarray:
+        """u as a (k,) float array; a clear ValueError for a wrong shape or NaN/inf."""
+        u = np.asarray(u, dtype=float)
+        if u.shape != (self.n_controls,):
+            raise ValueError(
+                f"control u must have shape ({self.n_controls},) (one rest-length change per "
+                f"actuated member), got {u.shape}"
+            )
+        if not np.all(np.isfinite(u)):
+            raise ValueError(f"control u must be finite, got {u}")
+        return u
+
+    def kernel_args(self, rest: np.ndarray | None = None) -> tuple:
+        """(pi, pj, stiffness, rest, damping, one_sided, axial) for :mod:`kernel` calls."""
+        rest = self.rest_length if rest is None else rest
+        return (
+            self.pi,
+            self.pj,
+            self.stiffness,
+            np.ascontiguousarray(rest, dtype=float),
+            self.damping_coefficient,
+            self.one_sided,
+            self.axial,
+        )
+
+    def member_vectors(self, r: np.ndarray) -> np.ndarray:
+        """(m, dim) member vectors delta_ij = r_j - r_i."""
+        r = self._positions(r, "r")
+        return r[self.pj] - r[self.pi]
+
+    def member_forces(
+        self, r: np.ndarray, v: np.ndarray | None = None, u: np.ndarray | None = None
+    ) -> np.ndarray:
+        """(m, dim) member forces f (on the j end), N."""
+        r = self._positions(r, "r")
+        v = np.zeros_like(r) if v is None else self._positions(v, "v")
+        _, _, mu, rest, gamma, one_sided, axial = self.kernel_args(self.rest_lengths(u))
+        return kernel.member_forces(
+            r[self.pj] - r[self.pi], v[self.pj] - v[self.pi], mu, rest, gamma, one_sided, axial
+        )
+
+    def accelerations(
+        self, r: np.ndarray, v: np.ndarray | None = None, u: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Node accelerations (n, dim) in m/s^2 (eq. 2 with gravity and external forces)."""
+        r = np.ascontiguousarray(self._positions(r, "r"))
+        v = np.zeros_like(r) if v is None else np.ascontiguousarray(self._positions(v, "v"))
+        out = np.empty_like(r)
+        kernel.accelerations(
+            r,
+            v,
+            *self.kernel_args(self.rest_lengths(u)),
+            self.inv_mass,
+            self.external_forces,
+            self.gravity,
+            out,
+        )
+        return out
+
+    def minimal_derivative(self, x: np.ndarray, u: np.ndarray | None = None) -> np.ndarray:
+        """x' = F(x, u) = [z_dot, z''] (2 n_z,) in minimal coordinates (eq. 14)."""
+        x = self._vector(x, self.state_dim, "x")
+        z, z_dot = x[: self.n_z], x[self.n_z :]
+        delta = (self.member_map @ z).reshape(self.n_members, self.dim)
+        rate = (self.member_map @ z_dot).reshape(self.n_members, self.dim)
+        _, _, mu, rest, gamma, one_sided, axial = self.kernel_args(self.rest_lengths(u))
+        f = kernel.member_forces(delta, rate, mu, rest, gamma, one_sided, axial)
+        z_ddot = self.force_map @ f.ravel() + self.dynamics_map @ self.flatten(self.external_forces)
+        return np.concatenate([z_dot, z_ddot])
+
+    def com_acceleration(self) -> np.ndarray:
+        """(dim,) centre-of-mass acceleration: sum of external forces / M + g."""
+        return self.external_forces.sum(axis=0) / self.masses.sum() + self.gravity
+
+    def linearize(
+        self, r: np.ndarray, v: np.ndarray | None = None, u: np.ndarray | None = None
+    ) -> Linearization:
+        """Analytic linearisation at node positions r, velocities v (default 0), control u.
+
+        A = [[0, I], [N^T D H^-1 D^T (df/d delta) N, N^T D H^-1 D^T (df/d delta_dot) N]]
+        (eq. 16 corrected), B = [0; N^T D H^-1 D^T df/d rho], c = F(x0, u0) - A x0 - B u0.
+        """
+        r = self._positions(r, "r")
+        v = np.zeros_like(r) if v is None else self._positions(v, "v")
+        u0 = np.zeros(self.n_controls) if u is None else self.check_control(u)
+        _, _, mu, rest, gamma, one_sided, axial = self.kernel_args(self.rest_lengths(u0))
+        jd, jv, jr = kernel.member_jacobians(
+            r[self.pj] - r[self.pi], v[self.pj] - v[self.pi], mu, rest, gamma, one_sided, axial
+        )
+        x0 = self.state(r, v)
+        n_z = self.n_z
+        A = np.zeros((2 * n_z, 2 * n_z))
+        A[:n_z, n_z:] = np.eye(n_z)
+        A[n_z:, :n_z] = self._through_members(jd) @ self.member_map
+        A[n_z:, n_z:] = self._through_members(jv) @ self.member_map
+        B = np.zeros((2 * n_z, self.n_controls))
+        force_map = self.force_map.reshape(n_z, self.n_members, self.dim)
+        B[n_z:] = np.einsum("zka,ka->zk", force_map, jr)[:, self.actuated]
+        c = self.minimal_derivative(x0, u0) - A @ x0 - B @ u0
+        return Linearization(A=A, B=B, c=c, x0=x0, u0=u0, model=self)
+
+    def _through_members(self, blocks: np.ndarray) -> np.ndarray:
+        """force_map @ blockdiag(blocks): (n_z, m*dim) for per-member (m, dim, dim) blocks."""
+        force_map = self.force_map.reshape(self.n_z, self.n_members, self.dim)
+        return np.einsum("zka,kab->zkb", force_map, blocks).reshape(self.n_z, -1)
+
+    # ------------------------------------------------------------ invariants
+    def energy(self, r: np.ndarray, v: np.ndarray, u: np.ndarray | None = None) -> float:
+        """Kinetic plus elastic energy in J (slack cables store none)."""
+        r, v = self._positions(r, "r"), self._positions(v, "v")
+        length = np.linalg.norm(self.member_vectors(r), axis=1)
+        stretch = length - self.rest_lengths(u)
+        stretch = np.where(self.one_sided & (stretch < 0), 0.0, stretch)
+        kinetic = 0.5 * np.sum(self.masses[:, None] * v**2)
+        return float(kinetic + 0.5 * np.sum(self.stiffness * stretch**2))
+
+    def linear_momentum(self, v: np.ndarray) -> np.ndarray:
+        """(dim,) total linear momentum in kg m/s."""
+        return self.masses @ self._positions(v, "v")
+
+    def angular_momentum(self, r: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Angular momentum about the origin: (1,) in 2-D (z component), (3,) in 3-D."""
+        r, v = self._positions(r, "r"), self._positions(v, "v")
+        if self.dim == 2:
+            return np.array([np.sum(self.masses * (r[:, 0] * v[:, 1] - r[:, 1] * v[:, 0]))])
+        return np.sum(self.masses[:, None] * np.cross(r, v), axis=0)
+
+    # ------------------------------------------------------------- checking
+    def _positions(self, r: np.ndarray, what: str) -> np.ndarray:
+        r = np.asarray(r, dtype=float)
+        if r.shape != (self.n_nodes, self.dim):
+            raise ValueError(f"{what} must have shape ({self.n_nodes}, {self.dim}), got {r.shape}")
+        if not np.all(np.isfinite(r)):
+            raise ValueError(f"{what} must be finite")
+        return r
+
+    @staticmethod
+    def _vector(x: np.ndarray, size: int, what: str) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        if x.shape != (size,):
+            raise ValueError(f"{what} must have shape ({size},), got {x.shape}")
+        return x
+
+    def __repr__(self) -> str:
+        return (
+            f"TensegrityModel({self.structure.name!r}, pairs={self.pairs_mode!r}, "
+            f"ordering={self.ordering!r}, damping={self.damping!r})"
+        )
+
+
+def _gravity_vector(gravity: float | np.ndarray | None, dim: int) -> np.ndarray:
+    if gravity is None:
+        return np.zeros(dim)
+    if np.isscalar(gravity):
+        out = np.zeros(dim)
+        out[-1] = -float(gravity)
+    else:
+        out = np.asarray(gravity, dtype=float)
+        if out.shape != (dim,):
+            raise ValueError(f"gravity must be a float or shape ({dim},), got {out.shape}")
+    if not np.all(np.isfinite(out)):
+        raise ValueError("gravity must be finite")
+    return out
+
+
+def _external(forces: np.ndarray | None, n: int, dim: int) -> np.ndarray:
+    if forces is None:
+        return np.zeros((n, dim))
+    forces = np.ascontiguousarray(forces, dtype=float)
+    if forces.shape != (n, dim) or not np.all(np.isfinite(forces)):
+        raise ValueError(f"external_forces must be finite with shape ({n}, {dim}), got {forces.shape}")
+    return forces

@@ -1,0 +1,134 @@
+"""Time integration of a :class:`TensegrityModel` in node positions (eq. 2).
+
+Fixed-step integrators run inside the compiled kernel; the adaptive one hands the same
+kernel's accelerations to ``scipy.integrate.solve_ivp``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from . import kernel
+from .model import TensegrityModel
+
+Integrator = Literal["rk4", "symplectic-euler", "adaptive"]
+INTEGRATORS: tuple[str, ...] = ("rk4", "symplectic-euler", "adaptive")
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """A simulated motion: ``t`` (T,) s, ``r`` (T, n, dim) m, ``v`` (T, n, dim) m/s."""
+
+    t: np.ndarray
+    r: np.ndarray
+    v: np.ndarray
+
+    def states(self, model: TensegrityModel) -> np.ndarray:
+        """(T, 2 n_z) minimal states x = [z, z_dot] along the trajectory."""
+        return np.array([model.state(r, v) for r, v in zip(self.r, self.v, strict=True)])
+
+
+Controls = np.ndarray | Callable[[float], np.ndarray] | None
+
+
+def simulate(
+    model: TensegrityModel,
+    r0: np.ndarray,
+    v0: np.ndarray | None,
+    t_final: float,
+    dt: float,
+    integrator: Integrator = "rk4",
+    controls: Controls = None,
+    record_every: int = 1,
+    rtol: float = 1e-9,
+    atol: float = 1e-12,
+) -> Trajectory:
+    """Simulate from node positions r0 (n, dim) and velocities v0 (n, dim) (None = rest).
+
+    Args:
+        t_final: end time in s; the run takes round(t_final / dt) steps of ``dt`` s.
+        integrator: ``"rk4"`` (classic fixed step), ``"symplectic-euler"`` (semi-implicit:
+            v first, then r with the new v) or ``"adaptive"`` (``solve_ivp`` DOP853 with
+            ``rtol``/``atol``, reported on the same grid).
+        controls: None (u = 0); a (k,) constant rest-length change; a (steps, k) table,
+            row s held over step s; or a callable ``u(t)`` evaluated at each step start.
+        record_every: keep every ``record_every``-th state (T = steps // record_every + 1).
+    """
+    if integrator not in INTEGRATORS:
+        raise ValueError(f"integrator must be one of {INTEGRATORS}, got {integrator!r}")
+    if not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+    if not (np.isfinite(t_final) and t_final >= 0):
+        raise ValueError(f"t_final must be >= 0 s, got {t_final!r}")
+    if int(record_every) < 1:
+        raise ValueError(f"record_every must be >= 1, got {record_every!r}")
+    record_every = int(record_every)
+    n_steps = int(round(t_final / dt))
+    r0 = np.ascontiguousarray(model._positions(r0, "r0"))
+    v0 = np.zeros_like(r0) if v0 is None else np.ascontiguousarray(model._positions(v0, "v0"))
+    table = _control_table(model, controls, n_steps, dt)
+    t = np.arange(n_steps // record_every + 1) * dt * record_every
+
+    if integrator == "adaptive":
+        r, v = _adaptive(model, r0, v0, t, table, dt, rtol, atol)
+        return Trajectory(t=t, r=r, v=v)
+    method = kernel.RK4 if integrator == "rk4" else kernel.SYMPLECTIC_EULER
+    pi, pj, mu, rest, gamma, one_sided, axial = model.kernel_args()
+    r, v = kernel.integrate(
+        r0, v0, n_steps, float(dt), method, pi, pj, mu, rest, gamma, one_sided, axial,
+        model.inv_mass, model.external_forces, model.gravity, model.actuated, table,
+        record_every,
+    )  # fmt: skip
+    return Trajectory(t=t, r=r, v=v)
+
+
+def _control_table(model: TensegrityModel, controls: Controls, n_steps: int, dt: float) -> np.ndarray:
+    k = model.n_controls
+    if controls is None:
+        return np.zeros((1, k))
+    if callable(controls):
+        rows = [model.check_control(controls(s * dt)) for s in range(max(n_steps, 1))]
+        return np.ascontiguousarray(rows, dtype=float).reshape(-1, k)
+    table = np.asarray(controls, dtype=float)
+    if table.shape == (k,):
+        return model.check_control(table)[None, :].copy()
+    if table.ndim != 2 or table.shape[1] != k or table.shape[0] < n_steps:
+        raise ValueError(
+            f"controls must be None, shape ({k},), shape (steps >= {n_steps}, {k}) or a "
+            f"callable u(t); got shape {table.shape}"
+        )
+    if not np.all(np.isfinite(table)):
+        raise ValueError("controls must be finite")
+    return np.ascontiguousarray(table)
+
+
+def _adaptive(model, r0, v0, t, table, dt, rtol, atol):
+    n, dim = r0.shape
+    size = n * dim
+
+    def rhs(time: float, y: np.ndarray) -> np.ndarray:
+        row = min(int(time / dt), table.shape[0] - 1)
+        r = y[:size].reshape(n, dim)
+        v = y[size:].reshape(n, dim)
+        a = model.accelerations(r, v, table[row])
+        return np.concatenate([y[size:], a.ravel()])
+
+    solution = solve_ivp(
+        rhs,
+        (0.0, float(t[-1])),
+        np.concatenate([r0.ravel(), v0.ravel()]),
+        method="DOP853",
+        t_eval=t,
+        rtol=rtol,
+        atol=atol,
+        max_step=dt if table.shape[0] > 1 else np.inf,
+    )
+    if not solution.success:
+        raise RuntimeError(f"solve_ivp failed: {solution.message}")
+    y = solution.y.T
+    return y[:, :size].reshape(-1, n, dim), y[:, size:].reshape(-1, n, dim)
