@@ -34,7 +34,9 @@ def pair_list(n_nodes: int, member_pairs: np.ndarray, pairs: Pairs) -> np.ndarra
     raise ValueError(f"pairs must be 'all' or 'members', got {pairs!r}")
 
 
-def node_distance_matrix(n_nodes: int, dim: int, pairs: np.ndarray, ordering: Ordering) -> np.ndarray:
+def node_distance_matrix(
+    n_nodes: int, dim: int, pairs: np.ndarray, ordering: Ordering
+) -> np.ndarray:
     """D (P*dim, n*dim) with delta = D r in the given ordering (eq. 7 or the corrected eq. 10)."""
     d0 = np.zeros((len(pairs), n_nodes))
     d0[np.arange(len(pairs)), pairs[:, 0]] = -1.0

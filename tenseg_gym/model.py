@@ -369,5 +369,7 @@ def _external(forces: np.ndarray | None, n: int, dim: int) -> np.ndarray:
         return np.zeros((n, dim))
     forces = np.ascontiguousarray(forces, dtype=float)
     if forces.shape != (n, dim) or not np.all(np.isfinite(forces)):
-        raise ValueError(f"external_forces must be finite with shape ({n}, {dim}), got {forces.shape}")
+        raise ValueError(
+            f"external_forces must be finite with shape ({n}, {dim}), got {forces.shape}"
+        )
     return forces

@@ -18,6 +18,7 @@ from .model import TensegrityModel
 
 Integrator = Literal["rk4", "symplectic-euler", "adaptive"]
 INTEGRATORS: tuple[str, ...] = ("rk4", "symplectic-euler", "adaptive")
+Form = Literal["node-position", "node-distance"]
 
 
 @dataclass(frozen=True)
@@ -47,6 +48,7 @@ def simulate(
     record_every: int = 1,
     rtol: float = 1e-9,
     atol: float = 1e-12,
+    form: Form = "node-position",
 ) -> Trajectory:
     """Simulate from node positions r0 (n, dim) and velocities v0 (n, dim) (None = rest).
 
@@ -58,6 +60,9 @@ def simulate(
         controls: None (u = 0); a (k,) constant rest-length change; a (steps, k) table,
             row s held over step s; or a callable ``u(t)`` evaluated at each step start.
         record_every: keep every ``record_every``-th state (T = steps // record_every + 1).
+        form: ``"node-position"`` integrates eq. 2 in the compiled kernel (fast);
+            ``"node-distance"`` integrates x = [z, z_dot] by eq. 14 (NumPy, for checking)
+            and moves the centre of mass by M r_C'' = sum F_ext + M g.
     """
     if integrator not in INTEGRATORS:
         raise ValueError(f"integrator must be one of {INTEGRATORS}, got {integrator!r}")
@@ -74,6 +79,11 @@ def simulate(
     table = _control_table(model, controls, n_steps, dt)
     t = np.arange(n_steps // record_every + 1) * dt * record_every
 
+    if form == "node-distance":
+        r, v = _node_distance(model, r0, v0, t, n_steps, dt, integrator, table, record_every)
+        return Trajectory(t=t, r=r, v=v)
+    if form != "node-position":
+        raise ValueError(f"form must be 'node-position' or 'node-distance', got {form!r}")
     if integrator == "adaptive":
         r, v = _adaptive(model, r0, v0, t, table, dt, rtol, atol)
         return Trajectory(t=t, r=r, v=v)
@@ -87,7 +97,9 @@ def simulate(
     return Trajectory(t=t, r=r, v=v)
 
 
-def _control_table(model: TensegrityModel, controls: Controls, n_steps: int, dt: float) -> np.ndarray:
+def _control_table(
+    model: TensegrityModel, controls: Controls, n_steps: int, dt: float
+) -> np.ndarray:
     k = model.n_controls
     if controls is None:
         return np.zeros((1, k))
@@ -132,3 +144,43 @@ def _adaptive(model, r0, v0, t, table, dt, rtol, atol):
         raise RuntimeError(f"solve_ivp failed: {solution.message}")
     y = solution.y.T
     return y[:, :size].reshape(-1, n, dim), y[:, size:].reshape(-1, n, dim)
+
+
+def _node_distance(model, r0, v0, t, n_steps, dt, integrator, table, record_every):
+    """Integrate x = [z, z_dot] by eq. 14; r = r_C + position_map z."""
+
+    def control(step: int) -> np.ndarray:
+        return table[min(step, table.shape[0] - 1)]
+
+    x = model.state(r0, v0)
+    n_z = model.n_z
+    states = [x]
+    if integrator == "adaptive":
+
+        def rhs(time: float, y: np.ndarray) -> np.ndarray:
+            return model.minimal_derivative(y, control(int(time / dt)))
+
+        solution = solve_ivp(rhs, (0.0, float(t[-1])), x, method="DOP853", t_eval=t, rtol=1e-10)
+        states = list(solution.y.T)
+    else:
+        for s in range(n_steps):
+            u = control(s)
+            if integrator == "rk4":
+                k1 = model.minimal_derivative(x, u)
+                k2 = model.minimal_derivative(x + 0.5 * dt * k1, u)
+                k3 = model.minimal_derivative(x + 0.5 * dt * k2, u)
+                k4 = model.minimal_derivative(x + dt * k3, u)
+                x = x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            else:
+                z_dot = x[n_z:] + dt * model.minimal_derivative(x, u)[n_z:]
+                x = np.concatenate([x[:n_z] + dt * z_dot, z_dot])
+            if (s + 1) % record_every == 0:
+                states.append(x)
+    com0, com_v0, com_a = model.com(r0), model.com(v0), model.com_acceleration()
+    r, v = [], []
+    for time, state in zip(t, states, strict=True):
+        com = com0 + com_v0 * time + 0.5 * com_a * time**2
+        ri, vi = model.positions_from_state(state, com, com_v0 + com_a * time)
+        r.append(ri)
+        v.append(vi)
+    return np.array(r), np.array(v)

@@ -205,9 +205,7 @@ def _validate_member(
         ("damping", 0.0, False),
     ):
         value = getattr(member, attr)
-        if not isinstance(value, int | float | np.floating | np.integer) or isinstance(
-            value, bool
-        ):
+        if not isinstance(value, int | float | np.floating | np.integer) or isinstance(value, bool):
             raise StructureError(f"{where}: {label}: {attr} must be a number, got {value!r}")
         if not math.isfinite(value):
             raise StructureError(f"{where}: {label}: {attr} must be finite, got {value}")

@@ -1,0 +1,146 @@
+"""The node-distance model: D, N, minimal coordinates, analytic linearisation."""
+
+import itertools
+
+import numpy as np
+import pytest
+from tensegrity_helpers import LIBRARY, perturbed_state
+
+import tenseg_gym as tg
+
+OPTIONS = list(itertools.product(["all", "members"], ["axial", "vector"]))
+
+
+def finite_difference_AB(model, x0, u0, eps=1e-6):
+    n, k = len(x0), len(u0)
+    A = np.zeros((n, n))
+    for c in range(n):
+        e = np.zeros(n)
+        e[c] = eps
+        A[:, c] = (model.minimal_derivative(x0 + e, u0) - model.minimal_derivative(x0 - e, u0)) / (
+            2 * eps
+        )
+    B = np.zeros((n, k))
+    for c in range(k):
+        e = np.zeros(k)
+        e[c] = eps
+        B[:, c] = (model.minimal_derivative(x0, u0 + e) - model.minimal_derivative(x0, u0 - e)) / (
+            2 * eps
+        )
+    return A, B
+
+
+@pytest.mark.parametrize("name", LIBRARY)
+@pytest.mark.parametrize("pairs,damping", OPTIONS)
+def test_analytic_jacobians_match_finite_differences(name, pairs, damping, rng):
+    structure = tg.load_structure(name)
+    model = tg.TensegrityModel(structure, pairs=pairs, damping=damping)
+    for _ in range(3):
+        r, v = perturbed_state(structure, rng, scale=0.03)
+        u = 0.01 * rng.standard_normal(model.n_controls)
+        lin = model.linearize(r, v, u)
+        A_fd, B_fd = finite_difference_AB(model, lin.x0, u)
+        assert np.linalg.norm(lin.A - A_fd) <= 1e-6 * np.linalg.norm(lin.A)
+        assert np.linalg.norm(lin.B - B_fd) <= 1e-6 * np.linalg.norm(lin.B)
+        # affine term: the linear model is exact at the linearisation point
+        np.testing.assert_allclose(
+            lin.A @ lin.x0 + lin.B @ u + lin.c, model.minimal_derivative(lin.x0, u), atol=1e-9
+        )
+
+
+@pytest.mark.parametrize("ordering", ["node-major", "axis-major"])
+@pytest.mark.parametrize("pairs", ["all", "members"])
+def test_coordinates_round_trip(ordering, pairs, rng):
+    s = tg.load_structure("icosahedron")
+    model = tg.TensegrityModel(s, pairs=pairs, ordering=ordering)
+    n, dim = s.n_nodes, s.dim
+    assert model.N.shape == (model.D.shape[0], (n - 1) * dim)
+    np.testing.assert_allclose(model.N.T @ model.N, np.eye(model.n_z), atol=1e-12)
+    assert np.linalg.matrix_rank(model.D) == (n - 1) * dim
+    r, v = perturbed_state(s, rng)
+    # delta lies in col(D), so delta = N z exactly
+    np.testing.assert_allclose(model.N @ model.z(r), model.delta(r), atol=1e-12)
+    # the way back: z -> positions relative to the centre of mass
+    np.testing.assert_allclose(model.node_positions(model.z(r), model.com(r)), r, atol=1e-12)
+    r_back, v_back = model.positions_from_state(model.state(r, v), model.com(r), model.com(v))
+    np.testing.assert_allclose(v_back, v, atol=1e-12)
+    np.testing.assert_allclose(model.com(model.node_positions(model.z(r))), 0, atol=1e-12)
+
+
+def test_axis_major_D_is_block_diagonal_corrected_eq10():
+    s = tg.load_structure("prism")
+    model = tg.TensegrityModel(s, ordering="axis-major")
+    P, n = len(model.pairs), s.n_nodes
+    D0 = model.D[:P, :n]
+    expected = np.kron(np.eye(3), D0)  # [D0 0 0; 0 D0 0; 0 0 D0], no I in the middle row
+    np.testing.assert_array_equal(model.D, expected)
+    assert set(np.unique(D0)) == {-1.0, 0.0, 1.0}
+
+
+def test_node_major_D_is_eq7():
+    model = tg.TensegrityModel(tg.load_structure("x-paper"))
+    I = np.eye(2)
+    O = np.zeros((2, 2))
+    eq24 = np.block(
+        [
+            [-I, I, O, O],
+            [-I, O, I, O],
+            [-I, O, O, I],
+            [O, -I, I, O],
+            [O, -I, O, I],
+            [O, O, -I, I],
+        ]
+    )
+    np.testing.assert_array_equal(model.D, eq24)
+
+
+def test_output_matrix_for_the_papers_sensor():
+    model = tg.TensegrityModel(tg.load_structure("x-paper"))
+    C1 = np.zeros((6, 12))
+    C1[:2, :2] = np.eye(2)  # eq. (25): only delta_12
+    C = model.output_matrix(C1, np.zeros((6, 12)))
+    assert C.shape == (6, 12)
+    x = model.state(model.structure.nodes)
+    np.testing.assert_allclose(C @ x, [0.5, 0, 0, 0, 0, 0], atol=1e-12)
+    with pytest.raises(ValueError, match="12 columns"):
+        model.output_matrix(np.zeros((2, 5)))
+
+
+def test_slack_cable_carries_no_force():
+    s = tg.load_structure("x")
+    model = tg.TensegrityModel(s)
+    r = np.array(s.nodes)
+    r[1, 0] -= 0.2  # shorten the n1-n2 cable (0.5 m, rest 0.45 m) to 0.3 m: slack
+    k = next(i for i, m in enumerate(s.members) if (m.i, m.j) == (0, 1))
+    v = np.zeros_like(r)
+    v[1, 0] = 1.0  # even while it moves
+    f = model.member_forces(r, v)
+    np.testing.assert_array_equal(f[k], 0.0)
+    lin = model.linearize(r, v)
+    from tenseg_gym import kernel
+
+    jd, jv, jr = kernel.member_jacobians(
+        model.member_vectors(r), v[model.pj] - v[model.pi], *model.kernel_args()[2:]
+    )
+    assert not jd[k].any() and not jv[k].any() and not jr[k].any()
+    # the same cable stretched pulls
+    r[1, 0] = 0.6
+    assert np.linalg.norm(model.member_forces(r)[k]) > 0
+    assert lin.B.shape == (model.state_dim, 4)
+
+
+def test_bad_inputs_raise_clear_errors():
+    s = tg.load_structure("prism")
+    model = tg.TensegrityModel(s)
+    with pytest.raises(ValueError, match=r"shape \(6, 3\)"):
+        model.accelerations(np.zeros((5, 3)))
+    with pytest.raises(ValueError, match="finite"):
+        model.accelerations(np.full((6, 3), np.nan))
+    with pytest.raises(ValueError, match=r"control u must have shape \(3,\)"):
+        model.linearize(s.nodes, u=np.zeros(2))
+    with pytest.raises(ValueError, match="finite"):
+        model.linearize(s.nodes, u=np.array([0.0, np.nan, 0.0]))
+    with pytest.raises(ValueError, match="pairs"):
+        tg.TensegrityModel(s, pairs="some")
+    with pytest.raises(ValueError, match="damping"):
+        tg.TensegrityModel(s, damping="viscous")
