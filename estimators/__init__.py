@@ -1,0 +1,56 @@
+"""Generic state estimation: Luenberger observer, steady-state Kalman, EKF, UKF.
+
+The package knows no tensegrity: it works on any :class:`LinearSystem` or
+:class:`NonlinearSystem`. See ``estimators.base`` for the predict/update/step
+conventions and ``estimators.registry`` for what each named estimator needs.
+"""
+
+from .base import Estimator
+from .ekf import EKF
+from .kalman import SteadyStateKalman, filter_gain_from_prior
+from .luenberger import Luenberger, discrete_observer_gain, observer_gain
+from .metrics import anees, anees_band, is_diverged, nees, nis, rmse
+from .observability import ModeObservability, ObservabilityResult, observability
+from .registry import available_estimators, make_estimator, register_estimator
+from .systems import (
+    CallableSystem,
+    LinearModel,
+    LinearSystem,
+    NonlinearSystem,
+    as_nonlinear,
+    discretize,
+    van_loan,
+    zoh,
+)
+from .ukf import UKF
+
+__all__ = [
+    "EKF",
+    "UKF",
+    "CallableSystem",
+    "Estimator",
+    "LinearModel",
+    "LinearSystem",
+    "Luenberger",
+    "ModeObservability",
+    "NonlinearSystem",
+    "ObservabilityResult",
+    "SteadyStateKalman",
+    "anees",
+    "anees_band",
+    "as_nonlinear",
+    "available_estimators",
+    "discrete_observer_gain",
+    "discretize",
+    "filter_gain_from_prior",
+    "is_diverged",
+    "make_estimator",
+    "nees",
+    "nis",
+    "observability",
+    "observer_gain",
+    "register_estimator",
+    "rmse",
+    "van_loan",
+    "zoh",
+]

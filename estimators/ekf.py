@@ -1,0 +1,111 @@
+"""Extended Kalman filter on filterpy's ``ExtendedKalmanFilter``.
+
+filterpy's ``predict()`` is linear (x = F x + B u), so the prediction propagates the
+nonlinear model here and stores the result on the filterpy object:
+
+    x[k+1|k] = f(x[k|k], u),  F = df/dx (x[k|k], u),  P[k+1|k] = F P F^T + Q
+
+The update is filterpy's ``update(z, HJacobian, Hx, R)``, which in filterpy 2.0 uses
+the Joseph form (I - K H) P (I - K H)^T + K R K^T; P is symmetrised after every step.
+Jacobians are the system's analytic ``F`` and ``H`` (no finite differences). With NaN
+dropouts the update uses only the finite rows: h(x)[rows], H(x)[rows], R[rows, rows].
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+from numpy.typing import ArrayLike
+
+from ._checks import Array, as_covariance, as_matrix, as_vector
+from ._linalg import symmetrize
+from .base import Estimator
+from .systems import NonlinearSystem
+
+__all__ = ["EKF"]
+
+
+def _check_system(system: object) -> NonlinearSystem:
+    if not isinstance(system, NonlinearSystem):
+        raise ValueError(
+            "expected a NonlinearSystem (dim_x, dim_u, dim_y, dt, Q, R, f, F, h, H), got "
+            f"{type(system).__name__}; use as_nonlinear() for a LinearSystem"
+        )
+    return system
+
+
+class EKF(Estimator):
+    """Extended Kalman filter (see the module docstring).
+
+    Parameters
+    ----------
+    system : NonlinearSystem (discrete, analytic Jacobians).
+    x0 : (dim_x,) initial prior mean, default zeros.
+    P0 : (dim_x, dim_x) initial prior covariance, default identity.
+
+    ``kf`` is the underlying filterpy object (its x is a column (dim_x, 1)).
+    """
+
+    name = "ekf"
+
+    def __init__(
+        self, system: NonlinearSystem, x0: ArrayLike | None = None, P0: ArrayLike | None = None
+    ) -> None:
+        self.system = _check_system(system)
+        super().__init__(system.dim_x, system.dim_u, system.dim_y)
+        self.Q = as_covariance(system.Q, self.dim_x, "system.Q")
+        self.R = as_covariance(system.R, self.dim_y, "system.R")
+        self.kf = ExtendedKalmanFilter(self.dim_x, self.dim_y, self.dim_u)
+        self.kf.Q = self.Q
+        self.kf.R = self.R
+        self.reset(x0, P0)
+
+    @property
+    def x(self) -> Array:
+        return self.kf.x[:, 0]
+
+    @x.setter
+    def x(self, value: ArrayLike) -> None:
+        self.kf.x = self.check_x(value).reshape(-1, 1)
+
+    @property
+    def P(self) -> Array:
+        return self.kf.P
+
+    @P.setter
+    def P(self, value: ArrayLike) -> None:
+        self.kf.P = as_covariance(value, self.dim_x, "P")
+
+    def _reset(self, x0: Array, P0: Array | None) -> None:
+        self.kf.x = x0.reshape(-1, 1).copy()
+        self.kf.P = np.eye(self.dim_x) if P0 is None else P0.copy()
+        self.kf.x_prior, self.kf.P_prior = self.kf.x.copy(), self.kf.P.copy()
+
+    def _predict(self, u: Array) -> None:
+        sys_, n = self.system, self.dim_x
+        x_old = self.x.copy()
+        F = as_matrix(sys_.F(x_old, u), n, n, "system.F(x, u)")
+        x_new = as_vector(sys_.f(x_old, u), n, "system.f(x, u)")
+        kf = self.kf
+        kf.F = F
+        kf.x = x_new.reshape(-1, 1)
+        kf.P = symmetrize(F @ kf.P @ F.T + self.Q)
+        kf.x_prior, kf.P_prior = kf.x.copy(), kf.P.copy()
+
+    def _update(self, y: Array, rows: Array) -> None:
+        sys_, n, k = self.system, self.dim_x, rows.size
+
+        def hx(xc: Array) -> Array:
+            return as_vector(sys_.h(xc[:, 0]), self.dim_y, "system.h(x)")[rows].reshape(-1, 1)
+
+        def HJ(xc: Array) -> Array:
+            return as_matrix(sys_.H(xc[:, 0]), self.dim_y, n, "system.H(x)")[rows]
+
+        R = self.R[np.ix_(rows, rows)]
+        try:
+            self.kf.update(y.reshape(-1, 1), HJacobian=HJ, Hx=hx, R=R)
+        except np.linalg.LinAlgError:
+            raise ValueError("innovation covariance H P H^T + R is singular") from None
+        self.kf.P = symmetrize(self.kf.P)
+        self.y_res = self.kf.y.reshape(k).copy()
+        self.S = np.array(self.kf.S)

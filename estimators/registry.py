@@ -1,0 +1,160 @@
+"""Name -> estimator factory registry.
+
+``make_estimator(name, system, **kwargs)`` builds an estimator from whatever model the
+caller has. A *factory* is any callable ``factory(system, **kwargs) -> Estimator``.
+Every built-in factory accepts ``x0`` (dim_x,) and ``P0`` (dim_x, dim_x), used to
+``reset`` the estimator (P0 is ignored by estimators without a propagated covariance).
+
+Built-ins and what they need:
+
+``"luenberger"`` -> :class:`~estimators.luenberger.Luenberger`
+    * a continuous LinearSystem plus ``dt`` (s): the paper's continuous Riccati
+      observer (``lqe``), ZOH-discretised; or
+    * a discrete LinearSystem: discrete predictor observer (``dlqe`` gain); or
+    * a NonlinearSystem with ``linearize(x, u)``: linearised at ``x_lin`` (default
+      ``x0``) and ``u_lin`` (default zeros), then as a discrete LinearSystem.
+    Optional ``Q``, ``R`` (design weights, default the system's), ``L`` (gain).
+``"kalman"`` -> :class:`~estimators.kalman.SteadyStateKalman`
+    Same three kinds of ``system`` as "luenberger" (continuous needs ``dt``); the
+    system's Q and R are used.
+``"ekf"`` -> :class:`~estimators.ekf.EKF`
+    A NonlinearSystem, or a LinearSystem (continuous needs ``dt``) viewed through
+    :func:`~estimators.systems.as_nonlinear`.
+``"ukf"`` -> :class:`~estimators.ukf.UKF`
+    As "ekf"; optional ``alpha``, ``beta``, ``kappa``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .base import Estimator
+from .ekf import EKF
+from .kalman import SteadyStateKalman
+from .luenberger import Luenberger
+from .systems import LinearSystem, NonlinearSystem, as_nonlinear
+from .ukf import UKF
+
+__all__ = ["available_estimators", "make_estimator", "register_estimator"]
+
+Factory = Callable[..., Estimator]
+_REGISTRY: dict[str, Factory] = {}
+
+
+def register_estimator(name: str, factory: Factory, *, overwrite: bool = False) -> None:
+    """Register ``factory(system, **kwargs) -> Estimator`` under ``name``.
+
+    Raises ValueError if the name is taken (unless ``overwrite``) or not a string.
+    """
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"estimator name must be a non-empty string, got {name!r}")
+    if not callable(factory):
+        raise ValueError(f"factory for {name!r} must be callable")
+    if name in _REGISTRY and not overwrite:
+        raise ValueError(f"estimator {name!r} is already registered (pass overwrite=True)")
+    _REGISTRY[name] = factory
+
+
+def available_estimators() -> list[str]:
+    """Sorted names accepted by :func:`make_estimator`."""
+    return sorted(_REGISTRY)
+
+
+def make_estimator(name: str, system: Any, **kwargs: Any) -> Estimator:
+    """Build the estimator registered as ``name`` for ``system`` (see module docstring)."""
+    if name not in _REGISTRY:
+        raise ValueError(
+            f"unknown estimator {name!r}; choose one of: {', '.join(available_estimators())}"
+        )
+    return _REGISTRY[name](system, **kwargs)
+
+
+def _linear(
+    system: Any, x0: ArrayLike | None, x_lin: ArrayLike | None, u_lin: ArrayLike | None
+) -> LinearSystem:
+    """A LinearSystem from a LinearSystem or a linearisable NonlinearSystem."""
+    if isinstance(system, LinearSystem):
+        if x_lin is not None or u_lin is not None:
+            raise ValueError("x_lin/u_lin only apply to a NonlinearSystem")
+        return system
+    if not hasattr(system, "linearize"):
+        raise ValueError(
+            "expected a LinearSystem or a NonlinearSystem with linearize(x, u), got "
+            f"{type(system).__name__}"
+        )
+    point = x_lin if x_lin is not None else x0
+    if point is None:
+        raise ValueError("linearising a NonlinearSystem needs x_lin (or x0)")
+    u = np.zeros(system.dim_u) if u_lin is None else u_lin
+    return system.linearize(np.asarray(point, dtype=float), np.asarray(u, dtype=float))
+
+
+def _reset(est: Estimator, x0: ArrayLike | None, P0: ArrayLike | None) -> Estimator:
+    est.reset(x0, P0)
+    return est
+
+
+def _make_luenberger(
+    system: Any,
+    *,
+    dt: float | None = None,
+    Q: ArrayLike | None = None,
+    R: ArrayLike | None = None,
+    L: ArrayLike | None = None,
+    x0: ArrayLike | None = None,
+    P0: ArrayLike | None = None,
+    x_lin: ArrayLike | None = None,
+    u_lin: ArrayLike | None = None,
+) -> Estimator:
+    lin = _linear(system, x0, x_lin, u_lin)
+    return _reset(Luenberger(lin, Q=Q, R=R, dt=dt, L=L), x0, P0)
+
+
+def _make_kalman(
+    system: Any,
+    *,
+    dt: float | None = None,
+    x0: ArrayLike | None = None,
+    P0: ArrayLike | None = None,
+    x_lin: ArrayLike | None = None,
+    u_lin: ArrayLike | None = None,
+) -> Estimator:
+    lin = _linear(system, x0, x_lin, u_lin)
+    return _reset(SteadyStateKalman(lin, dt=dt), x0, P0)
+
+
+def _nonlinear(system: Any, dt: float | None) -> NonlinearSystem:
+    return as_nonlinear(system, dt) if isinstance(system, LinearSystem) else system
+
+
+def _make_ekf(
+    system: Any,
+    *,
+    dt: float | None = None,
+    x0: ArrayLike | None = None,
+    P0: ArrayLike | None = None,
+) -> Estimator:
+    return EKF(_nonlinear(system, dt), x0=x0, P0=P0)
+
+
+def _make_ukf(
+    system: Any,
+    *,
+    dt: float | None = None,
+    x0: ArrayLike | None = None,
+    P0: ArrayLike | None = None,
+    alpha: float = 1.0,
+    beta: float = 2.0,
+    kappa: float = 0.0,
+) -> Estimator:
+    return UKF(_nonlinear(system, dt), alpha=alpha, beta=beta, kappa=kappa, x0=x0, P0=P0)
+
+
+register_estimator("luenberger", _make_luenberger)
+register_estimator("kalman", _make_kalman)
+register_estimator("ekf", _make_ekf)
+register_estimator("ukf", _make_ukf)

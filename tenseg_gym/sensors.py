@@ -1,0 +1,304 @@
+"""Sensors: what a tensegrity robot can measure, with its noise.
+
+A sensor maps node positions and velocities to a reading y (p,) and gives the
+Jacobians dy/dr, dy/dv, so that estimators can use it in minimal coordinates.
+``value`` accepts leading batch axes: r, v (..., n, dim) -> y (..., p).
+
+* :class:`NodeDistanceSensor` -- the paper's y = C1 delta + C2 delta_dot (eq. 17): chosen
+  node pairs and components of delta_ij = r_j - r_i (and optionally their rates).
+  Linear. Default: delta_12, both components, as in the paper's Section VI.
+* :class:`CableLengthSensor` -- the length |delta_ij| of each cable (or chosen members):
+  nonlinear.
+* :class:`NodePositionSensor` -- node positions from motion capture: sees the centre of
+  mass, which internal sensors cannot.
+
+Noise is white Gaussian with standard deviation ``noise_std`` (m, or m/s for rates),
+a scalar or one value per reading; ``R = diag(noise_std**2)``.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from .model import TensegrityModel
+
+NodeRef = int | str
+
+
+def _node_index(model: TensegrityModel, node: NodeRef, what: str) -> int:
+    names = model.structure.node_names
+    if isinstance(node, str):
+        if node not in names:
+            raise ValueError(f"{what}: unknown node {node!r}; nodes are {list(names)}")
+        return names.index(node)
+    if not isinstance(node, int | np.integer) or not 0 <= node < len(names):
+        raise ValueError(f"{what}: node index {node!r} is not in 0..{len(names) - 1}")
+    return int(node)
+
+
+class Sensor(ABC):
+    """Base class: subclasses define ``dim``, ``value`` and ``jacobian``."""
+
+    #: True when the reading depends on the centre of mass (absolute positions).
+    sees_com: bool = False
+    name: str = "sensor"
+
+    def __init__(self, noise_std: float | Sequence[float] = 0.01) -> None:
+        std = np.asarray(noise_std, dtype=float)
+        if std.ndim > 1 or not np.all(np.isfinite(std)) or np.any(std < 0):
+            raise ValueError(f"noise_std must be finite and >= 0, got {noise_std!r}")
+        self.noise_std = std
+
+    @abstractmethod
+    def dim(self, model: TensegrityModel) -> int:
+        """Number of readings p."""
+
+    @abstractmethod
+    def value(self, model: TensegrityModel, r: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Noise-free reading (..., p) from r, v (..., n, dim)."""
+
+    @abstractmethod
+    def jacobian(
+        self, model: TensegrityModel, r: np.ndarray, v: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(dy/dr, dy/dv), each (p, n, dim), at one configuration r, v (n, dim)."""
+
+    def std(self, model: TensegrityModel) -> np.ndarray:
+        """(p,) noise standard deviations."""
+        p = self.dim(model)
+        std = np.broadcast_to(self.noise_std, (p,)) if self.noise_std.ndim == 0 else self.noise_std
+        if std.shape != (p,):
+            raise ValueError(f"{self.name}: noise_std has {std.shape[0]} values for {p} readings")
+        return np.array(std, dtype=float)
+
+    def R(self, model: TensegrityModel) -> np.ndarray:
+        """(p, p) measurement noise covariance."""
+        return np.diag(self.std(model) ** 2)
+
+    def measure(
+        self,
+        model: TensegrityModel,
+        r: np.ndarray,
+        v: np.ndarray,
+        rng: np.random.Generator | None = None,
+    ) -> np.ndarray:
+        """A noisy reading (..., p); without ``rng`` the noise-free value."""
+        y = self.value(model, r, v)
+        if rng is None:
+            return y
+        return y + self.std(model) * rng.standard_normal(y.shape)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(noise_std={self.noise_std.tolist()})"
+
+
+class NodeDistanceSensor(Sensor):
+    """Components of node-distance vectors delta_ij (and optionally their rates).
+
+    Args:
+        pairs: node pairs (names or 0-based indices), or ``"all"`` for every pair
+            (i < j). Default ``[(0, 1)]``: the paper's delta_12.
+        components: axes to read (0 = x, 1 = y, 2 = z), default all.
+        rates: also read d/dt delta_ij (the C2 part of eq. 17).
+        noise_std: m (and m/s for rates).
+
+    Readings are ordered pair by pair, component by component, positions first, then
+    rates. ``C1, C2`` give the same readings as y = C1 delta + C2 delta_dot in a model's
+    own delta (see :meth:`matrices`).
+    """
+
+    name = "node-distance"
+
+    def __init__(
+        self,
+        pairs: Sequence[tuple[NodeRef, NodeRef]] | str = ((0, 1),),
+        components: Sequence[int] | None = None,
+        rates: bool = False,
+        noise_std: float | Sequence[float] = 0.01,
+    ) -> None:
+        super().__init__(noise_std)
+        if isinstance(pairs, str) and pairs != "all":
+            raise ValueError(f"pairs must be a list of node pairs or 'all', got {pairs!r}")
+        if not isinstance(pairs, str) and len(pairs) == 0:
+            raise ValueError("pairs must name at least one node pair")
+        self.pairs = pairs
+        self.components = None if components is None else tuple(int(c) for c in components)
+        self.rates = bool(rates)
+
+    def _resolve(self, model: TensegrityModel) -> tuple[np.ndarray, np.ndarray]:
+        n, dim = model.n_nodes, model.dim
+        if isinstance(self.pairs, str):
+            index = np.array([(i, j) for i in range(n) for j in range(i + 1, n)])
+        else:
+            index = []
+            for pair in self.pairs:
+                if len(pair) != 2:
+                    raise ValueError(f"{self.name}: pair {pair!r} is not (node, node)")
+                i = _node_index(model, pair[0], self.name)
+                j = _node_index(model, pair[1], self.name)
+                if i == j:
+                    raise ValueError(f"{self.name}: pair {pair!r} joins a node to itself")
+                index.append((i, j))
+            index = np.array(index)
+        comps = np.arange(dim) if self.components is None else np.array(self.components)
+        if np.any((comps < 0) | (comps >= dim)) or len(set(comps.tolist())) != len(comps):
+            raise ValueError(f"{self.name}: components must be distinct axes in 0..{dim - 1}")
+        return index, comps
+
+    def dim(self, model: TensegrityModel) -> int:
+        index, comps = self._resolve(model)
+        return len(index) * len(comps) * (2 if self.rates else 1)
+
+    def value(self, model: TensegrityModel, r: np.ndarray, v: np.ndarray) -> np.ndarray:
+        index, comps = self._resolve(model)
+        r, v = np.asarray(r, dtype=float), np.asarray(v, dtype=float)
+        delta = (r[..., index[:, 1], :] - r[..., index[:, 0], :])[..., comps]
+        y = delta.reshape(*delta.shape[:-2], -1)
+        if self.rates:
+            rate = (v[..., index[:, 1], :] - v[..., index[:, 0], :])[..., comps]
+            y = np.concatenate([y, rate.reshape(*rate.shape[:-2], -1)], axis=-1)
+        return y
+
+    def jacobian(self, model, r, v):
+        index, comps = self._resolve(model)
+        rows = len(index) * len(comps)
+        d_pos = np.zeros((rows, model.n_nodes, model.dim))
+        for p, (i, j) in enumerate(index):
+            for c, axis in enumerate(comps):
+                d_pos[p * len(comps) + c, j, axis] = 1.0
+                d_pos[p * len(comps) + c, i, axis] = -1.0
+        if not self.rates:
+            return d_pos, np.zeros_like(d_pos)
+        zeros = np.zeros_like(d_pos)
+        return np.concatenate([d_pos, zeros]), np.concatenate([zeros, d_pos])
+
+    def matrices(self, model: TensegrityModel) -> tuple[np.ndarray, np.ndarray]:
+        """(C1, C2), each (p, len(delta)), for this sensor in ``model``'s delta.
+
+        Raises ValueError when a pair is not among the model's pairs.
+        """
+        d_pos, d_vel = self.jacobian(model, None, None)
+        flat = model.D.shape[1]
+        jr = np.array([model.flatten(row) for row in d_pos]).reshape(-1, flat)
+        jv = np.array([model.flatten(row) for row in d_vel]).reshape(-1, flat)
+        # dy/dr = C1 D, and C1 picks rows of delta: solve with D's pseudo-inverse
+        pinv = np.linalg.pinv(model.D)
+        C1, C2 = jr @ pinv, jv @ pinv
+        if not (np.allclose(C1 @ model.D, jr) and np.allclose(C2 @ model.D, jv)):
+            raise ValueError(f"{self.name}: readings are not rows of this model's delta")
+        return C1, C2
+
+
+class CableLengthSensor(Sensor):
+    """Member lengths |delta_ij| in m: every cable by default, or the given members.
+
+    Args:
+        members: member indices (member order of the structure), default the cables.
+        noise_std: m.
+    """
+
+    name = "cable-length"
+
+    def __init__(
+        self, members: Sequence[int] | None = None, noise_std: float | Sequence[float] = 0.005
+    ) -> None:
+        super().__init__(noise_std)
+        self.members = None if members is None else tuple(int(k) for k in members)
+
+    def _resolve(self, model: TensegrityModel) -> np.ndarray:
+        if self.members is None:
+            chosen = np.flatnonzero(model.one_sided)
+            if chosen.size == 0:
+                chosen = np.arange(model.n_members)  # no cables (e.g. x-paper): every member
+            return chosen
+        chosen = np.array(self.members)
+        if np.any((chosen < 0) | (chosen >= model.n_members)):
+            raise ValueError(f"{self.name}: member indices must be in 0..{model.n_members - 1}")
+        return chosen
+
+    def dim(self, model: TensegrityModel) -> int:
+        return len(self._resolve(model))
+
+    def value(self, model, r, v):
+        chosen = self._resolve(model)
+        r = np.asarray(r, dtype=float)
+        delta = r[..., model.pj[chosen], :] - r[..., model.pi[chosen], :]
+        return np.linalg.norm(delta, axis=-1)
+
+    def jacobian(self, model, r, v):
+        chosen = self._resolve(model)
+        r = np.asarray(r, dtype=float)
+        d_pos = np.zeros((len(chosen), model.n_nodes, model.dim))
+        for row, k in enumerate(chosen):
+            i, j = model.pi[k], model.pj[k]
+            delta = r[j] - r[i]
+            unit = delta / np.linalg.norm(delta)
+            d_pos[row, j] += unit
+            d_pos[row, i] -= unit
+        return d_pos, np.zeros_like(d_pos)
+
+
+class NodePositionSensor(Sensor):
+    """Absolute node positions (motion capture), node by node, in m.
+
+    Args:
+        nodes: node names or indices, default all.
+        noise_std: m.
+    """
+
+    name = "node-position"
+    sees_com = True
+
+    def __init__(
+        self, nodes: Sequence[NodeRef] | None = None, noise_std: float | Sequence[float] = 0.002
+    ) -> None:
+        super().__init__(noise_std)
+        self.nodes = None if nodes is None else tuple(nodes)
+
+    def _resolve(self, model: TensegrityModel) -> np.ndarray:
+        if self.nodes is None:
+            return np.arange(model.n_nodes)
+        return np.array([_node_index(model, k, self.name) for k in self.nodes])
+
+    def dim(self, model: TensegrityModel) -> int:
+        return len(self._resolve(model)) * model.dim
+
+    def value(self, model, r, v):
+        chosen = self._resolve(model)
+        picked = np.asarray(r, dtype=float)[..., chosen, :]
+        return picked.reshape(*picked.shape[:-2], -1)
+
+    def jacobian(self, model, r, v):
+        chosen = self._resolve(model)
+        d_pos = np.zeros((len(chosen) * model.dim, model.n_nodes, model.dim))
+        for row, k in enumerate(chosen):
+            for a in range(model.dim):
+                d_pos[row * model.dim + a, k, a] = 1.0
+        return d_pos, np.zeros_like(d_pos)
+
+
+SENSORS = {
+    "node-distance": NodeDistanceSensor,
+    "cable-length": CableLengthSensor,
+    "node-position": NodePositionSensor,
+}
+
+
+def make_sensor(spec: str | Sensor, **kwargs) -> Sensor:
+    """A sensor from a name in :data:`SENSORS` (kwargs go to its constructor) or as is.
+
+    Extra name: ``"all-distances"`` is ``NodeDistanceSensor(pairs="all")``.
+    """
+    if isinstance(spec, Sensor):
+        return spec
+    if spec == "all-distances":
+        return NodeDistanceSensor(pairs="all", **kwargs)
+    if spec not in SENSORS:
+        choices = [*SENSORS, "all-distances"]
+        raise ValueError(f"unknown sensor {spec!r}; choose one of {choices}")
+    return SENSORS[spec](**kwargs)
