@@ -4,12 +4,14 @@ Public API: :class:`Structure`, :class:`Member`, :func:`load_structure`,
 :class:`TensegrityModel`, :func:`simulate`, :class:`Trajectory`.
 """
 
+from .envs import ENV_IDS, register_envs
 from .library import library_names, load_structure, structure_from_dict
 from .model import Linearization, TensegrityModel
 from .simulate import Trajectory, simulate
 from .structure import Member, Structure, StructureError
 
 __all__ = [
+    "ENV_IDS",
     "Linearization",
     "Member",
     "Structure",
@@ -22,3 +24,5 @@ __all__ = [
     "structure_from_dict",
 ]
 __version__ = "0.1.0"
+
+register_envs()

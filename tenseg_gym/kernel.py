@@ -64,29 +64,51 @@ def member_forces(delta, delta_dot, stiffness, rest, damping, one_sided, axial):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def node_forces(r, v, pi, pj, stiffness, rest, damping, one_sided, axial, out):
-    """Net elastic node forces D^T f into ``out`` (n, dim), overwriting it."""
+    """Net elastic node forces D^T f into ``out`` (n, dim), overwriting it.
+
+    The same law as :func:`_member_force`, written out with scalars (this is the hot
+    loop of every simulation).
+    """
     n, dim = r.shape
-    dl = np.empty(dim)
-    dv = np.empty(dim)
-    f = np.empty(dim)
     for i in range(n):
         for a in range(dim):
             out[i, a] = 0.0
     for k in range(pi.shape[0]):
         i = pi[k]
         j = pj[k]
-        for a in range(dim):
-            dl[a] = r[j, a] - r[i, a]
-            dv[a] = v[j, a] - v[i, a]
-        if _member_force(dl, dv, stiffness[k], rest[k], damping[k], one_sided[k], axial, f):
-            for a in range(dim):
-                out[j, a] += f[a]
-                out[i, a] -= f[a]
+        dx = r[j, 0] - r[i, 0]
+        dy = r[j, 1] - r[i, 1]
+        dz = r[j, 2] - r[i, 2] if dim == 3 else 0.0
+        length = np.sqrt(dx * dx + dy * dy + dz * dz)
+        stretch = length - rest[k]
+        if one_sided[k] and stretch <= 0.0:
+            continue
+        vx = v[j, 0] - v[i, 0]
+        vy = v[j, 1] - v[i, 1]
+        vz = v[j, 2] - v[i, 2] if dim == 3 else 0.0
+        inv = 1.0 / length
+        ux, uy, uz = dx * inv, dy * inv, dz * inv
+        if axial:
+            scale = -stiffness[k] * stretch - damping[k] * (ux * vx + uy * vy + uz * vz)
+            fx, fy, fz = scale * ux, scale * uy, scale * uz
+        else:
+            spring = -stiffness[k] * stretch
+            gamma = damping[k]
+            fx = spring * ux - gamma * vx
+            fy = spring * uy - gamma * vy
+            fz = spring * uz - gamma * vz
+        out[j, 0] += fx
+        out[j, 1] += fy
+        out[i, 0] -= fx
+        out[i, 1] -= fy
+        if dim == 3:
+            out[j, 2] += fz
+            out[i, 2] -= fz
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def accelerations(
     r, v, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass, external, gravity, out
 ):
@@ -111,39 +133,48 @@ def step(
     ``work`` is an (8, n, dim) scratch array. Rest lengths and external forces are held
     constant over the step.
     """
-    args = (pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass, external, gravity)
     n, dim = r.shape
     if method == SYMPLECTIC_EULER:
         acc = work[0]
-        accelerations(r, v, *args, acc)
+        accelerations(
+            r, v, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass, external,
+            gravity, acc,
+        )  # fmt: skip
         for i in range(n):
             for a in range(dim):
                 v[i, a] += dt * acc[i, a]
                 r[i, a] += dt * v[i, a]
         return
     k1, k2, k3, k4 = work[0], work[1], work[2], work[3]
-    rt, vt = work[4], work[5]
-    accelerations(r, v, *args, k1)
+    rt, vt, v2, v3 = work[4], work[5], work[6], work[7]
     half = 0.5 * dt
+    accelerations(
+        r, v, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass, external, gravity, k1
+    )
     for i in range(n):
         for a in range(dim):
+            v2[i, a] = v[i, a] + half * k1[i, a]
             rt[i, a] = r[i, a] + half * v[i, a]
-            vt[i, a] = v[i, a] + half * k1[i, a]
-    accelerations(rt, vt, *args, k2)
-    v2 = work[6]
-    v2[:, :] = vt
+    accelerations(
+        rt, v2, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass, external, gravity,
+        k2,
+    )  # fmt: skip
     for i in range(n):
         for a in range(dim):
             rt[i, a] = r[i, a] + half * v2[i, a]
-            vt[i, a] = v[i, a] + half * k2[i, a]
-    accelerations(rt, vt, *args, k3)
-    v3 = work[7]
-    v3[:, :] = vt
+            v3[i, a] = v[i, a] + half * k2[i, a]
+    accelerations(
+        rt, v3, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass, external, gravity,
+        k3,
+    )  # fmt: skip
     for i in range(n):
         for a in range(dim):
             rt[i, a] = r[i, a] + dt * v3[i, a]
             vt[i, a] = v[i, a] + dt * k3[i, a]
-    accelerations(rt, vt, *args, k4)
+    accelerations(
+        rt, vt, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass, external, gravity,
+        k4,
+    )  # fmt: skip
     sixth = dt / 6.0
     for i in range(n):
         for a in range(dim):
@@ -257,3 +288,118 @@ def member_jacobians(delta, delta_dot, stiffness, rest, damping, one_sided, axia
                     proj = (1.0 if a == b else 0.0) - u[a] * u[b]
                     jd[k, a, b] -= gamma / length * (u[a] * pdv_b + rate * proj)
     return jd, jv, jr
+
+
+@njit(cache=True)
+def acceleration_jacobians(
+    r, v, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass, actuated, jr_out, jv_out,
+    ju_out,
+):  # fmt: skip
+    """Jacobians of the node accelerations, node-major flat (n*dim,), into the outputs.
+
+    jr_out = da/dr, jv_out = da/dv (n*dim, n*dim); ju_out = da/du (n*dim, k) for the
+    rest-length changes of the ``actuated`` members. External forces and gravity do not
+    depend on the state and drop out.
+    """
+    n, dim = r.shape
+    m = pi.shape[0]
+    delta = np.empty((m, dim))
+    rate = np.empty((m, dim))
+    for k in range(m):
+        for a in range(dim):
+            delta[k, a] = r[pj[k], a] - r[pi[k], a]
+            rate[k, a] = v[pj[k], a] - v[pi[k], a]
+    jd, jvel, jrest = member_jacobians(delta, rate, stiffness, rest, damping, one_sided, axial)
+    jr_out[:, :] = 0.0
+    jv_out[:, :] = 0.0
+    ju_out[:, :] = 0.0
+    for k in range(m):
+        i = pi[k]
+        j = pj[k]
+        # f acts +f on j and -f on i; delta = r_j - r_i
+        for a in range(dim):
+            for b in range(dim):
+                for node, sign_node in ((j, 1.0), (i, -1.0)):
+                    scale = sign_node * inv_mass[node]
+                    row = node * dim + a
+                    jr_out[row, j * dim + b] += scale * jd[k, a, b]
+                    jr_out[row, i * dim + b] -= scale * jd[k, a, b]
+                    jv_out[row, j * dim + b] += scale * jvel[k, a, b]
+                    jv_out[row, i * dim + b] -= scale * jvel[k, a, b]
+    for c in range(actuated.shape[0]):
+        k = actuated[c]
+        for a in range(dim):
+            ju_out[pj[k] * dim + a, c] += inv_mass[pj[k]] * jrest[k, a]
+            ju_out[pi[k] * dim + a, c] -= inv_mass[pi[k]] * jrest[k, a]
+
+
+@njit(cache=True)
+def step_tangent(
+    r, v, tr, tv, n_param, dt, method, pi, pj, stiffness, rest, damping, one_sided, axial,
+    inv_mass, external, gravity, actuated, work,
+):  # fmt: skip
+    """One step of ``dt`` (as :func:`step`) that also carries tangents, all in place.
+
+    tr, tv (n*dim, c) are d r / d p and d v / d p for c parameters p: the first
+    ``n_param`` columns are state directions (no direct forcing), the last k =
+    len(actuated) columns the controls u, whose da/du forcing is added. This is the
+    exact derivative of the discrete RK4 (or symplectic Euler) step.
+    """
+    n, dim = r.shape
+    size = n * dim
+    cols = tr.shape[1]
+    k_act = actuated.shape[0]
+    jr = np.empty((size, size))
+    jv = np.empty((size, size))
+    ju = np.empty((size, k_act))
+    args = (pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass)
+
+    def forcing(rr, vv, dr, dv):
+        # tangent of the acceleration: jr dr + jv dv (+ ju on the control columns)
+        acceleration_jacobians(rr, vv, *args, actuated, jr, jv, ju)
+        out = jr @ dr + jv @ dv
+        for c in range(k_act):
+            for s in range(size):
+                out[s, n_param + c] += ju[s, c]
+        return out
+
+    if method == SYMPLECTIC_EULER:
+        dacc = forcing(r, v, tr, tv)
+        tv += dt * dacc
+        tr += dt * tv
+        step(r, v, dt, method, *args, external, gravity, work)
+        return
+    half = 0.5 * dt
+    r0 = r.copy()
+    v0 = v.copy()
+    acc = work[0]
+    accelerations(r0, v0, *args, external, gravity, acc)
+    k1r = tv.copy()
+    k1v = forcing(r0, v0, tr, tv)
+    rs = r0 + half * v0
+    vs = v0 + half * acc
+    dr = tr + half * k1r
+    dv = tv + half * k1v
+    k2r = dv.copy()
+    k2v = forcing(rs, vs, dr, dv)
+    accelerations(rs, vs, *args, external, gravity, acc)
+    vs2 = vs.copy()
+    rs = r0 + half * vs2
+    vs = v0 + half * acc
+    dr = tr + half * k2r
+    dv = tv + half * k2v
+    k3r = dv.copy()
+    k3v = forcing(rs, vs, dr, dv)
+    accelerations(rs, vs, *args, external, gravity, acc)
+    rs = r0 + dt * vs
+    vs = v0 + dt * acc
+    dr = tr + dt * k3r
+    dv = tv + dt * k3v
+    k4r = dv
+    k4v = forcing(rs, vs, dr, dv)
+    sixth = dt / 6.0
+    for s in range(size):
+        for c in range(cols):
+            tr[s, c] += sixth * (k1r[s, c] + 2.0 * k2r[s, c] + 2.0 * k3r[s, c] + k4r[s, c])
+            tv[s, c] += sixth * (k1v[s, c] + 2.0 * k2v[s, c] + 2.0 * k3v[s, c] + k4v[s, c])
+    step(r, v, dt, method, *args, external, gravity, work)

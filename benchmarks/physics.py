@@ -1,0 +1,475 @@
+"""Physics throughput of ``tenseg_gym.simulate`` against MuJoCo, and its scaling in members.
+
+What it measures
+----------------
+1. Steps per second of :func:`tenseg_gym.simulate` (RK4, dt = 1e-3 s) on x-paper, prism,
+   icosahedron and tower-10, and of MuJoCo (the ``bench`` extra) on the same structure
+   built as point masses joined by spatial-tendon springs, integrated with MuJoCo's RK4
+   at the same time step. Both sides use axial damping (MuJoCo's tendon damping acts on
+   the tendon length rate), so x-paper is run with ``damping="axial"`` rather than its
+   default vector damping. The ratio tenseg / MuJoCo is printed; the target is >= 10x.
+2. A correctness check: from the same perturbed rest state (nodes + 1 cm random
+   displacement, zero velocity) both run for 1 s and the largest node-position
+   difference is printed.
+3. Cost per step of ``simulate`` over tower-K (pairs="members"), with a straight-line
+   fit cost = a + b * members and its R^2.
+
+The MuJoCo model: one body per node carrying the node mass (explicit ``<inertial>`` with
+a negligible rotational inertia; no geom, so nothing to collide or to place) and a
+site at its origin; one ``<spatial>`` tendon per
+member between the two sites with ``stiffness``, ``damping`` and ``springlength`` = rest
+length (one-sided cables use the dead-band form ``springlength="0 rho"``: no spring
+force while 0 <= L <= rho). The nodes move on slide joints (x, y, z; x, y in 2-D: exactly
+a point mass) or, in 3-D, on a free joint; both are timed and the faster is used for the
+ratio. Gravity is zero; contacts and the constraint solver are disabled. Caveat found
+while building it: MuJoCo's dead band only removes the *spring* force, tendon damping
+still acts on a slack cable, whereas tenseg's slack cable carries no force at all; the
+check reports the smallest cable stretch to show that no cable goes slack in it.
+
+MuJoCo is timed two ways: ``mujoco.mj_step`` in a Python loop (one Python call per step)
+and ``mujoco.rollout`` (the stepping loop in C, single thread, in chunks); the faster is
+used for the ratio. Every timing is the best of 3 runs of >= 0.5 s (after a warm-up, so
+numba's JIT/cache load is not timed); ``simulate`` records only the first and last state.
+
+Run from the repository root::
+
+    python benchmarks/physics.py               # full run (about a minute)
+    python benchmarks/physics.py --quick       # smoke run, a few seconds
+    python benchmarks/physics.py --all-k --kmax 50 --json bench.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import tenseg_gym as tg
+
+try:
+    import mujoco
+    from mujoco import rollout as mj_rollout
+except ImportError:  # the "bench" extra is not installed
+    mujoco = None
+    mj_rollout = None
+
+DT = 1e-3
+STRUCTURES = ("x-paper", "prism", "icosahedron", "tower-10")
+TARGET_RATIO = 10.0
+DEFAULT_K = (1, 2, 5, 10, 20, 30, 40, 50)
+QUICK_K = (1, 5, 10, 20)
+PERTURBATION = 0.01  # m, standard deviation of the initial node displacement
+CHECK_TIME = 1.0  # s, length of the correctness run
+ROLLOUT_CHUNK = 2000  # steps per mujoco.rollout call (bounds the state-history memory)
+
+
+# --------------------------------------------------------------------------- timing
+def best_rate(run: Callable[[int], None], min_seconds: float, repeats: int) -> float:
+    """Best steps/s of ``run(n_steps)`` over ``repeats`` runs of at least ``min_seconds``.
+
+    ``run`` is called once first as a warm-up; the step count is then calibrated so that
+    one run takes about ``min_seconds`` (at least 100 steps).
+    """
+    n = 100
+    run(n)  # warm-up (JIT, caches, allocations)
+    while True:
+        start = time.perf_counter()
+        run(n)
+        elapsed = time.perf_counter() - start
+        if elapsed >= 0.2 * min_seconds:
+            break
+        n *= 4
+    n = max(100, int(np.ceil(n * 1.1 * min_seconds / elapsed)))
+    best = 0.0
+    for _ in range(repeats):
+        start = time.perf_counter()
+        run(n)
+        best = max(best, n / (time.perf_counter() - start))
+    return best
+
+
+def perturbed_state(structure: tg.Structure, seed: int = 0) -> np.ndarray:
+    """Reference node positions plus a PERTURBATION-sized Gaussian displacement, (n, dim)."""
+    rng = np.random.default_rng(seed)
+    return structure.nodes + PERTURBATION * rng.standard_normal(structure.nodes.shape)
+
+
+def tenseg_runner(model: tg.TensegrityModel, r0: np.ndarray) -> Callable[[int], None]:
+    """``run(n)``: n RK4 steps of ``simulate`` from r0 at rest, recording only the ends."""
+
+    def run(n: int) -> None:
+        tg.simulate(model, r0, None, n * DT, DT, integrator="rk4", record_every=n)
+
+    return run
+
+
+# --------------------------------------------------------------------------- MuJoCo
+def _vec(x: np.ndarray) -> str:
+    return " ".join(repr(float(a)) for a in x)
+
+
+def build_mjcf(structure: tg.Structure, joint: str = "slide") -> str:
+    """MJCF of ``structure`` as point masses joined by spatial-tendon springs.
+
+    joint: ``"slide"`` (one slide joint per axis: exactly a point mass, any dim) or
+    ``"free"`` (3-D only: a free joint; the rotation is inert since the tendon sites sit at
+    the body origins and carry no moment).
+    """
+    if joint not in ("slide", "free"):
+        raise ValueError(f"joint must be 'slide' or 'free', got {joint!r}")
+    if joint == "free" and structure.dim != 3:
+        raise ValueError("a free joint would let a 2-D structure leave its plane; use 'slide'")
+    lines = [
+        f'<mujoco model="{structure.name}">',
+        '  <option integrator="RK4" timestep="0.001" gravity="0 0 0">',
+        '    <flag contact="disable" constraint="disable" frictionloss="disable"'
+        ' limit="disable" equality="disable" actuation="disable" sensor="disable"'
+        ' gravity="disable"/>',
+        "  </option>",
+        '  <default><joint damping="0" armature="0" stiffness="0"/></default>',
+        "  <worldbody>",
+    ]
+    axes = ("1 0 0", "0 1 0", "0 0 1")[: structure.dim]
+    for k, (position, mass) in enumerate(zip(structure.nodes, structure.masses, strict=True)):
+        pos = np.zeros(3)
+        pos[: structure.dim] = position
+        lines.append(f'    <body name="node{k}" pos="{_vec(pos)}">')
+        lines.append(
+            f'      <inertial pos="0 0 0" mass="{float(mass)!r}" diaginertia="1e-9 1e-9 1e-9"/>'
+        )
+        if joint == "free":
+            lines.append("      <freejoint/>")
+        else:
+            for a, axis in enumerate(axes):
+                lines.append(f'      <joint name="node{k}_{"xyz"[a]}" type="slide" axis="{axis}"/>')
+        lines.append(f'      <site name="site{k}" size="0.001"/>')
+        lines.append("    </body>")
+    lines += ["  </worldbody>", "  <tendon>"]
+    for k, member in enumerate(structure.members):
+        rho = float(member.rest_length)
+        spring = f"0 {rho!r}" if member.one_sided else repr(rho)
+        lines.append(
+            f'    <spatial name="member{k}" stiffness="{float(member.stiffness)!r}"'
+            f' damping="{float(member.damping)!r}" springlength="{spring}">'
+            f'<site site="site{member.i}"/><site site="site{member.j}"/></spatial>'
+        )
+    lines += ["  </tendon>", "</mujoco>"]
+    return "\n".join(lines)
+
+
+def mujoco_model(structure: tg.Structure, joint: str) -> Any:
+    """Compiled ``mujoco.MjModel`` of :func:`build_mjcf`."""
+    return mujoco.MjModel.from_xml_string(build_mjcf(structure, joint))
+
+
+def mujoco_set_state(mj_model: Any, data: Any, structure: tg.Structure, r0: np.ndarray) -> None:
+    """Put the nodes of ``data`` at r0 (n, dim) at rest."""
+    mujoco.mj_resetData(mj_model, data)
+    n, dim = r0.shape
+    if mj_model.nq == n * dim:  # slide joints: qpos is the displacement from the body pos
+        data.qpos[:] = (r0 - structure.nodes).ravel()
+    else:  # free joints: (x, y, z, quaternion) per node
+        qpos = data.qpos.reshape(n, 7)
+        qpos[:, :3] = r0
+        qpos[:, 3:] = (1.0, 0.0, 0.0, 0.0)
+    data.qvel[:] = 0.0
+    mujoco.mj_forward(mj_model, data)
+
+
+def mujoco_positions(mj_model: Any, data: Any, dim: int) -> np.ndarray:
+    """Current node positions (n, dim) (the tendon sites)."""
+    mujoco.mj_kinematics(mj_model, data)
+    return data.site_xpos[:, :dim].copy()
+
+
+def full_state(mj_model: Any, data: Any) -> np.ndarray:
+    """The mjSTATE_FULLPHYSICS vector of ``data``."""
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    state = np.empty(mujoco.mj_stateSize(mj_model, spec))
+    mujoco.mj_getState(mj_model, data, state, spec)
+    return state
+
+
+def mj_step_runner(mj_model: Any, data: Any) -> Callable[[int], None]:
+    """``run(n)``: n calls of ``mujoco.mj_step`` in a Python loop."""
+    step = mujoco.mj_step
+
+    def run(n: int) -> None:
+        for _ in range(n):
+            step(mj_model, data)
+
+    return run
+
+
+def rollout_runner(mj_model: Any, data: Any, roller: Any) -> Callable[[int], None]:
+    """``run(n)``: n steps with ``mujoco.rollout`` (single thread), in chunks."""
+    initial = full_state(mj_model, data)[None, :]
+    buffer = np.empty((1, ROLLOUT_CHUNK, initial.shape[1]))
+
+    def run(n: int) -> None:
+        state = initial
+        done = 0
+        while done < n:
+            chunk = min(ROLLOUT_CHUNK, n - done)
+            out = buffer[:, :chunk]
+            roller.rollout(mj_model, data, state, nstep=chunk, state=out)
+            state = out[:, -1]
+            done += chunk
+
+    return run
+
+
+# ----------------------------------------------------------------------- benchmarks
+def correctness(structure: tg.Structure, joints: list[str]) -> dict[str, Any]:
+    """Max node-position difference between simulate and MuJoCo after CHECK_TIME s."""
+    model = tg.TensegrityModel(structure, pairs="members", damping="axial")
+    r0 = perturbed_state(structure)
+    n_steps = int(round(CHECK_TIME / DT))
+    trajectory = tg.simulate(model, r0, None, CHECK_TIME, DT, integrator="rk4")
+    r_tenseg = trajectory.r[-1]
+    result: dict[str, Any] = {
+        "steps": n_steps,
+        "max_displacement_m": float(np.abs(trajectory.r - r0).max()),
+    }
+    cables = model.one_sided
+    if cables.any():
+        lengths = np.linalg.norm(
+            trajectory.r[:, model.pj[cables]] - trajectory.r[:, model.pi[cables]], axis=2
+        )
+        result["min_cable_stretch_m"] = float((lengths - model.rest_length[cables]).min())
+    for joint in joints:
+        mj_model = mujoco_model(structure, joint)
+        data = mujoco.MjData(mj_model)
+        mujoco_set_state(mj_model, data, structure, r0)
+        start = mujoco_positions(mj_model, data, structure.dim)
+        initial = full_state(mj_model, data)
+        for _ in range(n_steps):
+            mujoco.mj_step(mj_model, data)
+        r_mujoco = mujoco_positions(mj_model, data, structure.dim)
+        with mj_rollout.Rollout(nthread=0) as roller:
+            states, _ = roller.rollout(mj_model, data, initial[None, :], nstep=n_steps)
+        result[joint] = {
+            "initial_diff_m": float(np.abs(start - r0).max()),
+            "final_diff_m": float(np.abs(r_mujoco - r_tenseg).max()),
+            "rollout_vs_mj_step": float(np.abs(states[0, -1] - full_state(mj_model, data)).max()),
+        }
+    return result
+
+
+def speed(
+    structure: tg.Structure, joints: list[str], min_seconds: float, repeats: int
+) -> dict[str, Any]:
+    """Steps/s of simulate and of each MuJoCo configuration on ``structure``."""
+    model = tg.TensegrityModel(structure, pairs="members", damping="axial")
+    r0 = perturbed_state(structure)
+    result: dict[str, Any] = {
+        "nodes": structure.n_nodes,
+        "members": structure.n_members,
+        "tenseg": best_rate(tenseg_runner(model, r0), min_seconds, repeats),
+        "mujoco": {},
+    }
+    if mujoco is None:
+        return result
+    for joint in joints:
+        mj_model = mujoco_model(structure, joint)
+        data = mujoco.MjData(mj_model)
+        mujoco_set_state(mj_model, data, structure, r0)
+        entry = {"mj_step": best_rate(mj_step_runner(mj_model, data), min_seconds, repeats)}
+        mujoco_set_state(mj_model, data, structure, r0)
+        with mj_rollout.Rollout(nthread=0) as roller:
+            entry["rollout"] = best_rate(
+                rollout_runner(mj_model, data, roller), min_seconds, repeats
+            )
+        result["mujoco"][joint] = entry
+    best_joint, best_method = max(
+        ((j, k) for j in result["mujoco"] for k in result["mujoco"][j]),
+        key=lambda jk: result["mujoco"][jk[0]][jk[1]],
+    )
+    best = result["mujoco"][best_joint][best_method]
+    result["mujoco_best"] = {"joint": best_joint, "method": best_method, "steps_per_s": best}
+    result["ratio"] = result["tenseg"] / best
+    result["meets_target"] = bool(result["ratio"] >= TARGET_RATIO)
+    return result
+
+
+def scaling(ks: list[int], min_seconds: float, repeats: int) -> dict[str, Any]:
+    """Microseconds per simulate step over tower-K (pairs="members") and a linear fit."""
+    rows = []
+    for k in ks:
+        structure = tg.load_structure(f"tower-{k}")
+        model = tg.TensegrityModel(structure, pairs="members", damping="axial")
+        rate = best_rate(tenseg_runner(model, perturbed_state(structure)), min_seconds, repeats)
+        us = 1e6 / rate
+        rows.append(
+            {
+                "K": k,
+                "nodes": structure.n_nodes,
+                "members": structure.n_members,
+                "us_per_step": us,
+                "ns_per_step_per_member": 1e3 * us / structure.n_members,
+            }
+        )
+    result: dict[str, Any] = {"rows": rows}
+    if len(rows) >= 2:
+        members = np.array([row["members"] for row in rows], dtype=float)
+        cost = np.array([row["us_per_step"] for row in rows])
+        slope, intercept = np.polyfit(members, cost, 1)
+        residual = cost - (intercept + slope * members)
+        r2 = 1.0 - float(residual @ residual) / float(((cost - cost.mean()) ** 2).sum())
+        result["fit"] = {
+            "intercept_us": float(intercept),
+            "slope_us_per_member": float(slope),
+            "r2": r2,
+        }
+    return result
+
+
+# -------------------------------------------------------------------------- report
+def print_speed(results: dict[str, dict[str, Any]], joints: list[str]) -> None:
+    print(f"\nSteps per second, RK4, dt = {DT:g} s (best of runs >= the minimum time)")
+    columns = [f"mj {joint}/{method}" for joint in joints for method in ("mj_step", "rollout")]
+    header = f"{'structure':<12} {'nodes':>5} {'members':>7} {'tenseg':>10}"
+    header += "".join(f" {c:>16}" for c in columns)
+    header += f" {'best MuJoCo':>12} {'ratio':>7}  >=10x"
+    print(header)
+    print("-" * len(header))
+    for name, res in results.items():
+        line = f"{name:<12} {res['nodes']:>5} {res['members']:>7} {res['tenseg']:>10.0f}"
+        for joint in joints:
+            for method in ("mj_step", "rollout"):
+                value = res["mujoco"].get(joint, {}).get(method)
+                line += f" {value:>16.0f}" if value is not None else f" {'-':>16}"
+        if "ratio" in res:
+            best = res["mujoco_best"]["steps_per_s"]
+            verdict = "yes" if res["meets_target"] else "NO"
+            line += f" {best:>12.0f} {res['ratio']:>6.2f}x  {verdict}"
+        print(line)
+
+
+def print_correctness(results: dict[str, dict[str, Any]], joints: list[str]) -> None:
+    print(
+        f"\nCorrectness: nodes + {PERTURBATION * 100:g} cm Gaussian displacement, zero "
+        f"velocity, {CHECK_TIME:g} s of RK4 at dt = {DT:g} s; max |r_mujoco - r_tenseg| in m"
+    )
+    header = f"{'structure':<12} {'max motion':>11} {'min cable stretch':>18}"
+    header += "".join(f" {'diff ' + joint:>12}" for joint in joints)
+    header += f" {'rollout=step':>13}"
+    print(header)
+    print("-" * len(header))
+    for name, res in results.items():
+        stretch = res.get("min_cable_stretch_m")
+        stretch_text = f"{stretch:.4f}" if stretch is not None else "no cables"
+        line = f"{name:<12} {res['max_displacement_m']:>11.4f} {stretch_text:>18}"
+        rollout_diff = 0.0
+        for joint in joints:
+            entry = res.get(joint)
+            line += f" {entry['final_diff_m']:>12.2e}" if entry else f" {'-':>12}"
+            if entry:
+                rollout_diff = max(rollout_diff, entry["rollout_vs_mj_step"])
+        line += f" {rollout_diff:>13.1e}"
+        print(line)
+
+
+def print_scaling(result: dict[str, Any]) -> None:
+    print('\nCost per simulate step over tower-K (pairs="members", RK4)')
+    header = f"{'K':>3} {'nodes':>6} {'members':>8} {'us/step':>10} {'ns/step/member':>15}"
+    print(header)
+    print("-" * len(header))
+    for row in result["rows"]:
+        print(
+            f"{row['K']:>3} {row['nodes']:>6} {row['members']:>8} {row['us_per_step']:>10.2f}"
+            f" {row['ns_per_step_per_member']:>15.1f}"
+        )
+    fit = result.get("fit")
+    if fit:
+        print(
+            f"fit: cost = {fit['intercept_us']:.3f} us + {1e3 * fit['slope_us_per_member']:.2f}"
+            f" ns * members   R^2 = {fit['r2']:.5f}"
+        )
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true", help="fewer steps and K: a smoke run")
+    parser.add_argument("--json", type=Path, metavar="FILE", help="write all numbers to FILE")
+    parser.add_argument("--kmax", type=int, default=50, help="largest tower-K (default 50)")
+    parser.add_argument("--all-k", action="store_true", help="every K = 1..kmax")
+    parser.add_argument(
+        "--joint",
+        choices=("slide", "free", "both"),
+        default="both",
+        help="MuJoCo node joints in 3-D (default both; the faster is used for the ratio)",
+    )
+    parser.add_argument("--min-time", type=float, help="seconds per timing run (default 0.5)")
+    parser.add_argument("--repeats", type=int, help="timing runs, best taken (default 3)")
+    args = parser.parse_args(argv)
+    if args.kmax < 1:
+        parser.error("--kmax must be >= 1")
+
+    min_seconds = args.min_time or (0.05 if args.quick else 0.5)
+    repeats = args.repeats or (1 if args.quick else 3)
+    if args.all_k:
+        ks = list(range(1, args.kmax + 1))
+    else:
+        ks = [k for k in (QUICK_K if args.quick else DEFAULT_K) if k <= args.kmax]
+        ks = ks if args.kmax in ks or args.quick else [*ks, args.kmax]
+    joints_3d = ["slide", "free"] if args.joint == "both" else [args.joint]
+
+    print("tenseg-gym physics benchmark")
+    print(
+        f"python {platform.python_version()}, numpy {np.__version__}, "
+        f"mujoco {mujoco.__version__ if mujoco else 'not installed (pip install .[bench])'}, "
+        f"{platform.processor() or platform.machine()}"
+    )
+    print(
+        "Both sides: point masses, RK4, dt = 1e-3 s, no gravity, axial damping "
+        "(MuJoCo tendon damping acts on the length rate; x-paper is run with axial "
+        "instead of its default vector damping)."
+    )
+
+    report: dict[str, Any] = {
+        "dt": DT,
+        "integrator": "rk4",
+        "damping": "axial",
+        "min_seconds": min_seconds,
+        "repeats": repeats,
+        "mujoco_version": mujoco.__version__ if mujoco else None,
+        "speed": {},
+        "correctness": {},
+    }
+    joints_of = {}
+    for name in STRUCTURES:
+        structure = tg.load_structure(name)
+        joints = [] if mujoco is None else (joints_3d if structure.dim == 3 else ["slide"])
+        joints_of[name] = joints
+        report["speed"][name] = speed(structure, joints, min_seconds, repeats)
+        if mujoco is not None:
+            report["correctness"][name] = correctness(structure, joints)
+    all_joints = ["slide"] + (["free"] if "free" in joints_3d and mujoco else [])
+    print_speed(report["speed"], all_joints if mujoco else [])
+    if mujoco is not None:
+        print_correctness(report["correctness"], all_joints)
+        for name, res in report["speed"].items():
+            best = res["mujoco_best"]
+            print(f"  {name}: best MuJoCo = {best['joint']} joints via {best['method']}")
+
+    report["scaling"] = scaling(ks, min_seconds, repeats)
+    print_scaling(report["scaling"])
+
+    if args.json:
+        args.json.write_text(json.dumps(report, indent=2))
+        print(f"\nwrote {args.json}")
+    met = all(res.get("meets_target", False) for res in report["speed"].values())
+    print(f"\ntarget >= {TARGET_RATIO:g}x MuJoCo on every structure: {'met' if met else 'NOT met'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

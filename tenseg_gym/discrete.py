@@ -1,0 +1,276 @@
+"""The sampled tensegrity as a system the estimators understand.
+
+:class:`TensegritySystem` implements the ``estimators.NonlinearSystem`` protocol for a
+:class:`TensegrityModel` watched by a :class:`Sensor`:
+
+    x[k+1] = f(x[k], u[k]) + w[k],    y[k] = h(x[k]) + v[k]
+
+where f is ``substeps`` steps of the compiled integrator (RK4 by default) over one
+sample time ``dt`` with the control u (rest-length changes, m) held, and F = df/dx,
+G = df/du are its *exact* Jacobians, carried through the same steps as tangents
+(RK4 on the variational equation), not finite differences.
+
+State: x = [z, z_dot] (2 n_z,) in the model's minimal coordinates; if the sensor sees
+the centre of mass (motion capture) or ``include_com=True``, x = [z, z_dot, r_C, v_C]
+(2 n_z + 2 dim,).
+
+Process noise: random node forces, independent N(0, process_force_std^2) per node and
+axis, held over each physics substep (that is how the environments inject it). Q is
+that noise mapped through the linearised substep dynamics at the reference
+configuration: Q = sum_s Phi^s Gamma S Gamma^T Phi^s^T, with Phi, Gamma the exact
+zero-order-hold maps of one substep. Measurement noise: R from the sensor.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+
+from estimators import LinearSystem, zoh
+
+from . import kernel
+from .coordinates import flat_index
+from .model import TensegrityModel
+from .sensors import NodeDistanceSensor, Sensor
+
+
+class TensegritySystem:
+    """A sampled :class:`TensegrityModel` with a sensor (see the module docstring).
+
+    Args:
+        model: the model (its gravity and external forces are part of f).
+        dt: sample time in s (one estimator step, one env control step).
+        sensor: a :class:`Sensor`, default the paper's delta_12.
+        substeps: physics steps per sample; the physics step is dt / substeps.
+        integrator: ``"rk4"`` or ``"symplectic-euler"``.
+        process_force_std: N, standard deviation of the random node forces.
+        include_com: estimate the centre of mass too (default: when the sensor sees it).
+        q_floor: added to Q's diagonal (units of x^2) to keep it positive definite when
+            process_force_std is 0 (default 1e-12).
+    """
+
+    def __init__(
+        self,
+        model: TensegrityModel,
+        dt: float,
+        sensor: Sensor | None = None,
+        substeps: int = 1,
+        integrator: str = "rk4",
+        process_force_std: float = 0.0,
+        include_com: bool | None = None,
+        q_floor: float = 1e-12,
+    ) -> None:
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+        if int(substeps) < 1:
+            raise ValueError(f"substeps must be >= 1, got {substeps!r}")
+        if integrator not in ("rk4", "symplectic-euler"):
+            raise ValueError(f"integrator must be 'rk4' or 'symplectic-euler', got {integrator!r}")
+        if not (np.isfinite(process_force_std) and process_force_std >= 0):
+            raise ValueError(f"process_force_std must be >= 0 N, got {process_force_std!r}")
+        self.model = model
+        self.sensor = sensor if sensor is not None else NodeDistanceSensor()
+        self.dt = float(dt)
+        self.substeps = int(substeps)
+        self.physics_dt = self.dt / self.substeps
+        self.method = kernel.RK4 if integrator == "rk4" else kernel.SYMPLECTIC_EULER
+        self.integrator = integrator
+        self.process_force_std = float(process_force_std)
+        self.include_com = self.sensor.sees_com if include_com is None else bool(include_com)
+        if self.sensor.sees_com and not self.include_com:
+            raise ValueError(f"{self.sensor.name} sees the centre of mass: include_com must be on")
+        n, dim, n_z = model.n_nodes, model.dim, model.n_z
+        self.n_z = n_z
+        self.dim_x = 2 * n_z + (2 * dim if self.include_com else 0)
+        self.dim_u = model.n_controls
+        self.dim_y = self.sensor.dim(model)
+        size = n * dim
+        # maps between x and node-major flat positions r (n*dim,)
+        order = flat_index(n, dim, model.ordering).ravel()
+        self._positions_from_z = np.ascontiguousarray(model.position_map[order])  # (size, n_z)
+        self._z_from_positions = np.ascontiguousarray((model.N.T @ model.D)[:, order])
+        self._translation = np.tile(np.eye(dim), (n, 1))  # (size, dim)
+        self._com_weights = np.kron(model.masses / model.masses.sum(), np.eye(dim))  # (dim, size)
+        self._seed_tangent = np.zeros((2 * size, self.dim_x + self.dim_u))
+        self._seed_tangent[:size, :n_z] = self._positions_from_z
+        self._seed_tangent[size:, n_z : 2 * n_z] = self._positions_from_z
+        if self.include_com:
+            self._seed_tangent[:size, 2 * n_z : 2 * n_z + dim] = self._translation
+            self._seed_tangent[size:, 2 * n_z + dim : self.dim_x] = self._translation
+        self._work = np.empty((8, n, dim))
+        self._cache_key: bytes | None = None
+        self._cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self.R = self.sensor.R(model)
+        self.reference_state = self.state(model.structure.nodes, np.zeros((n, dim)))
+        self.Q = self._process_noise(q_floor)
+
+    # --------------------------------------------------------- conversions
+    def state(self, r: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """x (dim_x,) from node positions and velocities (n, dim)."""
+        x = self.model.state(r, v)
+        if self.include_com:
+            x = np.concatenate([x, self.model.com(r), self.model.com(v)])
+        return x
+
+    def positions(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Node positions and velocities (n, dim) of x; centre of mass at 0 unless estimated."""
+        x = self._check_x(x)
+        n_z, dim = self.n_z, self.model.dim
+        com = x[2 * n_z : 2 * n_z + dim] if self.include_com else None
+        com_v = x[2 * n_z + dim :] if self.include_com else None
+        return self.model.positions_from_state(x[: 2 * n_z], com, com_v)
+
+    # ------------------------------------------------------------ dynamics
+    def f(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """x[k+1] (dim_x,) from x (dim_x,) and u (dim_u,)."""
+        return self._propagate(x, u, tangents=False)[0]
+
+    def F(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Exact df/dx (dim_x, dim_x) of the discrete step."""
+        return self._propagate(x, u, tangents=True)[1]
+
+    def G(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Exact df/du (dim_x, dim_u) of the discrete step."""
+        return self._propagate(x, u, tangents=True)[2]
+
+    def h(self, x: np.ndarray) -> np.ndarray:
+        """Noise-free reading (dim_y,)."""
+        r, v = self.positions(x)
+        return self.sensor.value(self.model, r, v)
+
+    def H(self, x: np.ndarray) -> np.ndarray:
+        """dh/dx (dim_y, dim_x)."""
+        r, v = self.positions(x)
+        d_pos, d_vel = self.sensor.jacobian(self.model, r, v)
+        p, size = d_pos.shape[0], r.size
+        d_pos, d_vel = d_pos.reshape(p, size), d_vel.reshape(p, size)
+        return np.hstack([d_pos, d_vel]) @ self._seed_tangent[:, : self.dim_x]
+
+    def linearize(self, x: np.ndarray, u: np.ndarray | None = None) -> LinearSystem:
+        """Discrete linearisation at (x, u): A = F, B = G, c, C = H, d, with Q, R, dt."""
+        x = self._check_x(x)
+        u = np.zeros(self.dim_u) if u is None else self.model.check_control(u)
+        x_next, A, B = self._propagate(x, u, tangents=True)
+        C = self.H(x)
+        return LinearSystem(
+            A=A,
+            B=B,
+            C=C,
+            c=x_next - A @ x - B @ u,
+            d=self.h(x) - C @ x,
+            dt=self.dt,
+            Q=self.Q,
+            R=self.R,
+        )
+
+    def continuous_linearization(
+        self, x: np.ndarray | None = None, u: np.ndarray | None = None
+    ) -> LinearSystem:
+        """Continuous linearisation (the paper's A, B, c of eq. 14-16) with C = H(x).
+
+        Default point: the reference configuration at rest, u = 0. Q is the spectral
+        density of the node-force noise held over a physics substep (std^2 * substep).
+        Only for x = [z, z_dot] (no centre of mass).
+        """
+        if self.include_com:
+            raise ValueError("continuous_linearization covers x = [z, z_dot] only")
+        x = self.reference_state if x is None else self._check_x(x)
+        r, v = self.positions(x)
+        lin = self.model.linearize(r, v, u)
+        C = self.H(x)
+        density = self.process_force_std**2 * self.physics_dt
+        noise_in = self._noise_input_continuous()
+        Qc = density * noise_in @ noise_in.T + self._q_floor * np.eye(self.dim_x)
+        return LinearSystem(A=lin.A, B=lin.B, C=C, c=lin.c, d=self.h(x) - C @ x, Q=Qc, R=self.R)
+
+    # ------------------------------------------------------------ internals
+    def _check_x(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        if x.shape != (self.dim_x,):
+            raise ValueError(f"x must have shape ({self.dim_x},), got {x.shape}")
+        if not np.all(np.isfinite(x)):
+            raise ValueError("x must be finite")
+        return x
+
+    def _propagate(self, x, u, tangents):
+        x = self._check_x(x)
+        u = self.model.check_control(u if u is not None else np.zeros(self.dim_u))
+        key = x.tobytes() + u.tobytes()
+        if self._cache_key == key and (self._cache[1] is not None or not tangents):
+            return self._cache
+        model = self.model
+        r, v = self.positions(x)
+        r, v = np.ascontiguousarray(r), np.ascontiguousarray(v)
+        rest = model.rest_lengths(u)
+        args = model.kernel_args(rest)
+        if tangents:
+            size = r.size
+            tr = self._seed_tangent[:size].copy()  # step_tangent works in place
+            tv = self._seed_tangent[size:].copy()
+            for _ in range(self.substeps):
+                kernel.step_tangent(
+                    r, v, tr, tv, self.dim_x, self.physics_dt, self.method, *args,
+                    model.inv_mass, model.external_forces, model.gravity, model.actuated,
+                    self._work,
+                )  # fmt: skip
+            jac = self._out_rows(np.vstack([tr, tv]))
+            F, G = jac[:, : self.dim_x], jac[:, self.dim_x :]
+        else:
+            for _ in range(self.substeps):
+                kernel.step(
+                    r, v, self.physics_dt, self.method, *args, model.inv_mass,
+                    model.external_forces, model.gravity, self._work,
+                )  # fmt: skip
+            F = G = None
+        result = (self.state(r, v), F, G)
+        self._cache_key, self._cache = key, result
+        return result
+
+    def _out_rows(self, tangent: np.ndarray) -> np.ndarray:
+        """Map tangents of node-major (r, v) (2 size, c) to tangents of x (dim_x, c)."""
+        size = tangent.shape[0] // 2
+        rows = [self._z_from_positions @ tangent[:size], self._z_from_positions @ tangent[size:]]
+        if self.include_com:
+            rows += [self._com_weights @ tangent[:size], self._com_weights @ tangent[size:]]
+        return np.vstack(rows)
+
+    def _noise_input_continuous(self) -> np.ndarray:
+        """d x_dot / d F_node (dim_x, n*dim): node forces enter through H^-1."""
+        model = self.model
+        size = model.n_nodes * model.dim
+        inv_mass = np.repeat(model.inv_mass, model.dim)
+        out = np.zeros((self.dim_x, size))
+        out[self.n_z : 2 * self.n_z] = self._z_from_positions * inv_mass
+        if self.include_com:
+            out[2 * self.n_z + model.dim :] = self._com_weights * inv_mass  # sum F / M
+        return out
+
+    def _process_noise(self, q_floor: float) -> np.ndarray:
+        self._q_floor = float(q_floor)
+        n = self.dim_x
+        floor = self._q_floor * np.eye(n)
+        if self.process_force_std == 0.0:
+            return floor
+        A = np.zeros((n, n))
+        x0 = self.reference_state
+        r, v = self.positions(x0)
+        A[: 2 * self.n_z, : 2 * self.n_z] = self.model.linearize(r, v).A
+        if self.include_com:
+            dim = self.model.dim
+            A[2 * self.n_z : 2 * self.n_z + dim, 2 * self.n_z + dim :] = np.eye(dim)
+        noise_in = self._noise_input_continuous()
+        phi, gamma, _ = zoh(A, noise_in, np.zeros(n), self.physics_dt)
+        single = self.process_force_std**2 * gamma @ gamma.T
+        Q = np.zeros((n, n))
+        for _ in range(self.substeps):
+            Q = phi @ Q @ phi.T + single
+        Q = 0.5 * (Q + Q.T)
+        # guard against round-off making it indefinite
+        lowest = scipy.linalg.eigvalsh(Q)[0]
+        return Q + floor + (max(0.0, -lowest) * np.eye(n))
+
+    def __repr__(self) -> str:
+        return (
+            f"TensegritySystem({self.model!r}, dt={self.dt}, sensor={self.sensor!r}, "
+            f"substeps={self.substeps}, dim_x={self.dim_x}, dim_y={self.dim_y})"
+        )

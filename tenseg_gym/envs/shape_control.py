@@ -1,0 +1,381 @@
+"""Shape regulation of a tensegrity structure from noisy partial observations."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from ..sensors import Sensor
+from ..structure import Structure
+from .rendering import StructureRenderer
+from .task import OBSERVATION_BOUND, CostWeights, ShapeTask
+
+OBSERVATIONS = ("measurement", "state")
+
+
+class TensegrityShapeEnv(gym.Env):
+    """
+    ## Description
+
+    A free-floating tensegrity structure (the paper's X, a planar X, a 3-bar prism or
+    a 6-bar icosahedron) is knocked out of its prestressed equilibrium and buffeted by
+    random node forces. The agent changes the rest lengths of the actuated cables to
+    bring the shape back, seeing only noisy sensor readings: by default the paper's
+    node-distance vector delta_12 (XPaper) or the cable lengths (the others). Dynamics
+    are the nonlinear node-distance model of "State Observer for Tensegrity Structures",
+    integrated by the project's compiled kernel (RK4, ``frame_skip`` physics substeps
+    per control step of ``dt`` seconds).
+
+    ## Action Space
+
+    ``Box(-1, 1, (k,), float32)``, one entry per actuated member (k = 4 for the X
+    structures, 3 for the prism, 24 for the icosahedron). Action ``a_i`` asks for the
+    rest-length change ``a_i * max_rest_change * rho_i`` (m); the command moves towards
+    it by at most ``rest_rate * rho_i * dt`` per step (rate limit) and is held over the
+    step. Values outside [-1, 1] are clipped; NaN/inf or a wrong shape raise ValueError.
+
+    ## Observation Space
+
+    ``observation="measurement"`` (default): ``Box(-1e6, 1e6, (p,), float64)``, the
+    sensor's noisy readings, e.g.
+
+    | Env        | Sensor (default)       | p  | readings                       |
+    |------------|------------------------|----|--------------------------------|
+    | XPaper-v0  | node distance delta_12 | 2  | x and y of r_2 - r_1 (m)       |
+    | X-v0       | cable lengths          | 4  | lengths of the 4 cables (m)    |
+    | Prism-v0   | cable lengths          | 9  | lengths of the 9 cables (m)    |
+    | Icosahedron-v0 | cable lengths      | 24 | lengths of the 24 cables (m)   |
+
+    ``observation="state"``: the true minimal state x = [z, z_dot] (2 (n-1) dim,),
+    metres and m/s, for baselines. With ``estimator=...`` (see ``make_shape_env``) the
+    observation is the estimate instead.
+
+    ## Rewards
+
+    ``r = -(1e4 e^2 + 1e2 e_rate^2 + 0.1 mean(a^2))`` per step, with ``e`` the RMS over
+    all node pairs of (distance - equilibrium distance) in m, ``e_rate`` the RMS of the
+    distance rates in m/s and ``a`` the clipped action (weights: ``cost``). Distances
+    make the cost blind to rigid motion, which internal actuation cannot steer. A 1 cm
+    RMS shape error costs 1 per step. A step whose physics diverges costs 100 more
+    (and the state is put back to the last finite one before the episode ends).
+
+    ## Starting State
+
+    The equilibrium (for XPaper, whose given geometry is not one, the nearest stable
+    equilibrium: a 0.854 m square) with N(0, reset_noise_scale^2) node displacements
+    and N(0, reset_velocity_scale^2) node velocities; rest lengths at their nominal
+    values.
+
+    ## Episode End
+
+    Terminated when the structure collapses (a member shorter than ``collapse_ratio``
+    of its equilibrium length, or the RMS distance error above half the mean distance;
+    ``info["terminated_by"] == "collapsed"``) or the physics diverges (non-finite state
+    or a node faster than ``max_speed``; ``"diverged"``). Truncated at
+    ``max_episode_steps`` (250 steps = 5 s by default registration).
+
+    ## Information
+
+    ``info``: ``state`` (true x), ``com`` (centre of mass, m), ``node_positions`` (n, dim),
+    ``measurement`` (the noisy reading), ``rest_length_change`` (the held command, m),
+    ``shape_error`` (e, m), ``terminated_by`` (None, "collapsed" or "diverged").
+
+    ## Arguments
+
+    ``structure`` (name, YAML path or Structure), ``sensor`` (Sensor, "node-distance",
+    "cable-length", "node-position", "all-distances" or None for the default),
+    ``observation``, ``dt`` (0.02 s), ``frame_skip`` (10), ``integrator`` ("rk4"),
+    ``damping`` (None: the structure's default), ``gravity`` (0 m/s^2),
+    ``process_noise`` (0.05 N node-force std per substep), ``measurement_noise`` (0.002,
+    sensor units; None keeps the sensor's own), ``reset_noise_scale`` (0.02 m),
+    ``reset_velocity_scale`` (0.05 m/s), ``max_rest_change`` (0.15 of the rest length),
+    ``rest_rate`` (1.0 rest lengths per second), ``cost`` (CostWeights),
+    ``collapse_ratio`` (0.3), ``max_speed`` (50 m/s), ``render_mode``.
+
+    ## Version History
+
+    * v0: initial version.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+
+    def __init__(
+        self,
+        structure: str | Structure = "x",
+        sensor: str | Sensor | None = None,
+        observation: str = "measurement",
+        render_mode: str | None = None,
+        **task_options: Any,
+    ) -> None:
+        if observation not in OBSERVATIONS:
+            raise ValueError(f"observation must be one of {OBSERVATIONS}, got {observation!r}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be one of {self.metadata['render_modes']} or None, "
+                f"got {render_mode!r}"
+            )
+        self.task = ShapeTask(structure, sensor, **task_options)
+        self.observation_mode = observation
+        self.render_mode = render_mode
+        self.metadata = {**self.metadata, "render_fps": int(round(1 / self.task.dt))}
+        k = self.task.n_controls
+        self.action_space = spaces.Box(-1.0, 1.0, (k,), dtype=np.float32)
+        size = self.task.dim_y if observation == "measurement" else self.task.dim_x
+        self.observation_space = _observation_box(size)
+        self._renderer: StructureRenderer | None = None
+        self._r = self._v = self._u = None
+
+    # -------------------------------------------------------------- gym api
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        r, v = self.task.initial_state(self.np_random)
+        self._r, self._v = r[None].copy(), v[None].copy()
+        self._u = np.zeros((1, self.task.n_controls))
+        y = self.task.measure(self._r[0], self._v[0], self.np_random)
+        obs, info = self._observe(y, None, float(self.task.shape_errors(self._r, self._v)[0][0]))
+        if self.render_mode == "human":
+            self.render()
+        return obs, info
+
+    def step(self, action):
+        if self._r is None:
+            raise RuntimeError("call reset() before step()")
+        action = check_action(action, self.action_space.shape)
+        task = self.task
+        self._u = task.command(action[None], self._u)
+        forces = task.process_forces(self.np_random)[None]
+        status, reward, error = task.transition(self._r, self._v, self._u, action[None], forces)
+        y = task.measure(self._r[0], self._v[0], self.np_random)
+        obs, info = self._observe(y, status[0], float(error[0]))
+        if self.render_mode == "human":
+            self.render()
+        return obs, float(reward[0]), status[0] is not None, False, info
+
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode")
+            return None
+        if self._renderer is None:
+            self._renderer = StructureRenderer(self.task.model, self.task.r_eq)
+        frame = self._renderer.draw(self._r[0] if self._r is not None else self.task.r_eq)
+        if self.render_mode == "human":
+            self._renderer.show()
+            return None
+        return frame
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state["_renderer"] = None
+        return state
+
+    # ------------------------------------------------------------ helpers
+    def estimation_system(self):
+        """The ``TensegritySystem`` that matches this env (for estimators)."""
+        return self.task.system
+
+    def _observe(self, y: np.ndarray, status: str | None, shape_error: float):
+        r = self._r[0]
+        x = self.task.states(self._r, self._v)[0]
+        info = {
+            "state": x,
+            "com": self.task.model.masses @ r / self.task.model.masses.sum(),
+            "node_positions": r.copy(),
+            "measurement": y,
+            "rest_length_change": self._u[0].copy(),
+            "shape_error": shape_error,
+            "terminated_by": status,
+        }
+        obs = y if self.observation_mode == "measurement" else x
+        return np.asarray(obs, dtype=np.float64).copy(), info
+
+
+def _observation_box(size: int) -> spaces.Box:
+    return spaces.Box(-OBSERVATION_BOUND, OBSERVATION_BOUND, (size,), dtype=np.float64)
+
+
+def check_action(action, shape: tuple[int, ...]) -> np.ndarray:
+    """Action as float64 (shape,); ValueError for a wrong shape or NaN/inf."""
+    array = np.asarray(action, dtype=np.float64)
+    if array.shape != shape:
+        raise ValueError(f"action must have shape {shape}, got {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"action must be finite, got {array}")
+    return array
+
+
+def make_shape_env(
+    estimator: Any = None,
+    include_covariance: bool = False,
+    estimator_options: dict | None = None,
+    **kwargs: Any,
+) -> gym.Env:
+    """Entry point of the registered IDs: the env, wrapped in an
+    :class:`~tenseg_gym.wrappers.EstimatorWrapper` when ``estimator`` is given."""
+    env = TensegrityShapeEnv(**kwargs)
+    if estimator is None:
+        if include_covariance or estimator_options:
+            raise ValueError("include_covariance and estimator_options need an estimator")
+        return env
+    from ..wrappers import EstimatorWrapper
+
+    return EstimatorWrapper(
+        env, estimator, include_covariance=include_covariance, **(estimator_options or {})
+    )
+
+
+class TensegrityShapeVectorEnv(VectorEnv):
+    """``num_envs`` copies of :class:`TensegrityShapeEnv` stepped in one kernel call.
+
+    Same arguments as the single env plus ``num_envs`` and ``max_episode_steps``.
+    Copy i reset with ``seed`` gets ``seed + i`` and then evolves exactly as a single
+    env reset with that seed (same random streams, same physics code). Gymnasium 1.x
+    next-step autoreset: the step after an episode ends resets that copy, returns its
+    first observation with reward 0 and ignores its action. ``info`` holds arrays
+    (num_envs, ...) with ``_key`` masks, as SyncVectorEnv gives them.
+    """
+
+    metadata = {
+        "render_modes": ["rgb_array"],
+        "render_fps": 50,
+        "autoreset_mode": AutoresetMode.NEXT_STEP,
+    }
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        structure: str | Structure = "x",
+        sensor: str | Sensor | None = None,
+        observation: str = "measurement",
+        max_episode_steps: int | None = None,
+        render_mode: str | None = None,
+        **task_options: Any,
+    ) -> None:
+        if int(num_envs) < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs!r}")
+        if observation not in OBSERVATIONS:
+            raise ValueError(f"observation must be one of {OBSERVATIONS}, got {observation!r}")
+        if task_options.pop("estimator", None) is not None:
+            raise ValueError("the native vector env takes no estimator; wrap single envs")
+        self.num_envs = int(num_envs)
+        self.task = ShapeTask(structure, sensor, **task_options)
+        self.observation_mode = observation
+        self.max_episode_steps = max_episode_steps
+        self.render_mode = render_mode
+        k = self.task.n_controls
+        self.single_action_space = spaces.Box(-1.0, 1.0, (k,), dtype=np.float32)
+        size = self.task.dim_y if observation == "measurement" else self.task.dim_x
+        self.single_observation_space = _observation_box(size)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.metadata = {**self.metadata, "render_fps": int(round(1 / self.task.dt))}
+        n, dim = self.task.model.n_nodes, self.task.model.dim
+        self._r = np.zeros((self.num_envs, n, dim))
+        self._v = np.zeros((self.num_envs, n, dim))
+        self._u = np.zeros((self.num_envs, k))
+        self._y = np.zeros((self.num_envs, self.task.dim_y))
+        self._steps = np.zeros(self.num_envs, dtype=np.int64)
+        self._autoreset = np.zeros(self.num_envs, dtype=bool)
+        self._rngs: list[np.random.Generator] = []
+        self._renderer: StructureRenderer | None = None
+
+    def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
+        if seed is None:
+            seeds = [None] * self.num_envs
+        elif isinstance(seed, int):
+            seeds = [seed + i for i in range(self.num_envs)]
+        else:
+            seeds = list(seed)
+            if len(seeds) != self.num_envs:
+                raise ValueError(f"seed list must have {self.num_envs} entries, got {len(seeds)}")
+        if seed is not None or not self._rngs:
+            self._rngs = [gym.utils.seeding.np_random(s)[0] for s in seeds]
+        for i in range(self.num_envs):
+            self._reset_copy(i)
+        self._autoreset[:] = False
+        return self._observations(), self._infos([None] * self.num_envs)
+
+    def step(self, actions):
+        actions = check_action(actions, self.action_space.shape)
+        task = self.task
+        rewards = np.zeros(self.num_envs)
+        terminated = np.zeros(self.num_envs, dtype=bool)
+        truncated = np.zeros(self.num_envs, dtype=bool)
+        stepping = ~self._autoreset
+        for i in np.flatnonzero(self._autoreset):
+            self._reset_copy(i)
+        idx = np.flatnonzero(stepping)
+        status: list[str | None] = [None] * self.num_envs
+        if idx.size:
+            self._u[idx] = task.command(actions[idx], self._u[idx])
+            forces = np.stack([task.process_forces(self._rngs[i]) for i in idx])
+            r, v = self._r[idx], self._v[idx]
+            step_status, rewards[idx], _ = task.transition(r, v, self._u[idx], actions[idx], forces)
+            self._r[idx], self._v[idx] = r, v
+            for pos, i in enumerate(idx):
+                status[i] = step_status[pos]
+                self._y[i] = task.measure(self._r[i], self._v[i], self._rngs[i])
+                self._steps[i] += 1
+                terminated[i] = step_status[pos] is not None
+                if self.max_episode_steps is not None and not terminated[i]:
+                    truncated[i] = self._steps[i] >= self.max_episode_steps
+        self._autoreset = terminated | truncated
+        return self._observations(), rewards, terminated, truncated, self._infos(status)
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        if self._renderer is None:
+            self._renderer = StructureRenderer(self.task.model, self.task.r_eq)
+        return tuple(self._renderer.draw(r) for r in self._r)
+
+    def close_extras(self, **kwargs):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def _reset_copy(self, i: int) -> None:
+        rng = self._rngs[i]
+        r, v = self.task.initial_state(rng)
+        self._r[i], self._v[i] = r, v
+        self._u[i] = 0.0
+        self._y[i] = self.task.measure(r, v, rng)
+        self._steps[i] = 0
+
+    def _observations(self) -> np.ndarray:
+        if self.observation_mode == "measurement":
+            return self._y.copy()
+        return self.task.states(self._r, self._v)
+
+    def _infos(self, status: list[str | None]) -> dict[str, Any]:
+        model = self.task.model
+        info = {
+            "state": self.task.states(self._r, self._v),
+            "com": np.einsum("n,bna->ba", model.masses / model.masses.sum(), self._r),
+            "node_positions": self._r.copy(),
+            "measurement": self._y.copy(),
+            "rest_length_change": self._u.copy(),
+            "shape_error": self.task.shape_errors(self._r, self._v)[0],
+            "terminated_by": np.array(status, dtype=object),
+        }
+        mask = np.ones(self.num_envs, dtype=bool)
+        info.update({f"_{key}": mask.copy() for key in list(info)})
+        return info
+
+
+__all__ = [
+    "CostWeights",
+    "TensegrityShapeEnv",
+    "TensegrityShapeVectorEnv",
+    "check_action",
+    "make_shape_env",
+]

@@ -1,0 +1,366 @@
+"""The shape-regulation task on a batch of B copies: the one implementation that both
+the single environment (B = 1) and the native vector environment step.
+
+Per control step of ``dt`` seconds: the action sets a rate-limited rest-length
+command, the compiled kernel advances all copies ``frame_skip`` physics substeps with
+random node forces, the sensor reads with noise, and the cost is evaluated.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from .. import kernel
+from ..coordinates import flat_index
+from ..discrete import TensegritySystem
+from ..equilibrium import find_equilibrium
+from ..library import load_structure
+from ..model import TensegrityModel
+from ..sensors import CableLengthSensor, NodeDistanceSensor, Sensor, make_sensor
+from ..structure import Structure
+
+#: m; a node this far from the origin counts as diverged (keeps observations bounded)
+POSITION_LIMIT = 1.0e3
+#: bound of every observation space (SI units); observations stay far inside it
+OBSERVATION_BOUND = 1.0e6
+
+
+@dataclass(frozen=True)
+class CostWeights:
+    """reward = -(shape * e_rms^2 + rate * e_rate_rms^2 + effort * mean(a^2)).
+
+    A step whose physics diverges costs ``divergence`` more (and ends the episode).
+    e_rms (m): RMS over all node pairs of (distance - equilibrium distance);
+    e_rate_rms (m/s): RMS of the distance rates; a: the clipped action in [-1, 1].
+    Distances make the cost blind to rigid motion, which internal actuation cannot
+    steer. Units: shape in 1/m^2, rate in s^2/m^2, effort dimensionless.
+    """
+
+    shape: float = 1.0e4
+    rate: float = 1.0e2
+    effort: float = 0.1
+    divergence: float = 100.0
+
+
+OK, COLLAPSED, DIVERGED = 0, 1, 2
+_STATUS_NAMES = (None, "collapsed", "diverged")
+
+
+@njit(cache=True)
+def evaluate_batch(
+    r, v, pair_i, pair_j, distance_eq, pi, pj, member_length_eq, collapse_ratio, max_speed,
+    position_limit,
+):  # fmt: skip
+    """Shape errors and status of B copies in one pass.
+
+    Returns e (B,) RMS distance error m, e_rate (B,) RMS distance rate m/s and status
+    (B,) int: OK, COLLAPSED or DIVERGED (see :meth:`ShapeTask.status`).
+    """
+    batch, n, dim = r.shape
+    e = np.zeros(batch)
+    e_rate = np.zeros(batch)
+    status = np.zeros(batch, dtype=np.int64)
+    n_pairs = pair_i.shape[0]
+    mean_distance = np.mean(distance_eq)
+    for b in range(batch):
+        bad = False
+        for i in range(n):
+            speed2 = 0.0
+            for a in range(dim):
+                if not (np.isfinite(r[b, i, a]) and np.isfinite(v[b, i, a])):
+                    bad = True
+                if abs(r[b, i, a]) > position_limit:
+                    bad = True
+                speed2 += v[b, i, a] ** 2
+            if speed2 > max_speed**2:
+                bad = True
+        if bad:
+            status[b] = DIVERGED
+            e[b] = np.inf
+            continue
+        total = 0.0
+        total_rate = 0.0
+        for p in range(n_pairs):
+            i = pair_i[p]
+            j = pair_j[p]
+            length2 = 0.0
+            dot = 0.0
+            for a in range(dim):
+                d = r[b, j, a] - r[b, i, a]
+                length2 += d * d
+                dot += d * (v[b, j, a] - v[b, i, a])
+            length = np.sqrt(length2)
+            total += (length - distance_eq[p]) ** 2
+            total_rate += (dot / length) ** 2 if length > 0 else 0.0
+        e[b] = np.sqrt(total / n_pairs)
+        e_rate[b] = np.sqrt(total_rate / n_pairs)
+        collapsed = e[b] > 0.5 * mean_distance
+        for k in range(pi.shape[0]):
+            length2 = 0.0
+            for a in range(dim):
+                d = r[b, pj[k], a] - r[b, pi[k], a]
+                length2 += d * d
+            if np.sqrt(length2) < collapse_ratio * member_length_eq[k]:
+                collapsed = True
+        if collapsed:
+            status[b] = COLLAPSED
+    return e, e_rate, status
+
+
+def default_sensor(structure: Structure) -> Sensor:
+    """The paper's delta_12 for the paper's X, cable lengths for the rest."""
+    if structure.name == "x-paper":
+        return NodeDistanceSensor()
+    return CableLengthSensor()
+
+
+class ShapeTask:
+    """Model, equilibrium, sensor, noise, actuation and cost of the shape task.
+
+    See :class:`tenseg_gym.envs.shape_control.TensegrityShapeEnv` for the arguments.
+    """
+
+    def __init__(
+        self,
+        structure: str | Structure = "x",
+        sensor: str | Sensor | None = None,
+        dt: float = 0.02,
+        frame_skip: int = 10,
+        integrator: str = "rk4",
+        damping: str | None = None,
+        gravity: float = 0.0,
+        process_noise: float = 0.05,
+        measurement_noise: float | None = 0.002,
+        reset_noise_scale: float = 0.02,
+        reset_velocity_scale: float = 0.05,
+        max_rest_change: float = 0.15,
+        rest_rate: float = 1.0,
+        cost: CostWeights | None = None,
+        collapse_ratio: float = 0.3,
+        max_speed: float = 50.0,
+    ) -> None:
+        structure = load_structure(structure) if isinstance(structure, str) else structure
+        if not isinstance(structure, Structure):
+            raise TypeError(f"structure must be a name, a path or a Structure, got {structure!r}")
+        checks = {
+            "dt": dt,
+            "process_noise": process_noise,
+            "reset_noise_scale": reset_noise_scale,
+            "reset_velocity_scale": reset_velocity_scale,
+            "max_rest_change": max_rest_change,
+            "rest_rate": rest_rate,
+            "max_speed": max_speed,
+        }
+        for name, value in checks.items():
+            if not (isinstance(value, int | float) and np.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        if dt <= 0 or max_speed <= 0:
+            raise ValueError("dt and max_speed must be > 0")
+        if not 0 < max_rest_change < 1:
+            raise ValueError(
+                f"max_rest_change is a fraction of the rest length in (0, 1), got {max_rest_change}"
+            )
+        if not 0 < collapse_ratio < 1:
+            raise ValueError(f"collapse_ratio must be in (0, 1), got {collapse_ratio}")
+        if int(frame_skip) < 1:
+            raise ValueError(f"frame_skip must be >= 1, got {frame_skip!r}")
+        if sensor is None:
+            sensor = default_sensor(structure)
+        elif isinstance(sensor, str):
+            sensor = make_sensor(sensor)
+        if measurement_noise is not None:
+            sensor = _with_noise(sensor, measurement_noise)
+        self.structure = structure
+        self.model = TensegrityModel(structure, damping=damping, gravity=gravity or None)
+        if self.model.n_controls == 0:
+            raise ValueError(f"structure '{structure.name}' has no actuated members")
+        self.sensor = sensor
+        self.dt = float(dt)
+        self.frame_skip = int(frame_skip)
+        self.system = TensegritySystem(
+            self.model,
+            self.dt,
+            sensor,
+            substeps=self.frame_skip,
+            integrator=integrator,
+            process_force_std=float(process_noise),
+        )
+        self.process_noise = float(process_noise)
+        self.reset_noise_scale = float(reset_noise_scale)
+        self.reset_velocity_scale = float(reset_velocity_scale)
+        self.cost = cost or CostWeights()
+        self.collapse_ratio = float(collapse_ratio)
+        self.max_speed = float(max_speed)
+
+        model = self.model
+        self.r_eq = find_equilibrium(model)
+        self.x_eq = self.system.state(self.r_eq, np.zeros_like(self.r_eq))
+        n = model.n_nodes
+        self.pair_i, self.pair_j = np.triu_indices(n, 1)
+        self.distance_eq = self._distances(self.r_eq[None])[0]
+        self.member_length_eq = np.linalg.norm(self.r_eq[model.pj] - self.r_eq[model.pi], axis=1)
+        rest = model.rest_length[model.actuated]
+        self.max_change = max_rest_change * rest  # m, per actuated member
+        self.max_rate_step = rest_rate * rest * self.dt  # m per control step
+        self.n_controls = model.n_controls
+        self.dim_y = sensor.dim(model)
+        self.dim_x = self.system.dim_x
+        self._kernel_args = model.kernel_args()
+        order = flat_index(n, model.dim, model.ordering).ravel()
+        self._z_map = np.ascontiguousarray((model.N.T @ model.D)[:, order])  # z from flat r
+
+    # ------------------------------------------------------------- episodes
+    def initial_state(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """(r, v) (n, dim): the equilibrium with Gaussian node displacements and velocities."""
+        shape = self.r_eq.shape
+        r = self.r_eq + self.reset_noise_scale * rng.standard_normal(shape)
+        v = self.reset_velocity_scale * rng.standard_normal(shape)
+        return r, v
+
+    def initial_covariance(self) -> np.ndarray:
+        """(dim_x, dim_x) covariance of the initial state about x_eq (for estimators)."""
+        size = self.r_eq.size
+        basis = np.eye(2 * size)
+        # the state is linear in (r, v): its matrix from unit displacements
+        shape = self.r_eq.shape
+        columns = [
+            self.system.state(b[:size].reshape(shape), b[size:].reshape(shape)) for b in basis
+        ]
+        S = np.array(columns).T
+        spread = np.r_[
+            np.full(size, self.reset_noise_scale**2), np.full(size, self.reset_velocity_scale**2)
+        ]
+        P0 = (S * spread) @ S.T
+        return 0.5 * (P0 + P0.T) + 1e-12 * np.eye(self.dim_x)
+
+    def command(self, action: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """New rest-length changes (B, k) m: towards action * max_change, rate-limited."""
+        target = np.clip(action, -1.0, 1.0) * self.max_change
+        return u + np.clip(target - u, -self.max_rate_step, self.max_rate_step)
+
+    def process_forces(self, rng: np.random.Generator) -> np.ndarray:
+        """(frame_skip, n, dim) node forces N for one control step of one copy."""
+        shape = (self.frame_skip, self.model.n_nodes, self.model.dim)
+        forces = np.broadcast_to(self.model.external_forces, shape).copy()
+        if self.process_noise > 0:
+            forces += self.process_noise * rng.standard_normal(shape)
+        return forces
+
+    def advance(self, r: np.ndarray, v: np.ndarray, u: np.ndarray, forces: np.ndarray) -> None:
+        """Step r, v (B, n, dim) in place over one control step.
+
+        u (B, k) rest-length changes in m; forces (B, frame_skip, n, dim) node forces in N.
+        """
+        model = self.model
+        pi, pj, mu, _, gamma, one_sided, axial = self._kernel_args
+        rest = np.broadcast_to(model.rest_length, (r.shape[0], model.n_members)).copy()
+        rest[:, model.actuated] += u
+        kernel.step_batch(
+            r, v, self.frame_skip, self.system.physics_dt, self.system.method, pi, pj, mu,
+            rest, gamma, one_sided, axial, model.inv_mass, forces, model.gravity,
+        )  # fmt: skip
+
+    def transition(
+        self, r: np.ndarray, v: np.ndarray, u: np.ndarray, action: np.ndarray, forces: np.ndarray
+    ) -> tuple[list[str | None], np.ndarray, np.ndarray]:
+        """One control step of B copies in place: :meth:`advance`, then status, reward and
+        shape error from one :func:`evaluate_batch` pass.
+
+        A copy whose physics diverged is put back to its state before the step, so that
+        nothing non-finite ever leaves the task. Returns (status list, reward (B,),
+        e_rms (B,) m).
+        """
+        r_before, v_before = r.copy(), v.copy()
+        self.advance(r, v, u, forces)
+        e, e_rate, codes = self.evaluate(r, v)
+        diverged = codes == DIVERGED
+        for b in np.flatnonzero(diverged):
+            r[b], v[b] = r_before[b], v_before[b]
+        if diverged.any():
+            e, e_rate, _ = self.evaluate(r, v)
+        w = self.cost
+        effort = np.mean(np.clip(action, -1.0, 1.0) ** 2, axis=-1)
+        reward = -(
+            w.shape * e**2 + w.rate * e_rate**2 + w.effort * effort + w.divergence * diverged
+        )
+        return [_STATUS_NAMES[c] for c in codes], reward, e
+
+    def measure(self, r: np.ndarray, v: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Noisy reading (p,) of one copy at r, v (n, dim)."""
+        return self.sensor.measure(self.model, r, v, rng)
+
+    # ------------------------------------------------------------------ cost
+    def _distances(self, r: np.ndarray) -> np.ndarray:
+        return np.linalg.norm(r[:, self.pair_j] - r[:, self.pair_i], axis=-1)
+
+    def evaluate(self, r: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(e (B,) m, e_rate (B,) m/s, status codes (B,)) of r, v (B, n, dim)."""
+        return evaluate_batch(
+            r, v, self.pair_i, self.pair_j, self.distance_eq, self.model.pi, self.model.pj,
+            self.member_length_eq, self.collapse_ratio, self.max_speed, POSITION_LIMIT,
+        )  # fmt: skip
+
+    def shape_errors(self, r: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(e_rms (B,) m, e_rate_rms (B,) m/s) over all node pairs."""
+        e, e_rate, _ = self.evaluate(r, v)
+        return e, e_rate
+
+    def quadratic_cost(self) -> tuple[np.ndarray, np.ndarray]:
+        """(Q (dim_x, dim_x), R (k, k)): the cost linearised at equilibrium, in x and in u.
+
+        Q = J^T W J with J the Jacobian of (distances, distance rates) in x; R for u in m
+        (a = u / max_change). For LQR designs that match the reward.
+        """
+        eps = 1e-7
+        n = self.dim_x
+        base = self._error_vector(self.x_eq)
+        J = np.zeros((base.size, n))
+        for c in range(n):
+            step = np.zeros(n)
+            step[c] = eps
+            J[:, c] = self._error_vector(self.x_eq + step) - self._error_vector(self.x_eq - step)
+        J /= 2 * eps
+        P = len(self.pair_i)
+        W = np.r_[np.full(P, self.cost.shape / P), np.full(P, self.cost.rate / P)]
+        Q = (J.T * W) @ J
+        R = np.diag(self.cost.effort / self.n_controls / self.max_change**2)
+        return 0.5 * (Q + Q.T), R
+
+    def _error_vector(self, x: np.ndarray) -> np.ndarray:
+        r, v = self.system.positions(x)
+        delta = r[self.pair_j] - r[self.pair_i]
+        rate = v[self.pair_j] - v[self.pair_i]
+        distance = np.linalg.norm(delta, axis=-1)
+        return np.r_[distance - self.distance_eq, np.einsum("pa,pa->p", delta, rate) / distance]
+
+    # ----------------------------------------------------------- episode end
+    def status(self, r: np.ndarray, v: np.ndarray) -> list[str | None]:
+        """Per copy: ``"diverged"`` (non-finite, a node faster than max_speed or farther than
+        POSITION_LIMIT m from the origin), ``"collapsed"`` (a member shorter than
+        collapse_ratio of its equilibrium length, or the RMS distance error above half the
+        mean equilibrium distance), or None."""
+        return [_STATUS_NAMES[code] for code in self.evaluate(r, v)[2]]
+
+    def states(self, r: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """(B, dim_x) true states of r, v (B, n, dim) (finite)."""
+        batch = r.shape[0]
+        rf = r.reshape(batch, -1)
+        vf = v.reshape(batch, -1)
+        parts = [rf @ self._z_map.T, vf @ self._z_map.T]
+        if self.system.include_com:
+            w = self.model.masses / self.model.masses.sum()
+            parts += [np.einsum("n,bna->ba", w, r), np.einsum("n,bna->ba", w, v)]
+        return np.concatenate(parts, axis=1)
+
+
+def _with_noise(sensor: Sensor, std: float) -> Sensor:
+    """A copy of ``sensor`` whose readings all have noise standard deviation ``std``."""
+    if not (np.isfinite(std) and std >= 0):
+        raise ValueError(f"measurement_noise must be >= 0, got {std!r}")
+    out = copy.copy(sensor)
+    out.noise_std = np.asarray(float(std))
+    return out

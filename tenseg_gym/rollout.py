@@ -1,0 +1,75 @@
+"""Noisy ground truth for a :class:`TensegritySystem`: the plant the estimators watch.
+
+The truth is stepped in node positions by the compiled kernel, with random node
+forces (process noise) drawn for every physics substep and sensor noise on every
+reading, exactly as the environments do it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import kernel
+from .discrete import TensegritySystem
+
+
+@dataclass(frozen=True)
+class Rollout:
+    """``x`` (T+1, dim_x) true states, ``y`` (T+1, dim_y) noisy readings, ``r``, ``v``
+    (T+1, n, dim) node positions and velocities, ``u`` (T, dim_u) controls; row k of
+    ``y`` is read at the state of row k."""
+
+    x: np.ndarray
+    y: np.ndarray
+    r: np.ndarray
+    v: np.ndarray
+    u: np.ndarray
+
+
+def process_forces(
+    system: TensegritySystem, rng: np.random.Generator, batch: int = 1
+) -> np.ndarray:
+    """(batch, substeps, n, dim) node forces in N: the model's own plus the noise."""
+    model = system.model
+    shape = (batch, system.substeps, model.n_nodes, model.dim)
+    forces = np.broadcast_to(model.external_forces, shape).copy()
+    if system.process_force_std > 0:
+        forces += system.process_force_std * rng.standard_normal(shape)
+    return forces
+
+
+def rollout(
+    system: TensegritySystem,
+    r0: np.ndarray,
+    v0: np.ndarray,
+    n_steps: int,
+    rng: np.random.Generator,
+    controls: np.ndarray | None = None,
+) -> Rollout:
+    """Simulate ``n_steps`` sample steps from (r0, v0) (n, dim) with noise from ``rng``.
+
+    controls: None (zeros) or (n_steps, dim_u) rest-length changes in m.
+    """
+    model = system.model
+    u = np.zeros((n_steps, system.dim_u)) if controls is None else np.asarray(controls, float)
+    if u.shape != (n_steps, system.dim_u):
+        raise ValueError(f"controls must have shape ({n_steps}, {system.dim_u}), got {u.shape}")
+    r = np.ascontiguousarray(model._positions(r0, "r0"))[None].copy()
+    v = np.ascontiguousarray(model._positions(v0, "v0"))[None].copy()
+    rs, vs = [r[0].copy()], [v[0].copy()]
+    pi, pj, mu, _, gamma, one_sided, axial = model.kernel_args()
+    for k in range(n_steps):
+        rest = model.rest_lengths(u[k])[None]
+        forces = process_forces(system, rng)
+        kernel.step_batch(
+            r, v, system.substeps, system.physics_dt, system.method, pi, pj, mu, rest, gamma,
+            one_sided, axial, model.inv_mass, forces, model.gravity,
+        )  # fmt: skip
+        rs.append(r[0].copy())
+        vs.append(v[0].copy())
+    r_all, v_all = np.array(rs), np.array(vs)
+    x = np.array([system.state(ri, vi) for ri, vi in zip(r_all, v_all, strict=True)])
+    y = system.sensor.measure(model, r_all, v_all, rng)
+    return Rollout(x=x, y=y, r=r_all, v=v_all, u=u)

@@ -1,0 +1,116 @@
+"""Wrappers that put a state estimator between a tensegrity env and the agent."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from estimators import Estimator, make_estimator
+
+from .envs.task import OBSERVATION_BOUND
+
+
+class EstimatorWrapper(gym.Wrapper):
+    """Replace the observation by a state estimate built from the env's measurements.
+
+    Args:
+        env: a tensegrity env (``env.unwrapped`` has ``estimation_system()`` and ``task``)
+            with ``observation="measurement"``.
+        estimator: a name (``"ekf"``, ``"ukf"``, ``"kalman"``, ``"luenberger"`` or any name
+            registered with ``estimators.register_estimator``) or an ``Estimator``
+            built for ``env.unwrapped.estimation_system()``.
+        include_covariance: append the diagonal of P to the observation (zeros for an
+            estimator without covariance).
+        **options: passed to ``make_estimator``.
+
+    Per step the estimator predicts with the rest-length command the env held over the
+    step (``info["rest_length_change"]``) and updates with the new reading
+    (``info["measurement"]``). On reset it starts at the equilibrium state with the
+    env's initial covariance and updates with the first reading. The estimator sees the
+    same model, sample time, substeps and noise levels as the env: the filter's model
+    is right, so its covariance can be honest.
+
+    Observation: ``Box(-1e6, 1e6, (dim_x,) or (2 dim_x,), float64)``, the posterior
+    estimate x[k|k] (and diag P[k|k]). ``info`` adds ``estimate`` and ``covariance``.
+
+    Named estimators are built as follows: ``"ekf"``/``"ukf"`` on the discrete system;
+    ``"kalman"`` linearised at the equilibrium; ``"luenberger"`` the paper's continuous
+    observer on the continuous linearisation at the equilibrium, with the system's
+    noise intensities as Riccati weights (override with ``Q=``, ``R=``).
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        estimator: str | Estimator = "ekf",
+        include_covariance: bool = False,
+        **options: Any,
+    ) -> None:
+        super().__init__(env)
+        base = env.unwrapped
+        if not hasattr(base, "estimation_system"):
+            raise TypeError("EstimatorWrapper needs a tensegrity env (estimation_system())")
+        if getattr(base, "observation_mode", "measurement") != "measurement":
+            raise ValueError("EstimatorWrapper needs observation='measurement'")
+        self.system = base.estimation_system()
+        task = base.task
+        self.x_eq = task.x_eq
+        self.P0 = task.initial_covariance()
+        if isinstance(estimator, Estimator):
+            if (estimator.dim_x, estimator.dim_y) != (self.system.dim_x, self.system.dim_y):
+                raise ValueError(
+                    f"estimator has dim_x={estimator.dim_x}, dim_y={estimator.dim_y}; the env "
+                    f"needs dim_x={self.system.dim_x}, dim_y={self.system.dim_y}"
+                )
+            self.estimator = estimator
+        else:
+            self.estimator = build_estimator(
+                str(estimator), self.system, self.x_eq, self.P0, **options
+            )
+        self.include_covariance = bool(include_covariance)
+        size = self.system.dim_x * (2 if self.include_covariance else 1)
+        bound = OBSERVATION_BOUND
+        self.observation_space = spaces.Box(-bound, bound, (size,), dtype=np.float64)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        _, info = self.env.reset(seed=seed, options=options)
+        self.estimator.reset(self.x_eq, self.P0)
+        self.estimator.update(info["measurement"])
+        return self._observe(info)
+
+    def step(self, action):
+        _, reward, terminated, truncated, info = self.env.step(action)
+        self.estimator.predict(info["rest_length_change"])
+        self.estimator.update(info["measurement"])
+        obs, info = self._observe(info)
+        return obs, reward, terminated, truncated, info
+
+    def _observe(self, info: dict) -> tuple[np.ndarray, dict]:
+        x = np.array(self.estimator.x_post, dtype=np.float64)
+        P = self.estimator.P_post
+        info = dict(info)
+        info["estimate"] = x.copy()
+        info["covariance"] = None if P is None else np.array(P)
+        if not np.all(np.isfinite(x)):
+            raise RuntimeError(f"{self.estimator.name} produced a non-finite estimate")
+        if self.include_covariance:
+            diag = np.zeros_like(x) if P is None else np.diag(P).copy()
+            x = np.concatenate([x, diag])
+        return x, info
+
+
+def build_estimator(
+    name: str, system: Any, x_eq: np.ndarray, P0: np.ndarray, **options: Any
+) -> Estimator:
+    """A named estimator for a ``TensegritySystem`` (see :class:`EstimatorWrapper`)."""
+    if name == "luenberger":
+        linear = system.continuous_linearization(x_eq)
+        options.setdefault("Q", linear.Q)
+        options.setdefault("R", linear.R)
+        return make_estimator(name, linear, dt=system.dt, x0=x_eq, **options)
+    if name == "kalman":
+        return make_estimator(name, system, x0=x_eq, x_lin=x_eq, **options)
+    return make_estimator(name, system, x0=x_eq, P0=P0, **options)
