@@ -1,49 +1,130 @@
-"""The ``tenseg`` command: ``tenseg paper | ...``.
+"""The ``tenseg`` command: ``tenseg paper | bench | train | eval``.
 
-Each sub-command is a thin layer over a library function; bad arguments exit with
-status 2 and a one-line message.
+Each sub-command is a thin layer over a library function, imported only when it runs
+(``train``/``eval`` live in the ``agents`` package: this CLI is the one place where
+``tenseg_gym`` reaches up to it). Bad arguments exit with status 2 and a one-line
+message that lists the valid choices.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
-from pathlib import Path
+from collections.abc import Sequence
+
+#: sub-command -> module with ``run(args) -> int``
+COMMANDS = {
+    "paper": "tenseg_gym.paper",
+    "bench": "tenseg_gym.bench",
+    "train": "agents.train",
+    "eval": "agents.evaluate",
+}
 
 
-def _paper(args: argparse.Namespace) -> int:
-    from .paper import run_paper_study, write_paper_outputs
-
-    study = run_paper_study(t_final=args.t_final, dt=args.dt)
-    paths = write_paper_outputs(study, Path(args.out), Path(args.json) if args.json else None)
-    slowest = max(v.real for v in study.closed_loop_eigenvalues)
-    print("Paper Section VI (X tensegrity, Luenberger observer)")
-    print(f"  open-loop eigenvalues: max real part {max(study.open_loop_eigenvalues.real):+.4f}")
-    print(f"  closed-loop eigenvalues (A - L C): max real part {slowest:+.4f}")
-    print(
-        f"  |e(0)| = {study.error_norm[0]:.4f}, |e({study.t[-1]:g} s)| = {study.error_norm[-1]:.3e}"
-    )
-    for kind, path in paths.items():
-        print(f"  wrote {kind}: {path}")
-    return 0
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {value}")
+    return value
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="tenseg", description=__doc__.splitlines()[0])
-    commands = parser.add_subparsers(dest="command", required=True)
+def _choice_list(choices: Sequence[str], what: str):
+    """A comma-separated list whose items must come from ``choices``."""
+
+    def parse(text: str) -> list[str]:
+        items = [item.strip() for item in text.split(",") if item.strip()]
+        wrong = [item for item in items if item not in choices]
+        if wrong or not items:
+            raise argparse.ArgumentTypeError(
+                f"unknown {what} {', '.join(wrong) or repr(text)}; choose from {', '.join(choices)}"
+            )
+        return items
+
+    return parse
+
+
+def _add_paper(commands) -> None:
     paper = commands.add_parser("paper", help="reproduce the paper's Section VI (Fig. 2)")
     paper.add_argument("--out", default="out/paper", help="output folder (default out/paper)")
     paper.add_argument("--json", default=None, help="JSON file (default OUT/paper.json)")
     paper.add_argument("--t-final", type=float, default=20.0, help="horizon in s (default 20)")
     paper.add_argument("--dt", type=float, default=0.01, help="output step in s (default 0.01)")
-    paper.set_defaults(run=_paper)
+
+
+def _add_bench(commands) -> None:
+    from estimators import available_estimators
+
+    from .bench import REGIMES, SENSOR_CHOICES, STRUCTURES
+
+    bench = commands.add_parser("bench", help="compare state estimators over scenarios")
+    bench.add_argument("--quick", action="store_true", help="small preset (< 1 min on 2 cores)")
+    bench.add_argument(
+        "--structures", type=_choice_list(STRUCTURES, "structure"), help="comma-separated"
+    )
+    bench.add_argument("--sensors", type=_choice_list(SENSOR_CHOICES, "sensor"))
+    bench.add_argument("--regimes", type=_choice_list(REGIMES, "regime"))
+    bench.add_argument("--estimators", type=_choice_list(available_estimators(), "estimator"))
+    bench.add_argument("--seeds", type=_positive_int, help="Monte Carlo runs per cell (M)")
+    bench.add_argument("--steps", type=_positive_int, help="estimator steps per run")
+    bench.add_argument(
+        "--noise", type=float, nargs="+", help="measurement noise levels (sensor units)"
+    )
+    bench.add_argument(
+        "--jobs",
+        type=_positive_int,
+        default=None,
+        help="worker processes (default: the CPU count, at most 8; results do not depend on it)",
+    )
+    bench.add_argument("--json", default=None, help="write results as JSON")
+    bench.add_argument("--csv", default=None, help="write results as CSV")
+    bench.add_argument("--plot", default=None, help="write plots to this folder")
+
+
+def _add_agents(commands) -> None:
+    from . import ENV_IDS
+
+    env_ids = list(ENV_IDS)
+    estimators = ["ekf", "ukf", "kalman", "luenberger"]
+    train = commands.add_parser("train", help="train a stable-baselines3 agent")
+    train.add_argument("--env", required=True, choices=env_ids)
+    train.add_argument("--estimator", choices=estimators, default=None)
+    train.add_argument("--observation", choices=["measurement", "state"], default="measurement")
+    train.add_argument("--algo", choices=["ppo", "sac"], default="ppo")
+    train.add_argument("--steps", type=_positive_int, default=100_000)
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--out", required=True, help="output folder")
+    train.add_argument("--n-envs", type=_positive_int, default=None, help="parallel envs")
+    train.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+    evaluate = commands.add_parser("eval", help="evaluate a policy on an env")
+    evaluate.add_argument("--env", required=True, choices=env_ids)
+    evaluate.add_argument(
+        "--policy", required=True, help="lqg | lqr-state | pd | zero | random | a trained-model DIR"
+    )
+    evaluate.add_argument("--estimator", choices=estimators, default=None)
+    evaluate.add_argument("--episodes", type=_positive_int, default=10)
+    evaluate.add_argument("--seed", type=int, default=1000)
+    evaluate.add_argument("--json", default=None)
+    evaluate.add_argument("--video", default=None, help="record videos into this folder")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="tenseg", description=__doc__.splitlines()[0])
+    commands = parser.add_subparsers(dest="command", required=True)
+    _add_paper(commands)
+    _add_bench(commands)
+    _add_agents(commands)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    return args.run(args)
+    args = build_parser().parse_args(argv)
+    module = importlib.import_module(COMMANDS[args.command])
+    return int(module.run(args) or 0)
 
 
 if __name__ == "__main__":

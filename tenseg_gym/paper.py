@@ -182,3 +182,21 @@ def write_paper_outputs(study: PaperStudy, out_dir: Path, json_path: Path | None
     fig.savefig(out_dir / "fig2.png", dpi=120)
     plt.close(fig)
     return {"png": out_dir / "fig2.png", "csv": out_dir / "fig2.csv", "json": json_path}
+
+
+def run(args) -> int:
+    """``tenseg paper``: run the study, write the outputs, print a summary."""
+    study = run_paper_study(t_final=args.t_final, dt=args.dt)
+    paths = write_paper_outputs(study, Path(args.out), Path(args.json) if args.json else None)
+    print("Paper Section VI (X tensegrity, Luenberger observer)")
+    print(f"  open-loop eigenvalues: max real part {study.open_loop_eigenvalues.real.max():+.4f}")
+    print(
+        "  closed-loop eigenvalues (A - L C): max real part "
+        f"{study.closed_loop_eigenvalues.real.max():+.4f}"
+    )
+    print(
+        f"  |e(0)| = {study.error_norm[0]:.4f}, |e({study.t[-1]:g} s)| = {study.error_norm[-1]:.3e}"
+    )
+    for kind, path in paths.items():
+        print(f"  wrote {kind}: {path}")
+    return 0

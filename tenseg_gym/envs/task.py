@@ -350,7 +350,11 @@ class ShapeTask:
         batch = r.shape[0]
         rf = r.reshape(batch, -1)
         vf = v.reshape(batch, -1)
-        parts = [rf @ self._z_map.T, vf @ self._z_map.T]
+        # row by row, so that a copy's numbers do not depend on the batch size
+        parts = [
+            np.array([self._z_map @ row for row in rf]),
+            np.array([self._z_map @ row for row in vf]),
+        ]
         if self.system.include_com:
             w = self.model.masses / self.model.masses.sum()
             parts += [np.einsum("n,bna->ba", w, r), np.einsum("n,bna->ba", w, v)]

@@ -1,0 +1,111 @@
+"""``tenseg eval``: mean and spread of return and final shape error of a policy.
+
+Policies: ``lqg`` (LQR on the EKF estimate, or on ``--estimator``), ``lqr-state`` (LQR
+on the true state), ``pd`` (PD shape control on the estimate), ``zero``, ``random``,
+or a folder written by ``tenseg train`` (its env settings come from its config.json).
+Episode i is reset with seed ``--seed + i``, so every policy meets the same episodes.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from .policies import LQRPolicy, PDShapePolicy, Policy, RandomPolicy, SB3Policy, ZeroPolicy
+from .train import env_kwargs
+
+NAMED = ("lqg", "lqr-state", "pd", "zero", "random")
+
+
+def make_policy_and_env(
+    env_id: str, policy: str, estimator: str | None = None, render_mode: str | None = None
+) -> tuple[Policy, gym.Env, dict[str, Any]]:
+    """The policy and the env it acts on, and the env's settings."""
+    import tenseg_gym  # noqa: F401  (registers the envs)
+
+    if policy in ("lqg", "pd"):
+        settings = env_kwargs("measurement", estimator or "ekf")
+    elif policy == "lqr-state":
+        if estimator is not None:
+            raise ValueError("lqr-state acts on the true state: drop --estimator")
+        settings = env_kwargs("state", None)
+    elif policy in ("zero", "random"):
+        settings = env_kwargs("measurement", estimator)
+    else:
+        folder = Path(policy)
+        if not folder.is_dir():
+            raise ValueError(
+                f"unknown policy {policy!r}: use one of {NAMED} or a trained-model folder"
+            )
+        config = json.loads((folder / "config.json").read_text())
+        if config["env"] != env_id:
+            raise ValueError(f"{folder} was trained on {config['env']}, not {env_id}")
+        settings = env_kwargs(config["observation"], estimator or config["estimator"])
+    env = gym.make(env_id, render_mode=render_mode, **settings)
+    if policy in ("lqg", "lqr-state"):
+        agent: Policy = LQRPolicy.for_env(env)
+    elif policy == "pd":
+        agent = PDShapePolicy.for_env(env)
+    elif policy == "zero":
+        agent = ZeroPolicy.for_env(env)
+    elif policy == "random":
+        agent = RandomPolicy.for_env(env, seed=0)
+    else:
+        agent = SB3Policy.load(policy)
+    return agent, env, settings
+
+
+def evaluate(env: gym.Env, policy: Policy, episodes: int = 10, seed: int = 1000) -> dict:
+    """Run ``episodes`` episodes; returns mean/std of return and final shape error."""
+    returns, finals, lengths = [], [], []
+    for episode in range(episodes):
+        obs, info = env.reset(seed=seed + episode)
+        policy.reset()
+        total, done, steps = 0.0, False, 0
+        while not done:
+            obs, reward, terminated, truncated, info = env.step(policy.act(obs))
+            total += float(reward)
+            steps += 1
+            done = terminated or truncated
+        returns.append(total)
+        finals.append(float(info["shape_error"]))
+        lengths.append(steps)
+    return {
+        "episodes": episodes,
+        "return_mean": float(np.mean(returns)),
+        "return_std": float(np.std(returns)),
+        "final_shape_error_mean": float(np.mean(finals)),
+        "final_shape_error_std": float(np.std(finals)),
+        "episode_length_mean": float(np.mean(lengths)),
+        "returns": returns,
+    }
+
+
+def run(args) -> int:
+    """``tenseg eval`` entry point."""
+    render_mode = "rgb_array" if args.video else None
+    try:
+        policy, env, settings = make_policy_and_env(
+            args.env, args.policy, args.estimator, render_mode
+        )
+    except (ValueError, FileNotFoundError) as exc:
+        raise SystemExit(f"tenseg eval: {exc}") from None
+    if args.video:
+        env = gym.wrappers.RecordVideo(env, args.video, episode_trigger=lambda e: True)
+    result = evaluate(env, policy, args.episodes, args.seed)
+    env.close()
+    result.update({"env": args.env, "policy": args.policy, "settings": settings})
+    mean, std = result["return_mean"], result["return_std"]
+    error, spread = 1000 * result["final_shape_error_mean"], 1000 * result["final_shape_error_std"]
+    print(
+        f"{args.env} {args.policy}: return {mean:.2f} +- {std:.2f} over {args.episodes} "
+        f"episodes; final shape error {error:.2f} +- {spread:.2f} mm"
+    )
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(result, indent=2))
+    return 0

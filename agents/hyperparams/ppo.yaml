@@ -1,0 +1,20 @@
+# PPO hyperparameters per environment, in the manner of RL Zoo. `default` applies to
+# every env; an env entry overrides it. Keys other than n_envs / normalize /
+# policy_kwargs go to stable_baselines3.PPO.
+default:
+  n_envs: 4
+  normalize: true          # VecNormalize on observations (readings are ~1 m +- mm)
+  n_steps: 512
+  batch_size: 128
+  n_epochs: 10
+  gamma: 0.98
+  gae_lambda: 0.95
+  learning_rate: 3.0e-4
+  ent_coef: 0.0
+  clip_range: 0.2
+  policy_kwargs: {net_arch: [64, 64], log_std_init: -1.0}
+TensegGym/X-v0: {}
+TensegGym/XPaper-v0: {}
+TensegGym/Prism-v0: {}
+TensegGym/Icosahedron-v0:
+  policy_kwargs: {net_arch: [128, 128], log_std_init: -1.0}

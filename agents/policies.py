@@ -1,0 +1,236 @@
+"""Scripted controllers and the one policy interface that ``tenseg eval`` uses.
+
+A policy maps an observation to an action in the env's Box(-1, 1): ``act(obs)``;
+``reset()`` is called at the start of every episode. Scripted policies are built
+from the env they will act on (``for_env(env)``), so they know its model, its
+equilibrium and what its observation is.
+
+* :class:`ZeroPolicy` -- nominal rest lengths (the passive structure).
+* :class:`RandomPolicy` -- uniform random actions.
+* :class:`LQRPolicy` -- u = -K (x - x_eq) with K from python-control ``dlqr`` on the
+  env's sampled linearisation at equilibrium and the reward's own quadratic cost.
+  Acting on an estimator's estimate (``estimator="ekf"``) this is LQG; on
+  ``observation="state"`` it is LQR on the true state.
+* :class:`PDShapePolicy` -- per actuated cable, shorten the rest length when the cable
+  is longer than at equilibrium: u = -kp (L - L_eq) - kd dL/dt, from the state
+  (estimate or true).
+* :class:`SB3Policy` -- a trained stable-baselines3 model (with its VecNormalize
+  statistics, if any).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from pathlib import Path
+from typing import Any
+
+import control
+import gymnasium as gym
+import numpy as np
+
+
+class Policy(ABC):
+    """obs -> action in [-1, 1]^k."""
+
+    name = "policy"
+
+    def reset(self) -> None:  # noqa: B027  (optional hook, not abstract)
+        """Start of an episode (stateless policies ignore it)."""
+
+    @abstractmethod
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Action (k,) float32 in [-1, 1]."""
+
+
+def _task(env: gym.Env):
+    base = env.unwrapped
+    if not hasattr(base, "task"):
+        raise TypeError("scripted policies need a tenseg-gym env")
+    return base.task
+
+
+def _state_dim(env: gym.Env) -> int:
+    """Length of the state the observation starts with (estimate or true state)."""
+    task = _task(env)
+    wrapped_estimator = hasattr(env, "estimator") or any(
+        hasattr(e, "estimator") for e in _wrappers(env)
+    )
+    if not wrapped_estimator and env.unwrapped.observation_mode != "state":
+        raise ValueError(
+            "this policy acts on a state: use observation='state' or an estimator (e.g. 'ekf')"
+        )
+    return task.dim_x
+
+
+def _wrappers(env: gym.Env):
+    while isinstance(env, gym.Wrapper):
+        yield env
+        env = env.env
+
+
+class ZeroPolicy(Policy):
+    name = "zero"
+
+    def __init__(self, n_actions: int) -> None:
+        self.action = np.zeros(n_actions, dtype=np.float32)
+
+    @classmethod
+    def for_env(cls, env: gym.Env) -> ZeroPolicy:
+        return cls(env.action_space.shape[0])
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return self.action.copy()
+
+
+class RandomPolicy(Policy):
+    name = "random"
+
+    def __init__(self, n_actions: int, seed: int | None = None) -> None:
+        self.n_actions = n_actions
+        self.rng = np.random.default_rng(seed)
+
+    @classmethod
+    def for_env(cls, env: gym.Env, seed: int | None = None) -> RandomPolicy:
+        return cls(env.action_space.shape[0], seed)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return self.rng.uniform(-1.0, 1.0, self.n_actions).astype(np.float32)
+
+
+def lqr_gain(env: gym.Env, discount: float = 0.999) -> np.ndarray:
+    """K (k, dim_x) in m of rest-length change per unit of state.
+
+    ``control.dlqr`` on (sqrt(discount) A, sqrt(discount) B) of the env's sampled
+    linearisation at equilibrium, with the reward's Q and R (``ShapeTask.quadratic_cost``).
+    The discount keeps the rigid-rotation mode (|lambda| = 1, uncontrollable by internal
+    actuation and not in the cost) from blocking the Riccati solution.
+    """
+    task = _task(env)
+    lin = task.system.linearize(task.x_eq)
+    Q, R = task.quadratic_cost()
+    scale = np.sqrt(discount)
+    K, _, _ = control.dlqr(scale * lin.A, scale * lin.B, Q, R)
+    return np.asarray(K)
+
+
+def body_frame_state(task, x: np.ndarray) -> np.ndarray:
+    """x rotated into the frame that best aligns its node positions with the equilibrium.
+
+    Mass-weighted Kabsch: the rotation R minimising sum m_i |R r_i - q_i|^2, with r and
+    the equilibrium q both about their centre of mass, applied to positions and
+    velocities. A linear controller designed at x_eq then sees the shape error, not the
+    rigid rotation that internal actuation cannot undo.
+    """
+    masses = task.model.masses
+    r, v = task.system.positions(x)
+    com = masses @ r / masses.sum()
+    q = task.r_eq - masses @ task.r_eq / masses.sum()
+    u, _, vt = np.linalg.svd((r - com).T @ (masses[:, None] * q))
+    fix = np.eye(r.shape[1])
+    fix[-1, -1] = np.sign(np.linalg.det(vt.T @ u.T))
+    R = vt.T @ fix @ u.T
+    return task.system.state((r - com) @ R.T + com, v @ R.T)
+
+
+class LQRPolicy(Policy):
+    """u = -K (x_b - x_eq), a = clip(u / max_change), with x_b the state of the first dim_x
+    entries of obs, rotated into the equilibrium frame (:func:`body_frame_state`)."""
+
+    name = "lqr"
+
+    def __init__(self, K: np.ndarray, task) -> None:
+        self.K, self.task = np.asarray(K), task
+        self.x_eq, self.max_change = task.x_eq, task.max_change
+
+    @classmethod
+    def for_env(cls, env: gym.Env, discount: float = 0.999) -> LQRPolicy:
+        _state_dim(env)
+        return cls(lqr_gain(env, discount), _task(env))
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        x = body_frame_state(self.task, np.asarray(obs, dtype=float)[: self.x_eq.size])
+        u = -self.K @ (x - self.x_eq)
+        return np.clip(u / self.max_change, -1.0, 1.0).astype(np.float32)
+
+
+class PDShapePolicy(Policy):
+    """Per actuated member: u = -kp (L - L_eq) - kd dL/dt (m), from the state in obs."""
+
+    name = "pd"
+
+    def __init__(self, env: gym.Env, kp: float = 0.3, kd: float = 0.01) -> None:
+        _state_dim(env)
+        self.task = _task(env)
+        self.kp, self.kd = float(kp), float(kd)
+        model = self.task.model
+        act = model.actuated
+        self.i, self.j = model.pi[act], model.pj[act]
+        r_eq = self.task.r_eq
+        self.length_eq = np.linalg.norm(r_eq[self.j] - r_eq[self.i], axis=1)
+
+    @classmethod
+    def for_env(cls, env: gym.Env, **gains: float) -> PDShapePolicy:
+        return cls(env, **gains)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        x = np.asarray(obs, dtype=float)[: self.task.dim_x]
+        r, v = self.task.system.positions(x)
+        delta = r[self.j] - r[self.i]
+        length = np.linalg.norm(delta, axis=1)
+        rate = np.einsum("ka,ka->k", delta, v[self.j] - v[self.i]) / length
+        u = -self.kp * (length - self.length_eq) - self.kd * rate
+        return np.clip(u / self.task.max_change, -1.0, 1.0).astype(np.float32)
+
+
+class SB3Policy(Policy):
+    """A trained stable-baselines3 model saved by ``tenseg train`` (deterministic actions)."""
+
+    name = "sb3"
+
+    def __init__(self, model: Any, normalizer: Any = None) -> None:
+        self.model, self.normalizer = model, normalizer
+
+    @classmethod
+    def load(cls, folder: str | Path) -> SB3Policy:
+        import pickle
+
+        from stable_baselines3 import PPO, SAC
+
+        folder = Path(folder)
+        if not (folder / "model.zip").is_file():
+            raise FileNotFoundError(
+                f"{folder}: no model.zip (is this a `tenseg train --out` folder?)"
+            )
+        config = _read_config(folder)
+        algo = {"ppo": PPO, "sac": SAC}[config["algo"]]
+        model = algo.load(folder / "model.zip", device="cpu")
+        normalizer = None
+        if (folder / "vecnormalize.pkl").is_file():
+            with open(folder / "vecnormalize.pkl", "rb") as handle:
+                normalizer = pickle.load(handle)
+            normalizer.training = False
+        return cls(model, normalizer)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        obs = np.asarray(obs, dtype=np.float32)[None]
+        if self.normalizer is not None:
+            obs = self.normalizer.normalize_obs(obs)
+        action, _ = self.model.predict(obs, deterministic=True)
+        return np.clip(np.asarray(action[0], dtype=np.float32), -1.0, 1.0)
+
+
+def _read_config(folder: Path) -> dict:
+    import json
+
+    path = folder / "config.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"{folder}: no config.json")
+    return json.loads(path.read_text())
+
+
+SCRIPTED = {
+    "zero": ZeroPolicy,
+    "random": RandomPolicy,
+    "lqr": LQRPolicy,
+    "pd": PDShapePolicy,
+}

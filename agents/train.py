@@ -1,0 +1,125 @@
+"""``tenseg train``: stable-baselines3 on a tenseg-gym env, on raw readings, the true
+state or an estimator's estimate.
+
+Writes into ``--out``: ``model.zip``, ``vecnormalize.pkl`` (observation statistics,
+when the hyperparameters normalise), ``config.json`` (everything needed to rebuild the
+run: env, observation, estimator, algorithm, seed, steps, hyperparameters, versions)
+and ``monitor/*.monitor.csv`` (episode returns and lengths from SB3's Monitor).
+Hyperparameters: ``agents/hyperparams/{ppo,sac}.yaml``, ``default`` merged with the
+env's entry, as RL Zoo does.
+"""
+
+from __future__ import annotations
+
+import json
+import pickle
+import platform
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+
+def load_hyperparameters(algo: str, env_id: str) -> dict[str, Any]:
+    """The merged hyperparameters of ``algo`` for ``env_id``."""
+    text = (resources.files("agents") / "hyperparams" / f"{algo}.yaml").read_text()
+    table = yaml.safe_load(text)
+    if env_id not in table:
+        raise ValueError(f"no {algo} hyperparameters for {env_id}; known: {sorted(table)}")
+    merged = dict(table.get("default", {}))
+    merged.update(table[env_id] or {})
+    return merged
+
+
+def env_kwargs(observation: str, estimator: str | None) -> dict[str, Any]:
+    """gym.make keyword arguments for an observation mode and an optional estimator."""
+    if estimator is not None and observation != "measurement":
+        raise ValueError("an estimator reads measurements: use observation='measurement'")
+    out: dict[str, Any] = {"observation": observation}
+    if estimator is not None:
+        out["estimator"] = estimator
+    return out
+
+
+def train(
+    env_id: str,
+    out: str | Path,
+    algo: str = "ppo",
+    steps: int = 100_000,
+    seed: int = 0,
+    observation: str = "measurement",
+    estimator: str | None = None,
+    n_envs: int | None = None,
+    progress_bar: bool = True,
+) -> Path:
+    """Train and save; returns the output folder."""
+    import gymnasium as gym
+    import stable_baselines3
+    import torch
+    from stable_baselines3 import PPO, SAC
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    import tenseg_gym  # noqa: F401  (registers the envs)
+
+    torch.set_num_threads(1)
+    out = Path(out)
+    (out / "monitor").mkdir(parents=True, exist_ok=True)
+    hp = load_hyperparameters(algo, env_id)
+    count = int(n_envs or hp.pop("n_envs", 1))
+    hp.pop("n_envs", None)
+    normalize = bool(hp.pop("normalize", False))
+    kwargs = env_kwargs(observation, estimator)
+    venv = make_vec_env(
+        lambda: gym.make(env_id, **kwargs),
+        n_envs=count,
+        seed=seed,
+        monitor_dir=str(out / "monitor"),
+    )
+    if normalize:
+        venv = VecNormalize(venv, norm_obs=True, norm_reward=True, gamma=hp.get("gamma", 0.99))
+    algorithm = {"ppo": PPO, "sac": SAC}[algo]
+    model = algorithm("MlpPolicy", venv, seed=seed, device="cpu", verbose=0, **hp)
+    model.learn(total_timesteps=int(steps), progress_bar=progress_bar)
+    model.save(out / "model.zip")
+    if normalize:
+        with open(out / "vecnormalize.pkl", "wb") as handle:
+            pickle.dump(venv, handle)
+    config = {
+        "env": env_id,
+        "observation": observation,
+        "estimator": estimator,
+        "algo": algo,
+        "steps": int(steps),
+        "seed": int(seed),
+        "n_envs": count,
+        "normalize": normalize,
+        "hyperparameters": hp,
+        "versions": {
+            "python": platform.python_version(),
+            "stable_baselines3": stable_baselines3.__version__,
+            "gymnasium": gym.__version__,
+            "torch": torch.__version__,
+        },
+    }
+    (out / "config.json").write_text(json.dumps(config, indent=2))
+    venv.close()
+    return out
+
+
+def run(args) -> int:
+    """``tenseg train`` entry point."""
+    folder = train(
+        args.env,
+        args.out,
+        algo=args.algo,
+        steps=args.steps,
+        seed=args.seed,
+        observation=args.observation,
+        estimator=args.estimator,
+        n_envs=args.n_envs,
+        progress_bar=not args.no_progress,
+    )
+    print(f"saved {args.algo} model, config and monitor logs to {folder}")
+    return 0

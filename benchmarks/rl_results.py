@@ -1,0 +1,129 @@
+"""RL results table: PPO on the true state, on the EKF estimate and on raw readings,
+against LQG, LQR on the true state and the zero policy.
+
+    python benchmarks/rl_results.py [--envs TensegGym/X-v0,TensegGym/Prism-v0] [--seeds 5]
+        [--steps 60000] [--episodes 20] [--jobs 2] [--out out/agents]
+
+Each PPO configuration is trained with ``--seeds`` training seeds (``tenseg train``'s
+code, saved under OUT/runs/...; an existing run is reused), then every trained model
+and every scripted policy is evaluated on the same ``--episodes`` episodes (reset seeds
+1000, 1001, ...). The table reports, per configuration, the mean over training seeds
+of the mean episode return, and the standard deviation across training seeds (for
+scripted policies: across episodes). Writes OUT/results.json and OUT/results.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+CONFIGS = {
+    "PPO, true state": {"observation": "state", "estimator": None},
+    "PPO, EKF estimate": {"observation": "measurement", "estimator": "ekf"},
+    "PPO, raw readings": {"observation": "measurement", "estimator": None},
+}
+SCRIPTED = {"LQG (LQR on EKF)": "lqg", "LQR, true state": "lqr-state", "zero policy": "zero"}
+
+
+def _run_folder(out: Path, env_id: str, label: str, seed: int) -> Path:
+    slug = label.split(",")[1].strip().replace(" ", "-")
+    return out / "runs" / env_id.replace("/", "_") / slug / f"seed{seed}"
+
+
+def _train_and_eval(job: tuple) -> dict:
+    env_id, label, seed, steps, episodes, folder = job
+    from agents.evaluate import evaluate, make_policy_and_env
+    from agents.train import train
+
+    folder = Path(folder)
+    if not (folder / "model.zip").is_file():
+        settings = CONFIGS[label]
+        train(env_id, folder, steps=steps, seed=seed, progress_bar=False, **settings)
+    policy, env, _ = make_policy_and_env(env_id, str(folder))
+    result = evaluate(env, policy, episodes)
+    return {"env": env_id, "config": label, "seed": seed, **result}
+
+
+def _scripted(job: tuple) -> dict:
+    env_id, label, episodes = job
+    from agents.evaluate import evaluate, make_policy_and_env
+
+    policy, env, _ = make_policy_and_env(env_id, SCRIPTED[label])
+    return {"env": env_id, "config": label, **evaluate(env, policy, episodes)}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--envs", default="TensegGym/X-v0,TensegGym/Prism-v0")
+    parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--steps", type=int, default=60_000)
+    parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--out", default="out/agents")
+    args = parser.parse_args()
+    out = Path(args.out)
+    envs = args.envs.split(",")
+    jobs = [
+        (env_id, label, seed, args.steps, args.episodes, str(_run_folder(out, env_id, label, seed)))
+        for env_id in envs
+        for label in CONFIGS
+        for seed in range(args.seeds)
+    ]
+    scripted = [(env_id, label, args.episodes) for env_id in envs for label in SCRIPTED]
+    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+        learned = list(pool.map(_train_and_eval, jobs))
+        fixed = list(pool.map(_scripted, scripted))
+    rows = []
+    for env_id in envs:
+        for label in CONFIGS:
+            runs = [r for r in learned if r["env"] == env_id and r["config"] == label]
+            means = [r["return_mean"] for r in runs]
+            rows.append(
+                {
+                    "env": env_id,
+                    "config": label,
+                    "return_mean": float(np.mean(means)),
+                    "return_spread": float(np.std(means)),
+                    "spread_over": f"{len(runs)} training seeds",
+                    "final_shape_error_mm": 1000
+                    * float(np.mean([r["final_shape_error_mean"] for r in runs])),
+                }
+            )
+        for label in SCRIPTED:
+            r = next(r for r in fixed if r["env"] == env_id and r["config"] == label)
+            rows.append(
+                {
+                    "env": env_id,
+                    "config": label,
+                    "return_mean": r["return_mean"],
+                    "return_spread": r["return_std"],
+                    "spread_over": f"{r['episodes']} episodes",
+                    "final_shape_error_mm": 1000 * r["final_shape_error_mean"],
+                }
+            )
+    out.mkdir(parents=True, exist_ok=True)
+    payload = {"config": vars(args), "rows": rows, "runs": learned, "scripted": fixed}
+    (out / "results.json").write_text(json.dumps(payload, indent=1))
+    lines = [
+        f"PPO: {args.steps} env steps per run, {args.seeds} training seeds; every policy "
+        f"evaluated on the same {args.episodes} episodes.",
+        "",
+        "| env | policy | mean return | spread | final shape error (mm) |",
+        "|---|---|---|---|---|",
+    ]
+    for row in rows:
+        lines.append(
+            f"| {row['env']} | {row['config']} | {row['return_mean']:.1f} | "
+            f"{row['return_spread']:.1f} ({row['spread_over']}) | "
+            f"{row['final_shape_error_mm']:.2f} |"
+        )
+    (out / "results.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()

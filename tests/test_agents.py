@@ -1,0 +1,100 @@
+"""Agents: scripted controllers, LQG, and a short stable-baselines3 training run."""
+
+import json
+
+import numpy as np
+import pytest
+
+from agents import LQRPolicy, Policy, SB3Policy, ZeroPolicy, evaluate, make_policy_and_env
+from agents.policies import body_frame_state
+from tenseg_gym.cli import main
+from tenseg_gym.wrappers import EstimatorWrapper
+
+
+@pytest.mark.parametrize("env_id", ["TensegGym/X-v0", "TensegGym/Prism-v0"])
+def test_lqg_beats_zero_policy(env_id):
+    lqg, env, settings = make_policy_and_env(env_id, "lqg")
+    assert settings["estimator"] == "ekf" and isinstance(lqg, LQRPolicy)
+    zero, zero_env, _ = make_policy_and_env(env_id, "zero")
+    assert isinstance(zero, ZeroPolicy)
+    a = evaluate(env, lqg, episodes=6, seed=50)
+    b = evaluate(zero_env, zero, episodes=6, seed=50)
+    # the same episodes, episode by episode: LQG does better on average
+    assert a["return_mean"] > b["return_mean"]
+    assert np.mean(np.array(a["returns"]) > np.array(b["returns"])) >= 0.5
+
+
+class Spy(Policy):
+    """Records what it is shown."""
+
+    def __init__(self, inner: Policy) -> None:
+        self.inner, self.seen = inner, []
+
+    def act(self, obs):
+        self.seen.append(np.array(obs))
+        return self.inner.act(obs)
+
+
+def test_policy_under_estimator_sees_the_estimate():
+    policy, env, _ = make_policy_and_env("TensegGym/X-v0", "lqg", estimator="ekf")
+    layers, layer = [], env
+    while hasattr(layer, "env"):
+        layers.append(layer)
+        layer = layer.env
+    assert any(isinstance(w, EstimatorWrapper) for w in layers)
+    spy = Spy(policy)
+    obs, info = env.reset(seed=0)
+    for _ in range(20):
+        action = spy.act(obs)
+        np.testing.assert_array_equal(spy.seen[-1], info["estimate"])
+        assert not np.allclose(spy.seen[-1], info["state"], atol=1e-9)
+        obs, _, _, _, info = env.step(action)
+
+
+def test_body_frame_removes_rigid_rotation():
+    policy, env, _ = make_policy_and_env("TensegGym/Prism-v0", "lqr-state")
+    task = env.unwrapped.task
+    angle = 0.9
+    c, s = np.cos(angle), np.sin(angle)
+    rotation = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    rotated = task.system.state(task.r_eq @ rotation.T, np.zeros_like(task.r_eq))
+    assert np.abs(rotated - task.x_eq).max() > 0.1
+    np.testing.assert_allclose(body_frame_state(task, rotated), task.x_eq, atol=1e-12)
+    np.testing.assert_allclose(policy.act(rotated), 0.0, atol=1e-9)
+
+
+def test_short_training_run_saves_reloads_and_evaluates(tmp_path):
+    out = tmp_path / "run"
+    code = main(
+        [
+            "train", "--env", "TensegGym/X-v0", "--estimator", "ekf", "--algo", "ppo",
+            "--steps", "1024", "--seed", "3", "--out", str(out), "--n-envs", "1",
+            "--no-progress",
+        ]
+    )  # fmt: skip
+    assert code == 0
+    for name in ["model.zip", "config.json", "vecnormalize.pkl"]:
+        assert (out / name).is_file()
+    monitor = list((out / "monitor").glob("*.monitor.csv"))
+    assert monitor and len(monitor[0].read_text().splitlines()) >= 3  # header + an episode
+    config = json.loads((out / "config.json").read_text())
+    assert config["estimator"] == "ekf" and config["hyperparameters"]["n_steps"] == 512
+    policy = SB3Policy.load(out)
+    _, env, _ = make_policy_and_env("TensegGym/X-v0", str(out))
+    result = evaluate(env, policy, episodes=1)
+    assert np.isfinite(result["return_mean"])
+    json_path = tmp_path / "eval.json"
+    code = main(
+        ["eval", "--env", "TensegGym/X-v0", "--policy", str(out), "--episodes", "2",
+         "--json", str(json_path)]
+    )  # fmt: skip
+    assert code == 0
+    assert json.loads(json_path.read_text())["episodes"] == 2
+
+
+def test_eval_rejects_bad_policies():
+    with pytest.raises(SystemExit, match="unknown policy"):
+        main(["eval", "--env", "TensegGym/X-v0", "--policy", "nonsense", "--episodes", "1"])
+    with pytest.raises(SystemExit) as info:
+        main(["eval", "--env", "TensegGym/Nope-v0", "--policy", "zero"])
+    assert info.value.code == 2

@@ -1,0 +1,245 @@
+"""Gymnasium environments: checkers, determinism, vector env, bad input, rendering."""
+
+import pickle
+import subprocess
+import sys
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import tenseg_gym
+from tenseg_gym.wrappers import EstimatorWrapper
+
+IDS = list(tenseg_gym.ENV_IDS)
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_checkers_pass_without_warnings(env_id):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env = gym.make(env_id)
+        check_env(env.unwrapped)
+        sb3_check_env(env, warn=True)
+        state_env = gym.make(env_id, observation="state")
+        check_env(state_env.unwrapped)
+        sb3_check_env(state_env, warn=True)
+
+
+def test_checkers_pass_with_estimator():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        # a wrapper is the point here: only Gymnasium's "use env.unwrapped" advice is allowed
+        warnings.filterwarnings("ignore", message=".*different from the unwrapped version.*")
+        env = gym.make("TensegGym/X-v0", estimator="ekf", include_covariance=True)
+        check_env(env)
+        sb3_check_env(env, warn=True)
+        assert env.observation_space.shape == (24,)
+
+
+def rollout(env, seed, steps=60):
+    obs, info = env.reset(seed=seed)
+    out = [obs]
+    rewards = []
+    rng = np.random.default_rng(seed)
+    for _ in range(steps):
+        action = rng.uniform(-1, 1, env.action_space.shape).astype(np.float32)
+        obs, reward, terminated, truncated, info = env.step(action)
+        out.append(obs)
+        rewards.append(reward)
+        if terminated or truncated:
+            obs, info = env.reset()
+            out.append(obs)
+    return np.array(out), np.array(rewards)
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_same_seed_same_trajectory_bit_for_bit(env_id):
+    a_obs, a_rew = rollout(gym.make(env_id), 7)
+    b_obs, b_rew = rollout(gym.make(env_id), 7)
+    c_obs, _ = rollout(gym.make(env_id), 8)
+    np.testing.assert_array_equal(a_obs, b_obs)
+    np.testing.assert_array_equal(a_rew, b_rew)
+    assert not np.array_equal(a_obs, c_obs)
+
+
+def test_env_pickles_and_async_vector_env_works():
+    env = gym.make("TensegGym/Prism-v0")
+    env.reset(seed=0)
+    clone = pickle.loads(pickle.dumps(env))
+    action = np.zeros(env.action_space.shape, dtype=np.float32)
+    np.testing.assert_array_equal(env.step(action)[0], clone.step(action)[0])
+    envs = gym.make_vec("TensegGym/X-v0", num_envs=2, vectorization_mode="async")
+    try:
+        obs, _ = envs.reset(seed=3)
+        obs2, rewards, *_ = envs.step(np.zeros(envs.action_space.shape, dtype=np.float32))
+        assert obs.shape == (2, 4) and obs2.shape == (2, 4) and np.all(np.isfinite(rewards))
+    finally:
+        envs.close()
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_many_random_steps_stay_finite(env_id):
+    # 10^5 steps through the native vector env (the same task code as the single env)
+    envs = gym.make_vec(env_id, num_envs=100, vectorization_mode="vector_entry_point")
+    envs.reset(seed=0)
+    envs.action_space.seed(0)
+    worst = 0.0
+    for _ in range(1000):
+        obs, rewards, terminated, truncated, info = envs.step(envs.action_space.sample())
+        assert np.all(np.isfinite(obs)) and np.all(np.isfinite(rewards))
+        assert np.all(envs.single_observation_space.low <= obs.min())
+        worst = max(worst, float(np.abs(obs).max()))
+    assert worst < 1e3
+    # and 10^4 through the single env with its wrappers
+    env = gym.make(env_id)
+    env.reset(seed=1)
+    env.action_space.seed(1)
+    for _ in range(10_000):
+        obs, reward, terminated, truncated, _ = env.step(env.action_space.sample())
+        assert np.all(np.isfinite(obs)) and np.isfinite(reward)
+        if terminated or truncated:
+            env.reset()
+
+
+@pytest.mark.parametrize("env_id", IDS)
+@pytest.mark.parametrize("observation", ["measurement", "state"])
+def test_vector_env_equals_single_envs(env_id, observation):
+    n, steps = 3, 40
+    envs = gym.make_vec(
+        env_id,
+        num_envs=n,
+        vectorization_mode="vector_entry_point",
+        max_episode_steps=15,
+        observation=observation,
+    )
+    singles = [gym.make(env_id, max_episode_steps=15, observation=observation) for _ in range(n)]
+    obs, _ = envs.reset(seed=11)
+    single_obs = np.array([env.reset(seed=11 + i)[0] for i, env in enumerate(singles)])
+    np.testing.assert_array_equal(obs, single_obs)
+    rng = np.random.default_rng(0)
+    done = np.zeros(n, dtype=bool)
+    for _ in range(steps):
+        actions = rng.uniform(-1, 1, envs.action_space.shape).astype(np.float32)
+        obs, rewards, terminated, truncated, _ = envs.step(actions)
+        for i, env in enumerate(singles):
+            if done[i]:  # next-step autoreset: the vector env reset this copy
+                expected, _ = env.reset()
+                np.testing.assert_array_equal(obs[i], expected)
+                assert rewards[i] == 0 and not terminated[i] and not truncated[i]
+            else:
+                o, r, te, tr, _ = env.step(actions[i])
+                np.testing.assert_array_equal(obs[i], o)
+                assert rewards[i] == r and terminated[i] == te and truncated[i] == tr
+        done = terminated | truncated
+    assert done.any() or truncated.any() or steps > 15
+
+
+def test_bad_actions():
+    env = gym.make("TensegGym/X-v0")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="finite"):
+        env.step(np.array([0.0, np.nan, 0.0, 0.0], dtype=np.float32))
+    with pytest.raises(ValueError, match=r"shape \(4,\)"):
+        env.step(np.zeros(3, dtype=np.float32))
+    # outside the box: clipped, exactly as the clipped action
+    a = gym.make("TensegGym/X-v0").unwrapped
+    b = gym.make("TensegGym/X-v0").unwrapped
+    a.reset(seed=5)
+    b.reset(seed=5)
+    big = np.array([3.0, -7.0, 0.5, 1.2])
+    oa, ra, *_ = a.step(big)
+    ob, rb, *_ = b.step(np.clip(big, -1, 1))
+    np.testing.assert_array_equal(oa, ob)
+    assert ra == rb
+
+
+def test_info_and_state_observation():
+    env = gym.make("TensegGym/Prism-v0", observation="state")
+    obs, info = env.reset(seed=2)
+    for key in ["state", "com", "node_positions", "measurement", "terminated_by"]:
+        assert key in info
+    np.testing.assert_array_equal(obs, info["state"])
+    assert info["node_positions"].shape == (6, 3) and info["measurement"].shape == (9,)
+    obs, *_, info = env.step(np.ones(3, dtype=np.float32))
+    # the command moves towards the target at the rate limit
+    task = env.unwrapped.task
+    np.testing.assert_allclose(info["rest_length_change"], task.max_rate_step)
+
+
+def test_termination_flags():
+    env = gym.make("TensegGym/X-v0", reset_noise_scale=0.4)
+    env.reset(seed=0)
+    _, _, terminated, _, info = env.step(np.zeros(4, dtype=np.float32))
+    assert terminated and info["terminated_by"] == "collapsed"
+    env = gym.make("TensegGym/X-v0", max_speed=1e-3)
+    env.reset(seed=0)
+    obs, reward, terminated, _, info = env.step(np.zeros(4, dtype=np.float32))
+    assert terminated and info["terminated_by"] == "diverged"
+    assert np.all(np.isfinite(obs)) and np.isfinite(reward) and reward < -100
+
+
+def test_rgb_array_and_record_video(tmp_path):
+    env = gym.make("TensegGym/Icosahedron-v0", render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.shape == (400, 400, 3) and frame.dtype == np.uint8 and frame.std() > 0
+    recorder = gym.wrappers.RecordVideo(
+        gym.make("TensegGym/X-v0", render_mode="rgb_array", max_episode_steps=20),
+        str(tmp_path),
+        episode_trigger=lambda e: True,
+    )
+    recorder.reset(seed=0)
+    for _ in range(20):
+        *_, terminated, truncated, _ = recorder.step(np.zeros(4, dtype=np.float32))
+        if terminated or truncated:
+            break
+    recorder.close()
+    videos = list(tmp_path.glob("*.mp4"))
+    assert videos and videos[0].stat().st_size > 1000
+    human = gym.make("TensegGym/X-v0", render_mode="human")
+    human.reset(seed=0)
+    human.step(np.zeros(4, dtype=np.float32))
+    human.close()
+
+
+def test_make_by_module_prefix_without_import():
+    code = (
+        "import gymnasium as gym; env = gym.make('tenseg_gym:TensegGym/X-v0'); "
+        "print(env.reset(seed=0)[0].shape)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "(4,)"
+
+
+@pytest.mark.parametrize("name", ["ekf", "ukf", "kalman", "luenberger"])
+def test_estimator_wrapper(name):
+    env = gym.make("TensegGym/X-v0", estimator=name)
+    obs, info = env.reset(seed=4)
+    assert obs.shape == (12,)
+    np.testing.assert_array_equal(obs, info["estimate"])
+    errors = []
+    for _ in range(100):
+        obs, _, _, _, info = env.step(np.zeros(4, dtype=np.float32))
+        errors.append(np.linalg.norm(obs - info["state"]))
+        assert not np.array_equal(obs, info["state"])  # an estimate, not the truth
+    # the estimate tracks the state: error well below the state's own spread
+    spread = np.sqrt(np.trace(env.unwrapped.task.initial_covariance()))
+    assert np.mean(errors[-50:]) < 0.5 * spread
+    if name in ("ekf", "ukf"):
+        assert info["covariance"].shape == (12, 12)
+    assert isinstance(env, EstimatorWrapper)
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="observation"):
+        gym.make("TensegGym/X-v0", observation="pixels")
+    with pytest.raises(ValueError, match="render_mode"):
+        gym.make("TensegGym/X-v0", render_mode="ascii")
+    with pytest.raises(ValueError, match="unknown estimator"):
+        gym.make("TensegGym/X-v0", estimator="magic")
+    with pytest.raises(ValueError, match="frame_skip"):
+        gym.make("TensegGym/X-v0", frame_skip=0)
