@@ -5,8 +5,12 @@ nonlinear model here and stores the result on the filterpy object:
 
     x[k+1|k] = f(x[k|k], u),  F = df/dx (x[k|k], u),  P[k+1|k] = F P F^T + Q
 
-The update is filterpy's ``update(z, HJacobian, Hx, R)``, which in filterpy 2.0 uses
-the Joseph form (I - K H) P (I - K H)^T + K R K^T; P is symmetrised after every step.
+The update is done here, in the same form as filterpy's ``update(z, HJacobian, Hx, R)``
+(which the filterpy object would run), to skip its per-call overhead:
+S = H P H^T + R, K = P H^T S^-1, x += K (y - h(x)) and the Joseph form
+P = (I - K H) P (I - K H)^T + K R K^T; the filterpy object stays the state holder (its
+``x, P, y, S, SI, K, z, x_post, P_post`` are set as filterpy sets them). P is
+symmetrised after every step.
 Jacobians are the system's analytic ``F`` and ``H`` (no finite differences). With NaN
 dropouts the update uses only the finite rows: h(x)[rows], H(x)[rows], R[rows, rows].
 """
@@ -94,18 +98,29 @@ class EKF(Estimator):
 
     def _update(self, y: Array, rows: Array) -> None:
         sys_, n, k = self.system, self.dim_x, rows.size
-
-        def hx(xc: Array) -> Array:
-            return as_vector(sys_.h(xc[:, 0]), self.dim_y, "system.h(x)")[rows].reshape(-1, 1)
-
-        def HJ(xc: Array) -> Array:
-            return as_matrix(sys_.H(xc[:, 0]), self.dim_y, n, "system.H(x)")[rows]
-
-        R = self.R[np.ix_(rows, rows)]
+        kf = self.kf
+        x = kf.x[:, 0]
+        full = k == self.dim_y
+        hx = as_vector(sys_.h(x), self.dim_y, "system.h(x)")
+        H = as_matrix(sys_.H(x), self.dim_y, n, "system.H(x)")
+        if full:
+            R = self.R
+        else:
+            hx, H, R = hx[rows], H[rows], self.R[np.ix_(rows, rows)]
+        P = kf.P
+        PHT = P @ H.T
+        S = H @ PHT + R
         try:
-            self.kf.update(y.reshape(-1, 1), HJacobian=HJ, Hx=hx, R=R)
+            SI = np.linalg.inv(S)
         except np.linalg.LinAlgError:
             raise ValueError("innovation covariance H P H^T + R is singular") from None
-        self.kf.P = symmetrize(self.kf.P)
-        self.y_res = self.kf.y.reshape(k).copy()
-        self.S = np.array(self.kf.S)
+        K = PHT @ SI
+        res = y - hx
+        I_KH = np.eye(n) - K @ H
+        kf.x = (x + K @ res).reshape(-1, 1)
+        kf.P = symmetrize(I_KH @ P @ I_KH.T + K @ R @ K.T)
+        kf.y, kf.S, kf.SI, kf.K = res.reshape(-1, 1), S, SI, K
+        kf.z = y.reshape(-1, 1).copy()
+        kf.x_post, kf.P_post = kf.x.copy(), kf.P.copy()
+        self.y_res = res.copy()
+        self.S = np.array(S)

@@ -28,7 +28,7 @@ from numpy.typing import ArrayLike
 from ._checks import Array, as_positive_float
 from ._linalg import gain, joseph
 from .base import Estimator
-from .luenberger import discrete_observer_gain
+from .luenberger import design_matrix, discrete_observer_gain
 from .systems import LinearSystem, discretize
 
 __all__ = ["SteadyStateKalman", "filter_gain_from_prior"]
@@ -62,7 +62,11 @@ class SteadyStateKalman(Estimator):
     name = "kalman"
 
     def __init__(
-        self, system: LinearSystem, dt: float | None = None, x0: ArrayLike | None = None
+        self,
+        system: LinearSystem,
+        dt: float | None = None,
+        x0: ArrayLike | None = None,
+        stability_margin: float = 0.0,
     ) -> None:
         if not isinstance(system, LinearSystem):
             raise ValueError(f"SteadyStateKalman needs a LinearSystem, got {type(system).__name__}")
@@ -79,7 +83,10 @@ class SteadyStateKalman(Estimator):
         super().__init__(sysd.dim_x, sysd.dim_u, sysd.dim_y)
         self.discrete = sysd
         self.dt = float(sysd.dt)
-        self.L, self.P_prior = discrete_observer_gain(sysd.A, sysd.C, sysd.Q, sysd.R)
+        if not (np.isfinite(stability_margin) and stability_margin >= 0):
+            raise ValueError(f"stability_margin must be >= 0 (1/s), got {stability_margin!r}")
+        self._A_design = design_matrix(sysd, stability_margin)
+        self.L, self.P_prior = discrete_observer_gain(self._A_design, sysd.C, sysd.Q, sysd.R)
         self.K, self.S_steady, self.P_posterior = filter_gain_from_prior(
             self.P_prior, sysd.C, sysd.R
         )
@@ -114,7 +121,7 @@ class SteadyStateKalman(Estimator):
             idx = np.asarray(key, dtype=int)
             C, R = s.C[idx], s.R[np.ix_(idx, idx)]
             try:
-                _, P = discrete_observer_gain(s.A, C, s.Q, R)
+                _, P = discrete_observer_gain(self._A_design, C, s.Q, R)
             except ValueError:
                 P = self.P_prior
             self._cache[key] = filter_gain_from_prior(P, C, R)

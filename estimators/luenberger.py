@@ -29,13 +29,14 @@ from __future__ import annotations
 
 import control
 import numpy as np
+import scipy.linalg
 from numpy.typing import ArrayLike
 
 from ._checks import Array, as_covariance, as_matrix, as_positive_float
 from .base import Estimator
 from .systems import LinearSystem, zoh
 
-__all__ = ["Luenberger", "discrete_observer_gain", "observer_gain"]
+__all__ = ["Luenberger", "design_matrix", "discrete_observer_gain", "observer_gain"]
 
 #: Closed-loop eigenvalues must satisfy Re < -margin (continuous) or |z| < 1 - margin.
 STABILITY_MARGIN = 1e-9
@@ -65,10 +66,18 @@ def observer_gain(A: ArrayLike, C: ArrayLike, Q: ArrayLike, R: ArrayLike) -> tup
     """
     A = np.asarray(A, dtype=float)
     n = A.shape[0]
+    C = np.asarray(C, float)
     try:
-        L, P, E = control.lqe(A, np.eye(n), np.asarray(C, float), Q, R)
+        L, P, E = control.lqe(A, np.eye(n), C, Q, R)
     except Exception as exc:  # python-control raises several types here
-        raise ValueError(f"no stabilising continuous Riccati solution: {exc}") from None
+        # python-control balances the Hamiltonian pencil, which fails on stiff systems
+        # (eigenvalues from 1e-3 to 1e2 rad/s); scipy without balancing often succeeds
+        try:
+            P = scipy.linalg.solve_continuous_are(A.T, C.T, Q, R, balanced=False)
+        except Exception:
+            raise ValueError(f"no stabilising continuous Riccati solution: {exc}") from None
+        L = P @ C.T @ np.linalg.inv(np.asarray(R, float))
+        E = np.linalg.eigvals(A - L @ C)
     if np.max(np.real(E), initial=-np.inf) >= -STABILITY_MARGIN:
         raise ValueError(
             "no stabilising continuous Riccati solution: A - L C has eigenvalues with "
@@ -90,16 +99,33 @@ def discrete_observer_gain(
     """
     A = np.asarray(A, dtype=float)
     n = A.shape[0]
+    C = np.asarray(C, float)
     try:
-        L, P, E = control.dlqe(A, np.eye(n), np.asarray(C, float), Q, R)
+        L, P, E = control.dlqe(A, np.eye(n), C, Q, R)
     except Exception as exc:  # python-control raises several types here
-        raise ValueError(f"no stabilising discrete Riccati solution: {exc}") from None
+        # as in observer_gain: retry without balancing (stiff systems)
+        try:
+            P = scipy.linalg.solve_discrete_are(A.T, C.T, Q, R, balanced=False)
+        except Exception:
+            raise ValueError(f"no stabilising discrete Riccati solution: {exc}") from None
+        L = A @ P @ C.T @ np.linalg.inv(C @ P @ C.T + np.asarray(R, float))
+        E = np.linalg.eigvals(A - L @ C)
     if np.max(np.abs(E), initial=0.0) >= 1.0 - STABILITY_MARGIN:
         raise ValueError(
             "no stabilising discrete Riccati solution: A - L C has eigenvalues with "
             "|z| >= 1 ((A, C) not detectable?)"
         )
     return np.asarray(L, dtype=float), np.asarray(P, dtype=float)
+
+
+def design_matrix(system: LinearSystem, stability_margin: float) -> Array:
+    """A shifted by a stability margin (1/s) for gain design (see :class:`Luenberger`)."""
+    A = np.asarray(system.A, dtype=float)
+    if stability_margin == 0:
+        return A
+    if system.is_discrete:
+        return np.exp(-stability_margin * system.dt) * A
+    return A - stability_margin * np.eye(A.shape[0])
 
 
 def _observer_zoh(
@@ -122,6 +148,10 @@ class Luenberger(Estimator):
     dt : step in s for a continuous system; for a discrete one it must match.
     L : (n, p) gain to use instead of the Riccati design.
     x0 : (n,) initial estimate, default zeros.
+    stability_margin : 1/s, >= 0; the gain is designed for A - margin I (continuous) or
+        exp(-margin dt) A (discrete), so that modes the output cannot see and that do
+        not decay (|lambda| = 1, Re = 0) still admit a Riccati solution. The observer
+        itself runs on the true A. 0 (default) is the plain design.
     """
 
     name = "luenberger"
@@ -134,9 +164,12 @@ class Luenberger(Estimator):
         dt: float | None = None,
         L: ArrayLike | None = None,
         x0: ArrayLike | None = None,
+        stability_margin: float = 0.0,
     ) -> None:
         if not isinstance(system, LinearSystem):
             raise ValueError(f"Luenberger needs a LinearSystem, got {type(system).__name__}")
+        if not (np.isfinite(stability_margin) and stability_margin >= 0):
+            raise ValueError(f"stability_margin must be >= 0 (1/s), got {stability_margin!r}")
         super().__init__(system.dim_x, system.dim_u, system.dim_y)
         self.system = system
         self.continuous = not system.is_discrete
@@ -152,7 +185,8 @@ class Luenberger(Estimator):
         if L is None:
             Qw, Rw = _weights(system, Q, R)
             design = observer_gain if self.continuous else discrete_observer_gain
-            L, self.P_riccati = design(system.A, system.C, Qw, Rw)
+            A_design = design_matrix(system, stability_margin)
+            L, self.P_riccati = design(A_design, system.C, Qw, Rw)
         else:
             L = as_matrix(L, n, p, "L")
             self.P_riccati = None

@@ -13,10 +13,11 @@ Built-ins and what they need:
     * a discrete LinearSystem: discrete predictor observer (``dlqe`` gain); or
     * a NonlinearSystem with ``linearize(x, u)``: linearised at ``x_lin`` (default
       ``x0``) and ``u_lin`` (default zeros), then as a discrete LinearSystem.
-    Optional ``Q``, ``R`` (design weights, default the system's), ``L`` (gain).
+    Optional ``Q``, ``R`` (design weights, default the system's), ``L`` (gain),
+    ``stability_margin`` (1/s, gain designed on a shifted A; see Luenberger).
 ``"kalman"`` -> :class:`~estimators.kalman.SteadyStateKalman`
     Same three kinds of ``system`` as "luenberger" (continuous needs ``dt``); the
-    system's Q and R are used.
+    system's Q and R are used; optional ``stability_margin`` as for "luenberger".
 ``"ekf"`` -> :class:`~estimators.ekf.EKF`
     A NonlinearSystem, or a LinearSystem (continuous needs ``dt``) viewed through
     :func:`~estimators.systems.as_nonlinear`.
@@ -109,9 +110,11 @@ def _make_luenberger(
     P0: ArrayLike | None = None,
     x_lin: ArrayLike | None = None,
     u_lin: ArrayLike | None = None,
+    stability_margin: float = 0.0,
 ) -> Estimator:
     lin = _linear(system, x0, x_lin, u_lin)
-    return _reset(Luenberger(lin, Q=Q, R=R, dt=dt, L=L), x0, P0)
+    observer = Luenberger(lin, Q=Q, R=R, dt=dt, L=L, stability_margin=stability_margin)
+    return _reset(observer, x0, P0)
 
 
 def _make_kalman(
@@ -122,9 +125,10 @@ def _make_kalman(
     P0: ArrayLike | None = None,
     x_lin: ArrayLike | None = None,
     u_lin: ArrayLike | None = None,
+    stability_margin: float = 0.0,
 ) -> Estimator:
     lin = _linear(system, x0, x_lin, u_lin)
-    return _reset(SteadyStateKalman(lin, dt=dt), x0, P0)
+    return _reset(SteadyStateKalman(lin, dt=dt, stability_margin=stability_margin), x0, P0)
 
 
 def _nonlinear(system: Any, dt: float | None) -> NonlinearSystem:

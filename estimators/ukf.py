@@ -19,12 +19,19 @@ measurement function ``hx(x)[rows]`` and ``R[rows, rows]`` for the finite rows o
 (filterpy's update rebuilds its measurement sigma points per call, so this is
 exact). The sigma points for the update are redrawn from the current (x, P), so an
 update may come first (``step`` order) or follow a manual change of x or P.
+
+Batched systems: if the system also offers ``f_batch(X (s, dim_x), u) -> (s, dim_x)``
+(and/or ``h_batch(X (s, dim_x)) -> (s, dim_y)``), all sigma points are propagated (read)
+in one call instead of one ``f`` (``h``) call per point; the filterpy object's
+``compute_process_sigmas`` hook is overridden for f, and the update does filterpy's
+steps itself for h (same formulas: S and x from the unscented transform, K = Pxz S^-1,
+P -= K S K^T). The results equal the per-point path up to round-off.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter, unscented_transform
 from numpy.typing import ArrayLike
 
 from ._checks import Array, as_covariance, as_vector
@@ -34,6 +41,40 @@ from .ekf import _check_system
 from .systems import NonlinearSystem
 
 __all__ = ["UKF"]
+
+
+class _BatchUKF(UnscentedKalmanFilter):
+    """filterpy's UKF with optional batched f (``fx_batch(sigmas, **fx_args)``)."""
+
+    fx_batch = None
+
+    def compute_process_sigmas(self, dt, fx=None, **fx_args):
+        if self.fx_batch is None or fx is not None:
+            return super().compute_process_sigmas(dt, fx, **fx_args)
+        sigmas = self.points_fn.sigma_points(self.x, self.P)
+        self.sigmas_f = self.fx_batch(sigmas, **fx_args)
+        return None
+
+    def cross_variance(self, x, z, sigmas_f, sigmas_h):
+        if self.residual_x is np.subtract and self.residual_z is np.subtract:
+            return (self.Wc[:, None] * (sigmas_f - x)).T @ (sigmas_h - z)
+        return super().cross_variance(x, z, sigmas_f, sigmas_h)
+
+    def update_with_sigmas(self, z, R, sigmas_h):
+        """filterpy's ``update`` with the measurement sigma points already computed."""
+        self.sigmas_h = sigmas_h
+        zp, self.S = unscented_transform(
+            sigmas_h, self.Wm, self.Wc, R, self.z_mean, self.residual_z
+        )
+        self.SI = self.inv(self.S)
+        Pxz = self.cross_variance(self.x, zp, self.sigmas_f, sigmas_h)
+        self.K = Pxz @ self.SI
+        self.y = self.residual_z(z, zp)
+        self.x = self.state_add(self.x, self.K @ self.y)
+        self.P = self.P - self.K @ (self.S @ self.K.T)
+        self.z = np.array(z, copy=True)
+        self.x_post = self.x.copy()
+        self.P_post = self.P.copy()
 
 
 class UKF(Estimator):
@@ -77,9 +118,21 @@ class UKF(Estimator):
             return as_vector(self.system.h(x), p, "system.h(x)")
 
         self._hx = hx
-        self.kf = UnscentedKalmanFilter(
-            n, p, float(system.dt), hx, fx, self.points, sqrt_fn=robust_sqrt
-        )
+        self.kf = _BatchUKF(n, p, float(system.dt), hx, fx, self.points, sqrt_fn=robust_sqrt)
+        f_batch = getattr(system, "f_batch", None)
+        h_batch = getattr(system, "h_batch", None)
+        if callable(f_batch):
+
+            def fx_batch(X: Array, u: Array) -> Array:
+                out = np.asarray(f_batch(X, u), dtype=float)
+                if out.shape != X.shape or not np.isfinite(out).all():
+                    raise ValueError(
+                        f"system.f_batch(X, u) must return finite values of shape {X.shape}"
+                    )
+                return out
+
+            self.kf.fx_batch = fx_batch
+        self._h_batch = h_batch if callable(h_batch) else None
         self.kf.Q = as_covariance(system.Q, n, "system.Q")
         self.kf.R = as_covariance(system.R, p, "system.R")
         self.reset(x0, P0)
@@ -116,13 +169,22 @@ class UKF(Estimator):
         kf = self.kf
         kf.P = repair_covariance(kf.P)
         kf.sigmas_f = self.points.sigma_points(kf.x, kf.P)
-        R = kf.R[np.ix_(rows, rows)]
-
-        def hx_rows(x: Array) -> Array:
-            return self._hx(x)[rows]
-
+        R = kf.R if rows.size == self.dim_y else kf.R[np.ix_(rows, rows)]
         try:
-            kf.update(y, R=R, hx=hx_rows)
+            if self._h_batch is not None:
+                sigmas_h = np.asarray(self._h_batch(kf.sigmas_f), dtype=float)
+                shape = (kf.sigmas_f.shape[0], self.dim_y)
+                if sigmas_h.shape != shape or not np.isfinite(sigmas_h).all():
+                    raise ValueError(
+                        f"system.h_batch(X) must return finite values of shape {shape}"
+                    )
+                kf.update_with_sigmas(y, R, sigmas_h[:, rows])
+            else:
+
+                def hx_rows(x: Array) -> Array:
+                    return self._hx(x)[rows]
+
+                kf.update(y, R=R, hx=hx_rows)
         except np.linalg.LinAlgError:
             raise ValueError("innovation covariance of the UKF update is singular") from None
         kf.P = repair_covariance(kf.P)

@@ -19,6 +19,11 @@ axis, held over each physics substep (that is how the environments inject it). Q
 that noise mapped through the linearised substep dynamics at the reference
 configuration: Q = sum_s Phi^s Gamma S Gamma^T Phi^s^T, with Phi, Gamma the exact
 zero-order-hold maps of one substep. Measurement noise: R from the sensor.
+
+Batched evaluation (optional extras of the protocol, used by the UKF when present):
+``f_batch(X (s, dim_x), u) -> (s, dim_x)`` steps s states in one compiled call
+(``kernel.step_batch``) and ``h_batch(X (s, dim_x)) -> (s, dim_y)`` reads them; both
+agree with ``f`` and ``h`` row by row.
 """
 
 from __future__ import annotations
@@ -91,13 +96,25 @@ class TensegritySystem:
         self._z_from_positions = np.ascontiguousarray((model.N.T @ model.D)[:, order])
         self._translation = np.tile(np.eye(dim), (n, 1))  # (size, dim)
         self._com_weights = np.kron(model.masses / model.masses.sum(), np.eye(dim))  # (dim, size)
-        self._seed_tangent = np.zeros((2 * size, self.dim_x + self.dim_u))
+        self._seed_tangent = np.zeros((2 * size, self.dim_x + self.dim_u))  # d(r, v)/d(x, u)
         self._seed_tangent[:size, :n_z] = self._positions_from_z
         self._seed_tangent[size:, n_z : 2 * n_z] = self._positions_from_z
         if self.include_com:
             self._seed_tangent[:size, 2 * n_z : 2 * n_z + dim] = self._translation
             self._seed_tangent[size:, 2 * n_z + dim : self.dim_x] = self._translation
         self._work = np.empty((8, n, dim))
+        self._size = size
+        self._r_from_x = np.zeros((size, self.dim_x))  # node-major flat r = M x[:dim_x]
+        self._r_from_x[:, :n_z] = self._positions_from_z
+        self._v_from_x = np.zeros((size, self.dim_x))
+        self._v_from_x[:, n_z : 2 * n_z] = self._positions_from_z
+        if self.include_com:
+            self._r_from_x[:, 2 * n_z : 2 * n_z + dim] = self._translation
+            self._v_from_x[:, 2 * n_z + dim :] = self._translation
+        self._x_from_r, self._x_from_v = self._state_maps()
+        self._r_from_tangent = np.ascontiguousarray(self._seed_tangent[:size])
+        self._v_from_tangent = np.ascontiguousarray(self._seed_tangent[size:])
+        self._H_const: np.ndarray | None = None  # H of a sensor with a constant Jacobian
         self._cache_key: bytes | None = None
         self._cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.R = self.sensor.R(model)
@@ -115,10 +132,36 @@ class TensegritySystem:
     def positions(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Node positions and velocities (n, dim) of x; centre of mass at 0 unless estimated."""
         x = self._check_x(x)
-        n_z, dim = self.n_z, self.model.dim
-        com = x[2 * n_z : 2 * n_z + dim] if self.include_com else None
-        com_v = x[2 * n_z + dim :] if self.include_com else None
-        return self.model.positions_from_state(x[: 2 * n_z], com, com_v)
+        shape = (self.model.n_nodes, self.model.dim)
+        return (self._r_from_x @ x).reshape(shape), (self._v_from_x @ x).reshape(shape)
+
+    def _state_maps(self) -> tuple[np.ndarray, np.ndarray]:
+        """(dim_x, size) maps from node-major flat r and v to x (the rows of ``state``)."""
+        n_z, dim, size = self.n_z, self.model.dim, self._size
+        from_r = np.zeros((self.dim_x, size))
+        from_v = np.zeros((self.dim_x, size))
+        from_r[:n_z] = self._z_from_positions
+        from_v[n_z : 2 * n_z] = self._z_from_positions
+        if self.include_com:
+            from_r[2 * n_z : 2 * n_z + dim] = self._com_weights
+            from_v[2 * n_z + dim :] = self._com_weights
+        return from_r, from_v
+
+    def _fast_state(self, r: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """x (..., dim_x) from node-major r, v (..., n, dim), unchecked."""
+        lead = r.shape[:-2]
+        r_flat = r.reshape(*lead, self._size)
+        v_flat = v.reshape(*lead, self._size)
+        return r_flat @ self._x_from_r.T + v_flat @ self._x_from_v.T
+
+    def _batch_positions(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        X = np.asarray(X, dtype=float)
+        if X.ndim != 2 or X.shape[1] != self.dim_x:
+            raise ValueError(f"X must have shape (s, {self.dim_x}), got {X.shape}")
+        if not np.isfinite(X).all():
+            raise ValueError("X must be finite")
+        shape = (X.shape[0], self.model.n_nodes, self.model.dim)
+        return (X @ self._r_from_x.T).reshape(shape), (X @ self._v_from_x.T).reshape(shape)
 
     # ------------------------------------------------------------ dynamics
     def f(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -140,11 +183,38 @@ class TensegritySystem:
 
     def H(self, x: np.ndarray) -> np.ndarray:
         """dh/dx (dim_y, dim_x)."""
+        if self._H_const is not None:
+            self._check_x(x)
+            return self._H_const.copy()
         r, v = self.positions(x)
         d_pos, d_vel = self.sensor.jacobian(self.model, r, v)
         p, size = d_pos.shape[0], r.size
-        d_pos, d_vel = d_pos.reshape(p, size), d_vel.reshape(p, size)
-        return np.hstack([d_pos, d_vel]) @ self._seed_tangent[:, : self.dim_x]
+        H = d_pos.reshape(p, size) @ self._r_from_x + d_vel.reshape(p, size) @ self._v_from_x
+        if self.sensor.constant_jacobian:
+            self._H_const = H.copy()
+        return H
+
+    def f_batch(self, X: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """f of each row of X (s, dim_x) under one control u (dim_u,): (s, dim_x)."""
+        model = self.model
+        u = self.model.check_control(u if u is not None else np.zeros(self.dim_u))
+        r, v = self._batch_positions(X)
+        r, v = np.ascontiguousarray(r), np.ascontiguousarray(v)
+        batch = r.shape[0]
+        pi, pj, mu, rest, gamma, one_sided, axial = model.kernel_args(model.rest_lengths(u))
+        rest = np.ascontiguousarray(np.broadcast_to(rest, (batch, rest.size)))
+        shape = (batch, self.substeps, model.n_nodes, model.dim)
+        forces = np.ascontiguousarray(np.broadcast_to(model.external_forces, shape))
+        kernel.step_batch(
+            r, v, self.substeps, self.physics_dt, self.method, pi, pj, mu, rest, gamma,
+            one_sided, axial, model.inv_mass, forces, model.gravity,
+        )  # fmt: skip
+        return self._fast_state(r, v)
+
+    def h_batch(self, X: np.ndarray) -> np.ndarray:
+        """h of each row of X (s, dim_x): (s, dim_y)."""
+        r, v = self._batch_positions(X)
+        return self.sensor.value(self.model, r, v)
 
     def linearize(self, x: np.ndarray, u: np.ndarray | None = None) -> LinearSystem:
         """Discrete linearisation at (x, u): A = F, B = G, c, C = H, d, with Q, R, dt."""
@@ -188,7 +258,7 @@ class TensegritySystem:
         x = np.asarray(x, dtype=float)
         if x.shape != (self.dim_x,):
             raise ValueError(f"x must have shape ({self.dim_x},), got {x.shape}")
-        if not np.all(np.isfinite(x)):
+        if not np.isfinite(x).all():
             raise ValueError("x must be finite")
         return x
 
@@ -204,35 +274,24 @@ class TensegritySystem:
         rest = model.rest_lengths(u)
         args = model.kernel_args(rest)
         if tangents:
-            size = r.size
-            tr = self._seed_tangent[:size].copy()  # step_tangent works in place
-            tv = self._seed_tangent[size:].copy()
-            for _ in range(self.substeps):
-                kernel.step_tangent(
-                    r, v, tr, tv, self.dim_x, self.physics_dt, self.method, *args,
-                    model.inv_mass, model.external_forces, model.gravity, model.actuated,
-                    self._work,
-                )  # fmt: skip
-            jac = self._out_rows(np.vstack([tr, tv]))
+            tr = self._r_from_tangent.copy()  # step_tangent_n works in place
+            tv = self._v_from_tangent.copy()
+            kernel.step_tangent_n(
+                r, v, tr, tv, self.substeps, self.dim_x, self.physics_dt, self.method, *args,
+                model.inv_mass, model.external_forces, model.gravity, model.actuated,
+                self._work,
+            )  # fmt: skip
+            jac = self._x_from_r @ tr + self._x_from_v @ tv
             F, G = jac[:, : self.dim_x], jac[:, self.dim_x :]
         else:
-            for _ in range(self.substeps):
-                kernel.step(
-                    r, v, self.physics_dt, self.method, *args, model.inv_mass,
-                    model.external_forces, model.gravity, self._work,
-                )  # fmt: skip
+            kernel.step_n(
+                r, v, self.substeps, self.physics_dt, self.method, *args, model.inv_mass,
+                model.external_forces, model.gravity, self._work,
+            )  # fmt: skip
             F = G = None
-        result = (self.state(r, v), F, G)
+        result = (self._fast_state(r, v), F, G)
         self._cache_key, self._cache = key, result
         return result
-
-    def _out_rows(self, tangent: np.ndarray) -> np.ndarray:
-        """Map tangents of node-major (r, v) (2 size, c) to tangents of x (dim_x, c)."""
-        size = tangent.shape[0] // 2
-        rows = [self._z_from_positions @ tangent[:size], self._z_from_positions @ tangent[size:]]
-        if self.include_com:
-            rows += [self._com_weights @ tangent[:size], self._com_weights @ tangent[size:]]
-        return np.vstack(rows)
 
     def _noise_input_continuous(self) -> np.ndarray:
         """d x_dot / d F_node (dim_x, n*dim): node forces enter through H^-1."""

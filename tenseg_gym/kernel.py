@@ -352,11 +352,13 @@ def step_tangent(
     jr = np.empty((size, size))
     jv = np.empty((size, size))
     ju = np.empty((size, k_act))
-    args = (pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass)
 
     def forcing(rr, vv, dr, dv):
         # tangent of the acceleration: jr dr + jv dv (+ ju on the control columns)
-        acceleration_jacobians(rr, vv, *args, actuated, jr, jv, ju)
+        acceleration_jacobians(
+            rr, vv, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass, actuated,
+            jr, jv, ju,
+        )  # fmt: skip
         out = jr @ dr + jv @ dv
         for c in range(k_act):
             for s in range(size):
@@ -367,13 +369,19 @@ def step_tangent(
         dacc = forcing(r, v, tr, tv)
         tv += dt * dacc
         tr += dt * tv
-        step(r, v, dt, method, *args, external, gravity, work)
+        step(
+            r, v, dt, method, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass,
+            external, gravity, work,
+        )  # fmt: skip
         return
     half = 0.5 * dt
     r0 = r.copy()
     v0 = v.copy()
     acc = work[0]
-    accelerations(r0, v0, *args, external, gravity, acc)
+    accelerations(
+        r0, v0, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass, external,
+        gravity, acc,
+    )  # fmt: skip
     k1r = tv.copy()
     k1v = forcing(r0, v0, tr, tv)
     rs = r0 + half * v0
@@ -382,7 +390,10 @@ def step_tangent(
     dv = tv + half * k1v
     k2r = dv.copy()
     k2v = forcing(rs, vs, dr, dv)
-    accelerations(rs, vs, *args, external, gravity, acc)
+    accelerations(
+        rs, vs, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass, external,
+        gravity, acc,
+    )  # fmt: skip
     vs2 = vs.copy()
     rs = r0 + half * vs2
     vs = v0 + half * acc
@@ -390,7 +401,10 @@ def step_tangent(
     dv = tv + half * k2v
     k3r = dv.copy()
     k3v = forcing(rs, vs, dr, dv)
-    accelerations(rs, vs, *args, external, gravity, acc)
+    accelerations(
+        rs, vs, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass, external,
+        gravity, acc,
+    )  # fmt: skip
     rs = r0 + dt * vs
     vs = v0 + dt * acc
     dr = tr + dt * k3r
@@ -402,4 +416,187 @@ def step_tangent(
         for c in range(cols):
             tr[s, c] += sixth * (k1r[s, c] + 2.0 * k2r[s, c] + 2.0 * k3r[s, c] + k4r[s, c])
             tv[s, c] += sixth * (k1v[s, c] + 2.0 * k2v[s, c] + 2.0 * k3v[s, c] + k4v[s, c])
-    step(r, v, dt, method, *args, external, gravity, work)
+    step(
+            r, v, dt, method, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass,
+            external, gravity, work,
+        )  # fmt: skip
+
+
+# ---------------------------------------------------------------------------
+# Multi-step drivers for the sampled systems of the estimators (one numba call per
+# sample instead of one per physics substep), and a tangent step that applies the
+# member Jacobians sparsely instead of forming the dense (n*dim, n*dim) matrices.
+
+
+@njit(cache=True)
+def step_n(
+    r, v, n_steps, dt, method, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass,
+    external, gravity, work,
+):  # fmt: skip
+    """``n_steps`` calls of :func:`step` in place (constant rest lengths and forces)."""
+    for _ in range(n_steps):
+        step(
+            r, v, dt, method, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass,
+            external, gravity, work,
+        )  # fmt: skip
+
+
+@njit(cache=True)
+def _tangent_forcing(
+    r, v, dr, dv, n_param, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass,
+    actuated, delta, rate, out,
+):  # fmt: skip
+    """out (n*dim, c) = da/dr dr + da/dv dv (+ da/du on the control columns), member by member.
+
+    The same derivative as :func:`acceleration_jacobians` applied to (dr, dv), without
+    the dense Jacobians; delta, rate (m, dim) are scratch.
+    """
+    n, dim = r.shape
+    m = pi.shape[0]
+    cols = dr.shape[1]
+    for k in range(m):
+        for a in range(dim):
+            delta[k, a] = r[pj[k], a] - r[pi[k], a]
+            rate[k, a] = v[pj[k], a] - v[pi[k], a]
+    jd, jvel, jrest = member_jacobians(delta, rate, stiffness, rest, damping, one_sided, axial)
+    out[:, :] = 0.0
+    for k in range(m):
+        i = pi[k]
+        j = pj[k]
+        wi = inv_mass[i]
+        wj = inv_mass[j]
+        for a in range(dim):
+            row_i = i * dim + a
+            row_j = j * dim + a
+            for b in range(dim):
+                cd = jd[k, a, b]
+                cv = jvel[k, a, b]
+                if cd == 0.0 and cv == 0.0:
+                    continue  # slack member (or an exactly zero entry)
+                col_i = i * dim + b
+                col_j = j * dim + b
+                for c in range(cols):
+                    s = cd * (dr[col_j, c] - dr[col_i, c]) + cv * (dv[col_j, c] - dv[col_i, c])
+                    out[row_j, c] += wj * s
+                    out[row_i, c] -= wi * s
+    for c in range(actuated.shape[0]):
+        k = actuated[c]
+        for a in range(dim):
+            out[pj[k] * dim + a, n_param + c] += inv_mass[pj[k]] * jrest[k, a]
+            out[pi[k] * dim + a, n_param + c] -= inv_mass[pi[k]] * jrest[k, a]
+
+
+@njit(cache=True)
+def step_tangent_n(
+    r, v, tr, tv, n_steps, n_param, dt, method, pi, pj, stiffness, rest, damping, one_sided,
+    axial, inv_mass, external, gravity, actuated, work,
+):  # fmt: skip
+    """``n_steps`` steps of :func:`step_tangent` in place, with sparse tangent forcing.
+
+    Same arguments as :func:`step_tangent` plus ``n_steps``; the same exact derivative
+    of the discrete RK4 (or symplectic Euler) map, up to round-off.
+    """
+    n, dim = r.shape
+    size = n * dim
+    cols = tr.shape[1]
+    m = pi.shape[0]
+    delta = np.empty((m, dim))
+    rate = np.empty((m, dim))
+    k1 = np.empty((size, cols))
+    k2 = np.empty((size, cols))
+    k3 = np.empty((size, cols))
+    k4 = np.empty((size, cols))
+    dr = np.empty((size, cols))
+    dv = np.empty((size, cols))
+    r0 = np.empty((n, dim))
+    v0 = np.empty((n, dim))
+    rs = np.empty((n, dim))
+    vs = np.empty((n, dim))
+    acc = np.empty((n, dim))
+    half = 0.5 * dt
+    sixth = dt / 6.0
+    for _ in range(n_steps):
+        if method == SYMPLECTIC_EULER:
+            _tangent_forcing(
+                r, v, tr, tv, n_param, pi, pj, stiffness, rest, damping, one_sided, axial,
+                inv_mass, actuated, delta, rate, k1,
+            )  # fmt: skip
+            for s in range(size):
+                for c in range(cols):
+                    tv[s, c] += dt * k1[s, c]
+                    tr[s, c] += dt * tv[s, c]
+            step(
+                r, v, dt, method, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass,
+                external, gravity, work,
+            )  # fmt: skip
+            continue
+        r0[:, :] = r
+        v0[:, :] = v
+        # stage 1 at (r0, v0) with tangents (tr, tv)
+        accelerations(
+            r0, v0, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass, external,
+            gravity, acc,
+        )  # fmt: skip
+        _tangent_forcing(
+            r0, v0, tr, tv, n_param, pi, pj, stiffness, rest, damping, one_sided, axial,
+            inv_mass, actuated, delta, rate, k1,
+        )  # fmt: skip
+        # stage 2 at (r0 + h/2 v0, v0 + h/2 a1); tangents (tr + h/2 tv, tv + h/2 k1)
+        for i in range(n):
+            for a in range(dim):
+                rs[i, a] = r0[i, a] + half * v0[i, a]
+                vs[i, a] = v0[i, a] + half * acc[i, a]
+        for s in range(size):
+            for c in range(cols):
+                dr[s, c] = tr[s, c] + half * tv[s, c]
+                dv[s, c] = tv[s, c] + half * k1[s, c]
+        _tangent_forcing(
+            rs, vs, dr, dv, n_param, pi, pj, stiffness, rest, damping, one_sided, axial,
+            inv_mass, actuated, delta, rate, k2,
+        )  # fmt: skip
+        accelerations(
+            rs, vs, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass, external,
+            gravity, acc,
+        )  # fmt: skip
+        # stage 3 at (r0 + h/2 v2, v0 + h/2 a2), v2 = vs; tangents (tr + h/2 dv2, tv + h/2 k2)
+        for i in range(n):
+            for a in range(dim):
+                rs[i, a] = r0[i, a] + half * vs[i, a]
+                vs[i, a] = v0[i, a] + half * acc[i, a]
+        for s in range(size):
+            for c in range(cols):
+                dr[s, c] = tr[s, c] + half * (tv[s, c] + half * k1[s, c])
+                dv[s, c] = tv[s, c] + half * k2[s, c]
+        _tangent_forcing(
+            rs, vs, dr, dv, n_param, pi, pj, stiffness, rest, damping, one_sided, axial,
+            inv_mass, actuated, delta, rate, k3,
+        )  # fmt: skip
+        accelerations(
+            rs, vs, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass, external,
+            gravity, acc,
+        )  # fmt: skip
+        # stage 4 at (r0 + h v3, v0 + h a3); tangents (tr + h dv3, tv + h k3)
+        for i in range(n):
+            for a in range(dim):
+                rs[i, a] = r0[i, a] + dt * vs[i, a]
+                vs[i, a] = v0[i, a] + dt * acc[i, a]
+        for s in range(size):
+            for c in range(cols):
+                dr[s, c] = tr[s, c] + dt * (tv[s, c] + half * k2[s, c])
+                dv[s, c] = tv[s, c] + dt * k3[s, c]
+        _tangent_forcing(
+            rs, vs, dr, dv, n_param, pi, pj, stiffness, rest, damping, one_sided, axial,
+            inv_mass, actuated, delta, rate, k4,
+        )  # fmt: skip
+        # combine: the r tangents of the stages are tv, tv + h/2 k1, tv + h/2 k2, tv + h k3
+        for s in range(size):
+            for c in range(cols):
+                k2r = tv[s, c] + half * k1[s, c]
+                k3r = tv[s, c] + half * k2[s, c]
+                k4r = tv[s, c] + dt * k3[s, c]
+                tr[s, c] += sixth * (tv[s, c] + 2.0 * k2r + 2.0 * k3r + k4r)
+                tv[s, c] += sixth * (k1[s, c] + 2.0 * k2[s, c] + 2.0 * k3[s, c] + k4[s, c])
+        step(
+            r, v, dt, method, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass,
+            external, gravity, work,
+        )  # fmt: skip

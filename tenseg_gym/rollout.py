@@ -28,16 +28,17 @@ class Rollout:
     u: np.ndarray
 
 
-def process_forces(
-    system: TensegritySystem, rng: np.random.Generator, batch: int = 1
-) -> np.ndarray:
-    """(batch, substeps, n, dim) node forces in N: the model's own plus the noise."""
+def process_forces(system: TensegritySystem, rngs: list[np.random.Generator]) -> np.ndarray:
+    """(B, substeps, n, dim) node forces in N for one sample step of B copies: the model's
+    own external forces plus N(0, process_force_std^2) noise, copy b drawing from rngs[b]."""
     model = system.model
-    shape = (batch, system.substeps, model.n_nodes, model.dim)
-    forces = np.broadcast_to(model.external_forces, shape).copy()
-    if system.process_force_std > 0:
-        forces += system.process_force_std * rng.standard_normal(shape)
-    return forces
+    shape = (len(rngs), system.substeps, model.n_nodes, model.dim)
+    if system.process_force_std == 0:
+        return np.broadcast_to(model.external_forces, shape).copy()
+    noise = np.empty(shape)
+    for b, rng in enumerate(rngs):
+        rng.standard_normal(out=noise[b])
+    return model.external_forces + system.process_force_std * noise
 
 
 def rollout(
@@ -62,7 +63,7 @@ def rollout(
     pi, pj, mu, _, gamma, one_sided, axial = model.kernel_args()
     for k in range(n_steps):
         rest = model.rest_lengths(u[k])[None]
-        forces = process_forces(system, rng)
+        forces = process_forces(system, [rng])
         kernel.step_batch(
             r, v, system.substeps, system.physics_dt, system.method, pi, pj, mu, rest, gamma,
             one_sided, axial, model.inv_mass, forces, model.gravity,

@@ -14,13 +14,18 @@ Jacobians dy/dr, dy/dv, so that estimators can use it in minimal coordinates.
 
 Noise is white Gaussian with standard deviation ``noise_std`` (m, or m/s for rates),
 a scalar or one value per reading; ``R = diag(noise_std**2)``.
+
+Resolved node and member indices (and constant Jacobians) are cached per model
+(weakly, so a sensor does not keep a model alive); changing a sensor's attributes
+after construction invalidates the cache.
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
+from weakref import WeakKeyDictionary
 
 import numpy as np
 
@@ -46,6 +51,8 @@ class Sensor(ABC):
 
     #: True when the reading depends on the centre of mass (absolute positions).
     sees_com: bool = False
+    #: True when dy/dr and dy/dv do not depend on the configuration (linear sensors).
+    constant_jacobian: bool = False
     name: str = "sensor"
 
     def __init__(self, noise_std: float | Sequence[float] = 0.01) -> None:
@@ -53,6 +60,34 @@ class Sensor(ABC):
         if std.ndim > 1 or not np.all(np.isfinite(std)) or np.any(std < 0):
             raise ValueError(f"noise_std must be finite and >= 0, got {noise_std!r}")
         self.noise_std = std
+        self._cache: WeakKeyDictionary = WeakKeyDictionary()
+
+    def _config(self) -> tuple:
+        """The attributes that ``_resolve`` depends on (the cache key besides the model)."""
+        return ()
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state.pop("_cache", None)  # weak references do not pickle; rebuilt on demand
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._cache = WeakKeyDictionary()
+
+    def _cached(self, model: TensegrityModel, what: str, build) -> Any:
+        """``build()`` once per (model, configuration, what)."""
+        if "_cache" not in self.__dict__:  # a subclass that skipped Sensor.__init__
+            self._cache = WeakKeyDictionary()
+        entry = self._cache.get(model)
+        config = self._config()
+        if entry is None or entry[0] != config:
+            entry = (config, {})
+            self._cache[model] = entry
+        store = entry[1]
+        if what not in store:
+            store[what] = build()
+        return store[what]
 
     @abstractmethod
     def dim(self, model: TensegrityModel) -> int:
@@ -113,6 +148,7 @@ class NodeDistanceSensor(Sensor):
     """
 
     name = "node-distance"
+    constant_jacobian = True
 
     def __init__(
         self,
@@ -130,7 +166,14 @@ class NodeDistanceSensor(Sensor):
         self.components = None if components is None else tuple(int(c) for c in components)
         self.rates = bool(rates)
 
+    def _config(self) -> tuple:
+        pairs = self.pairs if isinstance(self.pairs, str) else tuple(map(tuple, self.pairs))
+        return (pairs, self.components, self.rates)
+
     def _resolve(self, model: TensegrityModel) -> tuple[np.ndarray, np.ndarray]:
+        return self._cached(model, "resolve", lambda: self._build_resolve(model))
+
+    def _build_resolve(self, model: TensegrityModel) -> tuple[np.ndarray, np.ndarray]:
         n, dim = model.n_nodes, model.dim
         if isinstance(self.pairs, str):
             index = np.array([(i, j) for i in range(n) for j in range(i + 1, n)])
@@ -165,6 +208,10 @@ class NodeDistanceSensor(Sensor):
         return y
 
     def jacobian(self, model, r, v):
+        d_pos, d_vel = self._cached(model, "jacobian", lambda: self._build_jacobian(model))
+        return d_pos.copy(), d_vel.copy()
+
+    def _build_jacobian(self, model):
         index, comps = self._resolve(model)
         rows = len(index) * len(comps)
         d_pos = np.zeros((rows, model.n_nodes, model.dim))
@@ -210,7 +257,13 @@ class CableLengthSensor(Sensor):
         super().__init__(noise_std)
         self.members = None if members is None else tuple(int(k) for k in members)
 
+    def _config(self) -> tuple:
+        return (self.members,)
+
     def _resolve(self, model: TensegrityModel) -> np.ndarray:
+        return self._cached(model, "resolve", lambda: self._build_resolve(model))
+
+    def _build_resolve(self, model: TensegrityModel) -> np.ndarray:
         if self.members is None:
             chosen = np.flatnonzero(model.one_sided)
             if chosen.size == 0:
@@ -232,14 +285,15 @@ class CableLengthSensor(Sensor):
 
     def jacobian(self, model, r, v):
         chosen = self._resolve(model)
+        ends = self._cached(model, "ends", lambda: (model.pi[chosen], model.pj[chosen]))
         r = np.asarray(r, dtype=float)
+        delta = r[ends[1]] - r[ends[0]]
+        unit = delta / np.sqrt(np.einsum("ka,ka->k", delta, delta))[:, None]
         d_pos = np.zeros((len(chosen), model.n_nodes, model.dim))
-        for row, k in enumerate(chosen):
-            i, j = model.pi[k], model.pj[k]
-            delta = r[j] - r[i]
-            unit = delta / np.linalg.norm(delta)
-            d_pos[row, j] += unit
-            d_pos[row, i] -= unit
+        rows = np.arange(len(chosen))
+        # np.add.at: a member may not join a node to itself, but stay safe under repeats
+        np.add.at(d_pos, (rows, ends[1]), unit)
+        np.add.at(d_pos, (rows, ends[0]), -unit)
         return d_pos, np.zeros_like(d_pos)
 
 
@@ -253,6 +307,7 @@ class NodePositionSensor(Sensor):
 
     name = "node-position"
     sees_com = True
+    constant_jacobian = True
 
     def __init__(
         self, nodes: Sequence[NodeRef] | None = None, noise_std: float | Sequence[float] = 0.002
@@ -260,7 +315,13 @@ class NodePositionSensor(Sensor):
         super().__init__(noise_std)
         self.nodes = None if nodes is None else tuple(nodes)
 
+    def _config(self) -> tuple:
+        return (self.nodes,)
+
     def _resolve(self, model: TensegrityModel) -> np.ndarray:
+        return self._cached(model, "resolve", lambda: self._build_resolve(model))
+
+    def _build_resolve(self, model: TensegrityModel) -> np.ndarray:
         if self.nodes is None:
             return np.arange(model.n_nodes)
         return np.array([_node_index(model, k, self.name) for k in self.nodes])
@@ -274,6 +335,10 @@ class NodePositionSensor(Sensor):
         return picked.reshape(*picked.shape[:-2], -1)
 
     def jacobian(self, model, r, v):
+        d_pos, d_vel = self._cached(model, "jacobian", lambda: self._build_jacobian(model))
+        return d_pos.copy(), d_vel.copy()
+
+    def _build_jacobian(self, model):
         chosen = self._resolve(model)
         d_pos = np.zeros((len(chosen) * model.dim, model.n_nodes, model.dim))
         for row, k in enumerate(chosen):

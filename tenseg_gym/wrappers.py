@@ -39,7 +39,9 @@ class EstimatorWrapper(gym.Wrapper):
     Named estimators are built as follows: ``"ekf"``/``"ukf"`` on the discrete system;
     ``"kalman"`` linearised at the equilibrium; ``"luenberger"`` the paper's continuous
     observer on the continuous linearisation at the equilibrium, with the system's
-    noise intensities as Riccati weights (override with ``Q=``, ``R=``).
+    noise intensities as Riccati weights (override with ``Q=``, ``R=``). Both steady-state
+    designs use ``stability_margin=DESIGN_MARGIN`` (0.05 1/s) because the rigid
+    rotation, which internal sensors cannot see, does not decay.
     """
 
     def __init__(
@@ -102,10 +104,18 @@ class EstimatorWrapper(gym.Wrapper):
         return x, info
 
 
+#: 1/s. Internal sensors cannot see the rigid rotation, a mode that does not decay, so
+#: the steady-state gains of "kalman" and "luenberger" are designed with this margin
+#: (estimators' ``stability_margin``); their covariance/gain for that mode is then finite.
+DESIGN_MARGIN = 0.05
+
+
 def build_estimator(
     name: str, system: Any, x_eq: np.ndarray, P0: np.ndarray, **options: Any
 ) -> Estimator:
     """A named estimator for a ``TensegritySystem`` (see :class:`EstimatorWrapper`)."""
+    if name in ("luenberger", "kalman"):
+        options.setdefault("stability_margin", DESIGN_MARGIN)
     if name == "luenberger":
         linear = system.continuous_linearization(x_eq)
         options.setdefault("Q", linear.Q)

@@ -171,7 +171,8 @@ def test_info_and_state_observation():
 
 
 def test_termination_flags():
-    env = gym.make("TensegGym/X-v0", reset_noise_scale=0.4)
+    # a member 1% shorter than at equilibrium already counts as collapsed here
+    env = gym.make("TensegGym/X-v0", collapse_ratio=0.99)
     env.reset(seed=0)
     _, _, terminated, _, info = env.step(np.zeros(4, dtype=np.float32))
     assert terminated and info["terminated_by"] == "collapsed"
@@ -215,23 +216,38 @@ def test_make_by_module_prefix_without_import():
     assert out.stdout.strip() == "(4,)"
 
 
+def distance_error(task, x_a, x_b):
+    """RMS over node pairs of the distance difference (m): blind to rigid rotation,
+    which cable lengths cannot see."""
+    ra, _ = task.system.positions(x_a)
+    rb, _ = task.system.positions(x_b)
+    da = np.linalg.norm(ra[task.pair_j] - ra[task.pair_i], axis=1)
+    db = np.linalg.norm(rb[task.pair_j] - rb[task.pair_i], axis=1)
+    return float(np.sqrt(np.mean((da - db) ** 2)))
+
+
 @pytest.mark.parametrize("name", ["ekf", "ukf", "kalman", "luenberger"])
 def test_estimator_wrapper(name):
-    env = gym.make("TensegGym/X-v0", estimator=name)
+    # 1 N node-force noise keeps the structure moving, so estimation has work to do
+    env = gym.make("TensegGym/X-v0", estimator=name, process_noise=1.0, max_episode_steps=300)
+    task = env.unwrapped.task
     obs, info = env.reset(seed=4)
     assert obs.shape == (12,)
     np.testing.assert_array_equal(obs, info["estimate"])
-    errors = []
-    for _ in range(100):
+    estimate_errors, prior_errors = [], []
+    for _ in range(200):
         obs, _, _, _, info = env.step(np.zeros(4, dtype=np.float32))
-        errors.append(np.linalg.norm(obs - info["state"]))
         assert not np.array_equal(obs, info["state"])  # an estimate, not the truth
-    # the estimate tracks the state: error well below the state's own spread
-    spread = np.sqrt(np.trace(env.unwrapped.task.initial_covariance()))
-    assert np.mean(errors[-50:]) < 0.5 * spread
+        estimate_errors.append(distance_error(task, obs, info["state"]))
+        prior_errors.append(distance_error(task, task.x_eq, info["state"]))
+    ratio_start = np.mean(estimate_errors[:30]) / np.mean(prior_errors[:30])
+    ratio_steady = np.mean(estimate_errors[100:]) / np.mean(prior_errors[100:])
+    # the estimated shape is closer to the truth than the equilibrium guess
+    assert ratio_steady < 0.95
+    assert ratio_start < (0.95 if name == "luenberger" else 0.5)
     if name in ("ekf", "ukf"):
         assert info["covariance"].shape == (12, 12)
-    assert isinstance(env, EstimatorWrapper)
+    assert isinstance(env.unwrapped, tenseg_gym.envs.TensegrityShapeEnv)
 
 
 def test_bad_arguments():

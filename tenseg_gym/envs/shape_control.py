@@ -136,7 +136,7 @@ class TensegrityShapeEnv(gym.Env):
         r, v = self.task.initial_state(self.np_random)
         self._r, self._v = r[None].copy(), v[None].copy()
         self._u = np.zeros((1, self.task.n_controls))
-        y = self.task.measure(self._r[0], self._v[0], self.np_random)
+        y = self.task.measure(self._r, self._v, [self.np_random])[0]
         obs, info = self._observe(y, None, float(self.task.shape_errors(self._r, self._v)[0][0]))
         if self.render_mode == "human":
             self.render()
@@ -148,9 +148,9 @@ class TensegrityShapeEnv(gym.Env):
         action = check_action(action, self.action_space.shape)
         task = self.task
         self._u = task.command(action[None], self._u)
-        forces = task.process_forces(self.np_random)[None]
+        forces = task.process_forces([self.np_random])
         status, reward, error = task.transition(self._r, self._v, self._u, action[None], forces)
-        y = task.measure(self._r[0], self._v[0], self.np_random)
+        y = task.measure(self._r, self._v, [self.np_random])[0]
         obs, info = self._observe(y, status[0], float(error[0]))
         if self.render_mode == "human":
             self.render()
@@ -317,13 +317,14 @@ class TensegrityShapeVectorEnv(VectorEnv):
         status: list[str | None] = [None] * self.num_envs
         if idx.size:
             self._u[idx] = task.command(actions[idx], self._u[idx])
-            forces = np.stack([task.process_forces(self._rngs[i]) for i in idx])
+            rngs = [self._rngs[i] for i in idx]
+            forces = task.process_forces(rngs)
             r, v = self._r[idx], self._v[idx]
             step_status, rewards[idx], _ = task.transition(r, v, self._u[idx], actions[idx], forces)
             self._r[idx], self._v[idx] = r, v
+            self._y[idx] = task.measure(r, v, rngs)
             for pos, i in enumerate(idx):
                 status[i] = step_status[pos]
-                self._y[i] = task.measure(self._r[i], self._v[i], self._rngs[i])
                 self._steps[i] += 1
                 terminated[i] = step_status[pos] is not None
                 if self.max_episode_steps is not None and not terminated[i]:
@@ -348,7 +349,7 @@ class TensegrityShapeVectorEnv(VectorEnv):
         r, v = self.task.initial_state(rng)
         self._r[i], self._v[i] = r, v
         self._u[i] = 0.0
-        self._y[i] = self.task.measure(r, v, rng)
+        self._y[i] = self.task.measure(r[None], v[None], [rng])[0]
         self._steps[i] = 0
 
     def _observations(self) -> np.ndarray:

@@ -20,6 +20,7 @@ from ..discrete import TensegritySystem
 from ..equilibrium import find_equilibrium
 from ..library import load_structure
 from ..model import TensegrityModel
+from ..rollout import process_forces
 from ..sensors import CableLengthSensor, NodeDistanceSensor, Sensor, make_sensor
 from ..structure import Structure
 
@@ -67,20 +68,22 @@ def evaluate_batch(
     n_pairs = pair_i.shape[0]
     mean_distance = np.mean(distance_eq)
     for b in range(batch):
-        bad = False
+        finite = True
+        too_far = False
         for i in range(n):
             speed2 = 0.0
             for a in range(dim):
                 if not (np.isfinite(r[b, i, a]) and np.isfinite(v[b, i, a])):
-                    bad = True
+                    finite = False
                 if abs(r[b, i, a]) > position_limit:
-                    bad = True
+                    too_far = True
                 speed2 += v[b, i, a] ** 2
             if speed2 > max_speed**2:
-                bad = True
-        if bad:
+                too_far = True
+        if not finite:
             status[b] = DIVERGED
             e[b] = np.inf
+            e_rate[b] = np.inf
             continue
         total = 0.0
         total_rate = 0.0
@@ -106,9 +109,32 @@ def evaluate_batch(
                 length2 += d * d
             if np.sqrt(length2) < collapse_ratio * member_length_eq[k]:
                 collapsed = True
-        if collapsed:
+        if too_far:
+            status[b] = DIVERGED
+        elif collapsed:
             status[b] = COLLAPSED
     return e, e_rate, status
+
+
+@njit(cache=True)
+def minimal_states(r_flat, v_flat, z_map):
+    """(B, 2 n_z) states [z_map r, z_map v] of flat positions and velocities (B, n*dim).
+
+    Written as loops so that each copy's numbers do not depend on the batch size.
+    """
+    batch, size = r_flat.shape
+    n_z = z_map.shape[0]
+    out = np.zeros((batch, 2 * n_z))
+    for b in range(batch):
+        for row in range(n_z):
+            zr = 0.0
+            zv = 0.0
+            for c in range(size):
+                zr += z_map[row, c] * r_flat[b, c]
+                zv += z_map[row, c] * v_flat[b, c]
+            out[b, row] = zr
+            out[b, n_z + row] = zv
+    return out
 
 
 def default_sensor(structure: Structure) -> Sensor:
@@ -208,6 +234,7 @@ class ShapeTask:
         self.max_rate_step = rest_rate * rest * self.dt  # m per control step
         self.n_controls = model.n_controls
         self.dim_y = sensor.dim(model)
+        self.sensor_std = sensor.std(model)
         self.dim_x = self.system.dim_x
         self._kernel_args = model.kernel_args()
         order = flat_index(n, model.dim, model.ordering).ravel()
@@ -242,13 +269,10 @@ class ShapeTask:
         target = np.clip(action, -1.0, 1.0) * self.max_change
         return u + np.clip(target - u, -self.max_rate_step, self.max_rate_step)
 
-    def process_forces(self, rng: np.random.Generator) -> np.ndarray:
-        """(frame_skip, n, dim) node forces N for one control step of one copy."""
-        shape = (self.frame_skip, self.model.n_nodes, self.model.dim)
-        forces = np.broadcast_to(self.model.external_forces, shape).copy()
-        if self.process_noise > 0:
-            forces += self.process_noise * rng.standard_normal(shape)
-        return forces
+    def process_forces(self, rngs: list[np.random.Generator]) -> np.ndarray:
+        """(B, frame_skip, n, dim) node forces in N, copy b drawing from rngs[b]
+        (:func:`tenseg_gym.rollout.process_forces`)."""
+        return process_forces(self.system, rngs)
 
     def advance(self, r: np.ndarray, v: np.ndarray, u: np.ndarray, forces: np.ndarray) -> None:
         """Step r, v (B, n, dim) in place over one control step.
@@ -289,9 +313,13 @@ class ShapeTask:
         )
         return [_STATUS_NAMES[c] for c in codes], reward, e
 
-    def measure(self, r: np.ndarray, v: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """Noisy reading (p,) of one copy at r, v (n, dim)."""
-        return self.sensor.measure(self.model, r, v, rng)
+    def measure(self, r: np.ndarray, v: np.ndarray, rngs: list[np.random.Generator]) -> np.ndarray:
+        """(B, p) noisy readings of r, v (B, n, dim), copy b drawing from rngs[b]."""
+        values = self.sensor.value(self.model, r, v)
+        noise = np.empty(values.shape)
+        for b, rng in enumerate(rngs):
+            rng.standard_normal(out=noise[b])
+        return values + self.sensor_std * noise
 
     # ------------------------------------------------------------------ cost
     def _distances(self, r: np.ndarray) -> np.ndarray:
@@ -348,17 +376,11 @@ class ShapeTask:
     def states(self, r: np.ndarray, v: np.ndarray) -> np.ndarray:
         """(B, dim_x) true states of r, v (B, n, dim) (finite)."""
         batch = r.shape[0]
-        rf = r.reshape(batch, -1)
-        vf = v.reshape(batch, -1)
-        # row by row, so that a copy's numbers do not depend on the batch size
-        parts = [
-            np.array([self._z_map @ row for row in rf]),
-            np.array([self._z_map @ row for row in vf]),
-        ]
+        x = minimal_states(r.reshape(batch, -1), v.reshape(batch, -1), self._z_map)
         if self.system.include_com:
             w = self.model.masses / self.model.masses.sum()
-            parts += [np.einsum("n,bna->ba", w, r), np.einsum("n,bna->ba", w, v)]
-        return np.concatenate(parts, axis=1)
+            x = np.concatenate([x, np.einsum("n,bna->ba", w, r), np.einsum("n,bna->ba", w, v)], 1)
+        return x
 
 
 def _with_noise(sensor: Sensor, std: float) -> Sensor:
