@@ -4,9 +4,9 @@ Public API: :class:`Structure`, :class:`Member`, :func:`load_structure`,
 :class:`TensegrityModel`, :func:`simulate`, :class:`Trajectory`.
 """
 
-from .envs import ENV_IDS, register_envs
 from .library import library_names, load_structure, structure_from_dict
 from .model import Linearization, TensegrityModel
+from .registration import ENV_IDS, register_envs
 from .simulate import Trajectory, simulate
 from .structure import Member, Structure, StructureError
 

@@ -20,7 +20,7 @@ Member parameter arrays are (m,): ``pi, pj`` int64 node indices, ``one_sided`` b
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 RK4 = 0
 SYMPLECTIC_EULER = 1
@@ -235,6 +235,26 @@ def step_batch(
     batch, n, dim = r.shape
     work = np.empty((8, n, dim))
     for b in range(batch):
+        for s in range(n_substeps):
+            step(
+                r[b], v[b], dt, method, pi, pj, stiffness, rest[b], damping, one_sided, axial,
+                inv_mass, external[b, s], gravity, work,
+            )  # fmt: skip
+
+
+@njit(cache=True, parallel=True)
+def step_batch_parallel(
+    r, v, n_substeps, dt, method, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass,
+    external, gravity,
+):  # fmt: skip
+    """:func:`step_batch` with the copies spread over threads (numba prange).
+
+    Each copy runs exactly the same :func:`step` calls, so the numbers do not depend on
+    which function or how many threads stepped it. Worth it for B >= ~16.
+    """
+    batch, n, dim = r.shape
+    for b in prange(batch):
+        work = np.empty((8, n, dim))
         for s in range(n_substeps):
             step(
                 r[b], v[b], dt, method, pi, pj, stiffness, rest[b], damping, one_sided, axial,

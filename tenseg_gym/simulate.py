@@ -11,7 +11,6 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from . import kernel
 from .model import TensegrityModel
@@ -120,6 +119,8 @@ def _control_table(
 
 
 def _adaptive(model, r0, v0, t, table, dt, rtol, atol):
+    from scipy.integrate import solve_ivp  # only this path needs it (slow to import)
+
     n, dim = r0.shape
     size = n * dim
 
@@ -156,6 +157,7 @@ def _node_distance(model, r0, v0, t, n_steps, dt, integrator, table, record_ever
     n_z = model.n_z
     states = [x]
     if integrator == "adaptive":
+        from scipy.integrate import solve_ivp
 
         def rhs(time: float, y: np.ndarray) -> np.ndarray:
             return model.minimal_derivative(y, control(int(time / dt)))

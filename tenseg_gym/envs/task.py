@@ -26,6 +26,8 @@ from ..structure import Structure
 
 #: m; a node this far from the origin counts as diverged (keeps observations bounded)
 POSITION_LIMIT = 1.0e3
+#: batches at least this large are stepped on all cores (same numbers either way)
+PARALLEL_BATCH = 16
 #: bound of every observation space (SI units); observations stay far inside it
 OBSERVATION_BOUND = 1.0e6
 
@@ -283,7 +285,8 @@ class ShapeTask:
         pi, pj, mu, _, gamma, one_sided, axial = self._kernel_args
         rest = np.broadcast_to(model.rest_length, (r.shape[0], model.n_members)).copy()
         rest[:, model.actuated] += u
-        kernel.step_batch(
+        stepper = kernel.step_batch_parallel if r.shape[0] >= PARALLEL_BATCH else kernel.step_batch
+        stepper(
             r, v, self.frame_skip, self.system.physics_dt, self.system.method, pi, pj, mu,
             rest, gamma, one_sided, axial, model.inv_mass, forces, model.gravity,
         )  # fmt: skip

@@ -2,9 +2,9 @@
 
 Run from the repository root::
 
-    python benchmarks/estimators.py            # full run, prints a table
-    python benchmarks/estimators.py --quick    # fewer repetitions
-    python benchmarks/estimators.py --json out.json
+    python benchmarks/estimator_speed.py            # full run, prints a table
+    python benchmarks/estimator_speed.py --quick    # fewer repetitions
+    python benchmarks/estimator_speed.py --json out.json
 
 Systems: ``model.discrete_system(dt=0.01, sensor=CableLengthSensor(), substeps=1,
 process_force_std=0.2)`` for
@@ -28,20 +28,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import sys
 import time
 
-# this file is named like the ``estimators`` package: run as a script, its own folder
-# comes first on sys.path and would shadow the package
-_HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path[:] = [p for p in sys.path if os.path.abspath(p or os.curdir) != _HERE]
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-import tenseg_gym as tg  # noqa: E402
-from estimators import make_estimator  # noqa: E402
-from tenseg_gym.sensors import CableLengthSensor, NodeDistanceSensor  # noqa: E402
+import tenseg_gym as tg
+from estimators import make_estimator
+from tenseg_gym.sensors import CableLengthSensor, NodeDistanceSensor
 
 
 def _time(fn, repeat: int, number: int) -> float:

@@ -1,0 +1,45 @@
+"""Start-up cost: ``import tenseg_gym`` plus a first short ``simulate``, in a fresh
+process, with an empty numba cache (cold: everything compiles) and then again with
+the cache that run wrote (warm). Target: warm under 2 s.
+
+    python benchmarks/startup.py
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+
+CODE = """
+import time
+t0 = time.perf_counter()
+import tenseg_gym as tg
+s = tg.load_structure("x-paper")
+m = tg.TensegrityModel(s)
+tg.simulate(m, s.nodes, None, 0.1, 1e-3)
+print(f"{time.perf_counter() - t0:.2f}")
+"""
+
+
+def timed(cache_dir: str) -> float:
+    env = {**os.environ, "NUMBA_CACHE_DIR": cache_dir}
+    out = subprocess.run([sys.executable, "-c", CODE], env=env, capture_output=True, text=True)
+    if out.returncode != 0:
+        raise RuntimeError(out.stderr)
+    return float(out.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    with tempfile.TemporaryDirectory() as cache:
+        cold = timed(cache)
+        warm = min(timed(cache) for _ in range(3))
+    print(
+        f"import tenseg_gym + first simulate: cold (empty numba cache) {cold:.2f} s, "
+        f"warm {warm:.2f} s (target < 2 s: {'met' if warm < 2 else 'NOT met'})"
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,31 @@
+"""Gymnasium registration of the tenseg-gym IDs, done on ``import tenseg_gym``.
+
+Entry points are strings, so registering imports nothing heavy: the env module (and
+the estimators it may use) loads on the first ``gym.make``.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+ENV_IDS = {
+    "TensegGym/XPaper-v0": "x-paper",
+    "TensegGym/X-v0": "x",
+    "TensegGym/Prism-v0": "prism",
+    "TensegGym/Icosahedron-v0": "icosahedron",
+}
+MAX_EPISODE_STEPS = 250
+
+
+def register_envs() -> None:
+    """Register every ID (idempotent)."""
+    for env_id, structure in ENV_IDS.items():
+        if env_id in gym.registry:
+            continue
+        gym.register(
+            id=env_id,
+            entry_point="tenseg_gym.envs.shape_control:make_shape_env",
+            vector_entry_point="tenseg_gym.envs.shape_control:TensegrityShapeVectorEnv",
+            max_episode_steps=MAX_EPISODE_STEPS,
+            kwargs={"structure": structure},
+        )
