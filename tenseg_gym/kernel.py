@@ -310,142 +310,9 @@ def member_jacobians(delta, delta_dot, stiffness, rest, damping, one_sided, axia
     return jd, jv, jr
 
 
-@njit(cache=True)
-def acceleration_jacobians(
-    r, v, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass, actuated, jr_out, jv_out,
-    ju_out,
-):  # fmt: skip
-    """Jacobians of the node accelerations, node-major flat (n*dim,), into the outputs.
-
-    jr_out = da/dr, jv_out = da/dv (n*dim, n*dim); ju_out = da/du (n*dim, k) for the
-    rest-length changes of the ``actuated`` members. External forces and gravity do not
-    depend on the state and drop out.
-    """
-    n, dim = r.shape
-    m = pi.shape[0]
-    delta = np.empty((m, dim))
-    rate = np.empty((m, dim))
-    for k in range(m):
-        for a in range(dim):
-            delta[k, a] = r[pj[k], a] - r[pi[k], a]
-            rate[k, a] = v[pj[k], a] - v[pi[k], a]
-    jd, jvel, jrest = member_jacobians(delta, rate, stiffness, rest, damping, one_sided, axial)
-    jr_out[:, :] = 0.0
-    jv_out[:, :] = 0.0
-    ju_out[:, :] = 0.0
-    for k in range(m):
-        i = pi[k]
-        j = pj[k]
-        # f acts +f on j and -f on i; delta = r_j - r_i
-        for a in range(dim):
-            for b in range(dim):
-                for node, sign_node in ((j, 1.0), (i, -1.0)):
-                    scale = sign_node * inv_mass[node]
-                    row = node * dim + a
-                    jr_out[row, j * dim + b] += scale * jd[k, a, b]
-                    jr_out[row, i * dim + b] -= scale * jd[k, a, b]
-                    jv_out[row, j * dim + b] += scale * jvel[k, a, b]
-                    jv_out[row, i * dim + b] -= scale * jvel[k, a, b]
-    for c in range(actuated.shape[0]):
-        k = actuated[c]
-        for a in range(dim):
-            ju_out[pj[k] * dim + a, c] += inv_mass[pj[k]] * jrest[k, a]
-            ju_out[pi[k] * dim + a, c] -= inv_mass[pi[k]] * jrest[k, a]
-
-
-@njit(cache=True)
-def step_tangent(
-    r, v, tr, tv, n_param, dt, method, pi, pj, stiffness, rest, damping, one_sided, axial,
-    inv_mass, external, gravity, actuated, work,
-):  # fmt: skip
-    """One step of ``dt`` (as :func:`step`) that also carries tangents, all in place.
-
-    tr, tv (n*dim, c) are d r / d p and d v / d p for c parameters p: the first
-    ``n_param`` columns are state directions (no direct forcing), the last k =
-    len(actuated) columns the controls u, whose da/du forcing is added. This is the
-    exact derivative of the discrete RK4 (or symplectic Euler) step.
-    """
-    n, dim = r.shape
-    size = n * dim
-    cols = tr.shape[1]
-    k_act = actuated.shape[0]
-    jr = np.empty((size, size))
-    jv = np.empty((size, size))
-    ju = np.empty((size, k_act))
-
-    def forcing(rr, vv, dr, dv):
-        # tangent of the acceleration: jr dr + jv dv (+ ju on the control columns)
-        acceleration_jacobians(
-            rr, vv, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass, actuated,
-            jr, jv, ju,
-        )  # fmt: skip
-        out = jr @ dr + jv @ dv
-        for c in range(k_act):
-            for s in range(size):
-                out[s, n_param + c] += ju[s, c]
-        return out
-
-    if method == SYMPLECTIC_EULER:
-        dacc = forcing(r, v, tr, tv)
-        tv += dt * dacc
-        tr += dt * tv
-        step(
-            r, v, dt, method, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass,
-            external, gravity, work,
-        )  # fmt: skip
-        return
-    half = 0.5 * dt
-    r0 = r.copy()
-    v0 = v.copy()
-    acc = work[0]
-    accelerations(
-        r0, v0, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass, external,
-        gravity, acc,
-    )  # fmt: skip
-    k1r = tv.copy()
-    k1v = forcing(r0, v0, tr, tv)
-    rs = r0 + half * v0
-    vs = v0 + half * acc
-    dr = tr + half * k1r
-    dv = tv + half * k1v
-    k2r = dv.copy()
-    k2v = forcing(rs, vs, dr, dv)
-    accelerations(
-        rs, vs, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass, external,
-        gravity, acc,
-    )  # fmt: skip
-    vs2 = vs.copy()
-    rs = r0 + half * vs2
-    vs = v0 + half * acc
-    dr = tr + half * k2r
-    dv = tv + half * k2v
-    k3r = dv.copy()
-    k3v = forcing(rs, vs, dr, dv)
-    accelerations(
-        rs, vs, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass, external,
-        gravity, acc,
-    )  # fmt: skip
-    rs = r0 + dt * vs
-    vs = v0 + dt * acc
-    dr = tr + dt * k3r
-    dv = tv + dt * k3v
-    k4r = dv
-    k4v = forcing(rs, vs, dr, dv)
-    sixth = dt / 6.0
-    for s in range(size):
-        for c in range(cols):
-            tr[s, c] += sixth * (k1r[s, c] + 2.0 * k2r[s, c] + 2.0 * k3r[s, c] + k4r[s, c])
-            tv[s, c] += sixth * (k1v[s, c] + 2.0 * k2v[s, c] + 2.0 * k3v[s, c] + k4v[s, c])
-    step(
-            r, v, dt, method, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass,
-            external, gravity, work,
-        )  # fmt: skip
-
-
 # ---------------------------------------------------------------------------
 # Multi-step drivers for the sampled systems of the estimators (one numba call per
-# sample instead of one per physics substep), and a tangent step that applies the
-# member Jacobians sparsely instead of forming the dense (n*dim, n*dim) matrices.
+# sample instead of one per physics substep), with and without tangents.
 
 
 @njit(cache=True)
@@ -468,8 +335,8 @@ def _tangent_forcing(
 ):  # fmt: skip
     """out (n*dim, c) = da/dr dr + da/dv dv (+ da/du on the control columns), member by member.
 
-    The same derivative as :func:`acceleration_jacobians` applied to (dr, dv), without
-    the dense Jacobians; delta, rate (m, dim) are scratch.
+    From :func:`member_jacobians`: f acts +f on node j and -f on node i, delta = r_j - r_i,
+    so each member adds H^-1 D^T (J d delta); delta, rate (m, dim) are scratch.
     """
     n, dim = r.shape
     m = pi.shape[0]
@@ -511,10 +378,13 @@ def step_tangent_n(
     r, v, tr, tv, n_steps, n_param, dt, method, pi, pj, stiffness, rest, damping, one_sided,
     axial, inv_mass, external, gravity, actuated, work,
 ):  # fmt: skip
-    """``n_steps`` steps of :func:`step_tangent` in place, with sparse tangent forcing.
+    """``n_steps`` steps of :func:`step` in place that also carry tangents.
 
-    Same arguments as :func:`step_tangent` plus ``n_steps``; the same exact derivative
-    of the discrete RK4 (or symplectic Euler) map, up to round-off.
+    tr, tv (n*dim, c) are d r / d p and d v / d p for c parameters p: the first
+    ``n_param`` columns are state directions (no direct forcing), the last k =
+    len(actuated) columns the controls u, whose da/du forcing is added. This is the
+    exact derivative of the discrete RK4 (or symplectic Euler) map (RK4 on the
+    variational equation), with the member Jacobians applied member by member.
     """
     n, dim = r.shape
     size = n * dim

@@ -190,7 +190,7 @@ def test_rgb_array_and_record_video(tmp_path):
     assert frame.shape == (400, 400, 3) and frame.dtype == np.uint8 and frame.std() > 0
     recorder = gym.wrappers.RecordVideo(
         gym.make("TensegGym/X-v0", render_mode="rgb_array", max_episode_steps=20),
-        str(tmp_path),
+        str(tmp_path / "videos"),
         episode_trigger=lambda e: True,
     )
     recorder.reset(seed=0)
@@ -199,7 +199,7 @@ def test_rgb_array_and_record_video(tmp_path):
         if terminated or truncated:
             break
     recorder.close()
-    videos = list(tmp_path.glob("*.mp4"))
+    videos = list((tmp_path / "videos").glob("*.mp4"))
     assert videos and videos[0].stat().st_size > 1000
     human = gym.make("TensegGym/X-v0", render_mode="human")
     human.reset(seed=0)
