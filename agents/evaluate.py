@@ -9,6 +9,7 @@ Episode i is reset with seed ``--seed + i``, so every policy meets the same epis
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -56,6 +57,12 @@ def make_policy_and_env(
         agent = RandomPolicy.for_env(env, seed=0)
     else:
         agent = SB3Policy.load(policy)
+        expected = agent.model.observation_space.shape
+        if env.observation_space.shape != expected:
+            raise ValueError(
+                f"{policy} expects observations of shape {expected}, but this env gives "
+                f"{env.observation_space.shape} (--estimator changes the observation)"
+            )
     return agent, env, settings
 
 
@@ -93,7 +100,8 @@ def run(args) -> int:
             args.env, args.policy, args.estimator, render_mode
         )
     except (ValueError, FileNotFoundError) as exc:
-        raise SystemExit(f"tenseg eval: {exc}") from None
+        print(f"tenseg eval: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
     if args.video:
         env = gym.wrappers.RecordVideo(env, args.video, episode_trigger=lambda e: True)
     result = evaluate(env, policy, args.episodes, args.seed)

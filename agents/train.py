@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import pickle
 import platform
+import sys
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -64,13 +65,13 @@ def train(
     import tenseg_gym  # noqa: F401  (registers the envs)
 
     torch.set_num_threads(1)
+    hp = load_hyperparameters(algo, env_id)
+    kwargs = env_kwargs(observation, estimator)  # both raise before anything is written
     out = Path(out)
     (out / "monitor").mkdir(parents=True, exist_ok=True)
-    hp = load_hyperparameters(algo, env_id)
     count = int(n_envs or hp.pop("n_envs", 1))
     hp.pop("n_envs", None)
     normalize = bool(hp.pop("normalize", False))
-    kwargs = env_kwargs(observation, estimator)
     venv = make_vec_env(
         lambda: gym.make(env_id, **kwargs),
         n_envs=count,
@@ -110,6 +111,11 @@ def train(
 
 def run(args) -> int:
     """``tenseg train`` entry point."""
+    try:
+        env_kwargs(args.observation, args.estimator)
+    except ValueError as exc:
+        print(f"tenseg train: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
     folder = train(
         args.env,
         args.out,

@@ -53,6 +53,9 @@ class SteadyStateKalman(Estimator):
     dt : step in s for a continuous system; must match a discrete system's dt.
     x0 : (n,) initial prior estimate, default zeros. ``reset(x0, P0)`` ignores P0:
         the covariance is always the steady-state one.
+    stability_margin : 1/s, >= 0; the gain is designed on exp(-margin dt) A (see
+        ``Luenberger``) so that undetectable modes with |lambda| = 1 still admit a DARE
+        solution; P_prior / P_posterior then belong to that shifted design.
 
     Attributes: ``K`` (n, p) filter gain, ``L`` (n, p) predictor gain from dlqe,
     ``P_prior`` / ``P_posterior`` (n, n) steady-state covariances, ``discrete`` the
@@ -90,6 +93,8 @@ class SteadyStateKalman(Estimator):
         self.K, self.S_steady, self.P_posterior = filter_gain_from_prior(
             self.P_prior, sysd.C, sysd.R
         )
+        if stability_margin > 0:
+            self.L = sysd.A @ self.K  # the predictor gain of the filter that runs on A
         self._cache: dict[tuple[int, ...], tuple[Array, Array, Array]] = {
             tuple(range(sysd.dim_y)): (self.K, self.S_steady, self.P_posterior)
         }

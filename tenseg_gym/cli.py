@@ -32,6 +32,16 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}") from None
+    if not (value > 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text}")
+    return value
+
+
 def _choice_list(choices: Sequence[str], what: str):
     """A comma-separated list whose items must come from ``choices``."""
 
@@ -51,8 +61,12 @@ def _add_paper(commands) -> None:
     paper = commands.add_parser("paper", help="reproduce the paper's Section VI (Fig. 2)")
     paper.add_argument("--out", default="out/paper", help="output folder (default out/paper)")
     paper.add_argument("--json", default=None, help="JSON file (default OUT/paper.json)")
-    paper.add_argument("--t-final", type=float, default=20.0, help="horizon in s (default 20)")
-    paper.add_argument("--dt", type=float, default=0.01, help="output step in s (default 0.01)")
+    paper.add_argument(
+        "--t-final", type=_positive_float, default=20.0, help="horizon in s (default 20)"
+    )
+    paper.add_argument(
+        "--dt", type=_positive_float, default=0.01, help="output step in s (default 0.01)"
+    )
 
 
 def _add_bench(commands) -> None:

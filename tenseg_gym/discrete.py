@@ -52,6 +52,11 @@ class TensegritySystem:
         include_com: estimate the centre of mass too (default: when the sensor sees it).
         q_floor: added to Q's diagonal (units of x^2) to keep it positive definite when
             process_force_std is 0 (default 1e-12).
+        reference: (n, dim) node positions of the linearisation point of Q and of
+            :meth:`continuous_linearization` (default the structure's nodes; the envs pass
+            their equilibrium).
+
+    f, F and G share a one-entry cache: the arrays they return are read-only.
     """
 
     def __init__(
@@ -64,14 +69,19 @@ class TensegritySystem:
         process_force_std: float = 0.0,
         include_com: bool | None = None,
         q_floor: float = 1e-12,
+        reference: np.ndarray | None = None,
     ) -> None:
-        if not (np.isfinite(dt) and dt > 0):
+        if not (isinstance(dt, int | float) and np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
-        if int(substeps) < 1:
-            raise ValueError(f"substeps must be >= 1, got {substeps!r}")
+        if not (isinstance(substeps, int | np.integer) and substeps >= 1):
+            raise ValueError(f"substeps must be a whole number >= 1, got {substeps!r}")
         if integrator not in ("rk4", "symplectic-euler"):
             raise ValueError(f"integrator must be 'rk4' or 'symplectic-euler', got {integrator!r}")
-        if not (np.isfinite(process_force_std) and process_force_std >= 0):
+        if not (
+            isinstance(process_force_std, int | float)
+            and np.isfinite(process_force_std)
+            and process_force_std >= 0
+        ):
             raise ValueError(f"process_force_std must be >= 0 N, got {process_force_std!r}")
         self.model = model
         self.sensor = sensor if sensor is not None else NodeDistanceSensor()
@@ -118,7 +128,8 @@ class TensegritySystem:
         self._cache_key: bytes | None = None
         self._cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.R = self.sensor.R(model)
-        self.reference_state = self.state(model.structure.nodes, np.zeros((n, dim)))
+        reference = model.structure.nodes if reference is None else reference
+        self.reference_state = self.state(reference, np.zeros((n, dim)))
         self.Q = self._process_noise(q_floor)
 
     # --------------------------------------------------------- conversions
@@ -290,6 +301,9 @@ class TensegritySystem:
             )  # fmt: skip
             F = G = None
         result = (self._fast_state(r, v), F, G)
+        for array in result:  # the cache is shared: callers must not change it
+            if array is not None:
+                array.setflags(write=False)
         self._cache_key, self._cache = key, result
         return result
 

@@ -11,6 +11,8 @@ node i to node j with delta = r_j - r_i, L = |delta|, u = delta / L:
     f = -mu (L - rho) u - gamma * (u . delta_dot) u     (axial damping, physical)
 
 f is the force on node j (node i gets -f). A cable with L <= rho is slack: f = 0.
+A member whose nodes coincide (L = 0, only after a collapse) has no direction and no
+force.
 
 Shapes: n nodes, m members, dim 2 or 3; positions in m, velocities in m/s, forces in N.
 Member parameter arrays are (m,): ``pi, pj`` int64 node indices, ``one_sided`` bool,
@@ -35,7 +37,7 @@ def _member_force(dl, dv, mu, rho, gamma, one_sided, axial, out):
         length2 += dl[a] * dl[a]
     length = np.sqrt(length2)
     stretch = length - rho
-    if one_sided and stretch <= 0.0:
+    if (one_sided and stretch <= 0.0) or length == 0.0:
         for a in range(dim):
             out[a] = 0.0
         return False
@@ -83,8 +85,8 @@ def node_forces(r, v, pi, pj, stiffness, rest, damping, one_sided, axial, out):
         dz = r[j, 2] - r[i, 2] if dim == 3 else 0.0
         length = np.sqrt(dx * dx + dy * dy + dz * dz)
         stretch = length - rest[k]
-        if one_sided[k] and stretch <= 0.0:
-            continue
+        if (one_sided[k] and stretch <= 0.0) or length == 0.0:
+            continue  # slack, or coincident nodes (no direction: no force)
         vx = v[j, 0] - v[i, 0]
         vy = v[j, 1] - v[i, 1]
         vz = v[j, 2] - v[i, 2] if dim == 3 else 0.0
@@ -281,7 +283,7 @@ def member_jacobians(delta, delta_dot, stiffness, rest, damping, one_sided, axia
     for k in range(m):
         length = np.sqrt(np.sum(delta[k] ** 2))
         stretch = length - rest[k]
-        if one_sided[k] and stretch <= 0.0:
+        if (one_sided[k] and stretch <= 0.0) or length == 0.0:
             continue
         mu = stiffness[k]
         gamma = damping[k]

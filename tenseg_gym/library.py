@@ -176,6 +176,16 @@ def _parse(data: Any, source: str) -> Structure:
         )
         for (i, j), p, rho, g in zip(pairs, params, rest, group_names, strict=True)
     )
+    defaults = data.get("defaults") or {}
+    allowed = {"damping": ("axial", "vector"), "pairs": ("all", "members"),
+               "ordering": ("node-major", "axis-major")}  # fmt: skip
+    if not isinstance(defaults, dict):
+        raise StructureError("defaults must be a mapping, e.g. {damping: axial}")
+    for key, value in defaults.items():
+        if key not in allowed:
+            raise StructureError(f"defaults: unknown key '{key}'; allowed {sorted(allowed)}")
+        if value not in allowed[key]:
+            raise StructureError(f"defaults: {key} must be one of {allowed[key]}, got {value!r}")
     return Structure(
         dim=dim,
         nodes=nodes,
@@ -183,7 +193,7 @@ def _parse(data: Any, source: str) -> Structure:
         masses=masses,
         members=members,
         name=str(data.get("name", Path(source).stem)),
-        defaults=dict(data.get("defaults") or {}),
+        defaults=dict(defaults),
     )
 
 

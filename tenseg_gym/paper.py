@@ -93,6 +93,8 @@ def paper_measurement(model: TensegrityModel) -> tuple[np.ndarray, np.ndarray]:
 
 def run_paper_study(t_final: float = 20.0, dt: float = 0.01, seed: int = 0) -> PaperStudy:
     """Reproduce Fig. 2: error norm |e(t)| on a grid of ``dt`` s up to ``t_final`` s."""
+    if not (np.isfinite(dt) and np.isfinite(t_final) and 0 < dt < t_final):
+        raise ValueError(f"need 0 < dt < t_final (s), got dt={dt!r}, t_final={t_final!r}")
     structure = load_structure("x-paper")
     model = TensegrityModel(structure, pairs="all", ordering="node-major", damping="vector")
     lin = model.linearize(structure.nodes)

@@ -35,6 +35,20 @@ if TYPE_CHECKING:
 NodeRef = int | str
 
 
+def _indices(values: Sequence, what: str) -> tuple[int, ...]:
+    """Whole-number indices (no repeats), or a ValueError naming ``what``."""
+    if isinstance(values, str) or not isinstance(values, Sequence | np.ndarray):
+        raise ValueError(f"{what} must be a list of whole numbers, got {values!r}")
+    out = []
+    for value in values:
+        if isinstance(value, bool) or not isinstance(value, int | np.integer):
+            raise ValueError(f"{what} must be whole numbers, got {value!r}")
+        out.append(int(value))
+    if len(set(out)) != len(out):
+        raise ValueError(f"{what} must not repeat, got {out}")
+    return tuple(out)
+
+
 def _node_index(model: TensegrityModel, node: NodeRef, what: str) -> int:
     names = model.structure.node_names
     if isinstance(node, str):
@@ -160,10 +174,17 @@ class NodeDistanceSensor(Sensor):
         super().__init__(noise_std)
         if isinstance(pairs, str) and pairs != "all":
             raise ValueError(f"pairs must be a list of node pairs or 'all', got {pairs!r}")
-        if not isinstance(pairs, str) and len(pairs) == 0:
-            raise ValueError("pairs must name at least one node pair")
+        if not isinstance(pairs, str):
+            if not isinstance(pairs, Sequence | np.ndarray) or len(pairs) == 0:
+                raise ValueError(f"pairs must be a non-empty list of node pairs, got {pairs!r}")
+            for pair in pairs:
+                if isinstance(pair, str) or not isinstance(pair, Sequence | np.ndarray):
+                    raise ValueError(f"pair {pair!r} is not (node, node)")
+            keys = [tuple(pair) for pair in pairs]
+            if len(set(keys)) != len(keys):
+                raise ValueError(f"pairs must not repeat, got {keys}")
         self.pairs = pairs
-        self.components = None if components is None else tuple(int(c) for c in components)
+        self.components = None if components is None else _indices(components, "components")
         self.rates = bool(rates)
 
     def _config(self) -> tuple:
@@ -255,7 +276,7 @@ class CableLengthSensor(Sensor):
         self, members: Sequence[int] | None = None, noise_std: float | Sequence[float] = 0.005
     ) -> None:
         super().__init__(noise_std)
-        self.members = None if members is None else tuple(int(k) for k in members)
+        self.members = None if members is None else _indices(members, "members")
 
     def _config(self) -> tuple:
         return (self.members,)
@@ -288,7 +309,11 @@ class CableLengthSensor(Sensor):
         ends = self._cached(model, "ends", lambda: (model.pi[chosen], model.pj[chosen]))
         r = np.asarray(r, dtype=float)
         delta = r[ends[1]] - r[ends[0]]
-        unit = delta / np.sqrt(np.einsum("ka,ka->k", delta, delta))[:, None]
+        length = np.sqrt(np.einsum("ka,ka->k", delta, delta))
+        if np.any(length == 0):
+            k = int(chosen[np.flatnonzero(length == 0)[0]])
+            raise ValueError(f"{self.name}: member {k} has zero length: no derivative")
+        unit = delta / length[:, None]
         d_pos = np.zeros((len(chosen), model.n_nodes, model.dim))
         rows = np.arange(len(chosen))
         # np.add.at: a member may not join a node to itself, but stay safe under repeats

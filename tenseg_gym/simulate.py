@@ -84,6 +84,8 @@ def simulate(
     if form != "node-position":
         raise ValueError(f"form must be 'node-position' or 'node-distance', got {form!r}")
     if integrator == "adaptive":
+        if n_steps == 0:
+            return Trajectory(t=t, r=r0[None].copy(), v=v0[None].copy())
         r, v = _adaptive(model, r0, v0, t, table, dt, rtol, atol)
         return Trajectory(t=t, r=r, v=v)
     method = kernel.RK4 if integrator == "rk4" else kernel.SYMPLECTIC_EULER

@@ -162,8 +162,10 @@ class Structure:
         members = tuple(dataclasses.replace(m, **changes) for m in self.members)
         return dataclasses.replace(self, members=members)
 
-    def __hash__(self) -> int:  # arrays are not hashable; identity is good enough
-        return id(self)
+    def __hash__(self) -> int:  # by value, consistent with __eq__
+        return hash(
+            (self.dim, self.node_names, self.members, self.nodes.tobytes(), self.masses.tobytes())
+        )
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Structure):

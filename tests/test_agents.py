@@ -92,9 +92,10 @@ def test_short_training_run_saves_reloads_and_evaluates(tmp_path):
     assert json.loads(json_path.read_text())["episodes"] == 2
 
 
-def test_eval_rejects_bad_policies():
-    with pytest.raises(SystemExit, match="unknown policy"):
+def test_eval_rejects_bad_policies(capsys):
+    with pytest.raises(SystemExit) as info:
         main(["eval", "--env", "TensegGym/X-v0", "--policy", "nonsense", "--episodes", "1"])
+    assert info.value.code == 2 and "unknown policy" in capsys.readouterr().err
     with pytest.raises(SystemExit) as info:
         main(["eval", "--env", "TensegGym/Nope-v0", "--policy", "zero"])
     assert info.value.code == 2

@@ -12,7 +12,6 @@ from gymnasium.utils.env_checker import check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import tenseg_gym
-from tenseg_gym.wrappers import EstimatorWrapper
 
 IDS = list(tenseg_gym.ENV_IDS)
 
@@ -122,11 +121,13 @@ def test_vector_env_equals_single_envs(env_id, observation):
     np.testing.assert_array_equal(obs, single_obs)
     rng = np.random.default_rng(0)
     done = np.zeros(n, dtype=bool)
+    autoreset_seen = False
     for _ in range(steps):
         actions = rng.uniform(-1, 1, envs.action_space.shape).astype(np.float32)
         obs, rewards, terminated, truncated, _ = envs.step(actions)
         for i, env in enumerate(singles):
             if done[i]:  # next-step autoreset: the vector env reset this copy
+                autoreset_seen = True
                 expected, _ = env.reset()
                 np.testing.assert_array_equal(obs[i], expected)
                 assert rewards[i] == 0 and not terminated[i] and not truncated[i]
@@ -135,7 +136,7 @@ def test_vector_env_equals_single_envs(env_id, observation):
                 np.testing.assert_array_equal(obs[i], o)
                 assert rewards[i] == r and terminated[i] == te and truncated[i] == tr
         done = terminated | truncated
-    assert done.any() or truncated.any() or steps > 15
+    assert autoreset_seen  # 40 steps with episodes of 15: the autoreset path ran
 
 
 def test_bad_actions():

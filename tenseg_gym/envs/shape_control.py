@@ -25,7 +25,8 @@ class TensegrityShapeEnv(gym.Env):
     A free-floating tensegrity structure (the paper's X, a planar X, a 3-bar prism or
     a 6-bar icosahedron) is knocked out of its prestressed equilibrium and buffeted by
     random node forces. The agent changes the rest lengths of the actuated cables to
-    bring the shape back, seeing only noisy sensor readings: by default the paper's
+    bring the shape back (XPaper: of its four two-sided "cable" springs), seeing only
+    noisy sensor readings: by default the paper's
     node-distance vector delta_12 (XPaper) or the cable lengths (the others). Dynamics
     are the nonlinear node-distance model of "State Observer for Tensegrity Structures",
     integrated by the project's compiled kernel (RK4, ``frame_skip`` physics substeps
@@ -75,8 +76,9 @@ class TensegrityShapeEnv(gym.Env):
 
     Terminated when the structure collapses (a member shorter than ``collapse_ratio``
     of its equilibrium length, or the RMS distance error above half the mean distance;
-    ``info["terminated_by"] == "collapsed"``) or the physics diverges (non-finite state
-    or a node faster than ``max_speed``; ``"diverged"``). Truncated at
+    ``info["terminated_by"] == "collapsed"``) or the physics diverges (non-finite state,
+    a node faster than ``max_speed`` or farther than 1000 m from the origin;
+    ``"diverged"``). Truncated at
     ``max_episode_steps`` (250 steps = 5 s by default registration).
 
     ## Information
@@ -91,8 +93,9 @@ class TensegrityShapeEnv(gym.Env):
     "cable-length", "node-position", "all-distances" or None for the default),
     ``observation``, ``dt`` (0.02 s), ``frame_skip`` (10), ``integrator`` ("rk4"),
     ``damping`` (None: the structure's default), ``gravity`` (0 m/s^2),
-    ``process_noise`` (0.05 N node-force std per substep), ``measurement_noise`` (0.002,
-    sensor units; None keeps the sensor's own), ``reset_noise_scale`` (0.02 m),
+    ``process_noise`` (0.05 N node-force std per substep), ``measurement_noise`` (sensor
+    units; default 0.002 for a sensor given by name or None, a Sensor instance's own
+    noise otherwise), ``reset_noise_scale`` (0.02 m),
     ``reset_velocity_scale`` (0.05 m/s), ``max_rest_change`` (0.15 of the rest length),
     ``rest_rate`` (1.0 rest lengths per second), ``cost`` (CostWeights),
     ``collapse_ratio`` (0.3), ``max_speed`` (50 m/s), ``render_mode``.
@@ -264,6 +267,8 @@ class TensegrityShapeVectorEnv(VectorEnv):
             raise ValueError(f"num_envs must be >= 1, got {num_envs!r}")
         if observation not in OBSERVATIONS:
             raise ValueError(f"observation must be one of {OBSERVATIONS}, got {observation!r}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be 'rgb_array' or None, got {render_mode!r}")
         if task_options.pop("estimator", None) is not None:
             raise ValueError("the native vector env takes no estimator; wrap single envs")
         self.num_envs = int(num_envs)

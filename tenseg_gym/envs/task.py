@@ -24,6 +24,8 @@ from ..rollout import process_forces
 from ..sensors import CableLengthSensor, NodeDistanceSensor, Sensor, make_sensor
 from ..structure import Structure
 
+#: sensor units (m); noise of the sensors the env builds itself
+DEFAULT_MEASUREMENT_NOISE = 0.002
 #: m; a node this far from the origin counts as diverged (keeps observations bounded)
 POSITION_LIMIT = 1.0e3
 #: batches at least this large are stepped on all cores (same numbers either way)
@@ -162,7 +164,7 @@ class ShapeTask:
         damping: str | None = None,
         gravity: float = 0.0,
         process_noise: float = 0.05,
-        measurement_noise: float | None = 0.002,
+        measurement_noise: float | None = None,
         reset_noise_scale: float = 0.02,
         reset_velocity_scale: float = 0.05,
         max_rest_change: float = 0.15,
@@ -196,10 +198,13 @@ class ShapeTask:
             raise ValueError(f"collapse_ratio must be in (0, 1), got {collapse_ratio}")
         if int(frame_skip) < 1:
             raise ValueError(f"frame_skip must be >= 1, got {frame_skip!r}")
-        if sensor is None:
-            sensor = default_sensor(structure)
-        elif isinstance(sensor, str):
-            sensor = make_sensor(sensor)
+        if sensor is None or isinstance(sensor, str):
+            # sensors the env builds read with DEFAULT_MEASUREMENT_NOISE unless told
+            sensor = default_sensor(structure) if sensor is None else make_sensor(sensor)
+            if measurement_noise is None:
+                measurement_noise = DEFAULT_MEASUREMENT_NOISE
+        elif not isinstance(sensor, Sensor):
+            raise TypeError(f"sensor must be a Sensor, a sensor name or None, got {sensor!r}")
         if measurement_noise is not None:
             sensor = _with_noise(sensor, measurement_noise)
         self.structure = structure
@@ -209,14 +214,6 @@ class ShapeTask:
         self.sensor = sensor
         self.dt = float(dt)
         self.frame_skip = int(frame_skip)
-        self.system = TensegritySystem(
-            self.model,
-            self.dt,
-            sensor,
-            substeps=self.frame_skip,
-            integrator=integrator,
-            process_force_std=float(process_noise),
-        )
         self.process_noise = float(process_noise)
         self.reset_noise_scale = float(reset_noise_scale)
         self.reset_velocity_scale = float(reset_velocity_scale)
@@ -226,6 +223,15 @@ class ShapeTask:
 
         model = self.model
         self.r_eq = find_equilibrium(model)
+        self.system = TensegritySystem(
+            self.model,
+            self.dt,
+            sensor,
+            substeps=self.frame_skip,
+            integrator=integrator,
+            process_force_std=float(process_noise),
+            reference=self.r_eq,
+        )
         self.x_eq = self.system.state(self.r_eq, np.zeros_like(self.r_eq))
         n = model.n_nodes
         self.pair_i, self.pair_j = np.triu_indices(n, 1)
@@ -388,7 +394,11 @@ class ShapeTask:
 
 def _with_noise(sensor: Sensor, std: float) -> Sensor:
     """A copy of ``sensor`` whose readings all have noise standard deviation ``std``."""
-    if not (np.isfinite(std) and std >= 0):
+    if (
+        isinstance(std, bool)
+        or not isinstance(std, int | float)
+        or not (np.isfinite(std) and std >= 0)
+    ):
         raise ValueError(f"measurement_noise must be >= 0, got {std!r}")
     out = copy.copy(sensor)
     out.noise_std = np.asarray(float(std))
