@@ -287,7 +287,6 @@ class _Setup:
     r_ref: np.ndarray  # (n, dim) reference / linearisation positions
     x_ref: np.ndarray  # (dim_x,)
     P0: np.ndarray  # (dim_x, dim_x)
-    state_map: np.ndarray  # (dim_x, 2 n dim): x - x_ref = S [dr; dv]
     scales: tuple[float, float]
     estimators: dict[str, Any] = field(default_factory=dict)
     errors: dict[str, str] = field(default_factory=dict)
@@ -318,15 +317,8 @@ def _setup(cell: Cell) -> _Setup:
         r_ref = find_equilibrium(model)
     zeros = np.zeros_like(r_ref)
     x_ref = system.state(r_ref, zeros)
-    size = r_ref.size
-    columns = []
-    for b in np.eye(2 * size):
-        columns.append(system.state(b[:size].reshape(r_ref.shape), b[size:].reshape(r_ref.shape)))
-    S = np.array(columns).T
     s_r, s_v = PERTURBATION[cell.regime]
-    spread = np.r_[np.full(size, s_r**2), np.full(size, s_v**2)]
-    P0 = (S * spread) @ S.T
-    P0 = 0.5 * (P0 + P0.T) + 1e-12 * np.eye(system.dim_x)
+    P0 = system.state_covariance(s_r, s_v)
     linear = plant = None
     if cell.regime == "linear":
         from estimators import discretize
@@ -336,7 +328,7 @@ def _setup(cell: Cell) -> _Setup:
         plant = _LinearPlant(linear, continuous)
     else:
         plant = system
-    setup = _Setup(model, system, plant, linear, r_ref, x_ref, P0, S, (s_r, s_v))
+    setup = _Setup(model, system, plant, linear, r_ref, x_ref, P0, (s_r, s_v))
     _SETUPS[cell] = setup
     return setup
 

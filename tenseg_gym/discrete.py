@@ -158,6 +158,16 @@ class TensegritySystem:
             from_v[2 * n_z + dim :] = self._com_weights
         return from_r, from_v
 
+    def state_covariance(self, position_std: float, velocity_std: float) -> np.ndarray:
+        """(dim_x, dim_x) covariance of x for independent N(0, position_std^2) node
+        displacements (m) and N(0, velocity_std^2) node velocities (m/s), plus 1e-12 I.
+
+        Exact: x is linear in (r, v).
+        """
+        P = position_std**2 * self._x_from_r @ self._x_from_r.T
+        P += velocity_std**2 * self._x_from_v @ self._x_from_v.T
+        return 0.5 * (P + P.T) + 1e-12 * np.eye(self.dim_x)
+
     def _fast_state(self, r: np.ndarray, v: np.ndarray) -> np.ndarray:
         """x (..., dim_x) from node-major r, v (..., n, dim), unchecked."""
         lead = r.shape[:-2]

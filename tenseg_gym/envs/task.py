@@ -258,19 +258,7 @@ class ShapeTask:
 
     def initial_covariance(self) -> np.ndarray:
         """(dim_x, dim_x) covariance of the initial state about x_eq (for estimators)."""
-        size = self.r_eq.size
-        basis = np.eye(2 * size)
-        # the state is linear in (r, v): its matrix from unit displacements
-        shape = self.r_eq.shape
-        columns = [
-            self.system.state(b[:size].reshape(shape), b[size:].reshape(shape)) for b in basis
-        ]
-        S = np.array(columns).T
-        spread = np.r_[
-            np.full(size, self.reset_noise_scale**2), np.full(size, self.reset_velocity_scale**2)
-        ]
-        P0 = (S * spread) @ S.T
-        return 0.5 * (P0 + P0.T) + 1e-12 * np.eye(self.dim_x)
+        return self.system.state_covariance(self.reset_noise_scale, self.reset_velocity_scale)
 
     def command(self, action: np.ndarray, u: np.ndarray) -> np.ndarray:
         """New rest-length changes (B, k) m: towards action * max_change, rate-limited."""
