@@ -11,7 +11,9 @@ S = H P H^T + R, K = P H^T S^-1, x += K (y - h(x)) and the Joseph form
 P = (I - K H) P (I - K H)^T + K R K^T; the filterpy object stays the state holder (its
 ``x, P, y, S, SI, K, z, x_post, P_post`` are set as filterpy sets them). P is
 symmetrised after every step.
-Jacobians are the system's analytic ``F`` and ``H`` (no finite differences). With NaN
+Jacobians are the system's analytic ``F`` and ``H`` (no finite differences). A system
+may offer ``f_and_F(x, u) -> (f, F)`` and ``h_and_H(x) -> (h, H)``, each evaluating the
+model once; the EKF then uses them (the results must equal f, F, h, H). With NaN
 dropouts the update uses only the finite rows: h(x)[rows], H(x)[rows], R[rows, rows].
 """
 
@@ -62,6 +64,9 @@ class EKF(Estimator):
         self.kf = ExtendedKalmanFilter(self.dim_x, self.dim_y, self.dim_u)
         self.kf.Q = self.Q
         self.kf.R = self.R
+        # optional fused calls of a system: (f, F) and (h, H) in one evaluation each
+        self._fused_f = callable(getattr(system, "f_and_F", None))
+        self._fused_h = callable(getattr(system, "h_and_H", None))
         self.reset(x0, P0)
 
     @property
@@ -88,8 +93,13 @@ class EKF(Estimator):
     def _predict(self, u: Array) -> None:
         sys_, n = self.system, self.dim_x
         x_old = self.x.copy()
-        F = as_matrix(sys_.F(x_old, u), n, n, "system.F(x, u)")
-        x_new = as_vector(sys_.f(x_old, u), n, "system.f(x, u)")
+        if self._fused_f:
+            x_new, F = sys_.f_and_F(x_old, u)
+            if not (np.isfinite(x_new).all() and np.isfinite(F).all()):
+                raise ValueError("system.f_and_F(x, u) returned non-finite values")
+        else:
+            F = as_matrix(sys_.F(x_old, u), n, n, "system.F(x, u)")
+            x_new = as_vector(sys_.f(x_old, u), n, "system.f(x, u)")
         kf = self.kf
         kf.F = F
         kf.x = x_new.reshape(-1, 1)
@@ -101,8 +111,13 @@ class EKF(Estimator):
         kf = self.kf
         x = kf.x[:, 0]
         full = k == self.dim_y
-        hx = as_vector(sys_.h(x), self.dim_y, "system.h(x)")
-        H = as_matrix(sys_.H(x), self.dim_y, n, "system.H(x)")
+        if self._fused_h:
+            hx, H = sys_.h_and_H(x)
+            if not (np.isfinite(hx).all() and np.isfinite(H).all()):
+                raise ValueError("system.h_and_H(x) returned non-finite values")
+        else:
+            hx = as_vector(sys_.h(x), self.dim_y, "system.h(x)")
+            H = as_matrix(sys_.H(x), self.dim_y, n, "system.H(x)")
         if full:
             R = self.R
         else:

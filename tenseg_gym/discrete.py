@@ -215,6 +215,47 @@ class TensegritySystem:
             self._H_const = H.copy()
         return H
 
+    # ------------------------------------------------- fused fast paths (EKF)
+    def f_and_F(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(f(x, u) (dim_x,), F(x, u) (dim_x, dim_x)) in one kernel pass, uncached.
+
+        For estimators that validate x and u themselves (the EKF): no input checks.
+        """
+        model = self.model
+        shape = (model.n_nodes, model.dim)
+        r = (self._r_from_x @ x).reshape(shape)
+        v = (self._v_from_x @ x).reshape(shape)
+        rest = model.rest_length.copy()
+        rest[model.actuated] += u
+        tr = self._r_from_tangent.copy()
+        tv = self._v_from_tangent.copy()
+        kernel.step_tangent_n(
+            r, v, tr, tv, self.substeps, self.dim_x, self.physics_dt, self.method, model.pi,
+            model.pj, model.stiffness, rest, model.damping_coefficient, model.one_sided,
+            model.axial, model.inv_mass, model.external_forces, model.gravity, model.actuated,
+            self._work,
+        )  # fmt: skip
+        n = self.dim_x
+        F = self._x_from_r @ tr[:, :n] + self._x_from_v @ tv[:, :n]
+        return self._x_from_r @ r.ravel() + self._x_from_v @ v.ravel(), F
+
+    def h_and_H(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(h(x) (dim_y,), H(x) (dim_y, dim_x)) from one position evaluation, unchecked."""
+        model = self.model
+        shape = (model.n_nodes, model.dim)
+        r = (self._r_from_x @ x).reshape(shape)
+        v = (self._v_from_x @ x).reshape(shape)
+        y = self.sensor.value(model, r, v)
+        if self._H_const is not None:
+            return y, self._H_const
+        d_pos, d_vel = self.sensor.jacobian(model, r, v)
+        p = d_pos.shape[0]
+        H = d_pos.reshape(p, -1) @ self._r_from_x + d_vel.reshape(p, -1) @ self._v_from_x
+        if self.sensor.constant_jacobian:
+            self._H_const = H.copy()
+            self._H_const.setflags(write=False)
+        return y, H
+
     def f_batch(self, X: np.ndarray, u: np.ndarray) -> np.ndarray:
         """f of each row of X (s, dim_x) under one control u (dim_u,): (s, dim_x)."""
         model = self.model

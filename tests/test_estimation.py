@@ -341,3 +341,21 @@ def test_observability_of_the_paper_case_and_of_internal_sensors():
     assert mocap.dim_x == 12 + 4
     lin = mocap.linearize(mocap.reference_state)
     assert observability(lin).pbh_observable
+
+
+def test_fused_calls_equal_the_separate_ones(rng):
+    """f_and_F and h_and_H (the EKF's fast path) give exactly f, F, h, H."""
+    from tenseg_gym.sensors import CableLengthSensor, NodePositionSensor
+
+    for name, sensor in [("x", CableLengthSensor()), ("prism", NodePositionSensor())]:
+        s = tg.load_structure(name)
+        system = tg.TensegrityModel(s).discrete_system(0.02, sensor, substeps=3)
+        r = s.nodes + 0.02 * rng.standard_normal(s.nodes.shape)
+        x = system.state(r, 0.1 * rng.standard_normal(s.nodes.shape))
+        u = 0.01 * rng.standard_normal(system.dim_u)
+        x_next, F = system.f_and_F(x, u)
+        np.testing.assert_allclose(x_next, system.f(x, u), rtol=0, atol=1e-14)
+        np.testing.assert_allclose(F, system.F(x, u), rtol=0, atol=1e-12)
+        h, H = system.h_and_H(x)
+        np.testing.assert_allclose(h, system.h(x), rtol=0, atol=1e-14)
+        np.testing.assert_allclose(H, system.H(x), rtol=0, atol=1e-14)
