@@ -17,7 +17,7 @@ import itertools
 import numpy as np
 
 import tenseg_gym as tg
-from tenseg_gym.form_finding import equilibrium_residual
+from tenseg_gym.form_finding import structure_residual
 
 
 def fd_error(model: tg.TensegrityModel, r, v, u, eps: float = 1e-6) -> float:
@@ -56,14 +56,7 @@ def main() -> None:
     print("equilibrium residual (N):")
     for name in ["x", "prism", "icosahedron", "tower-10"]:
         s = tg.load_structure(name)
-        pairs = np.array([[m.i, m.j] for m in s.members])
-        residual = equilibrium_residual(
-            s.nodes,
-            pairs,
-            s.member_array("stiffness"),
-            s.member_array("rest_length"),
-            s.member_array("kind") == "cable",
-        )
+        residual = structure_residual(s)
         print(f"  {name:12s} {residual:.2e}")
     worst = 0.0
     for name, pairs, damping in itertools.product(

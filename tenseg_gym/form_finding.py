@@ -62,6 +62,18 @@ def self_stress(
     return vt[-1]
 
 
+def structure_residual(structure) -> float:
+    """:func:`equilibrium_residual` of a Structure in its reference geometry (N)."""
+    pairs = np.array([[m.i, m.j] for m in structure.members])
+    return equilibrium_residual(
+        structure.nodes,
+        pairs,
+        structure.member_array("stiffness"),
+        structure.member_array("rest_length"),
+        structure.member_array("kind") == "cable",
+    )
+
+
 def equilibrium_residual(
     nodes: np.ndarray,
     pairs: np.ndarray,

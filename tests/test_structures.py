@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import tenseg_gym as tg
-from tenseg_gym.form_finding import equilibrium_residual
+from tenseg_gym.form_finding import structure_residual
 
 PRESTRESSED = ["x", "prism", "icosahedron", "tower-1", "tower-4", "tower-10"]
 
@@ -21,14 +21,7 @@ def test_library_lists_the_shipped_structures():
 @pytest.mark.parametrize("name", PRESTRESSED)
 def test_prestressed_equilibrium(name):
     s = tg.load_structure(name)
-    pairs = np.array([[m.i, m.j] for m in s.members])
-    residual = equilibrium_residual(
-        s.nodes,
-        pairs,
-        s.member_array("stiffness"),
-        s.member_array("rest_length"),
-        s.member_array("kind") == "cable",
-    )
+    residual = structure_residual(s)
     assert residual <= 1e-9
     # and the model agrees: zero acceleration at rest in the reference configuration
     model = tg.TensegrityModel(s)
