@@ -45,7 +45,9 @@ def make_policy_and_env(
         config = json.loads((folder / "config.json").read_text())
         if config["env"] != env_id:
             raise ValueError(f"{folder} was trained on {config['env']}, not {env_id}")
-        settings = env_kwargs(config["observation"], estimator or config["estimator"])
+        settings = env_kwargs(
+            config["observation"], estimator or config["estimator"], config.get("frame", "world")
+        )
     env = gym.make(env_id, render_mode=render_mode, **settings)
     if policy in ("lqg", "lqr-state"):
         agent: Policy = LQRPolicy.for_env(env)

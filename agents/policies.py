@@ -28,6 +28,8 @@ import control
 import gymnasium as gym
 import numpy as np
 
+from tenseg_gym.frames import body_frame_state
+
 
 class Policy(ABC):
     """obs -> action in [-1, 1]^k."""
@@ -113,28 +115,10 @@ def lqr_gain(env: gym.Env, discount: float = 0.999) -> np.ndarray:
     return np.asarray(K)
 
 
-def body_frame_state(task, x: np.ndarray) -> np.ndarray:
-    """x rotated into the frame that best aligns its node positions with the equilibrium.
-
-    Mass-weighted Kabsch: the rotation R minimising sum m_i |R r_i - q_i|^2, with r and
-    the equilibrium q both about their centre of mass, applied to positions and
-    velocities. A linear controller designed at x_eq then sees the shape error, not the
-    rigid rotation that internal actuation cannot undo.
-    """
-    masses = task.model.masses
-    r, v = task.system.positions(x)
-    com = masses @ r / masses.sum()
-    q = task.r_eq - masses @ task.r_eq / masses.sum()
-    u, _, vt = np.linalg.svd((r - com).T @ (masses[:, None] * q))
-    fix = np.eye(r.shape[1])
-    fix[-1, -1] = np.sign(np.linalg.det(vt.T @ u.T))
-    R = vt.T @ fix @ u.T
-    return task.system.state((r - com) @ R.T + com, v @ R.T)
-
-
 class LQRPolicy(Policy):
     """u = -K (x_b - x_eq), a = clip(u / max_change), with x_b the state of the first dim_x
-    entries of obs, rotated into the equilibrium frame (:func:`body_frame_state`)."""
+    entries of obs, rotated into the equilibrium frame
+    (:func:`tenseg_gym.frames.body_frame_state`; a no-op on a body-frame observation)."""
 
     name = "lqr"
 
@@ -148,7 +132,8 @@ class LQRPolicy(Policy):
         return cls(lqr_gain(env, discount), _task(env))
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        x = body_frame_state(self.task, np.asarray(obs, dtype=float)[: self.x_eq.size])
+        x = np.asarray(obs, dtype=float)[: self.x_eq.size]
+        x = body_frame_state(self.task.system, x, self.task.r_eq)
         u = -self.K @ (x - self.x_eq)
         return np.clip(u / self.max_change, -1.0, 1.0).astype(np.float32)
 

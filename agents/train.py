@@ -33,13 +33,25 @@ def load_hyperparameters(algo: str, env_id: str) -> dict[str, Any]:
     return merged
 
 
-def env_kwargs(observation: str, estimator: str | None) -> dict[str, Any]:
-    """gym.make keyword arguments for an observation mode and an optional estimator."""
+def default_frame(observation: str, estimator: str | None) -> str:
+    """``"body"`` for a state observation (true or estimated), ``"world"`` for readings."""
+    return "body" if observation == "state" or estimator is not None else "world"
+
+
+def env_kwargs(observation: str, estimator: str | None, frame: str = "world") -> dict[str, Any]:
+    """gym.make keyword arguments for an observation mode, an optional estimator and the
+    frame of a state observation (``"world"`` or ``"body"``)."""
     if estimator is not None and observation != "measurement":
         raise ValueError("an estimator reads measurements: use observation='measurement'")
+    if frame not in ("world", "body"):
+        raise ValueError(f"frame must be 'world' or 'body', got {frame!r}")
+    if frame == "body" and default_frame(observation, estimator) != "body":
+        raise ValueError("frame='body' rotates a state: use --observation state or --estimator")
     out: dict[str, Any] = {"observation": observation}
     if estimator is not None:
         out["estimator"] = estimator
+    if frame != "world":
+        out["frame"] = frame
     return out
 
 
@@ -53,8 +65,14 @@ def train(
     estimator: str | None = None,
     n_envs: int | None = None,
     progress_bar: bool = True,
+    frame: str | None = None,
 ) -> Path:
-    """Train and save; returns the output folder."""
+    """Train and save; returns the output folder.
+
+    ``frame``: of a state observation, default :func:`default_frame` (the body frame
+    for the true state and for an estimate, which makes the policy blind to the rigid
+    rotation that the cost ignores and that actuation cannot undo).
+    """
     import gymnasium as gym
     import stable_baselines3
     import torch
@@ -66,7 +84,8 @@ def train(
 
     torch.set_num_threads(1)
     hp = load_hyperparameters(algo, env_id)
-    kwargs = env_kwargs(observation, estimator)  # both raise before anything is written
+    frame = default_frame(observation, estimator) if frame is None else frame
+    kwargs = env_kwargs(observation, estimator, frame)  # both raise before anything is written
     out = Path(out)
     (out / "monitor").mkdir(parents=True, exist_ok=True)
     count = int(n_envs or hp.pop("n_envs", 1))
@@ -91,6 +110,7 @@ def train(
         "env": env_id,
         "observation": observation,
         "estimator": estimator,
+        "frame": frame,
         "algo": algo,
         "steps": int(steps),
         "seed": int(seed),
@@ -111,8 +131,9 @@ def train(
 
 def run(args) -> int:
     """``tenseg train`` entry point."""
+    frame = args.frame or default_frame(args.observation, args.estimator)
     try:
-        env_kwargs(args.observation, args.estimator)
+        env_kwargs(args.observation, args.estimator, frame)
     except ValueError as exc:
         print(f"tenseg train: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
@@ -126,6 +147,7 @@ def run(args) -> int:
         estimator=args.estimator,
         n_envs=args.n_envs,
         progress_bar=not args.no_progress,
+        frame=frame,
     )
     print(f"saved {args.algo} model, config and monitor logs to {folder}")
     return 0

@@ -14,14 +14,16 @@ process_force_std=0.2)`` for
 * ``floor``: bare NumPy predict+update with F, H, Q, R of the system at its reference
   state: x = F x; P = F P F^T + Q; S = H P H^T + R; K = P H^T S^-1 (solve);
   x += K (y - H x); P = (I - K H) P (I - K H)^T + K R K^T.
-* ``model f+F``: the system's f and F alone (what the EKF's predict must pay for), and
-  ``model h+H``.
+* ``model f+F``: the system's fused ``f_and_F`` alone (what the EKF's predict must pay
+  for), and ``model h+H`` (``h_and_H``).
 * ``luenberger``, ``kalman``, ``ekf``, ``ukf`` from ``make_estimator``. The steady-state
   designs need a detectable pair; cable lengths cannot see the rigid rotation (a
   marginally stable mode), so these two rows use NodeDistanceSensor on the cable pairs
   (same state, linear sensor) and say so in the sensor column.
 
-The ratio column is us/step divided by the floor of the same structure and run.
+The ratio column is us/step divided by the floor of the same structure and run. The
+cases of a structure are timed in interleaved rounds (best round per case), so that
+machine load hits the floor and the estimators alike.
 """
 
 from __future__ import annotations
@@ -37,16 +39,23 @@ from estimators import make_estimator
 from tenseg_gym.sensors import CableLengthSensor, NodeDistanceSensor
 
 
-def _time(fn, repeat: int, number: int) -> float:
-    """Best of ``repeat`` runs of ``number`` calls, in microseconds per call."""
-    fn()
-    best = np.inf
+def _time_interleaved(cases: list[tuple], repeat: int) -> list[float]:
+    """Best of ``repeat`` rounds per case, in microseconds per call.
+
+    Each round runs every case once (``number`` calls each) in turn, so the floor and
+    the estimators meet the same machine load: on a shared machine the ratios are
+    steadier than the absolute times.
+    """
+    for case in cases:
+        case[3]()  # warm up (compilation, caches)
+    best = [np.inf] * len(cases)
     for _ in range(repeat):
-        start = time.perf_counter()
-        for _ in range(number):
-            fn()
-        best = min(best, (time.perf_counter() - start) / number)
-    return best * 1e6
+        for index, (_, _, _, fn, number) in enumerate(cases):
+            start = time.perf_counter()
+            for _ in range(number):
+                fn()
+            best[index] = min(best[index], (time.perf_counter() - start) / number)
+    return [b * 1e6 for b in best]
 
 
 def _floor(system):
@@ -95,21 +104,17 @@ def _model_step(system, which):
 
     def fF():
         count[0] += 1
-        x = xs[count[0] % 64]
-        system.F(x, u)
-        system.f(x, u)
+        system.f_and_F(xs[count[0] % 64], u)
 
     def hH():
         count[0] += 1
-        x = xs[count[0] % 64]
-        system.h(x)
-        system.H(x)
+        system.h_and_H(xs[count[0] % 64])
 
     return fF if which == "f+F" else hH
 
 
 def run(quick: bool = False) -> list[dict]:
-    repeat = 3 if quick else 7
+    repeat = 3 if quick else 15
     rows = []
     for name in ("x", "icosahedron"):
         model = tg.TensegrityModel(tg.load_structure(name))
@@ -137,10 +142,9 @@ def run(quick: bool = False) -> list[dict]:
             ("model f+F", "cable-length", 10, _model_step(system10, "f+F"), slow),
             ("ekf", "cable-length", 10, _estimator_step("ekf", system10), slow),
         ]  # fmt: skip
-        floor = None
-        for label, sensor, substeps, fn, n_calls in cases:
-            us = _time(fn, repeat, n_calls)
-            floor = us if floor is None else floor
+        times = _time_interleaved(cases, repeat)
+        floor = times[0]
+        for (label, sensor, substeps, _, _), us in zip(cases, times, strict=True):
             rows.append(
                 {
                     "structure": name,

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-CONFIGS = {
+CONFIGS = {  # the frame of a state observation is tenseg train's default: the body frame
     "PPO, true state": {"observation": "state", "estimator": None},
     "PPO, EKF estimate": {"observation": "measurement", "estimator": "ekf"},
     "PPO, raw readings": {"observation": "measurement", "estimator": None},

@@ -48,6 +48,8 @@ class Estimator(ABC):
         self.y_res: Array | None = None
         self.S: Array | None = None
         self.rows: Array | None = None
+        self._all_rows = np.arange(self.dim_y)
+        self._all_rows.setflags(write=False)  # shared by every full update as ``rows``
 
     # -- state ------------------------------------------------------------------
     @property
@@ -103,11 +105,15 @@ class Estimator(ABC):
     def update(self, y: ArrayLike) -> None:
         """Correct the estimate with measurement ``y`` (dim_y,); NaN rows are dropped."""
         y = self.check_y(y)
-        rows = np.flatnonzero(~np.isnan(y))
-        if rows.size == 0:
+        missing = np.isnan(y)
+        if not missing.any():
+            self._update(y, self._all_rows)
+            self.rows = self._all_rows
+        elif missing.all():
             self._skip_update()
             self.y_res = self.S = self.rows = None
         else:
+            rows = np.flatnonzero(~missing)
             self._update(y[rows], rows)
             self.rows = rows
         self.x_post = self.x.copy()

@@ -8,9 +8,10 @@ nonlinear model here and stores the result on the filterpy object:
 The update is done here, in the same form as filterpy's ``update(z, HJacobian, Hx, R)``
 (which the filterpy object would run), to skip its per-call overhead:
 S = H P H^T + R, K = P H^T S^-1, x += K (y - h(x)) and the Joseph form
-P = (I - K H) P (I - K H)^T + K R K^T; the filterpy object stays the state holder (its
-``x, P, y, S, SI, K, z, x_post, P_post`` are set as filterpy sets them). P is
-symmetrised after every step.
+P = (I - K H) P (I - K H)^T + K R K^T, evaluated multiplied out with rank-k products
+(``_kalman_kernels.joseph_update``, one compiled call); the filterpy object stays the
+state holder (its ``x, P, y, S, SI, K, z, x_post, P_post`` are set as filterpy sets
+them). P is symmetrised after every step.
 Jacobians are the system's analytic ``F`` and ``H`` (no finite differences). A system
 may offer ``f_and_F(x, u) -> (f, F)`` and ``h_and_H(x) -> (h, H)``, each evaluating the
 model once; the EKF then uses them (the results must equal f, F, h, H). With NaN
@@ -19,12 +20,14 @@ dropouts the update uses only the finite rows: h(x)[rows], H(x)[rows], R[rows, r
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 from numpy.typing import ArrayLike
 
 from ._checks import Array, as_covariance, as_matrix, as_vector
-from ._linalg import symmetrize
+from ._kalman_kernels import covariance_predict, joseph_update
 from .base import Estimator
 from .systems import NonlinearSystem
 
@@ -38,6 +41,13 @@ def _check_system(system: object) -> NonlinearSystem:
             f"{type(system).__name__}; use as_nonlinear() for a LinearSystem"
         )
     return system
+
+
+def _all_finite(a: Array, b: Array) -> bool:
+    """True unless a or b has a NaN or inf entry (one cheap reduction each: a sum is
+    non-finite when any entry is, or when finite entries overflow it; either way the
+    filter has diverged)."""
+    return math.isfinite(a.sum() + b.sum())
 
 
 class EKF(Estimator):
@@ -92,10 +102,10 @@ class EKF(Estimator):
 
     def _predict(self, u: Array) -> None:
         sys_, n = self.system, self.dim_x
-        x_old = self.x.copy()
+        x_old = self.x  # a view: f and F must not change their input
         if self._fused_f:
             x_new, F = sys_.f_and_F(x_old, u)
-            if not (np.isfinite(x_new).all() and np.isfinite(F).all()):
+            if not _all_finite(x_new, F):
                 raise ValueError("system.f_and_F(x, u) returned non-finite values")
         else:
             F = as_matrix(sys_.F(x_old, u), n, n, "system.F(x, u)")
@@ -103,7 +113,7 @@ class EKF(Estimator):
         kf = self.kf
         kf.F = F
         kf.x = x_new.reshape(-1, 1)
-        kf.P = symmetrize(F @ kf.P @ F.T + self.Q)
+        kf.P = covariance_predict(F, kf.P, self.Q)
         kf.x_prior, kf.P_prior = kf.x.copy(), kf.P.copy()
 
     def _update(self, y: Array, rows: Array) -> None:
@@ -113,7 +123,7 @@ class EKF(Estimator):
         full = k == self.dim_y
         if self._fused_h:
             hx, H = sys_.h_and_H(x)
-            if not (np.isfinite(hx).all() and np.isfinite(H).all()):
+            if not _all_finite(hx, H):
                 raise ValueError("system.h_and_H(x) returned non-finite values")
         else:
             hx = as_vector(sys_.h(x), self.dim_y, "system.h(x)")
@@ -122,20 +132,14 @@ class EKF(Estimator):
             R = self.R
         else:
             hx, H, R = hx[rows], H[rows], self.R[np.ix_(rows, rows)]
-        P = kf.P
-        PHT = P @ H.T
-        S = H @ PHT + R
+        res = y - hx
         try:
-            SI = np.linalg.inv(S)
+            x_post, P_post, S, SI, K = joseph_update(x, kf.P, res, H, R)
         except np.linalg.LinAlgError:
             raise ValueError("innovation covariance H P H^T + R is singular") from None
-        K = PHT @ SI
-        res = y - hx
-        I_KH = np.eye(n) - K @ H
-        kf.x = (x + K @ res).reshape(-1, 1)
-        kf.P = symmetrize(I_KH @ P @ I_KH.T + K @ R @ K.T)
+        kf.x = x_post.reshape(-1, 1)
+        kf.P = P_post
         kf.y, kf.S, kf.SI, kf.K = res.reshape(-1, 1), S, SI, K
-        kf.z = y.reshape(-1, 1).copy()
+        kf.z = y.reshape(-1, 1)  # y is the caller's validated copy
         kf.x_post, kf.P_post = kf.x.copy(), kf.P.copy()
-        self.y_res = res.copy()
-        self.S = np.array(S)
+        self.y_res, self.S = res, S  # fresh arrays of this step

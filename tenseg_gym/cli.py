@@ -107,6 +107,12 @@ def _add_agents(commands) -> None:
     train.add_argument("--env", required=True, choices=env_ids)
     train.add_argument("--estimator", choices=estimators, default=None)
     train.add_argument("--observation", choices=["measurement", "state"], default="measurement")
+    train.add_argument(
+        "--frame",
+        choices=["world", "body"],
+        default=None,
+        help="frame of a state observation (default: body for a state or an estimate)",
+    )
     train.add_argument("--algo", choices=["ppo", "sac"], default="ppo")
     train.add_argument("--steps", type=_positive_int, default=100_000)
     train.add_argument("--seed", type=int, default=0)

@@ -122,6 +122,8 @@ class TensegritySystem:
             self._r_from_x[:, 2 * n_z : 2 * n_z + dim] = self._translation
             self._v_from_x[:, 2 * n_z + dim :] = self._translation
         self._x_from_r, self._x_from_v = self._state_maps()
+        self._x_from_rv = np.hstack([self._x_from_r, self._x_from_v])  # (dim_x, 2 size)
+        self._length_maps = self._difference_maps()
         self._r_from_tangent = np.ascontiguousarray(self._seed_tangent[:size])
         self._v_from_tangent = np.ascontiguousarray(self._seed_tangent[size:])
         self._H_const: np.ndarray | None = None  # H of a sensor with a constant Jacobian
@@ -157,6 +159,16 @@ class TensegritySystem:
             from_r[2 * n_z : 2 * n_z + dim] = self._com_weights
             from_v[2 * n_z + dim :] = self._com_weights
         return from_r, from_v
+
+    def _difference_maps(self) -> np.ndarray | None:
+        """(p, dim, dim_x) maps D_k with D_k x = r_j - r_i for a sensor that reads the
+        lengths of members (i, j) (``Sensor.length_ends``), else None."""
+        ends = self.sensor.length_ends(self.model)
+        if ends is None:
+            return None
+        dim = self.model.dim
+        r_rows = self._r_from_x.reshape(self.model.n_nodes, dim, self.dim_x)
+        return np.ascontiguousarray(r_rows[ends[1]] - r_rows[ends[0]])
 
     def state_covariance(self, position_std: float, velocity_std: float) -> np.ndarray:
         """(dim_x, dim_x) covariance of x for independent N(0, position_std^2) node
@@ -217,30 +229,39 @@ class TensegritySystem:
 
     # ------------------------------------------------- fused fast paths (EKF)
     def f_and_F(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(f(x, u) (dim_x,), F(x, u) (dim_x, dim_x)) in one kernel pass, uncached.
+        """(f(x, u) (dim_x,), F(x, u) (dim_x, dim_x)) in one compiled call, uncached.
 
         For estimators that validate x and u themselves (the EKF): no input checks.
         """
         model = self.model
-        shape = (model.n_nodes, model.dim)
-        r = (self._r_from_x @ x).reshape(shape)
-        v = (self._v_from_x @ x).reshape(shape)
-        rest = model.rest_length.copy()
-        rest[model.actuated] += u
-        tr = self._r_from_tangent.copy()
-        tv = self._v_from_tangent.copy()
-        kernel.step_tangent_n(
-            r, v, tr, tv, self.substeps, self.dim_x, self.physics_dt, self.method, model.pi,
-            model.pj, model.stiffness, rest, model.damping_coefficient, model.one_sided,
-            model.axial, model.inv_mass, model.external_forces, model.gravity, model.actuated,
-            self._work,
+        x_next = np.empty(self.dim_x)
+        F = np.empty((self.dim_x, self.dim_x))
+        kernel.sampled_step_jacobian(
+            x, u, self._r_from_x, self._v_from_x, self._x_from_rv, self.substeps,
+            self.physics_dt, self.method, model.pi, model.pj, model.stiffness,
+            model.rest_length, model.damping_coefficient, model.one_sided, model.axial,
+            model.inv_mass, model.external_forces, model.gravity, model.actuated, self._work,
+            x_next, F,
         )  # fmt: skip
-        n = self.dim_x
-        F = self._x_from_r @ tr[:, :n] + self._x_from_v @ tv[:, :n]
-        return self._x_from_r @ r.ravel() + self._x_from_v @ v.ravel(), F
+        return x_next, F
 
     def h_and_H(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(h(x) (dim_y,), H(x) (dim_y, dim_x)) from one position evaluation, unchecked."""
+        """(h(x) (dim_y,), H(x) (dim_y, dim_x)) from one evaluation, unchecked.
+
+        Cable lengths: one compiled call on the sensor's difference maps in x.
+        """
+        if self._length_maps is not None:
+            y = np.empty(self.dim_y)
+            H = np.empty((self.dim_y, self.dim_x))
+            bad = kernel.lengths_and_jacobian(x, self._length_maps, y, H)
+            if bad >= 0:
+                ends = self.sensor.length_ends(self.model)
+                pair = (int(ends[0][bad]), int(ends[1][bad]))
+                raise ValueError(
+                    f"{self.sensor.name}: reading {bad} (nodes {pair}) has zero length: "
+                    "no derivative"
+                )
+            return y, H
         model = self.model
         shape = (model.n_nodes, model.dim)
         r = (self._r_from_x @ x).reshape(shape)

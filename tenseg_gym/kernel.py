@@ -276,9 +276,22 @@ def member_jacobians(delta, delta_dot, stiffness, rest, damping, one_sided, axia
         df/d delta_dot = -gamma I (vector) or -gamma u u^T (axial);  df/d rho = mu u
     """
     m, dim = delta.shape
-    jd = np.zeros((m, dim, dim))
-    jv = np.zeros((m, dim, dim))
-    jr = np.zeros((m, dim))
+    jd = np.empty((m, dim, dim))
+    jv = np.empty((m, dim, dim))
+    jr = np.empty((m, dim))
+    member_jacobians_into(delta, delta_dot, stiffness, rest, damping, one_sided, axial, jd, jv, jr)
+    return jd, jv, jr
+
+
+@njit(cache=True)
+def member_jacobians_into(
+    delta, delta_dot, stiffness, rest, damping, one_sided, axial, jd, jv, jr
+):  # fmt: skip
+    """:func:`member_jacobians` written into jd, jv (m, dim, dim) and jr (m, dim)."""
+    m, dim = delta.shape
+    jd[:, :, :] = 0.0
+    jv[:, :, :] = 0.0
+    jr[:, :] = 0.0
     u = np.empty(dim)
     for k in range(m):
         length = np.sqrt(np.sum(delta[k] ** 2))
@@ -309,7 +322,6 @@ def member_jacobians(delta, delta_dot, stiffness, rest, damping, one_sided, axia
                     pdv_b = delta_dot[k, b] - rate * u[b]
                     proj = (1.0 if a == b else 0.0) - u[a] * u[b]
                     jd[k, a, b] -= gamma / length * (u[a] * pdv_b + rate * proj)
-    return jd, jv, jr
 
 
 # ---------------------------------------------------------------------------
@@ -333,41 +345,56 @@ def step_n(
 @njit(cache=True)
 def _tangent_forcing(
     r, v, dr, dv, n_param, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass,
-    actuated, delta, rate, out,
+    actuated, scratch, out,
 ):  # fmt: skip
     """out (n*dim, c) = da/dr dr + da/dv dv (+ da/du on the control columns), member by member.
 
     From :func:`member_jacobians`: f acts +f on node j and -f on node i, delta = r_j - r_i,
-    so each member adds H^-1 D^T (J d delta); delta, rate (m, dim) are scratch.
+    so each member adds H^-1 D^T (J d delta); ``scratch`` holds the work arrays
+    (delta, rate, jd, jv, jr, ddr, ddv, force) that step_tangent_n allocates once.
     """
     n, dim = r.shape
     m = pi.shape[0]
     cols = dr.shape[1]
+    delta, rate, jd, jvel, jrest, ddr, ddv, force = scratch
     for k in range(m):
         for a in range(dim):
             delta[k, a] = r[pj[k], a] - r[pi[k], a]
             rate[k, a] = v[pj[k], a] - v[pi[k], a]
-    jd, jvel, jrest = member_jacobians(delta, rate, stiffness, rest, damping, one_sided, axial)
+    member_jacobians_into(
+        delta, rate, stiffness, rest, damping, one_sided, axial, jd, jvel, jrest
+    )  # fmt: skip
     out[:, :] = 0.0
     for k in range(m):
+        slack = True
+        for a in range(dim):
+            for b in range(dim):
+                if jd[k, a, b] != 0.0 or jvel[k, a, b] != 0.0:
+                    slack = False
+        if slack:
+            continue
         i = pi[k]
         j = pj[k]
+        for b in range(dim):
+            for c in range(cols):
+                ddr[b, c] = dr[j * dim + b, c] - dr[i * dim + b, c]
+                ddv[b, c] = dv[j * dim + b, c] - dv[i * dim + b, c]
+        for a in range(dim):
+            for c in range(cols):
+                force[a, c] = 0.0
+            for b in range(dim):
+                cd = jd[k, a, b]
+                cv = jvel[k, a, b]
+                for c in range(cols):
+                    force[a, c] += cd * ddr[b, c] + cv * ddv[b, c]
         wi = inv_mass[i]
         wj = inv_mass[j]
         for a in range(dim):
             row_i = i * dim + a
             row_j = j * dim + a
-            for b in range(dim):
-                cd = jd[k, a, b]
-                cv = jvel[k, a, b]
-                if cd == 0.0 and cv == 0.0:
-                    continue  # slack member (or an exactly zero entry)
-                col_i = i * dim + b
-                col_j = j * dim + b
-                for c in range(cols):
-                    s = cd * (dr[col_j, c] - dr[col_i, c]) + cv * (dv[col_j, c] - dv[col_i, c])
-                    out[row_j, c] += wj * s
-                    out[row_i, c] -= wi * s
+            for c in range(cols):
+                out[row_j, c] += wj * force[a, c]
+                out[row_i, c] -= wi * force[a, c]
     for c in range(actuated.shape[0]):
         k = actuated[c]
         for a in range(dim):
@@ -392,8 +419,12 @@ def step_tangent_n(
     size = n * dim
     cols = tr.shape[1]
     m = pi.shape[0]
-    delta = np.empty((m, dim))
-    rate = np.empty((m, dim))
+    # delta, rate; member Jacobians; tangents of delta, delta_dot and of a member force
+    scratch = (
+        np.empty((m, dim)), np.empty((m, dim)), np.empty((m, dim, dim)),
+        np.empty((m, dim, dim)), np.empty((m, dim)), np.empty((dim, cols)),
+        np.empty((dim, cols)), np.empty((dim, cols)),
+    )  # fmt: skip
     k1 = np.empty((size, cols))
     k2 = np.empty((size, cols))
     k3 = np.empty((size, cols))
@@ -411,7 +442,7 @@ def step_tangent_n(
         if method == SYMPLECTIC_EULER:
             _tangent_forcing(
                 r, v, tr, tv, n_param, pi, pj, stiffness, rest, damping, one_sided, axial,
-                inv_mass, actuated, delta, rate, k1,
+                inv_mass, actuated, scratch, k1,
             )  # fmt: skip
             for s in range(size):
                 for c in range(cols):
@@ -431,7 +462,7 @@ def step_tangent_n(
         )  # fmt: skip
         _tangent_forcing(
             r0, v0, tr, tv, n_param, pi, pj, stiffness, rest, damping, one_sided, axial,
-            inv_mass, actuated, delta, rate, k1,
+            inv_mass, actuated, scratch, k1,
         )  # fmt: skip
         # stage 2 at (r0 + h/2 v0, v0 + h/2 a1); tangents (tr + h/2 tv, tv + h/2 k1)
         for i in range(n):
@@ -444,7 +475,7 @@ def step_tangent_n(
                 dv[s, c] = tv[s, c] + half * k1[s, c]
         _tangent_forcing(
             rs, vs, dr, dv, n_param, pi, pj, stiffness, rest, damping, one_sided, axial,
-            inv_mass, actuated, delta, rate, k2,
+            inv_mass, actuated, scratch, k2,
         )  # fmt: skip
         accelerations(
             rs, vs, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass, external,
@@ -461,7 +492,7 @@ def step_tangent_n(
                 dv[s, c] = tv[s, c] + half * k2[s, c]
         _tangent_forcing(
             rs, vs, dr, dv, n_param, pi, pj, stiffness, rest, damping, one_sided, axial,
-            inv_mass, actuated, delta, rate, k3,
+            inv_mass, actuated, scratch, k3,
         )  # fmt: skip
         accelerations(
             rs, vs, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass, external,
@@ -478,7 +509,7 @@ def step_tangent_n(
                 dv[s, c] = tv[s, c] + dt * k3[s, c]
         _tangent_forcing(
             rs, vs, dr, dv, n_param, pi, pj, stiffness, rest, damping, one_sided, axial,
-            inv_mass, actuated, delta, rate, k4,
+            inv_mass, actuated, scratch, k4,
         )  # fmt: skip
         # combine: the r tangents of the stages are tv, tv + h/2 k1, tv + h/2 k2, tv + h k3
         for s in range(size):
@@ -492,3 +523,84 @@ def step_tangent_n(
             r, v, dt, method, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass,
             external, gravity, work,
         )  # fmt: skip
+
+
+# ---------------------------------------------------------------------------
+# Fused sampled step for the EKF: state in, (next state, exact Jacobian) out, in one
+# compiled call. The linear maps between the estimator's state x and node positions are
+# passed in.
+
+
+@njit(cache=True)
+def sampled_step_jacobian(
+    x, u, r_from_x, v_from_x, x_from_rv, n_steps, dt, method,
+    pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass, external, gravity,
+    actuated, work, x_next, F,
+):  # fmt: skip
+    """x_next = f(x, u) and F = df/dx of ``n_steps`` steps with rest[actuated] += u held.
+
+    x (d,), u (k,); r_from_x, v_from_x (n*dim, d) map x to node-major flat positions and
+    velocities (and seed the tangents d r / d x, d v / d x); x_from_rv (d, 2 n*dim) maps
+    the stacked flat [r, v] back to x. Writes x_next (d,) and F (d, d); returns nothing.
+    """
+    n, dim = work.shape[1], work.shape[2]
+    size = n * dim
+    d = x.shape[0]
+    r = np.empty((n, dim))
+    v = np.empty((n, dim))
+    for s in range(size):
+        acc_r = 0.0
+        acc_v = 0.0
+        for c in range(d):
+            acc_r += r_from_x[s, c] * x[c]
+            acc_v += v_from_x[s, c] * x[c]
+        r[s // dim, s % dim] = acc_r
+        v[s // dim, s % dim] = acc_v
+    held = rest.copy()
+    for c in range(actuated.shape[0]):
+        held[actuated[c]] += u[c]
+    tangents = np.empty((2 * size, d))  # [d r / d x; d v / d x], stacked for one product
+    tr = tangents[:size]
+    tv = tangents[size:]
+    tr[:, :] = r_from_x
+    tv[:, :] = v_from_x
+    no_controls = np.empty(0, dtype=actuated.dtype)  # tangents of x only: no du columns
+    step_tangent_n(
+        r, v, tr, tv, n_steps, d, dt, method, pi, pj, stiffness, held, damping, one_sided,
+        axial, inv_mass, external, gravity, no_controls, work,
+    )  # fmt: skip
+    F[:, :] = np.dot(x_from_rv, tangents)
+    rv = np.empty(2 * size)
+    for s in range(size):
+        rv[s] = r[s // dim, s % dim]
+        rv[size + s] = v[s // dim, s % dim]
+    x_next[:] = np.dot(x_from_rv, rv)
+
+
+@njit(cache=True)
+def lengths_and_jacobian(x, difference_maps, y, H):
+    """y_k = |D_k x| and H_k = (D_k x / y_k)^T D_k for difference_maps D (p, dim, d).
+
+    Writes y (p,) and H (p, d); returns the index of the first zero length (no
+    derivative), or -1.
+    """
+    p, dim, d = difference_maps.shape
+    delta = np.empty(dim)
+    for k in range(p):
+        total = 0.0
+        for a in range(dim):
+            acc = 0.0
+            for c in range(d):
+                acc += difference_maps[k, a, c] * x[c]
+            delta[a] = acc
+            total += acc * acc
+        length = np.sqrt(total)
+        if length == 0.0:
+            return k
+        y[k] = length
+        for c in range(d):
+            acc = 0.0
+            for a in range(dim):
+                acc += delta[a] * difference_maps[k, a, c]
+            H[k, c] = acc / length
+    return -1

@@ -125,6 +125,11 @@ class Sensor(ABC):
             raise ValueError(f"{self.name}: noise_std has {std.shape[0]} values for {p} readings")
         return np.array(std, dtype=float)
 
+    def length_ends(self, model: TensegrityModel) -> tuple[np.ndarray, np.ndarray] | None:
+        """(i, j) node indices (p,) if reading k is the distance |r_j[k] - r_i[k]| (m),
+        letting a discrete system evaluate it compiled; None for other sensors."""
+        return None
+
     def R(self, model: TensegrityModel) -> np.ndarray:
         """(p, p) measurement noise covariance."""
         return np.diag(self.std(model) ** 2)
@@ -304,9 +309,13 @@ class CableLengthSensor(Sensor):
         delta = r[..., model.pj[chosen], :] - r[..., model.pi[chosen], :]
         return np.linalg.norm(delta, axis=-1)
 
+    def length_ends(self, model: TensegrityModel) -> tuple[np.ndarray, np.ndarray]:
+        chosen = self._resolve(model)
+        return self._cached(model, "ends", lambda: (model.pi[chosen], model.pj[chosen]))
+
     def jacobian(self, model, r, v):
         chosen = self._resolve(model)
-        ends = self._cached(model, "ends", lambda: (model.pi[chosen], model.pj[chosen]))
+        ends = self.length_ends(model)
         r = np.asarray(r, dtype=float)
         delta = r[ends[1]] - r[ends[0]]
         length = np.sqrt(np.einsum("ka,ka->k", delta, delta))

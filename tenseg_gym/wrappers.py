@@ -1,4 +1,5 @@
-"""Wrappers that put a state estimator between a tensegrity env and the agent."""
+"""Wrappers between a tensegrity env and the agent: a state estimator, and the body
+frame for state observations."""
 
 from __future__ import annotations
 
@@ -11,6 +12,9 @@ from gymnasium import spaces
 from estimators import Estimator, make_estimator
 
 from .envs.task import OBSERVATION_BOUND
+from .frames import body_frame_state
+
+FRAMES = ("world", "body")
 
 
 class EstimatorWrapper(gym.Wrapper):
@@ -102,6 +106,46 @@ class EstimatorWrapper(gym.Wrapper):
             diag = np.zeros_like(x) if P is None else np.diag(P).copy()
             x = np.concatenate([x, diag])
         return x, info
+
+
+class BodyFrameObservation(gym.ObservationWrapper):
+    """Give a state observation (the true state, or an :class:`EstimatorWrapper`'s
+    estimate) in the body frame: rotated about the centre of mass so that its node
+    positions best match the equilibrium (:func:`tenseg_gym.frames.body_frame_state`).
+
+    The observation space is unchanged ((dim_x,) float64). A rigid rotation of the
+    structure then no longer changes the observation, as it does not change the cost.
+    ``info`` is left as is (``state``, ``estimate`` stay in the world frame).
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        base = env.unwrapped
+        if not hasattr(base, "task"):
+            raise TypeError("BodyFrameObservation needs a tensegrity env")
+        estimating = any(isinstance(e, EstimatorWrapper) for e in _wrapper_chain(env))
+        if not estimating and getattr(base, "observation_mode", None) != "state":
+            raise ValueError(
+                "frame='body' rotates a state: use observation='state' or an estimator "
+                "(raw readings have no frame)"
+            )
+        if any(getattr(e, "include_covariance", False) for e in _wrapper_chain(env)):
+            raise ValueError("frame='body' does not rotate covariances: drop include_covariance")
+        self.task = base.task
+        if env.observation_space.shape != (self.task.dim_x,):
+            raise ValueError(
+                f"expected a state observation of shape ({self.task.dim_x},), "
+                f"got {env.observation_space.shape}"
+            )
+
+    def observation(self, observation: np.ndarray) -> np.ndarray:
+        return body_frame_state(self.task.system, observation, self.task.r_eq)
+
+
+def _wrapper_chain(env: gym.Env):
+    while isinstance(env, gym.Wrapper):
+        yield env
+        env = env.env
 
 
 #: 1/s. Internal sensors cannot see the rigid rotation, a mode that does not decay, so

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from agents import LQRPolicy, Policy, SB3Policy, ZeroPolicy, evaluate, make_policy_and_env
-from agents.policies import body_frame_state
 from tenseg_gym.cli import main
+from tenseg_gym.frames import body_frame_state
 from tenseg_gym.wrappers import EstimatorWrapper
 
 
@@ -59,7 +59,9 @@ def test_body_frame_removes_rigid_rotation():
     rotation = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
     rotated = task.system.state(task.r_eq @ rotation.T, np.zeros_like(task.r_eq))
     assert np.abs(rotated - task.x_eq).max() > 0.1
-    np.testing.assert_allclose(body_frame_state(task, rotated), task.x_eq, atol=1e-12)
+    np.testing.assert_allclose(
+        body_frame_state(task.system, rotated, task.r_eq), task.x_eq, atol=1e-12
+    )
     np.testing.assert_allclose(policy.act(rotated), 0.0, atol=1e-9)
 
 
@@ -79,8 +81,10 @@ def test_short_training_run_saves_reloads_and_evaluates(tmp_path):
     assert monitor and len(monitor[0].read_text().splitlines()) >= 3  # header + an episode
     config = json.loads((out / "config.json").read_text())
     assert config["estimator"] == "ekf" and config["hyperparameters"]["n_steps"] == 512
+    assert config["frame"] == "body"  # the default for an estimate
     policy = SB3Policy.load(out)
-    _, env, _ = make_policy_and_env("TensegGym/X-v0", str(out))
+    _, env, settings = make_policy_and_env("TensegGym/X-v0", str(out))
+    assert settings["frame"] == "body"  # eval rebuilds the observation it was trained on
     result = evaluate(env, policy, episodes=1)
     assert np.isfinite(result["return_mean"])
     json_path = tmp_path / "eval.json"
@@ -99,3 +103,13 @@ def test_eval_rejects_bad_policies(capsys):
     with pytest.raises(SystemExit) as info:
         main(["eval", "--env", "TensegGym/Nope-v0", "--policy", "zero"])
     assert info.value.code == 2
+
+
+def test_train_rejects_a_body_frame_for_raw_readings(capsys, tmp_path):
+    with pytest.raises(SystemExit) as info:
+        main(
+            ["train", "--env", "TensegGym/X-v0", "--frame", "body", "--steps", "64",
+             "--out", str(tmp_path / "never")]
+        )  # fmt: skip
+    assert info.value.code == 2 and "rotates a state" in capsys.readouterr().err
+    assert not (tmp_path / "never").exists()

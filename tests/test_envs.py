@@ -37,6 +37,46 @@ def test_checkers_pass_with_estimator():
         check_env(env)
         sb3_check_env(env, warn=True)
         assert env.observation_space.shape == (24,)
+        for settings in [{"estimator": "ekf"}, {"observation": "state"}]:
+            body = gym.make("TensegGym/Prism-v0", frame="body", **settings)
+            check_env(body)
+            sb3_check_env(body, warn=True)
+
+
+def test_body_frame_observation_is_blind_to_rigid_rotation():
+    """frame="body": the true state (or estimate) rotated onto the equilibrium; a rigidly
+    rotated structure gives the same observation, the world frame does not."""
+    from tenseg_gym.wrappers import BodyFrameObservation
+
+    world = gym.make("TensegGym/Prism-v0", observation="state")
+    body = gym.make("TensegGym/Prism-v0", observation="state", frame="body")
+    wrapper = body.env
+    while not isinstance(wrapper, BodyFrameObservation):
+        wrapper = wrapper.env
+    task = world.unwrapped.task
+    obs, info = world.reset(seed=4)
+    r, v = task.system.positions(obs)
+    angle = 0.7
+    c, s = np.cos(angle), np.sin(angle)
+    turn = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    turned = task.system.state(r @ turn.T, v @ turn.T)
+    assert np.abs(turned - obs).max() > 0.05  # the world frame sees the rotation
+    np.testing.assert_allclose(wrapper.observation(turned), wrapper.observation(obs), atol=1e-12)
+    # the body-frame observation has the shape and speeds of the state
+    r_b, v_b = task.system.positions(wrapper.observation(obs))
+    for a, b in [(r, r_b), (v, v_b)]:
+        np.testing.assert_allclose(
+            np.linalg.norm(a[:, None] - a[None], axis=-1),
+            np.linalg.norm(b[:, None] - b[None], axis=-1),
+            atol=1e-12,
+        )
+    # and it is the rotation closest to the equilibrium: aligning again changes nothing
+    aligned = wrapper.observation(obs)
+    np.testing.assert_allclose(wrapper.observation(aligned), aligned, atol=1e-12)
+    # same episode, same physics: the env under the wrapper is the same
+    obs_b, info_b = body.reset(seed=4)
+    np.testing.assert_array_equal(info_b["state"], info["state"])
+    np.testing.assert_allclose(obs_b, aligned, atol=1e-12)
 
 
 def rollout(env, seed, steps=60):
@@ -260,3 +300,9 @@ def test_bad_arguments():
         gym.make("TensegGym/X-v0", estimator="magic")
     with pytest.raises(ValueError, match="frame_skip"):
         gym.make("TensegGym/X-v0", frame_skip=0)
+    with pytest.raises(ValueError, match="raw readings have no frame"):
+        gym.make("TensegGym/X-v0", frame="body")
+    with pytest.raises(ValueError, match="frame must be one of"):
+        gym.make("TensegGym/X-v0", estimator="ekf", frame="sky")
+    with pytest.raises(ValueError, match="does not rotate covariances"):
+        gym.make("TensegGym/X-v0", estimator="ekf", include_covariance=True, frame="body")

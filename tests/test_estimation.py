@@ -2,6 +2,8 @@
 consistency (ANEES) near equilibrium, slack cables, covariance health, dropouts and
 observability."""
 
+import re
+
 import numpy as np
 import pytest
 from scipy.stats import chi2
@@ -343,18 +345,37 @@ def test_observability_of_the_paper_case_and_of_internal_sensors():
     assert observability(lin).pbh_observable
 
 
+def test_fused_cable_lengths_reject_a_zero_length_cable():
+    """The compiled h_and_H names the cable whose nodes coincide (no derivative)."""
+    from tenseg_gym.sensors import CableLengthSensor
+
+    model = tg.TensegrityModel(tg.load_structure("x"))
+    system = model.discrete_system(0.02, CableLengthSensor())
+    k = int(np.flatnonzero(model.one_sided)[0])
+    pair = (int(model.pi[k]), int(model.pj[k]))
+    message = re.escape(f"reading 0 (nodes {pair}) has zero length")
+    with pytest.raises(ValueError, match=message):
+        system.h_and_H(np.zeros(system.dim_x))  # every node at the origin
+
+
 def test_fused_calls_equal_the_separate_ones(rng):
-    """f_and_F and h_and_H (the EKF's fast path) give exactly f, F, h, H."""
+    """f_and_F and h_and_H (the EKF's compiled fast path) give f, F, h, H to rounding
+    (they sum in a different order): |x| ~ 1 m, so 1e-13 is a few hundred ulp."""
     from tenseg_gym.sensors import CableLengthSensor, NodePositionSensor
 
-    for name, sensor in [("x", CableLengthSensor()), ("prism", NodePositionSensor())]:
+    cases = [
+        ("x", CableLengthSensor()),
+        ("icosahedron", CableLengthSensor(members=[0, 3, 7])),
+        ("prism", NodePositionSensor()),
+    ]
+    for name, sensor in cases:
         s = tg.load_structure(name)
         system = tg.TensegrityModel(s).discrete_system(0.02, sensor, substeps=3)
         r = s.nodes + 0.02 * rng.standard_normal(s.nodes.shape)
         x = system.state(r, 0.1 * rng.standard_normal(s.nodes.shape))
         u = 0.01 * rng.standard_normal(system.dim_u)
         x_next, F = system.f_and_F(x, u)
-        np.testing.assert_allclose(x_next, system.f(x, u), rtol=0, atol=1e-14)
+        np.testing.assert_allclose(x_next, system.f(x, u), rtol=0, atol=1e-13)
         np.testing.assert_allclose(F, system.F(x, u), rtol=0, atol=1e-12)
         h, H = system.h_and_H(x)
         np.testing.assert_allclose(h, system.h(x), rtol=0, atol=1e-14)

@@ -12,9 +12,14 @@ default:
   learning_rate: 3.0e-4
   ent_coef: 0.0
   clip_range: 0.2
-  policy_kwargs: {net_arch: [64, 64], log_std_init: -1.0}
+  # A linear policy (no hidden layer: a = W obs + b on the normalised observation, the
+  # structure of an LQR gain) with a small initial action noise (std e^-2 = 0.14 of
+  # the action range); the critic keeps two hidden layers. On X-v0 with the EKF
+  # estimate this beat a [64, 64] tanh policy with log_std_init -1 by a wide margin
+  # (README, "Agents").
+  policy_kwargs: {net_arch: {pi: [], vf: [64, 64]}, log_std_init: -2.0}
 TensegGym/X-v0: {}
 TensegGym/XPaper-v0: {}
 TensegGym/Prism-v0: {}
 TensegGym/Icosahedron-v0:
-  policy_kwargs: {net_arch: [128, 128], log_std_init: -1.0}
+  policy_kwargs: {net_arch: {pi: [], vf: [128, 128]}, log_std_init: -2.0}

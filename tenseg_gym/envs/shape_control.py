@@ -220,20 +220,26 @@ def make_shape_env(
     estimator: Any = None,
     include_covariance: bool = False,
     estimator_options: dict | None = None,
+    frame: str = "world",
     **kwargs: Any,
 ) -> gym.Env:
     """Entry point of the registered IDs: the env, wrapped in an
-    :class:`~tenseg_gym.wrappers.EstimatorWrapper` when ``estimator`` is given."""
-    env = TensegrityShapeEnv(**kwargs)
+    :class:`~tenseg_gym.wrappers.EstimatorWrapper` when ``estimator`` is given, then in a
+    :class:`~tenseg_gym.wrappers.BodyFrameObservation` when ``frame="body"`` (a state
+    observation, true or estimated, in the equilibrium-aligned frame)."""
+    from ..wrappers import FRAMES, BodyFrameObservation, EstimatorWrapper
+
+    if frame not in FRAMES:
+        raise ValueError(f"frame must be one of {FRAMES}, got {frame!r}")
+    env: gym.Env = TensegrityShapeEnv(**kwargs)
     if estimator is None:
         if include_covariance or estimator_options:
             raise ValueError("include_covariance and estimator_options need an estimator")
-        return env
-    from ..wrappers import EstimatorWrapper
-
-    return EstimatorWrapper(
-        env, estimator, include_covariance=include_covariance, **(estimator_options or {})
-    )
+    else:
+        env = EstimatorWrapper(
+            env, estimator, include_covariance=include_covariance, **(estimator_options or {})
+        )
+    return BodyFrameObservation(env) if frame == "body" else env
 
 
 class TensegrityShapeVectorEnv(VectorEnv):

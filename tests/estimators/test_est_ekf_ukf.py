@@ -137,3 +137,30 @@ def test_ukf_survives_singular_p0():
 def test_ukf_alpha_must_be_positive():
     with pytest.raises(ValueError, match="alpha"):
         UKF(pendulum(), alpha=0.0)
+
+
+def test_compiled_joseph_update_matches_the_textbook_forms():
+    """The EKF's one-call update equals K = P H^T S^-1 and the unexpanded Joseph form."""
+    from estimators._kalman_kernels import covariance_predict, joseph_update
+    from estimators._linalg import joseph
+
+    rng = np.random.default_rng(3)
+    n, k = 9, 4
+    A = rng.standard_normal((n, n))
+    P = A @ A.T + 0.1 * np.eye(n)
+    H = rng.standard_normal((k, n))
+    R = np.diag(rng.uniform(0.1, 1.0, k))
+    x, res = rng.standard_normal(n), rng.standard_normal(k)
+    x_post, P_post, S, SI, K = joseph_update(x, P, res, H, R)
+    S_ref = H @ P @ H.T + R
+    K_ref = P @ H.T @ np.linalg.inv(S_ref)
+    np.testing.assert_allclose(S, S_ref, rtol=1e-13)
+    np.testing.assert_allclose(SI @ S_ref, np.eye(k), atol=1e-12)
+    np.testing.assert_allclose(K, K_ref, rtol=1e-10, atol=1e-13)
+    np.testing.assert_allclose(x_post, x + K_ref @ res, rtol=1e-12, atol=1e-13)
+    np.testing.assert_allclose(P_post, joseph(P, K_ref, H, R), rtol=1e-10, atol=1e-12)
+    assert np.array_equal(P_post, P_post.T)
+    F = rng.standard_normal((n, n))
+    np.testing.assert_allclose(covariance_predict(F, P, np.eye(n)), F @ P @ F.T + np.eye(n))
+    with pytest.raises(np.linalg.LinAlgError):
+        joseph_update(x, np.zeros((n, n)), res, H, np.zeros((k, k)))

@@ -1,0 +1,44 @@
+"""The body frame: a state rotated so that its shape lines up with a reference shape.
+
+Internal actuation cannot undo a rigid rotation, and a cost on node distances does not
+see one, yet a state in the world frame changes with it. Expressing a state in the
+frame that best aligns its node positions with the equilibrium removes that nuisance:
+a linear controller designed at the equilibrium (LQR) or a learned policy then sees
+the shape error only.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .discrete import TensegritySystem
+
+
+def best_rotation(positions: np.ndarray, reference: np.ndarray, masses: np.ndarray) -> np.ndarray:
+    """Rotation R (dim, dim), det R = +1, minimising sum_i m_i |R p_i - q_i|^2.
+
+    Mass-weighted Kabsch on positions (n, dim) and reference (n, dim) (m), both taken
+    about their own mass-weighted centre; masses (n,) in kg.
+    """
+    w = masses / masses.sum()
+    p = positions - w @ positions
+    q = reference - w @ reference
+    u, _, vt = np.linalg.svd(p.T @ (w[:, None] * q))
+    fix = np.eye(positions.shape[1])
+    fix[-1, -1] = np.sign(np.linalg.det(vt.T @ u.T))
+    return vt.T @ fix @ u.T
+
+
+def body_frame_state(system: TensegritySystem, x: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """x (dim_x,) rotated about the centre of mass into the frame of ``reference``.
+
+    The rotation is :func:`best_rotation` of the node positions of x onto ``reference``
+    (n, dim), node positions in m; it is applied to positions and velocities, so the
+    returned state (dim_x,) has the same shape and speeds as x. A state already in the
+    body frame comes back unchanged (to rounding).
+    """
+    masses = system.model.masses
+    r, v = system.positions(x)
+    R = best_rotation(r, reference, masses)
+    com = masses @ r / masses.sum()
+    return system.state((r - com) @ R.T + com, v @ R.T)
