@@ -7,6 +7,7 @@ shape, so callers never see a deep numpy traceback or a silent NaN.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -22,6 +23,16 @@ def _to_float(value: ArrayLike, name: str) -> Array:
         raise ValueError(f"{name} must be numeric, got {type(value).__name__}: {exc}") from None
 
 
+def all_finite(arr: Array) -> bool:
+    """True when no entry of arr is NaN or +-inf.
+
+    One reduction on the common path: a finite sum means finite entries; only a
+    non-finite sum (a bad entry, or finite entries so large that the sum overflows)
+    needs the entry-wise check.
+    """
+    return math.isfinite(arr.sum()) or bool(np.isfinite(arr).all())
+
+
 def as_vector(value: ArrayLike, n: int, name: str, *, allow_nan: bool = False) -> Array:
     """Return ``value`` as a float array of shape (n,).
 
@@ -33,11 +44,12 @@ def as_vector(value: ArrayLike, n: int, name: str, *, allow_nan: bool = False) -
         arr = arr.reshape(1)
     if arr.shape != (n,):
         raise ValueError(f"{name} must have shape ({n},), got shape {arr.shape}")
-    if allow_nan:
-        if np.isinf(arr).any():
-            raise ValueError(f"{name} contains +-inf (NaN marks a missing entry, inf is invalid)")
-    elif not np.isfinite(arr).all():
+    if all_finite(arr):
+        return arr
+    if not allow_nan:
         raise ValueError(f"{name} contains NaN or inf: {arr}")
+    if np.isinf(arr).any():
+        raise ValueError(f"{name} contains +-inf (NaN marks a missing entry, inf is invalid)")
     return arr
 
 

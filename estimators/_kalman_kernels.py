@@ -1,8 +1,9 @@
 """Compiled (numba) Kalman predict and update steps for dense covariances.
 
 One call per step instead of a dozen NumPy calls: for small states the NumPy call
-overhead, not the arithmetic, is the cost of a filter step. Matrix products inside go
-to BLAS, as NumPy's would.
+overhead, not the arithmetic, is the cost of a filter step. Large matrix products go to
+BLAS, as NumPy's would; small ones (below ``SMALL_PRODUCT`` multiply-adds) are plain
+loops, which skip BLAS's per-call cost.
 """
 
 from __future__ import annotations
@@ -10,11 +11,30 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+#: multiply-adds below which :func:`product` loops instead of calling BLAS
+SMALL_PRODUCT = 4096
+
+
+@njit(cache=True)
+def product(a, b):
+    """a @ b for 2-D a (p, q), b (q, r): loops when small, BLAS otherwise."""
+    p, q = a.shape
+    r = b.shape[1]
+    if p * q * r >= SMALL_PRODUCT:
+        return np.dot(np.ascontiguousarray(a), np.ascontiguousarray(b))
+    out = np.zeros((p, r))
+    for i in range(p):
+        for k in range(q):
+            aik = a[i, k]
+            for j in range(r):
+                out[i, j] += aik * b[k, j]
+    return out
+
 
 @njit(cache=True)
 def covariance_predict(F, P, Q):
     """F P F^T + Q, symmetrised. F, P, Q (n, n); returns (n, n)."""
-    out = np.dot(np.dot(F, P), F.T) + Q
+    out = product(product(F, P), F.T) + Q
     return 0.5 * (out + out.T)
 
 
@@ -31,12 +51,12 @@ def joseph_update(x, P, residual, H, R):
     rank-k products (O(n^2 k)) instead of (n, n) ones. P+ is symmetrised. Raises
     ``numpy.linalg.LinAlgError`` if S is singular.
     """
-    PHT = np.dot(P, H.T)
-    S = np.dot(H, PHT) + R
+    PHT = product(P, H.T)
+    S = product(H, PHT) + R
     S = 0.5 * (S + S.T)
     SI = np.linalg.inv(S)
-    K = np.dot(PHT, SI)
-    x_post = x + np.dot(K, residual)
-    M = P - np.dot(K, PHT.T)
-    P_post = M + np.dot(np.dot(K, R) - np.dot(M, H.T), K.T)
+    K = product(PHT, SI)
+    x_post = x + product(K, residual.reshape(-1, 1))[:, 0]
+    M = P - product(K, PHT.T)
+    P_post = M + product(product(K, R) - product(M, H.T), K.T)
     return x_post, 0.5 * (P_post + P_post.T), S, SI, K

@@ -20,13 +20,11 @@ dropouts the update uses only the finite rows: h(x)[rows], H(x)[rows], R[rows, r
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 from numpy.typing import ArrayLike
 
-from ._checks import Array, as_covariance, as_matrix, as_vector
+from ._checks import Array, all_finite, as_covariance, as_matrix, as_vector
 from ._kalman_kernels import covariance_predict, joseph_update
 from .base import Estimator
 from .systems import NonlinearSystem
@@ -41,13 +39,6 @@ def _check_system(system: object) -> NonlinearSystem:
             f"{type(system).__name__}; use as_nonlinear() for a LinearSystem"
         )
     return system
-
-
-def _all_finite(a: Array, b: Array) -> bool:
-    """True unless a or b has a NaN or inf entry (one cheap reduction each: a sum is
-    non-finite when any entry is, or when finite entries overflow it; either way the
-    filter has diverged)."""
-    return math.isfinite(a.sum() + b.sum())
 
 
 class EKF(Estimator):
@@ -105,7 +96,7 @@ class EKF(Estimator):
         x_old = self.x  # a view: f and F must not change their input
         if self._fused_f:
             x_new, F = sys_.f_and_F(x_old, u)
-            if not _all_finite(x_new, F):
+            if not (all_finite(x_new) and all_finite(F)):
                 raise ValueError("system.f_and_F(x, u) returned non-finite values")
         else:
             F = as_matrix(sys_.F(x_old, u), n, n, "system.F(x, u)")
@@ -123,7 +114,7 @@ class EKF(Estimator):
         full = k == self.dim_y
         if self._fused_h:
             hx, H = sys_.h_and_H(x)
-            if not _all_finite(hx, H):
+            if not (all_finite(hx) and all_finite(H)):
                 raise ValueError("system.h_and_H(x) returned non-finite values")
         else:
             hx = as_vector(sys_.h(x), self.dim_y, "system.h(x)")

@@ -103,3 +103,25 @@ def test_dim_u_zero_accepts_none():
     ekf.predict(np.zeros(0))
     with pytest.raises(ValueError, match=r"u must have shape \(0,\)"):
         ekf.predict([1.0])
+
+
+def test_finite_check_is_exact_when_the_sum_overflows():
+    """The one-reduction finite check falls back to the entry-wise one: huge finite
+    entries (whose sum overflows) pass, a single inf or NaN among them does not."""
+    from estimators._checks import all_finite, as_vector
+
+    huge = np.array([1e308, 1e308, -1e308, 1e308])
+    assert not np.isfinite(huge.sum()) and all_finite(huge)
+    np.testing.assert_array_equal(as_vector(huge, 4, "y"), huge)
+    for bad in (np.inf, np.nan):
+        values = huge.copy()
+        values[2] = bad
+        assert not all_finite(values)
+        with pytest.raises(ValueError, match="y contains NaN or inf"):
+            as_vector(values, 4, "y")
+    with_nan = huge.copy()
+    with_nan[1] = np.nan
+    assert np.isnan(as_vector(with_nan, 4, "y", allow_nan=True)[1])  # a dropout
+    with_nan[3] = -np.inf
+    with pytest.raises(ValueError, match=r"\+-inf"):
+        as_vector(with_nan, 4, "y", allow_nan=True)
