@@ -28,7 +28,8 @@ def all_finite(arr: Array) -> bool:
 
     One reduction on the common path: a finite sum means finite entries; only a
     non-finite sum (a bad entry, or finite entries so large that the sum overflows)
-    needs the entry-wise check.
+    needs the entry-wise check. Such an overflow (entries near 1e308) lets NumPy emit its
+    "overflow encountered" RuntimeWarning; the answer is still exact.
     """
     return math.isfinite(arr.sum()) or bool(np.isfinite(arr).all())
 

@@ -105,6 +105,7 @@ def test_dim_u_zero_accepts_none():
         ekf.predict([1.0])
 
 
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
 def test_finite_check_is_exact_when_the_sum_overflows():
     """The one-reduction finite check falls back to the entry-wise one: huge finite
     entries (whose sum overflows) pass, a single inf or NaN among them does not."""
