@@ -21,22 +21,30 @@ process_force_std=0.2)`` for
   marginally stable mode), so these two rows use NodeDistanceSensor on the cable pairs
   (same state, linear sensor) and say so in the sensor column.
 
-The ratio column is us/step divided by the floor of the same structure and run. The
+BLAS runs on one thread (set here unless the environment says otherwise). The ratio
+column is us/step divided by the floor of the same structure and run. The
 cases of a structure are timed in interleaved rounds (best round per case), so that
 machine load hits the floor and the estimators alike.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
-import time
+import os
 
-import numpy as np
+# one BLAS thread for NumPy's and for numba's (scipy's) BLAS alike, set before either
+# loads: on 2 shared cores threading small products only adds noise to the ratios
+for _variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_variable, "1")
 
-import tenseg_gym as tg
-from estimators import make_estimator
-from tenseg_gym.sensors import CableLengthSensor, NodeDistanceSensor
+import argparse  # noqa: E402
+import json  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+import tenseg_gym as tg  # noqa: E402
+from estimators import make_estimator  # noqa: E402
+from tenseg_gym.sensors import CableLengthSensor, NodeDistanceSensor  # noqa: E402
 
 
 def _time_interleaved(cases: list[tuple], repeat: int) -> list[float]:

@@ -42,14 +42,15 @@ def covariance_predict(F, P, Q):
 def joseph_update(x, P, residual, H, R):
     """Kalman update in Joseph form; returns (x+, P+, S, S^-1, K).
 
-    x (n,), P (n, n) prior; residual y - h(x) (k,); H (k, n); R (k, k).
+    x (n,), P (n, n) symmetric prior; residual y - h(x) (k,); H (k, n); R (k, k).
     S = H P H^T + R, K = P H^T S^-1, x+ = x + K residual and
 
-        P+ = (I - K H) P (I - K H)^T + K R K^T = M + (K R - M H^T) K^T,  M = P - K (H P)
+        P+ = (I - K H) P (I - K H)^T + K R K^T = P - K (P H^T)^T + (K S - P H^T) K^T
 
-    the right-hand side being the same expression multiplied out, so that it costs
-    rank-k products (O(n^2 k)) instead of (n, n) ones. P+ is symmetrised. Raises
-    ``numpy.linalg.LinAlgError`` if S is singular.
+    the right-hand side being the same expression multiplied out (it holds for any K;
+    for the exact gain the last term vanishes, and it carries the Joseph form's
+    correction of K's rounding). It costs two (n, k) by (k, n) products instead of
+    (n, n) ones. P+ is symmetrised. Raises ``numpy.linalg.LinAlgError`` if S is singular.
     """
     PHT = product(P, H.T)
     S = product(H, PHT) + R
@@ -57,6 +58,5 @@ def joseph_update(x, P, residual, H, R):
     SI = np.linalg.inv(S)
     K = product(PHT, SI)
     x_post = x + product(K, residual.reshape(-1, 1))[:, 0]
-    M = P - product(K, PHT.T)
-    P_post = M + product(product(K, R) - product(M, H.T), K.T)
+    P_post = P - product(K, PHT.T) + product(product(K, S) - PHT, K.T)
     return x_post, 0.5 * (P_post + P_post.T), S, SI, K
