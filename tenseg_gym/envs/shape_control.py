@@ -54,7 +54,10 @@ class TensegrityShapeEnv(gym.Env):
 
     ``observation="state"``: the true minimal state x = [z, z_dot] (2 (n-1) dim,),
     metres and m/s, for baselines. With ``estimator=...`` (see ``make_shape_env``) the
-    observation is the estimate instead.
+    observation is the estimate instead. ``frame="body"`` (``make_shape_env``; a state
+    observation, true or estimated, only) rotates it about the centre of mass onto the
+    equilibrium (``tenseg_gym.frames``), so that a rigid rotation, which the reward
+    ignores and the cables cannot undo, does not change it.
 
     ## Rewards
 
