@@ -50,7 +50,13 @@ def joseph_update(x, P, residual, H, R):
     the right-hand side being the same expression multiplied out (it holds for any K;
     for the exact gain the last term vanishes, and it carries the Joseph form's
     correction of K's rounding). It costs two (n, k) by (k, n) products instead of
-    (n, n) ones. P+ is symmetrised. Raises ``numpy.linalg.LinAlgError`` if S is singular.
+    (n, n) ones. What it gives up is some of the factored form's rounding-level positive
+    semi-definiteness: on an ill-conditioned P with a tiny R, its smallest eigenvalue
+    can come out a few orders of magnitude further below zero (relative to |P|) than
+    the factored form's, still far above the plain P - K H P's. P+ is symmetrised.
+    Raises ``numpy.linalg.LinAlgError`` if S is singular.
+
+    Unchecked: the caller passes float64 arrays of the stated shapes.
     """
     PHT = product(P, H.T)
     S = product(H, PHT) + R

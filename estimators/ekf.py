@@ -41,6 +41,19 @@ def _check_system(system: object) -> NonlinearSystem:
     return system
 
 
+def _check_fused(value: Array, jac: Array, value_shape: tuple, jac_shape: tuple, name: str):
+    """Shapes, dtype and finiteness of a system's fused (value, Jacobian) pair; the
+    compiled update does no bounds checks, so a wrong shape must stop here."""
+    for what, array, shape in (("value", value, value_shape), ("Jacobian", jac, jac_shape)):
+        if not isinstance(array, np.ndarray) or array.shape != shape:
+            got = getattr(array, "shape", type(array).__name__)
+            raise ValueError(f"{name} returned a {what} of shape {got}, expected {shape}")
+        if array.dtype != np.float64:
+            raise ValueError(f"{name} returned a {what} of dtype {array.dtype}, expected float64")
+        if not all_finite(array):
+            raise ValueError(f"{name} returned non-finite values")
+
+
 class EKF(Estimator):
     """Extended Kalman filter (see the module docstring).
 
@@ -96,8 +109,7 @@ class EKF(Estimator):
         x_old = self.x  # a view: f and F must not change their input
         if self._fused_f:
             x_new, F = sys_.f_and_F(x_old, u)
-            if not (all_finite(x_new) and all_finite(F)):
-                raise ValueError("system.f_and_F(x, u) returned non-finite values")
+            _check_fused(x_new, F, (n,), (n, n), "system.f_and_F(x, u)")
         else:
             F = as_matrix(sys_.F(x_old, u), n, n, "system.F(x, u)")
             x_new = as_vector(sys_.f(x_old, u), n, "system.f(x, u)")
@@ -114,8 +126,7 @@ class EKF(Estimator):
         full = k == self.dim_y
         if self._fused_h:
             hx, H = sys_.h_and_H(x)
-            if not (all_finite(hx) and all_finite(H)):
-                raise ValueError("system.h_and_H(x) returned non-finite values")
+            _check_fused(hx, H, (self.dim_y,), (self.dim_y, n), "system.h_and_H(x)")
         else:
             hx = as_vector(sys_.h(x), self.dim_y, "system.h(x)")
             H = as_matrix(sys_.H(x), self.dim_y, n, "system.H(x)")
@@ -133,4 +144,4 @@ class EKF(Estimator):
         kf.y, kf.S, kf.SI, kf.K = res.reshape(-1, 1), S, SI, K
         kf.z = y.reshape(-1, 1)  # y is the caller's validated copy
         kf.x_post, kf.P_post = kf.x.copy(), kf.P.copy()
-        self.y_res, self.S = res, S  # fresh arrays of this step
+        self.y_res, self.S = res.copy(), S.copy()  # not views of the filterpy attributes

@@ -309,13 +309,18 @@ class CableLengthSensor(Sensor):
         delta = r[..., model.pj[chosen], :] - r[..., model.pi[chosen], :]
         return np.linalg.norm(delta, axis=-1)
 
-    def length_ends(self, model: TensegrityModel) -> tuple[np.ndarray, np.ndarray]:
+    def length_ends(self, model: TensegrityModel) -> tuple[np.ndarray, np.ndarray] | None:
+        if type(self).value is not CableLengthSensor.value:
+            return None  # a subclass that reads something else: no compiled shortcut
+        return self._ends(model)
+
+    def _ends(self, model: TensegrityModel) -> tuple[np.ndarray, np.ndarray]:
         chosen = self._resolve(model)
         return self._cached(model, "ends", lambda: (model.pi[chosen], model.pj[chosen]))
 
     def jacobian(self, model, r, v):
         chosen = self._resolve(model)
-        ends = self.length_ends(model)
+        ends = self._ends(model)
         r = np.asarray(r, dtype=float)
         delta = r[ends[1]] - r[ends[0]]
         length = np.sqrt(np.einsum("ka,ka->k", delta, delta))

@@ -358,6 +358,27 @@ def test_fused_cable_lengths_reject_a_zero_length_cable():
         system.h_and_H(np.zeros(system.dim_x))  # every node at the origin
 
 
+def test_a_sensor_subclass_that_reads_otherwise_gets_no_compiled_shortcut():
+    from tenseg_gym.sensors import CableLengthSensor
+
+    class Stretch(CableLengthSensor):  # reads lengths squared
+        def value(self, model, r, v):
+            return super().value(model, r, v) ** 2
+
+        def jacobian(self, model, r, v):
+            d_pos, d_vel = super().jacobian(model, r, v)
+            return 2 * super().value(model, r, v)[:, None, None] * d_pos, d_vel
+
+    model = tg.TensegrityModel(tg.load_structure("x"))
+    system = model.discrete_system(0.02, Stretch())
+    assert Stretch().length_ends(model) is None
+    assert CableLengthSensor().length_ends(model) is not None
+    x = system.reference_state
+    y, H = system.h_and_H(x)
+    np.testing.assert_allclose(y, system.h(x), rtol=1e-15)
+    np.testing.assert_allclose(H, system.H(x), rtol=1e-15)
+
+
 def test_fused_calls_equal_the_separate_ones(rng):
     """f_and_F and h_and_H (the EKF's compiled fast path) give f, F, h, H to rounding
     (they sum in a different order): |x| ~ 1 m, so 1e-13 is a few hundred ulp."""

@@ -280,6 +280,11 @@ class TensegrityShapeVectorEnv(VectorEnv):
             raise ValueError(f"render_mode must be 'rgb_array' or None, got {render_mode!r}")
         if task_options.pop("estimator", None) is not None:
             raise ValueError("the native vector env takes no estimator; wrap single envs")
+        if task_options.pop("frame", "world") != "world":
+            raise ValueError(
+                "the native vector env gives world-frame observations; for frame='body' "
+                "wrap single envs"
+            )
         self.num_envs = int(num_envs)
         self.task = ShapeTask(structure, sensor, **task_options)
         self.observation_mode = observation

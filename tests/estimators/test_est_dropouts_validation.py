@@ -126,3 +126,30 @@ def test_finite_check_is_exact_when_the_sum_overflows():
     with_nan[3] = -np.inf
     with pytest.raises(ValueError, match=r"\+-inf"):
         as_vector(with_nan, 4, "y", allow_nan=True)
+
+
+def test_fused_system_calls_with_wrong_shapes_raise_clear_errors():
+    """A system's own f_and_F / h_and_H feed a compiled update without bounds checks:
+    the EKF checks their shapes and dtype first."""
+    base = pendulum()
+
+    class Fused:
+        def __init__(self, bad: str) -> None:
+            self.bad = bad
+            for name in ("dim_x", "dim_u", "dim_y", "dt", "Q", "R", "f", "F", "h", "H"):
+                setattr(self, name, getattr(base, name))
+
+        def f_and_F(self, x, u):
+            F = self.F(x, u)
+            return self.f(x, u), (F[:1] if self.bad == "F" else F)
+
+        def h_and_H(self, x):
+            H = np.asarray(self.H(x), dtype=float)
+            return self.h(x), (H.astype(np.float32) if self.bad == "H" else H)
+
+    est = EKF(Fused("F"), x0=np.zeros(2))
+    with pytest.raises(ValueError, match=r"f_and_F\(x, u\) returned a Jacobian of shape"):
+        est.predict(np.zeros(1))
+    est = EKF(Fused("H"), x0=np.zeros(2))
+    with pytest.raises(ValueError, match=r"h_and_H\(x\) returned a Jacobian of dtype float32"):
+        est.update(np.zeros(base.dim_y))
