@@ -22,14 +22,18 @@ from typing import Any
 import yaml
 
 
-def load_hyperparameters(algo: str, env_id: str) -> dict[str, Any]:
-    """The merged hyperparameters of ``algo`` for ``env_id``."""
+def load_hyperparameters(
+    algo: str, env_id: str, overrides: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """The merged hyperparameters of ``algo`` for ``env_id``: the YAML's ``default``,
+    then the env's entry, then ``overrides`` (top-level keys replace)."""
     text = (resources.files("agents") / "hyperparams" / f"{algo}.yaml").read_text()
     table = yaml.safe_load(text)
     if env_id not in table:
         raise ValueError(f"no {algo} hyperparameters for {env_id}; known: {sorted(table)}")
     merged = dict(table.get("default", {}))
     merged.update(table[env_id] or {})
+    merged.update(overrides or {})
     return merged
 
 
@@ -66,8 +70,12 @@ def train(
     n_envs: int | None = None,
     progress_bar: bool = True,
     frame: str | None = None,
+    overrides: dict[str, Any] | None = None,
 ) -> Path:
     """Train and save; returns the output folder.
+
+    ``overrides``: hyperparameters that replace the YAML's (top-level keys, e.g.
+    ``{"policy_kwargs": {...}}``), recorded in config.json like the rest.
 
     ``frame``: of a state observation, default :func:`default_frame` (the body frame
     for the true state and for an estimate, which makes the policy blind to the rigid
@@ -83,7 +91,7 @@ def train(
     import tenseg_gym  # noqa: F401  (registers the envs)
 
     torch.set_num_threads(1)
-    hp = load_hyperparameters(algo, env_id)
+    hp = load_hyperparameters(algo, env_id, overrides)
     frame = default_frame(observation, estimator) if frame is None else frame
     kwargs = env_kwargs(observation, estimator, frame)  # both raise before anything is written
     out = Path(out)

@@ -4,12 +4,16 @@ against LQG, LQR on the true state and the zero policy.
     python benchmarks/rl_results.py [--envs TensegGym/X-v0,TensegGym/Prism-v0] [--seeds 5]
         [--steps 60000] [--episodes 20] [--jobs 2] [--out out/agents]
 
-Each PPO configuration is trained with ``--seeds`` training seeds (``tenseg train``'s
+Each PPO configuration (``tenseg train``'s defaults: state observations in the body
+frame, the hyperparameters of ``agents/hyperparams/ppo.yaml``) is trained with
+``--seeds`` training seeds (``tenseg train``'s
 code, saved under OUT/runs/...; an existing run is reused), then every trained model
 and every scripted policy is evaluated on the same ``--episodes`` episodes (reset seeds
 1000, 1001, ...). The table reports, per configuration, the mean over training seeds
 of the mean episode return, and the standard deviation across training seeds (for
-scripted policies: across episodes). Writes OUT/results.json and OUT/results.md.
+scripted policies: across episodes); a second table gives each training seed's return
+as a ratio to LQG's and the share of the common episodes won against LQG. Writes
+OUT/results.json and OUT/results.md.
 """
 
 from __future__ import annotations
@@ -121,8 +125,30 @@ def main() -> None:
             f"{row['return_spread']:.1f} ({row['spread_over']}) | "
             f"{row['final_shape_error_mm']:.2f} |"
         )
+    lines += ["", *_against_lqg(learned, fixed, envs)]
     (out / "results.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
+
+
+def _against_lqg(learned: list[dict], fixed: list[dict], envs: list[str]) -> list[str]:
+    """Per training seed: mean return / LQG's mean return (below 1 is better than LQG),
+    and the share of the common episodes on which the PPO policy beats LQG."""
+    lines = [
+        "| env | policy | return / LQG's, per training seed | episodes won against LQG |",
+        "|---|---|---|---|",
+    ]
+    for env_id in envs:
+        lqg = next(r for r in fixed if r["env"] == env_id and r["config"] == "LQG (LQR on EKF)")
+        lqg_returns = np.array(lqg["returns"])
+        for label in CONFIGS:
+            runs = sorted(
+                (r for r in learned if r["env"] == env_id and r["config"] == label),
+                key=lambda r: r["seed"],
+            )
+            ratios = ", ".join(f"{r['return_mean'] / lqg['return_mean']:.2f}" for r in runs)
+            won = np.mean([np.array(r["returns"]) > lqg_returns for r in runs])
+            lines.append(f"| {env_id} | {label} | {ratios} | {100 * won:.0f}% |")
+    return lines
 
 
 if __name__ == "__main__":

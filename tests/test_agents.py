@@ -113,3 +113,17 @@ def test_train_rejects_a_body_frame_for_raw_readings(capsys, tmp_path):
         )  # fmt: skip
     assert info.value.code == 2 and "rotates a state" in capsys.readouterr().err
     assert not (tmp_path / "never").exists()
+
+
+def test_hyperparameters_merge_default_env_and_overrides():
+    from agents.train import load_hyperparameters
+
+    hp = load_hyperparameters("ppo", "TensegGym/X-v0")
+    assert hp["policy_kwargs"]["net_arch"] == {"pi": [], "vf": [64, 64]}  # linear policy
+    assert hp["policy_kwargs"]["log_std_init"] == -2.0
+    ico = load_hyperparameters("ppo", "TensegGym/Icosahedron-v0")
+    assert ico["policy_kwargs"]["net_arch"]["vf"] == [128, 128] and ico["n_steps"] == 512
+    wide = load_hyperparameters("ppo", "TensegGym/X-v0", {"policy_kwargs": {"net_arch": [8]}})
+    assert wide["policy_kwargs"] == {"net_arch": [8]} and wide["gamma"] == hp["gamma"]
+    with pytest.raises(ValueError, match="no ppo hyperparameters"):
+        load_hyperparameters("ppo", "TensegGym/Nope-v0")
