@@ -16,7 +16,7 @@ default:
   # structure of an LQR gain) with a small initial action noise (std e^-2 = 0.14 of
   # the action range); the critic keeps two hidden layers. On X-v0 with the EKF
   # estimate this beat a [64, 64] tanh policy with log_std_init -1 by a wide margin
-  # (README, "Agents").
+  # (README, "Agents"; benchmarks/ppo_ablation.py).
   policy_kwargs: {net_arch: {pi: [], vf: [64, 64]}, log_std_init: -2.0}
 TensegGym/X-v0: {}
 TensegGym/XPaper-v0: {}
