@@ -24,14 +24,30 @@ def _to_float(value: ArrayLike, name: str) -> Array:
 
 
 def all_finite(arr: Array) -> bool:
-    """True when no entry of arr is NaN or +-inf.
+    """True when no entry of the float array arr is NaN or +-inf.
 
-    One reduction on the common path: a finite sum means finite entries; only a
-    non-finite sum (a bad entry, or finite entries so large that the sum overflows)
-    needs the entry-wise check. Such an overflow (entries near 1e308) lets NumPy emit its
+    One BLAS dot product on the common path: a finite sum of squares means finite
+    entries; only a non-finite one (a bad entry, or entries beyond ~1e154 whose squares
+    overflow) needs the entry-wise check. Such an overflow lets NumPy emit its
     "overflow encountered" RuntimeWarning; the answer is still exact.
     """
-    return math.isfinite(arr.sum()) or bool(np.isfinite(arr).all())
+    flat = arr.ravel()
+    return math.isfinite(np.dot(flat, flat)) or bool(np.isfinite(flat).all())
+
+
+def as_measurement(value: ArrayLike, n: int, name: str = "y") -> tuple[Array, bool]:
+    """``(y, complete)``: value as a float array (n,) in which NaN marks a dropout (inf
+    raises), and whether it has no NaN at all."""
+    arr = _to_float(value, name)
+    if arr.ndim == 0 and n == 1:
+        arr = arr.reshape(1)
+    if arr.shape != (n,):
+        raise ValueError(f"{name} must have shape ({n},), got shape {arr.shape}")
+    if all_finite(arr):
+        return arr, True
+    if np.isinf(arr).any():
+        raise ValueError(f"{name} contains +-inf (NaN marks a missing entry, inf is invalid)")
+    return arr, False
 
 
 def as_vector(value: ArrayLike, n: int, name: str, *, allow_nan: bool = False) -> Array:
@@ -45,12 +61,10 @@ def as_vector(value: ArrayLike, n: int, name: str, *, allow_nan: bool = False) -
         arr = arr.reshape(1)
     if arr.shape != (n,):
         raise ValueError(f"{name} must have shape ({n},), got shape {arr.shape}")
-    if all_finite(arr):
-        return arr
-    if not allow_nan:
+    if allow_nan:
+        return as_measurement(arr, n, name)[0]
+    if not all_finite(arr):
         raise ValueError(f"{name} contains NaN or inf: {arr}")
-    if np.isinf(arr).any():
-        raise ValueError(f"{name} contains +-inf (NaN marks a missing entry, inf is invalid)")
     return arr
 
 

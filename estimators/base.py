@@ -29,7 +29,7 @@ from abc import ABC, abstractmethod
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ._checks import Array, all_finite, as_covariance, as_vector
+from ._checks import Array, as_covariance, as_measurement, as_vector
 
 __all__ = ["Estimator"]
 
@@ -104,8 +104,10 @@ class Estimator(ABC):
 
     def update(self, y: ArrayLike) -> None:
         """Correct the estimate with measurement ``y`` (dim_y,); NaN rows are dropped."""
-        y = self.check_y(y)
-        missing = None if all_finite(y) else np.isnan(y)  # check_y let only NaN through
+        if y is None:
+            self.check_y(y)  # raises, naming the expected shape
+        y, complete = as_measurement(y, self.dim_y)
+        missing = None if complete else np.isnan(y)
         if missing is None:
             self._update(y, self._all_rows)
             self.rows = self._all_rows

@@ -50,8 +50,8 @@ def _check_fused(value: Array, jac: Array, value_shape: tuple, jac_shape: tuple,
             raise ValueError(f"{name} returned a {what} of shape {got}, expected {shape}")
         if array.dtype != np.float64:
             raise ValueError(f"{name} returned a {what} of dtype {array.dtype}, expected float64")
-        if not all_finite(array):
-            raise ValueError(f"{name} returned non-finite values")
+    if not (all_finite(value) and all_finite(jac)):
+        raise ValueError(f"{name} returned non-finite values")
 
 
 class EKF(Estimator):

@@ -106,13 +106,17 @@ def test_dim_u_zero_accepts_none():
 
 
 @pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
-def test_finite_check_is_exact_when_the_sum_overflows():
-    """The one-reduction finite check falls back to the entry-wise one: huge finite
-    entries (whose sum overflows) pass, a single inf or NaN among them does not."""
+def test_finite_check_is_exact_when_the_fast_path_overflows():
+    """The one-dot-product finite check falls back to the entry-wise one: huge finite
+    entries (whose squares overflow) pass, a single inf or NaN among them does not."""
     from estimators._checks import all_finite, as_vector
 
     huge = np.array([1e308, 1e308, -1e308, 1e308])
-    assert not np.isfinite(huge.sum()) and all_finite(huge)
+    assert not np.isfinite(huge @ huge) and all_finite(huge)
+    matrix = np.full((3, 3), -1e200)
+    assert all_finite(matrix)
+    matrix[1, 2] = np.inf
+    assert not all_finite(matrix)
     np.testing.assert_array_equal(as_vector(huge, 4, "y"), huge)
     for bad in (np.inf, np.nan):
         values = huge.copy()
