@@ -91,11 +91,15 @@ class Estimator(ABC):
 
     def check_y(self, y: ArrayLike) -> Array:
         """Validate a measurement; returns shape (dim_y,), NaN allowed (dropouts)."""
+        return self._measurement(y)[0]
+
+    def _measurement(self, y: ArrayLike) -> tuple[Array, bool]:
+        """(validated y (dim_y,), True when it has no NaN entry)."""
         if y is None:
             raise ValueError(
                 f"y is required: expected shape ({self.dim_y},); use NaN entries for dropouts"
             )
-        return as_vector(y, self.dim_y, "y", allow_nan=True)
+        return as_measurement(y, self.dim_y)
 
     # -- recursion --------------------------------------------------------------
     def predict(self, u: ArrayLike | None = None) -> None:
@@ -104,9 +108,7 @@ class Estimator(ABC):
 
     def update(self, y: ArrayLike) -> None:
         """Correct the estimate with measurement ``y`` (dim_y,); NaN rows are dropped."""
-        if y is None:
-            self.check_y(y)  # raises, naming the expected shape
-        y, complete = as_measurement(y, self.dim_y)
+        y, complete = self._measurement(y)
         missing = None if complete else np.isnan(y)
         if missing is None:
             self._update(y, self._all_rows)
