@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import scipy.linalg
 from numpy.typing import ArrayLike
 
 from ._checks import Array
@@ -55,18 +56,16 @@ def repair_covariance(P: ArrayLike) -> Array:
 def robust_sqrt(P: ArrayLike) -> Array:
     """Upper factor U with U^T U = P (n, n), for sigma points (filterpy convention).
 
-    Uses scipy's upper Cholesky factor; on ``LinAlgError`` the repaired
-    covariance (:func:`repair_covariance`) is factored by eigen-decomposition,
-    ``U = diag(sqrt(w)) V^T``.
+    Uses scipy's upper Cholesky factor; on ``LinAlgError`` the upper Cholesky factor of
+    the repaired covariance (:func:`repair_covariance`), which is positive definite by
+    construction. Both are unique, so the sigma points do not depend on the BLAS kernel
+    (an eigenvector factor ``diag(sqrt(w)) V^T`` would: V is not unique for equal w).
     """
-    from scipy.linalg import LinAlgError, cholesky
-
     P = symmetrize(P)
     try:
-        return cholesky(P)
-    except LinAlgError:
-        w, V = np.linalg.eigh(repair_covariance(P))
-        return np.sqrt(np.maximum(w, 0.0))[:, None] * V.T
+        return scipy.linalg.cholesky(P)
+    except scipy.linalg.LinAlgError:
+        return scipy.linalg.cholesky(repair_covariance(P))
 
 
 def joseph(P: Array, K: Array, H: Array, R: Array) -> Array:

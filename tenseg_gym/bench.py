@@ -373,8 +373,9 @@ def _truth(setup: _Setup, cell: Cell, rng: np.random.Generator):
     try:
         chol = np.linalg.cholesky(lin.Q)
     except np.linalg.LinAlgError:
+        # the symmetric square root: unique, unlike V sqrt(w) (V is not, for equal w)
         w, V = np.linalg.eigh(lin.Q)
-        chol = V * np.sqrt(np.clip(w, 0.0, None))
+        chol = (V * np.sqrt(np.clip(w, 0.0, None))) @ V.T
     for k in range(T):
         x[k + 1] = lin.A @ x[k] + lin.c + chol @ rng.standard_normal(lin.dim_x)
     std = np.sqrt(np.diag(lin.R))

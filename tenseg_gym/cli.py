@@ -67,6 +67,13 @@ def _add_paper(commands) -> None:
     paper.add_argument(
         "--dt", type=_positive_float, default=0.01, help="output step in s (default 0.01)"
     )
+    paper.add_argument(
+        "--basis",
+        choices=["canonical", "orth"],
+        default="canonical",
+        help="basis N of col(D): canonical (Loewdin, the same on every machine; default) or "
+        "orth (the paper's orth(D), which changes with the BLAS kernel)",
+    )
 
 
 def _add_bench(commands) -> None:

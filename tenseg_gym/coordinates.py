@@ -72,13 +72,80 @@ def unflatten(vector: np.ndarray, dim: int, ordering: Ordering) -> np.ndarray:
     return np.swapaxes(vector.reshape(*vector.shape[:-1], dim, -1), -1, -2)
 
 
-def column_space_basis(matrix: np.ndarray, expected_rank: int) -> np.ndarray:
-    """Orthonormal basis N of col(matrix), (rows, expected_rank), by ``scipy.linalg.orth``.
+Basis = Literal["canonical", "orth"]
 
-    The rank is known from the graph ((n-1)*dim for a connected structure); a mismatch
-    means D is wrong.
+
+def relative_coordinates(n_nodes: int, dim: int, ordering: Ordering) -> np.ndarray:
+    """T (n*dim, (n-1)*dim): node positions with node 0 at the origin from s = r_i - r_0.
+
+    Column (i-1, a) of T (in the given ordering of the (n-1, dim) array s) is 1 at node i,
+    axis a. Every r is ``T s`` plus a translation, and ``D T`` has full column rank
+    (n-1)*dim for a connected structure.
     """
-    basis = scipy.linalg.orth(matrix)
-    if basis.shape[1] != expected_rank:
-        raise ValueError(f"rank of D is {basis.shape[1]}, expected {expected_rank}")
-    return basis
+    index = flat_index(n_nodes, dim, ordering)
+    columns = flat_index(n_nodes - 1, dim, ordering)
+    T = np.zeros((n_nodes * dim, (n_nodes - 1) * dim))
+    T[index[1:].ravel(), columns.ravel()] = 1.0
+    return T
+
+
+def inverse_sqrt_spd(matrix: np.ndarray, what: str = "matrix") -> np.ndarray:
+    """The unique symmetric positive-definite S^(-1/2) of a symmetric positive-definite S.
+
+    Computed as V diag(w^-1/2) V^T from ``eigh``: the eigenvectors inside a group of
+    equal eigenvalues are not unique (they change with the BLAS kernel), but the product
+    is, to rounding. Raises ValueError if S is not positive definite.
+    """
+    w, V = np.linalg.eigh(matrix)
+    if not (w[0] > 1e-12 * max(w[-1], 0.0)):
+        raise ValueError(f"{what} is not positive definite (smallest eigenvalue {w[0]:.3e})")
+    return (V / np.sqrt(w)) @ V.T
+
+
+def column_space_basis(
+    D: np.ndarray, relative: np.ndarray, basis: Basis = "canonical"
+) -> np.ndarray:
+    """Orthonormal basis N (P*dim, n_z) of col(D), n_z = relative.shape[1] = (n-1)*dim.
+
+    ``"canonical"``: the symmetric (Loewdin) orthonormalisation of the relative
+    coordinates, N = D T (T^T D^T D T)^(-1/2) with T from :func:`relative_coordinates`:
+    the orthonormal matrix closest to D T (its polar factor), unique as mathematics, so
+    equal to rounding on any BLAS/LAPACK. ``"orth"``: ``scipy.linalg.orth(D)``, the
+    paper's MATLAB ``orth``; unique only up to a rotation inside each group of equal
+    singular values, which symmetric structures have: it changes with the BLAS kernel
+    (a result computed with it is not reproducible across machines).
+
+    The rank is known from the graph; a structure that is not connected raises ValueError.
+    """
+    expected_rank = relative.shape[1]
+    if basis == "canonical":
+        DT = D @ relative
+        gram = DT.T @ DT
+        try:
+            return DT @ inverse_sqrt_spd(gram, "T^T D^T D T")
+        except ValueError:
+            rank = np.linalg.matrix_rank(DT)
+            raise ValueError(
+                f"rank of D T is {rank}, expected {expected_rank}: is the structure connected?"
+            ) from None
+    if basis == "orth":
+        N = scipy.linalg.orth(D)
+        if N.shape[1] != expected_rank:
+            raise ValueError(
+                f"rank of D is {N.shape[1]}, expected {expected_rank}: is the structure connected?"
+            )
+        return N
+    raise ValueError(f"basis must be 'canonical' or 'orth', got {basis!r}")
+
+
+def pseudo_inverse(matrix: np.ndarray, rank: int) -> np.ndarray:
+    """Moore-Penrose pseudo-inverse of a matrix whose rank is known, (cols, rows).
+
+    Keeps exactly the ``rank`` largest singular values instead of a tolerance cutoff
+    (``np.linalg.pinv``'s default keeps a round-off singular value that lands just above
+    its cutoff on one BLAS kernel and below it on another).
+    """
+    if not 0 <= rank <= min(matrix.shape):
+        raise ValueError(f"rank must lie in [0, {min(matrix.shape)}], got {rank}")
+    U, s, Vt = np.linalg.svd(matrix, full_matrices=False)
+    return (Vt[:rank].T / s[:rank]) @ U[:, :rank].T

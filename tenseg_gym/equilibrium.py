@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import minimize
 
+from .coordinates import pseudo_inverse
 from .model import TensegrityModel
 
 
@@ -40,14 +41,19 @@ def find_equilibrium(model: TensegrityModel, r0: np.ndarray | None = None, tol: 
 
     result = minimize(energy, r0.ravel(), jac=True, method="BFGS", options={"gtol": 1e-14})
     r = result.x.reshape(shape)
-    # polish with Newton steps on the minimal coordinates for a clean residual
+    # polish with Newton steps on the minimal coordinates for a clean residual; the shape
+    # stiffness is singular along the dim (dim - 1) / 2 rigid rotations, so its
+    # pseudo-inverse takes that known rank (not a round-off cutoff)
+    rotations = model.dim * (model.dim - 1) // 2
     for _ in range(20):
         if force_residual(model, r) <= tol:
             break
         lin = model.linearize(r)
         n_z = model.n_z
         stiffness = lin.A[n_z:, :n_z]
-        step = np.linalg.lstsq(stiffness, -lin.c[n_z:] - stiffness @ lin.x0[:n_z], rcond=None)[0]
+        step = pseudo_inverse(stiffness, n_z - rotations) @ (
+            -lin.c[n_z:] - stiffness @ lin.x0[:n_z]
+        )
         r = model.node_positions(lin.x0[:n_z] + step, model.com(r))
     if force_residual(model, r) > 1e-8:
         raise RuntimeError(f"no equilibrium found: residual {force_residual(model, r):.3e} N")

@@ -44,7 +44,9 @@ def self_stress(
 
     group_of_member: (m,) integer group index of each member. Raises StructureError
     when the grouped equilibrium matrix has no null space (the geometry admits no
-    self-stress of that symmetry). The sign is not fixed here.
+    self-stress of that symmetry) or a null space of more than one dimension (the
+    self-stress is then not unique: SVD would return an arbitrary, BLAS-dependent
+    combination). The sign is not fixed here.
     """
     group_of_member = np.asarray(group_of_member, dtype=int)
     n_groups = int(group_of_member.max()) + 1
@@ -58,6 +60,12 @@ def self_stress(
         raise StructureError(
             f"geometry admits no self-stress: smallest singular value of the grouped "
             f"equilibrium matrix is {smallest:.3e} (relative {smallest / scale:.3e})"
+        )
+    if n_groups >= 2 and len(singular) == n_groups and singular[-2] <= tolerance * scale:
+        raise StructureError(
+            "the self-stress of this grouping is not unique: the grouped equilibrium matrix "
+            f"has a null space of dimension >= 2 (singular values {singular[-2]:.3e}, "
+            f"{smallest:.3e}); split or merge member groups so that one state remains"
         )
     return vt[-1]
 

@@ -5,8 +5,13 @@ member law of :mod:`tenseg_gym.kernel`. In minimal coordinates (eq. 11-14, corre
 
     z = N^T delta,   z'' = N^T D H^-1 (D^T f + F_ext),   M r_C'' = sum F_ext + M g
 
-with N an orthonormal basis of col(D). The state is x = [z, z_dot] (2 n_z,),
-n_z = (n-1) dim; the centre of mass r_C is the part of r that delta cannot see.
+with N an orthonormal basis of col(D). By default N is the canonical (Loewdin) basis
+N = D T (T^T D^T D T)^(-1/2), T the coordinates of every node relative to node 0: the
+orthonormal matrix closest to D T, unique, so z is the same on every machine. The
+paper's ``scipy.linalg.orth(D)`` (``basis="orth"``) is unique only up to rotations
+inside groups of equal singular values and changes with the BLAS kernel. The state
+is x = [z, z_dot] (2 n_z,), n_z = (n-1) dim; the centre of mass r_C is the part of r
+that delta cannot see.
 
 Controls u (k,) are changes of the rest lengths (m) of the k actuated members, in
 member order; u = 0 is the structure's own rest lengths.
@@ -21,6 +26,7 @@ import numpy as np
 
 from . import kernel
 from .coordinates import (
+    Basis,
     Ordering,
     Pairs,
     column_space_basis,
@@ -28,6 +34,7 @@ from .coordinates import (
     flatten,
     node_distance_matrix,
     pair_list,
+    relative_coordinates,
     unflatten,
 )
 from .structure import Structure
@@ -68,6 +75,10 @@ class TensegrityModel:
             structure's ``defaults["damping"]``, else ``"axial"``.
         gravity: None (off), a float g in m/s^2 along -y (2-D) / -z (3-D), or a (dim,) vector.
         external_forces: None or (n, dim) constant node forces in N.
+        basis: ``"canonical"`` (default, Loewdin, reproducible) or ``"orth"`` (the paper's
+            ``orth(D)``, BLAS-dependent); see the module docstring. Results that depend on
+            the basis: anything in z coordinates (x, P, an error curve from e(0) given in
+            z); results that do not: eigenvalues, node positions, member lengths.
 
     Attributes (all in the chosen ordering): ``D`` (P*dim, n*dim), ``N`` (P*dim, n_z),
     ``position_map`` (n*dim, n_z) from z to node positions relative to the centre of
@@ -83,6 +94,7 @@ class TensegrityModel:
         damping: Damping | None = None,
         gravity: float | np.ndarray | None = None,
         external_forces: np.ndarray | None = None,
+        basis: Basis = "canonical",
     ) -> None:
         if not isinstance(structure, Structure):
             raise TypeError(f"structure must be a Structure, got {type(structure).__name__}")
@@ -95,6 +107,7 @@ class TensegrityModel:
         self.pairs_mode: Pairs = pairs
         self.ordering: Ordering = ordering
         self.damping: Damping = damping
+        self.basis: Basis = basis
         n, dim = structure.n_nodes, structure.dim
         self.n_nodes, self.dim, self.n_members = n, dim, structure.n_members
         self.n_z = (n - 1) * dim
@@ -119,14 +132,16 @@ class TensegrityModel:
         member_pairs = np.stack([self.pi, self.pj], axis=1)
         self.pairs = pair_list(n, member_pairs, pairs)
         self.D = node_distance_matrix(n, dim, self.pairs, ordering)
-        self.N = column_space_basis(self.D, self.n_z)
+        relative = relative_coordinates(n, dim, ordering)
+        self.N = column_space_basis(self.D, relative, basis)
+        # r relative to the centre of mass from z, exactly (no pseudo-inverse): for
+        # r = T s + translation, z = N^T D T s with N^T D T invertible, so s = (N^T D T)^-1 z
         weights = np.kron(self.masses / self.masses.sum(), np.ones(dim))
         weights = flatten(unflatten(weights, dim, "node-major"), ordering)
-        # r relative to the centre of mass from delta: pinv(D) then remove the mean translation
         translation = flatten(np.broadcast_to(np.eye(dim), (n, dim, dim)).swapaxes(0, 1), ordering)
-        d_pinv = np.linalg.pinv(self.D)
         centre = np.eye(n * dim) - translation.T @ (translation * weights)
-        self.position_map = centre @ d_pinv @ self.N
+        s_from_z = np.linalg.solve(self.N.T @ self.D @ relative, np.eye(self.n_z))
+        self.position_map = centre @ relative @ s_from_z
         # member force (m, dim) -> node force (ordered); its transpose maps r to member vectors
         index = flat_index(n, dim, ordering)
         self.member_to_node = np.zeros((n * dim, self.n_members * dim))
@@ -355,7 +370,7 @@ class TensegrityModel:
     def __repr__(self) -> str:
         return (
             f"TensegrityModel({self.structure.name!r}, pairs={self.pairs_mode!r}, "
-            f"ordering={self.ordering!r}, damping={self.damping!r})"
+            f"ordering={self.ordering!r}, damping={self.damping!r}, basis={self.basis!r})"
         )
 
 

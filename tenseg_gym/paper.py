@@ -19,6 +19,7 @@ import scipy.linalg
 
 from estimators import LinearSystem, Luenberger, observer_gain, zoh
 
+from .coordinates import Basis
 from .library import load_structure
 from .model import TensegrityModel
 
@@ -28,7 +29,9 @@ ASSUMPTIONS = {
     "gamma = 0.2 N s/m; bars 1-4 and 2-3, cables 1-2, 1-3, 2-4, 3-4",
     "damping": "vector damping, -gamma * delta_dot, as eq. (4) prints it",
     "coordinates": "pairs='all' in the paper's order (1,2),(1,3),(1,4),(2,3),(2,4),(3,4), "
-    "node-major ordering (eq. 5-7), N = scipy.linalg.orth(D)",
+    "node-major ordering (eq. 5-7), N the canonical (Loewdin) basis "
+    "D T (T^T D^T D T)^(-1/2), T the node coordinates relative to node 1, unique and the "
+    "same on every machine (--basis orth: the paper's orth(D), which is not)",
     "linearisation point": "the given node positions (not an equilibrium, so c != 0), "
     "zero velocity, rest lengths as given (u = 0)",
     "observer": "x^' = A x^ + B u + L (y - C x^) + c (eq. 22 corrected); "
@@ -59,6 +62,7 @@ class PaperStudy:
     open_loop_eigenvalues: np.ndarray
     closed_loop_eigenvalues: np.ndarray
     closed_loop_eigenvalues_rotated: np.ndarray
+    basis: str
 
     def to_json(self) -> dict:
         return {
@@ -69,14 +73,20 @@ class PaperStudy:
             "error_norm": {"t": self.t.tolist(), "norm": self.error_norm.tolist()},
             "error_norm_discrete_observer": self.error_norm_discrete.tolist(),
             "error_norm_rotated_basis": self.error_norm_rotated.tolist(),
+            "basis": self.basis,
             "assumptions": ASSUMPTIONS,
         }
 
 
 def sorted_eigenvalues(matrix: np.ndarray) -> np.ndarray:
-    """Eigenvalues sorted by real part, then imaginary part."""
+    """Eigenvalues sorted by real part (rounded to 1e-9), then imaginary part.
+
+    The rounding makes the order of eigenvalues with equal real parts (the X has four
+    pairs at -0.4) follow their imaginary parts, not round-off that changes with the BLAS
+    kernel.
+    """
     values = np.linalg.eigvals(matrix)
-    return values[np.lexsort((values.imag, values.real))]
+    return values[np.lexsort((values.imag, np.round(values.real, 9)))]
 
 
 def _pairs(values: np.ndarray) -> list[list[float]]:
@@ -91,12 +101,20 @@ def paper_measurement(model: TensegrityModel) -> tuple[np.ndarray, np.ndarray]:
     return C1, np.zeros((rows, cols))
 
 
-def run_paper_study(t_final: float = 20.0, dt: float = 0.01, seed: int = 0) -> PaperStudy:
-    """Reproduce Fig. 2: error norm |e(t)| on a grid of ``dt`` s up to ``t_final`` s."""
+def run_paper_study(
+    t_final: float = 20.0, dt: float = 0.01, seed: int = 0, basis: Basis = "canonical"
+) -> PaperStudy:
+    """Reproduce Fig. 2: error norm |e(t)| on a grid of ``dt`` s up to ``t_final`` s.
+
+    ``basis`` chooses N (:class:`TensegrityModel`): the curve depends on it, the
+    eigenvalues do not.
+    """
     if not (np.isfinite(dt) and np.isfinite(t_final) and 0 < dt < t_final):
         raise ValueError(f"need 0 < dt < t_final (s), got dt={dt!r}, t_final={t_final!r}")
     structure = load_structure("x-paper")
-    model = TensegrityModel(structure, pairs="all", ordering="node-major", damping="vector")
+    model = TensegrityModel(
+        structure, pairs="all", ordering="node-major", damping="vector", basis=basis
+    )
     lin = model.linearize(structure.nodes)
     C = model.output_matrix(*paper_measurement(model))
     n, p = lin.A.shape[0], C.shape[0]
@@ -146,6 +164,7 @@ def run_paper_study(t_final: float = 20.0, dt: float = 0.01, seed: int = 0) -> P
         open_loop_eigenvalues=sorted_eigenvalues(lin.A),
         closed_loop_eigenvalues=sorted_eigenvalues(lin.A - L @ C),
         closed_loop_eigenvalues_rotated=sorted_eigenvalues(A_rot - L_rot @ C_rot),
+        basis=basis,
     )
 
 
@@ -172,7 +191,8 @@ def write_paper_outputs(study: PaperStudy, out_dir: Path, json_path: Path | None
         ):
             writer.writerow([f"{v:.10g}" for v in row])
     fig, ax = plt.subplots(figsize=(6, 3.6))
-    ax.plot(study.t, study.error_norm, label="|e(t)|, N = orth(D)")
+    label = "canonical N" if study.basis == "canonical" else "N = orth(D)"
+    ax.plot(study.t, study.error_norm, label=f"|e(t)|, {label}")
     ax.plot(study.t, study.error_norm_discrete, "--", label="discrete ZOH observer")
     ax.plot(study.t, study.error_norm_rotated, ":", label="|e(t)|, N rotated")
     ax.set_xlabel("t, s")
@@ -188,9 +208,9 @@ def write_paper_outputs(study: PaperStudy, out_dir: Path, json_path: Path | None
 
 def run(args) -> int:
     """``tenseg paper``: run the study, write the outputs, print a summary."""
-    study = run_paper_study(t_final=args.t_final, dt=args.dt)
+    study = run_paper_study(t_final=args.t_final, dt=args.dt, basis=args.basis)
     paths = write_paper_outputs(study, Path(args.out), Path(args.json) if args.json else None)
-    print("Paper Section VI (X tensegrity, Luenberger observer)")
+    print(f"Paper Section VI (X tensegrity, Luenberger observer, basis {study.basis})")
     print(f"  open-loop eigenvalues: max real part {study.open_loop_eigenvalues.real.max():+.4f}")
     print(
         "  closed-loop eigenvalues (A - L C): max real part "

@@ -259,9 +259,10 @@ class NodeDistanceSensor(Sensor):
         flat = model.D.shape[1]
         jr = np.array([model.flatten(row) for row in d_pos]).reshape(-1, flat)
         jv = np.array([model.flatten(row) for row in d_vel]).reshape(-1, flat)
-        # dy/dr = C1 D, and C1 picks rows of delta: solve with D's pseudo-inverse
-        pinv = np.linalg.pinv(model.D)
-        C1, C2 = jr @ pinv, jv @ pinv
+        # dy/dr = C1 D: for a translation-invariant reading, jr = jr P_rel with P_rel the
+        # exact map r -> r - r_C = position_map N^T D (no cutoff-dependent pseudo-inverse)
+        from_delta = model.position_map @ model.N.T
+        C1, C2 = jr @ from_delta, jv @ from_delta
         if not (np.allclose(C1 @ model.D, jr) and np.allclose(C2 @ model.D, jv)):
             raise ValueError(f"{self.name}: readings are not rows of this model's delta")
         return C1, C2

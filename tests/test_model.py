@@ -4,9 +4,18 @@ import itertools
 
 import numpy as np
 import pytest
+import scipy.linalg
 from tensegrity_helpers import LIBRARY, perturbed_state
 
 import tenseg_gym as tg
+from tenseg_gym.coordinates import (
+    column_space_basis,
+    flatten,
+    node_distance_matrix,
+    pseudo_inverse,
+    relative_coordinates,
+    unflatten,
+)
 
 OPTIONS = list(itertools.product(["all", "members"], ["axial", "vector"]))
 
@@ -48,11 +57,13 @@ def test_analytic_jacobians_match_finite_differences(name, pairs, damping, rng):
         )
 
 
+@pytest.mark.parametrize("basis", ["canonical", "orth"])
 @pytest.mark.parametrize("ordering", ["node-major", "axis-major"])
 @pytest.mark.parametrize("pairs", ["all", "members"])
-def test_coordinates_round_trip(ordering, pairs, rng):
-    s = tg.load_structure("icosahedron")
-    model = tg.TensegrityModel(s, pairs=pairs, ordering=ordering)
+@pytest.mark.parametrize("name", LIBRARY)
+def test_coordinates_round_trip(name, pairs, ordering, basis, rng):
+    s = tg.load_structure(name)
+    model = tg.TensegrityModel(s, pairs=pairs, ordering=ordering, basis=basis)
     n, dim = s.n_nodes, s.dim
     assert model.N.shape == (model.D.shape[0], (n - 1) * dim)
     np.testing.assert_allclose(model.N.T @ model.N, np.eye(model.n_z), atol=1e-12)
@@ -60,11 +71,66 @@ def test_coordinates_round_trip(ordering, pairs, rng):
     r, v = perturbed_state(s, rng)
     # delta lies in col(D), so delta = N z exactly
     np.testing.assert_allclose(model.N @ model.z(r), model.delta(r), atol=1e-12)
-    # the way back: z -> positions relative to the centre of mass
+    # the way back: z -> positions relative to the centre of mass -> z
     np.testing.assert_allclose(model.node_positions(model.z(r), model.com(r)), r, atol=1e-12)
+    z = model.z(r)
+    np.testing.assert_allclose(model.z(model.node_positions(z)), z, atol=1e-12)
     r_back, v_back = model.positions_from_state(model.state(r, v), model.com(r), model.com(v))
     np.testing.assert_allclose(v_back, v, atol=1e-12)
     np.testing.assert_allclose(model.com(model.node_positions(model.z(r))), 0, atol=1e-12)
+
+
+@pytest.mark.parametrize("ordering", ["node-major", "axis-major"])
+@pytest.mark.parametrize("name", ["x-paper", "prism", "icosahedron"])
+def test_canonical_basis_is_the_polar_factor_of_D_T(name, ordering):
+    """Loewdin: N^T D T is symmetric positive definite, which fixes N uniquely."""
+    s = tg.load_structure(name)
+    model = tg.TensegrityModel(s, ordering=ordering)
+    T = relative_coordinates(s.n_nodes, s.dim, ordering)
+    S = model.N.T @ model.D @ T
+    np.testing.assert_allclose(S, S.T, atol=1e-12)
+    assert np.linalg.eigvalsh(S).min() > 0
+    # the same basis from the polar decomposition computed another way (scipy)
+    U, _ = scipy.linalg.polar(model.D @ T)
+    np.testing.assert_allclose(model.N, U, atol=1e-12)
+    # the paper's orth(D) spans the same space, but is another basis on symmetric shapes
+    N_orth = tg.TensegrityModel(s, ordering=ordering, basis="orth").N
+    np.testing.assert_allclose(N_orth @ N_orth.T, model.N @ model.N.T, atol=1e-12)
+
+
+def test_canonical_basis_orders_like_the_nodes():
+    """node-major and axis-major canonical bases are one basis in two orderings."""
+    s = tg.load_structure("prism")
+    a = tg.TensegrityModel(s, pairs="members", ordering="node-major")
+    b = tg.TensegrityModel(s, pairs="members", ordering="axis-major")
+    r = perturbed_state(s, np.random.default_rng(3))[0]
+    za, zb = a.z(r), b.z(r)
+    np.testing.assert_allclose(
+        flatten(unflatten(za, 3, "node-major"), "axis-major"), zb, atol=1e-12
+    )
+
+
+def test_pseudo_inverse_keeps_exactly_the_known_rank():
+    rng = np.random.default_rng(0)
+    U = np.linalg.qr(rng.standard_normal((6, 6)))[0]
+    V = np.linalg.qr(rng.standard_normal((5, 5)))[0]
+    s = np.array([3.0, 2.0, 1.0, 1e-14, 0.0])  # one round-off singular value
+    M = U[:, :5] * s @ V.T
+    expected = V[:, :3] / s[:3] @ U[:, :3].T
+    np.testing.assert_allclose(pseudo_inverse(M, 3), expected, atol=1e-12)
+    assert np.abs(np.linalg.pinv(M, rcond=1e-15)).max() > 1e10  # a cutoff can keep it
+    with pytest.raises(ValueError, match="rank"):
+        pseudo_inverse(M, 6)
+
+
+def test_unknown_basis_and_disconnected_structure_are_named():
+    s = tg.load_structure("prism")
+    with pytest.raises(ValueError, match="basis must be 'canonical' or 'orth'"):
+        tg.TensegrityModel(s, basis="svd")
+    D = node_distance_matrix(4, 2, np.array([[0, 1], [2, 3]]), "node-major")
+    for basis in ("canonical", "orth"):
+        with pytest.raises(ValueError, match="connected"):
+            column_space_basis(D, relative_coordinates(4, 2, "node-major"), basis)
 
 
 def test_axis_major_D_is_block_diagonal_corrected_eq10():
