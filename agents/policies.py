@@ -28,7 +28,7 @@ import control
 import gymnasium as gym
 import numpy as np
 
-from tenseg_gym.frames import body_frame_state
+from tenseg_gym.sensing.frames import body_frame_state
 
 
 class Policy(ABC):
@@ -118,7 +118,7 @@ def lqr_gain(env: gym.Env, discount: float = 0.999) -> np.ndarray:
 class LQRPolicy(Policy):
     """u = -K (x_b - x_eq), a = clip(u / max_change), with x_b the state of the first dim_x
     entries of obs, rotated into the equilibrium frame
-    (:func:`tenseg_gym.frames.body_frame_state`; a no-op on a body-frame observation)."""
+    (:func:`tenseg_gym.sensing.frames.body_frame_state`; a no-op on a body-frame observation)."""
 
     name = "lqr"
 

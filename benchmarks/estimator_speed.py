@@ -6,7 +6,7 @@ Run from the repository root::
     python benchmarks/estimator_speed.py --quick    # fewer repetitions
     python benchmarks/estimator_speed.py --json out.json
 
-Systems: ``model.discrete_system(dt=0.01, sensor=CableLengthSensor(), substeps=1,
+Systems: ``TensegritySystem(model, dt=0.01, sensor=CableLengthSensor(), substeps=1,
 process_force_std=0.2)`` for
 "x" (12 states) and "icosahedron" (66 states); the EKF is also timed with substeps=10
 (then f is 10 kernel steps). Rows:
@@ -44,7 +44,7 @@ import numpy as np  # noqa: E402
 
 import tenseg_gym as tg  # noqa: E402
 from estimators import make_estimator  # noqa: E402
-from tenseg_gym.sensors import CableLengthSensor, NodeDistanceSensor  # noqa: E402
+from tenseg_gym.sensing import CableLengthSensor, NodeDistanceSensor, TensegritySystem  # noqa: E402
 
 
 def _time_interleaved(cases: list[tuple], repeat: int) -> list[float]:
@@ -127,13 +127,13 @@ def run(quick: bool = False) -> list[dict]:
     for name in ("x", "icosahedron"):
         model = tg.TensegrityModel(tg.load_structure(name))
         noise = {"process_force_std": 0.2}
-        system = model.discrete_system(0.01, CableLengthSensor(), substeps=1, **noise)
-        system10 = model.discrete_system(0.01, CableLengthSensor(), substeps=10, **noise)
+        system = TensegritySystem(model, 0.01, CableLengthSensor(), substeps=1, **noise)
+        system10 = TensegritySystem(model, 0.01, CableLengthSensor(), substeps=10, **noise)
         cable_pairs = [
             (int(model.pi[k]), int(model.pj[k])) for k in np.flatnonzero(model.one_sided)
         ]
-        linear = model.discrete_system(
-            0.01, NodeDistanceSensor(pairs=cable_pairs), substeps=1, **noise
+        linear = TensegritySystem(
+            model, 0.01, NodeDistanceSensor(pairs=cable_pairs), substeps=1, **noise
         )
         number = (100 if quick else 400) if name == "x" else (20 if quick else 80)
         slow = max(number // 10, 3)

@@ -1,8 +1,8 @@
-"""Physics throughput of ``tenseg_gym.simulate`` against MuJoCo, and its scaling in members.
+"""Physics throughput of ``tenseg_gym.physics.simulate`` against MuJoCo, and its scaling in members.
 
 What it measures
 ----------------
-1. Steps per second of :func:`tenseg_gym.simulate` (RK4, dt = 1e-3 s) on x-paper, prism,
+1. Steps per second of :func:`tenseg_gym.physics.simulate` (RK4, dt = 1e-3 s) on x-paper, prism,
    icosahedron and tower-10, and of MuJoCo (the ``bench`` extra) on the same structure
    built as point masses joined by spatial-tendon springs, integrated with MuJoCo's RK4
    at the same time step. Both sides use axial damping (MuJoCo's tendon damping acts on

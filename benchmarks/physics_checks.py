@@ -17,7 +17,7 @@ import itertools
 import numpy as np
 
 import tenseg_gym as tg
-from tenseg_gym.form_finding import structure_residual
+from tenseg_gym.physics.form_finding import structure_residual
 
 
 def fd_error(model: tg.TensegrityModel, r, v, u, eps: float = 1e-6) -> float:

@@ -6,14 +6,20 @@ conventions and ``estimators.registry`` for what each named estimator needs.
 """
 
 from .base import Estimator
+from .design import design_matrix, discrete_observer_gain, observer_gain
 from .ekf import EKF
 from .kalman import SteadyStateKalman, filter_gain_from_prior
-from .luenberger import Luenberger, discrete_observer_gain, observer_gain
+from .luenberger import Luenberger
 from .metrics import anees, anees_band, is_diverged, nees, nis, rmse
 from .observability import ModeObservability, ObservabilityResult, observability
 from .registry import available_estimators, make_estimator, register_estimator
 from .systems import (
+    BatchedDynamics,
+    BatchedMeasurement,
     CallableSystem,
+    FusedDynamics,
+    FusedMeasurement,
+    LinearizableSystem,
     LinearModel,
     LinearSystem,
     NonlinearSystem,
@@ -27,7 +33,12 @@ from .ukf import UKF
 __all__ = [
     "EKF",
     "UKF",
+    "BatchedDynamics",
+    "BatchedMeasurement",
     "CallableSystem",
+    "FusedDynamics",
+    "FusedMeasurement",
+    "LinearizableSystem",
     "Estimator",
     "LinearModel",
     "LinearSystem",
@@ -40,6 +51,7 @@ __all__ = [
     "anees_band",
     "as_nonlinear",
     "available_estimators",
+    "design_matrix",
     "discrete_observer_gain",
     "discretize",
     "filter_gain_from_prior",

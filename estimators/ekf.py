@@ -27,7 +27,7 @@ from numpy.typing import ArrayLike
 from ._checks import Array, all_finite, as_covariance, as_matrix, as_vector
 from ._kalman_kernels import covariance_predict, joseph_update
 from .base import Estimator
-from .systems import NonlinearSystem
+from .systems import FusedDynamics, FusedMeasurement, NonlinearSystem
 
 __all__ = ["EKF"]
 
@@ -79,8 +79,8 @@ class EKF(Estimator):
         self.kf.Q = self.Q
         self.kf.R = self.R
         # optional fused calls of a system: (f, F) and (h, H) in one evaluation each
-        self._fused_f = callable(getattr(system, "f_and_F", None))
-        self._fused_h = callable(getattr(system, "h_and_H", None))
+        self._fused_f = isinstance(system, FusedDynamics)
+        self._fused_h = isinstance(system, FusedMeasurement)
         self.reset(x0, P0)
 
     @property

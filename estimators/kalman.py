@@ -28,7 +28,7 @@ from numpy.typing import ArrayLike
 from ._checks import Array, as_positive_float
 from ._linalg import gain, joseph
 from .base import Estimator
-from .luenberger import design_matrix, discrete_observer_gain
+from .design import design_matrix, discrete_observer_gain
 from .systems import LinearSystem, discretize
 
 __all__ = ["SteadyStateKalman", "filter_gain_from_prior"]

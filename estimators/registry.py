@@ -37,7 +37,7 @@ from .base import Estimator
 from .ekf import EKF
 from .kalman import SteadyStateKalman
 from .luenberger import Luenberger
-from .systems import LinearSystem, NonlinearSystem, as_nonlinear
+from .systems import LinearizableSystem, LinearSystem, NonlinearSystem, as_nonlinear
 from .ukf import UKF
 
 __all__ = ["available_estimators", "make_estimator", "register_estimator"]
@@ -82,7 +82,7 @@ def _linear(
         if x_lin is not None or u_lin is not None:
             raise ValueError("x_lin/u_lin only apply to a NonlinearSystem")
         return system
-    if not hasattr(system, "linearize"):
+    if not isinstance(system, LinearizableSystem):
         raise ValueError(
             "expected a LinearSystem or a NonlinearSystem with linearize(x, u), got "
             f"{type(system).__name__}"

@@ -30,9 +30,14 @@ from scipy.linalg import expm
 from ._checks import Array, as_covariance, as_matrix, as_positive_float, as_vector
 
 __all__ = [
+    "BatchedDynamics",
+    "BatchedMeasurement",
     "CallableSystem",
+    "FusedDynamics",
+    "FusedMeasurement",
     "LinearModel",
     "LinearSystem",
+    "LinearizableSystem",
     "NonlinearSystem",
     "as_nonlinear",
     "discretize",
@@ -177,9 +182,13 @@ class NonlinearSystem(Protocol):
 
     Shapes: x (dim_x,), u (dim_u,), y (dim_y,); ``F(x, u)`` is df/dx (dim_x, dim_x),
     ``H(x)`` is dh/dx (dim_y, dim_x); ``Q`` (dim_x, dim_x) is the covariance of w,
-    ``R`` (dim_y, dim_y) of v; ``dt`` is the sample time in s. Implementations may
-    also offer ``linearize(x, u) -> LinearSystem`` (discrete) for the linear
-    estimators.
+    ``R`` (dim_y, dim_y) of v; ``dt`` is the sample time in s.
+
+    Optional extras, each a protocol of its own that the estimators check with
+    ``isinstance``: :class:`LinearizableSystem` (``linearize``, for the steady-state
+    designs), :class:`FusedDynamics` / :class:`FusedMeasurement` (value and Jacobian in
+    one call, used by the EKF), :class:`BatchedDynamics` / :class:`BatchedMeasurement`
+    (many states in one call, used by the UKF for its sigma points).
     """
 
     dim_x: int
@@ -196,6 +205,48 @@ class NonlinearSystem(Protocol):
     def h(self, x: Array) -> Array: ...
 
     def H(self, x: Array) -> Array: ...
+
+
+@runtime_checkable
+class LinearizableSystem(NonlinearSystem, Protocol):
+    """A :class:`NonlinearSystem` that also gives its discrete linearisation
+    ``linearize(x (dim_x,), u (dim_u,)) -> LinearSystem`` (A = F, B = df/du, c, C = H, d,
+    with Q, R and dt)."""
+
+    def linearize(self, x: Array, u: Array | None = None) -> LinearSystem: ...
+
+
+@runtime_checkable
+class FusedDynamics(Protocol):
+    """``f_and_F(x, u) -> (f (dim_x,), F (dim_x, dim_x))`` in one evaluation.
+
+    Called with inputs the estimator has already validated; it must return the same
+    values as ``f`` and ``F`` (to rounding). The EKF checks shape and finiteness.
+    """
+
+    def f_and_F(self, x: Array, u: Array) -> tuple[Array, Array]: ...
+
+
+@runtime_checkable
+class FusedMeasurement(Protocol):
+    """``h_and_H(x) -> (h (dim_y,), H (dim_y, dim_x))`` in one evaluation (as
+    :class:`FusedDynamics`)."""
+
+    def h_and_H(self, x: Array) -> tuple[Array, Array]: ...
+
+
+@runtime_checkable
+class BatchedDynamics(Protocol):
+    """``f_batch(X (s, dim_x), u (dim_u,)) -> (s, dim_x)``: f of every row of X."""
+
+    def f_batch(self, X: Array, u: Array) -> Array: ...
+
+
+@runtime_checkable
+class BatchedMeasurement(Protocol):
+    """``h_batch(X (s, dim_x)) -> (s, dim_y)``: h of every row of X."""
+
+    def h_batch(self, X: Array) -> Array: ...
 
 
 Fx = Callable[[Array, Array], Array]

@@ -38,7 +38,7 @@ from ._checks import Array, as_covariance, as_vector
 from ._linalg import repair_covariance, robust_sqrt
 from .base import Estimator
 from .ekf import _check_system
-from .systems import NonlinearSystem
+from .systems import BatchedDynamics, BatchedMeasurement, NonlinearSystem
 
 __all__ = ["UKF"]
 
@@ -119,9 +119,8 @@ class UKF(Estimator):
 
         self._hx = hx
         self.kf = _BatchUKF(n, p, float(system.dt), hx, fx, self.points, sqrt_fn=robust_sqrt)
-        f_batch = getattr(system, "f_batch", None)
-        h_batch = getattr(system, "h_batch", None)
-        if callable(f_batch):
+        if isinstance(system, BatchedDynamics):
+            f_batch = system.f_batch
 
             def fx_batch(X: Array, u: Array) -> Array:
                 out = np.asarray(f_batch(X, u), dtype=float)
@@ -132,7 +131,7 @@ class UKF(Estimator):
                 return out
 
             self.kf.fx_batch = fx_batch
-        self._h_batch = h_batch if callable(h_batch) else None
+        self._h_batch = system.h_batch if isinstance(system, BatchedMeasurement) else None
         self.kf.Q = as_covariance(system.Q, n, "system.Q")
         self.kf.R = as_covariance(system.R, p, "system.R")
         self.reset(x0, P0)

@@ -1,14 +1,28 @@
 """tenseg-gym: tensegrity structures in node-distance coordinates, for estimation and RL.
 
 Public API: :class:`Structure`, :class:`Member`, :func:`load_structure`,
-:class:`TensegrityModel`, :func:`simulate`, :class:`Trajectory`.
+:class:`TensegrityModel`, :func:`simulate`, :class:`Trajectory`, :func:`find_equilibrium`
+(from :mod:`.physics`); sensors and :class:`~.sensing.TensegritySystem` live in
+:mod:`.sensing`, the environments in :mod:`.envs`, the paper's study and the benchmark
+in :mod:`.studies`. Layers, lowest first: ``estimators`` (a separate package) <-
+``physics`` <- ``sensing`` <- ``envs`` <- ``studies`` <- ``cli``; nothing imports upward.
 """
 
-from .library import library_names, load_structure, structure_from_dict
-from .model import Linearization, TensegrityModel
-from .registration import ENV_IDS, register_envs
-from .simulate import Trajectory, simulate
-from .structure import Member, Structure, StructureError
+from ._moved import install_moved_module_aliases
+from .envs.registration import ENV_IDS, register_envs
+from .physics import (
+    Linearization,
+    Member,
+    Structure,
+    StructureError,
+    TensegrityModel,
+    Trajectory,
+    find_equilibrium,
+    library_names,
+    load_structure,
+    simulate,
+    structure_from_dict,
+)
 
 __all__ = [
     "ENV_IDS",
@@ -18,6 +32,7 @@ __all__ = [
     "StructureError",
     "TensegrityModel",
     "Trajectory",
+    "find_equilibrium",
     "library_names",
     "load_structure",
     "simulate",
@@ -26,3 +41,4 @@ __all__ = [
 __version__ = "0.1.0"
 
 register_envs()
+install_moved_module_aliases()

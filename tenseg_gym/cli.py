@@ -1,24 +1,32 @@
 """The ``tenseg`` command: ``tenseg paper | bench | train | eval``.
 
-Each sub-command is a thin layer over a library function, imported only when it runs
-(``train``/``eval`` live in the ``agents`` package: this CLI is the one place where
-``tenseg_gym`` reaches up to it). Bad arguments exit with status 2 and a one-line
+Each sub-command is a thin layer over a library function: ``paper`` and ``bench`` from
+:mod:`tenseg_gym.studies`, ``train`` and ``eval`` from the ``agents`` package (this CLI
+is the one place where ``tenseg_gym`` reaches up to it; stable-baselines3 and torch
+load only when a command needs them). Bad arguments exit with status 2 and a one-line
 message that lists the valid choices.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
-#: sub-command -> module with ``run(args) -> int``
-COMMANDS = {
-    "paper": "tenseg_gym.paper",
-    "bench": "tenseg_gym.bench",
-    "train": "agents.train",
-    "eval": "agents.evaluate",
+from agents.evaluate import run as run_eval
+from agents.train import run as run_train
+from estimators import available_estimators
+
+from .envs.registration import ENV_IDS
+from .studies import bench, paper
+from .studies.bench.config import REGIMES, SENSOR_CHOICES, STRUCTURES
+
+#: sub-command -> its ``run(args) -> int``
+COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
+    "paper": paper.run,
+    "bench": bench.run,
+    "train": run_train,
+    "eval": run_eval,
 }
 
 
@@ -77,10 +85,6 @@ def _add_paper(commands) -> None:
 
 
 def _add_bench(commands) -> None:
-    from estimators import available_estimators
-
-    from .bench import REGIMES, SENSOR_CHOICES, STRUCTURES
-
     bench = commands.add_parser("bench", help="compare state estimators over scenarios")
     bench.add_argument("--quick", action="store_true", help="small preset (< 1 min on 2 cores)")
     bench.add_argument(
@@ -106,10 +110,8 @@ def _add_bench(commands) -> None:
 
 
 def _add_agents(commands) -> None:
-    from . import ENV_IDS
-
     env_ids = list(ENV_IDS)
-    estimators = ["ekf", "ukf", "kalman", "luenberger"]
+    estimators = available_estimators()
     train = commands.add_parser("train", help="train a stable-baselines3 agent")
     train.add_argument("--env", required=True, choices=env_ids)
     train.add_argument("--estimator", choices=estimators, default=None)
@@ -150,8 +152,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    module = importlib.import_module(COMMANDS[args.command])
-    return int(module.run(args) or 0)
+    return int(COMMANDS[args.command](args) or 0)
 
 
 if __name__ == "__main__":

@@ -18,8 +18,8 @@ import os
 import numpy as np
 
 import tenseg_gym as tg
-from tenseg_gym.bench import BenchConfig, run_bench
-from tenseg_gym.paper import run_paper_study
+from tenseg_gym.studies.bench import BenchConfig, run_bench
+from tenseg_gym.studies.paper import run_paper_study
 
 STRUCTURES = ["x-paper", "x", "prism", "icosahedron", "tower-2"]
 

@@ -7,8 +7,8 @@ import pytest
 
 from agents import LQRPolicy, Policy, SB3Policy, ZeroPolicy, evaluate, make_policy_and_env
 from tenseg_gym.cli import main
-from tenseg_gym.frames import body_frame_state
-from tenseg_gym.wrappers import EstimatorWrapper
+from tenseg_gym.envs.wrappers import EstimatorWrapper
+from tenseg_gym.sensing.frames import body_frame_state
 
 
 @pytest.mark.parametrize("env_id", ["TensegGym/X-v0", "TensegGym/Prism-v0"])

@@ -6,8 +6,8 @@ import json
 
 import pytest
 
-from tenseg_gym import bench
 from tenseg_gym.cli import main
+from tenseg_gym.studies.bench import config as bench_config
 
 REQUIRED = (
     "structure",
@@ -39,13 +39,13 @@ def quick(tmp_path_factory) -> dict:
 def test_quick_preset_json_has_every_field(quick):
     config, rows = quick["config"], quick["rows"]
     assert config["preset"] == "quick"
-    assert config["seeds"] == bench.QUICK["seeds"] and config["steps"] == bench.QUICK["steps"]
+    assert config["seeds"] == bench_config.QUICK["seeds"] and config["steps"] == bench_config.QUICK["steps"]
     assert "budget" in config and "anees_rule" in config
     expected = (
-        len(bench.QUICK["structures"])
-        * len(bench.QUICK["sensors"])
-        * len(bench.REGIMES)
-        * len(bench.BUILTIN_ESTIMATORS)
+        len(bench_config.QUICK["structures"])
+        * len(bench_config.QUICK["sensors"])
+        * len(bench_config.REGIMES)
+        * len(bench_config.BUILTIN_ESTIMATORS)
     )
     assert len(rows) == expected
     for row in rows:

@@ -46,7 +46,7 @@ def test_checkers_pass_with_estimator():
 def test_body_frame_observation_is_blind_to_rigid_rotation():
     """frame="body": the true state (or estimate) rotated onto the equilibrium; a rigidly
     rotated structure gives the same observation, the world frame does not."""
-    from tenseg_gym.wrappers import BodyFrameObservation
+    from tenseg_gym.envs.wrappers import BodyFrameObservation
 
     world = gym.make("TensegGym/Prism-v0", observation="state")
     body = gym.make("TensegGym/Prism-v0", observation="state", frame="body")

@@ -20,9 +20,14 @@ from estimators import (
     rmse,
 )
 from estimators.systems import LinearSystem
-from tenseg_gym import kernel
-from tenseg_gym.rollout import rollout
-from tenseg_gym.sensors import CableLengthSensor, NodeDistanceSensor, NodePositionSensor
+from tenseg_gym.physics import kernel
+from tenseg_gym.sensing import (
+    CableLengthSensor,
+    NodeDistanceSensor,
+    NodePositionSensor,
+    TensegritySystem,
+)
+from tenseg_gym.sensing.rollout import rollout
 
 ESTIMATORS = ["luenberger", "kalman", "ekf", "ukf"]
 
@@ -30,7 +35,7 @@ ESTIMATORS = ["luenberger", "kalman", "ekf", "ukf"]
 def _system(name="x", sensor=None, **options):
     ordering = options.pop("ordering", "node-major")
     model = tg.TensegrityModel(tg.load_structure(name), ordering=ordering)
-    return model.discrete_system(options.pop("dt", 0.01), sensor, **options)
+    return TensegritySystem(model, options.pop("dt", 0.01), sensor, **options)
 
 
 def _fd_jacobian(fun, x0, eps):
@@ -123,7 +128,7 @@ def test_Q_matches_monte_carlo_of_the_injected_noise(sensor, rng):
 def _paper_plant(dt):
     structure = tg.load_structure("x-paper")
     model = tg.TensegrityModel(structure, pairs="all", ordering="node-major", damping="vector")
-    system = model.discrete_system(dt, NodeDistanceSensor())  # delta_12
+    system = TensegritySystem(model, dt, NodeDistanceSensor())  # delta_12
     lin = system.continuous_linearization()
     n, p = lin.dim_x, lin.dim_y
     return LinearSystem(
@@ -347,10 +352,10 @@ def test_observability_of_the_paper_case_and_of_internal_sensors():
 
 def test_fused_cable_lengths_reject_a_zero_length_cable():
     """The compiled h_and_H names the cable whose nodes coincide (no derivative)."""
-    from tenseg_gym.sensors import CableLengthSensor
+    from tenseg_gym.sensing.sensors import CableLengthSensor
 
     model = tg.TensegrityModel(tg.load_structure("x"))
-    system = model.discrete_system(0.02, CableLengthSensor())
+    system = TensegritySystem(model, 0.02, CableLengthSensor())
     k = int(np.flatnonzero(model.one_sided)[0])
     pair = (int(model.pi[k]), int(model.pj[k]))
     message = re.escape(f"reading 0 (nodes {pair}) has zero length")
@@ -359,7 +364,7 @@ def test_fused_cable_lengths_reject_a_zero_length_cable():
 
 
 def test_a_sensor_subclass_that_reads_otherwise_gets_no_compiled_shortcut():
-    from tenseg_gym.sensors import CableLengthSensor
+    from tenseg_gym.sensing.sensors import CableLengthSensor
 
     class Stretch(CableLengthSensor):  # reads lengths squared
         def value(self, model, r, v):
@@ -370,7 +375,7 @@ def test_a_sensor_subclass_that_reads_otherwise_gets_no_compiled_shortcut():
             return 2 * super().value(model, r, v)[:, None, None] * d_pos, d_vel
 
     model = tg.TensegrityModel(tg.load_structure("x"))
-    system = model.discrete_system(0.02, Stretch())
+    system = TensegritySystem(model, 0.02, Stretch())
     assert Stretch().length_ends(model) is None
     assert CableLengthSensor().length_ends(model) is not None
     x = system.reference_state
@@ -382,7 +387,7 @@ def test_a_sensor_subclass_that_reads_otherwise_gets_no_compiled_shortcut():
 def test_fused_calls_equal_the_separate_ones(rng):
     """f_and_F and h_and_H (the EKF's compiled fast path) give f, F, h, H to rounding
     (they sum in a different order): |x| ~ 1 m, so 1e-13 is a few hundred ulp."""
-    from tenseg_gym.sensors import CableLengthSensor, NodePositionSensor
+    from tenseg_gym.sensing.sensors import CableLengthSensor, NodePositionSensor
 
     cases = [
         ("x", CableLengthSensor()),
@@ -391,7 +396,7 @@ def test_fused_calls_equal_the_separate_ones(rng):
     ]
     for name, sensor in cases:
         s = tg.load_structure(name)
-        system = tg.TensegrityModel(s).discrete_system(0.02, sensor, substeps=3)
+        system = TensegritySystem(tg.TensegrityModel(s), 0.02, sensor, substeps=3)
         r = s.nodes + 0.02 * rng.standard_normal(s.nodes.shape)
         x = system.state(r, 0.1 * rng.standard_normal(s.nodes.shape))
         u = 0.01 * rng.standard_normal(system.dim_u)

@@ -8,7 +8,7 @@ import scipy.linalg
 from tensegrity_helpers import LIBRARY, perturbed_state
 
 import tenseg_gym as tg
-from tenseg_gym.coordinates import (
+from tenseg_gym.physics.coordinates import (
     column_space_basis,
     flatten,
     node_distance_matrix,
@@ -183,7 +183,7 @@ def test_slack_cable_carries_no_force():
     f = model.member_forces(r, v)
     np.testing.assert_array_equal(f[k], 0.0)
     lin = model.linearize(r, v)
-    from tenseg_gym import kernel
+    from tenseg_gym.physics import kernel
 
     jd, jv, jr = kernel.member_jacobians(
         model.member_vectors(r), v[model.pj] - v[model.pi], *model.kernel_args()[2:]

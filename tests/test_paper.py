@@ -7,7 +7,7 @@ import pytest
 import scipy.linalg
 
 from tenseg_gym.cli import main
-from tenseg_gym.paper import run_paper_study
+from tenseg_gym.studies.paper import run_paper_study
 
 
 @pytest.fixture(scope="module")

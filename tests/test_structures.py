@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import tenseg_gym as tg
-from tenseg_gym.form_finding import structure_residual
+from tenseg_gym.physics.form_finding import structure_residual
 
 PRESTRESSED = ["x", "prism", "icosahedron", "tower-1", "tower-4", "tower-10"]
 

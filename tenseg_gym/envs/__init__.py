@@ -1,20 +1,34 @@
-"""Gymnasium environments (IDs registered by :mod:`tenseg_gym.registration` on
-``import tenseg_gym``): ``TensegGym/XPaper-v0``, ``TensegGym/X-v0``,
-``TensegGym/Prism-v0``, ``TensegGym/Icosahedron-v0``; also reachable as
-``gym.make("tenseg_gym:TensegGym/X-v0")``. Each has a native vector env:
-``gym.make_vec(ID, num_envs, vectorization_mode="vector_entry_point")``.
+"""Gymnasium environments (IDs registered by :mod:`.registration` on ``import
+tenseg_gym``): ``TensegGym/XPaper-v0``, ``TensegGym/X-v0``, ``TensegGym/Prism-v0``,
+``TensegGym/Icosahedron-v0``; also reachable as ``gym.make("tenseg_gym:TensegGym/X-v0")``.
+Each has a native vector env: ``gym.make_vec(ID, num_envs,
+vectorization_mode="vector_entry_point")``.
+
+Registration imports nothing heavy; the env classes load on first use (``gym.make``
+or an attribute of this package), so ``import tenseg_gym`` stays fast.
 """
 
 from __future__ import annotations
 
-from ..registration import ENV_IDS, MAX_EPISODE_STEPS, register_envs
-from .shape_control import TensegrityShapeEnv, TensegrityShapeVectorEnv, make_shape_env
+import importlib
 
-__all__ = [
-    "ENV_IDS",
-    "MAX_EPISODE_STEPS",
-    "TensegrityShapeEnv",
-    "TensegrityShapeVectorEnv",
-    "make_shape_env",
-    "register_envs",
-]
+from .registration import ENV_IDS, MAX_EPISODE_STEPS, register_envs
+
+#: public name -> module of this package that defines it (loaded on first access)
+_LAZY = {
+    "TensegrityShapeEnv": "shape_control",
+    "TensegrityShapeVectorEnv": "shape_control",
+    "make_shape_env": "shape_control",
+    "CostWeights": "task",
+    "ShapeTask": "task",
+    "EstimatorWrapper": "wrappers",
+    "BodyFrameObservation": "wrappers",
+}
+
+__all__ = ["ENV_IDS", "MAX_EPISODE_STEPS", "register_envs", *_LAZY]
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..model import TensegrityModel
+from ..physics.model import TensegrityModel
 
 _COLOURS = {"bar": "#222222", "cable": "#c0392b", "spring": "#2e6fb7"}
 _WIDTHS = {"bar": 4.0, "cable": 1.5, "spring": 1.5}

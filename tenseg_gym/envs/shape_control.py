@@ -10,10 +10,11 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from ..sensors import Sensor
-from ..structure import Structure
+from ..physics.structure import Structure
+from ..sensing.sensors import Sensor
 from .rendering import StructureRenderer
 from .task import OBSERVATION_BOUND, CostWeights, ShapeTask
+from .wrappers import FRAMES, BodyFrameObservation, EstimatorWrapper
 
 OBSERVATIONS = ("measurement", "state")
 
@@ -227,11 +228,9 @@ def make_shape_env(
     **kwargs: Any,
 ) -> gym.Env:
     """Entry point of the registered IDs: the env, wrapped in an
-    :class:`~tenseg_gym.wrappers.EstimatorWrapper` when ``estimator`` is given, then in a
-    :class:`~tenseg_gym.wrappers.BodyFrameObservation` when ``frame="body"`` (a state
+    :class:`~tenseg_gym.envs.wrappers.EstimatorWrapper` when ``estimator`` is given, then in a
+    :class:`~tenseg_gym.envs.wrappers.BodyFrameObservation` when ``frame="body"`` (a state
     observation, true or estimated, in the equilibrium-aligned frame)."""
-    from ..wrappers import FRAMES, BodyFrameObservation, EstimatorWrapper
-
     if frame not in FRAMES:
         raise ValueError(f"frame must be one of {FRAMES}, got {frame!r}")
     env: gym.Env = TensegrityShapeEnv(**kwargs)

@@ -14,15 +14,15 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .. import kernel
-from ..coordinates import flat_index
-from ..discrete import TensegritySystem
-from ..equilibrium import find_equilibrium
-from ..library import load_structure
-from ..model import TensegrityModel
-from ..rollout import process_forces
-from ..sensors import CableLengthSensor, NodeDistanceSensor, Sensor, make_sensor
-from ..structure import Structure
+from ..physics import kernel
+from ..physics.coordinates import flat_index
+from ..physics.equilibrium import find_equilibrium
+from ..physics.library import load_structure
+from ..physics.model import TensegrityModel
+from ..physics.structure import Structure
+from ..sensing.rollout import process_forces
+from ..sensing.sensors import CableLengthSensor, NodeDistanceSensor, Sensor, make_sensor
+from ..sensing.system import TensegritySystem
 
 #: sensor units (m); noise of the sensors the env builds itself
 DEFAULT_MEASUREMENT_NOISE = 0.002

@@ -33,9 +33,9 @@ import scipy.linalg
 
 from estimators import LinearSystem, zoh
 
-from . import kernel
-from .coordinates import flat_index
-from .model import TensegrityModel
+from ..physics import kernel
+from ..physics.coordinates import flat_index
+from ..physics.model import TensegrityModel
 from .sensors import NodeDistanceSensor, Sensor
 
 

@@ -22,15 +22,15 @@ after construction invalidates the cache.
 
 from __future__ import annotations
 
+import warnings
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any
+from typing import Any
 from weakref import WeakKeyDictionary
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from .model import TensegrityModel
+from ..physics.model import TensegrityModel
 
 NodeRef = int | str
 
@@ -387,23 +387,50 @@ class NodePositionSensor(Sensor):
         return d_pos, np.zeros_like(d_pos)
 
 
-SENSORS = {
-    "node-distance": NodeDistanceSensor,
-    "cable-length": CableLengthSensor,
-    "node-position": NodePositionSensor,
+#: The one vocabulary of sensor names: what ``tenseg bench --sensors``,
+#: ``gym.make(..., sensor=)`` and :func:`make_sensor` accept (``tenseg bench --help``
+#: lists it).
+SENSOR_NAMES: dict[str, str] = {
+    "delta12": "the paper's node-distance vector delta_12 = r_2 - r_1, every component (m)",
+    "all-distances": "every component of every node-distance vector delta_ij (m)",
+    "cable-lengths": "the length of every cable; of every member when there is none (m)",
+    "node-positions": "absolute node positions, motion capture (m); x gains the centre of mass",
+}
+#: name -> the sensor class and the constructor arguments the name stands for
+SENSORS: dict[str, tuple[type[Sensor], dict[str, Any]]] = {
+    "delta12": (NodeDistanceSensor, {}),
+    "all-distances": (NodeDistanceSensor, {"pairs": "all"}),
+    "cable-lengths": (CableLengthSensor, {}),
+    "node-positions": (NodePositionSensor, {}),
+}
+#: names of tenseg-gym 0.1, accepted for one release with a DeprecationWarning
+_OLD_NAMES = {
+    "node-distance": "delta12",
+    "cable-length": "cable-lengths",
+    "node-position": "node-positions",
 }
 
 
-def make_sensor(spec: str | Sensor, **kwargs) -> Sensor:
-    """A sensor from a name in :data:`SENSORS` (kwargs go to its constructor) or as is.
+def make_sensor(spec: str | Sensor, noise_std: float | None = None, **kwargs: Any) -> Sensor:
+    """The sensor called ``spec`` (a key of :data:`SENSOR_NAMES`), or ``spec`` itself.
 
-    Extra name: ``"all-distances"`` is ``NodeDistanceSensor(pairs="all")``.
+    ``noise_std`` (sensor units; default the class's) and ``kwargs`` go to the sensor's
+    constructor (e.g. ``members=`` for cable lengths). Raises ValueError naming the
+    valid names for an unknown one.
     """
     if isinstance(spec, Sensor):
+        if noise_std is not None or kwargs:
+            raise ValueError("noise_std and sensor options apply to a sensor given by name")
         return spec
-    if spec == "all-distances":
-        return NodeDistanceSensor(pairs="all", **kwargs)
+    if spec in _OLD_NAMES:
+        warnings.warn(
+            f"sensor name {spec!r} is now {_OLD_NAMES[spec]!r}", DeprecationWarning, stacklevel=2
+        )
+        spec = _OLD_NAMES[spec]
     if spec not in SENSORS:
-        choices = [*SENSORS, "all-distances"]
-        raise ValueError(f"unknown sensor {spec!r}; choose one of {choices}")
-    return SENSORS[spec](**kwargs)
+        raise ValueError(f"unknown sensor {spec!r}; choose one of: {', '.join(SENSOR_NAMES)}")
+    cls, defaults = SENSORS[spec]
+    options = {**defaults, **kwargs}
+    if noise_std is not None:
+        options["noise_std"] = noise_std
+    return cls(**options)

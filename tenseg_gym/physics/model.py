@@ -320,16 +320,6 @@ class TensegrityModel:
         force_map = self.force_map.reshape(self.n_z, self.n_members, self.dim)
         return np.einsum("zka,kab->zkb", force_map, blocks).reshape(self.n_z, -1)
 
-    def discrete_system(self, dt: float, sensor=None, **options):
-        """The sampled model as an ``estimators.NonlinearSystem``.
-
-        See :class:`tenseg_gym.discrete.TensegritySystem` for ``options`` (substeps,
-        integrator, process_force_std, include_com).
-        """
-        from .discrete import TensegritySystem
-
-        return TensegritySystem(self, dt, sensor, **options)
-
     # ------------------------------------------------------------ invariants
     def energy(self, r: np.ndarray, v: np.ndarray, u: np.ndarray | None = None) -> float:
         """Kinetic plus elastic energy in J (slack cables store none)."""

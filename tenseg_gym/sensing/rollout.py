@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import kernel
-from .discrete import TensegritySystem
+from ..physics import kernel
+from .system import TensegritySystem
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,7 @@ rest lengths are found from the geometry so that the given node positions are an
 equilibrium (cables in tension, bars in compression).
 
 Library names: ``x-paper``, ``x``, ``prism``, ``icosahedron`` (YAML files shipped in
-``tenseg_gym/structures``) and ``tower-K`` for K >= 1 stacked prism modules.
+``tenseg_gym/physics/structures``) and ``tower-K`` for K >= 1 stacked prism modules.
 """
 
 from __future__ import annotations
@@ -59,7 +59,7 @@ _TOWER = re.compile(r"^tower-(\d+)$")
 
 def library_names() -> list[str]:
     """Names accepted by :func:`load_structure` (``tower-K`` stands for any K >= 1)."""
-    files = resources.files("tenseg_gym") / "structures"
+    files = resources.files("tenseg_gym.physics") / "structures"
     names = sorted(p.name[: -len(".yaml")] for p in files.iterdir() if p.name.endswith(".yaml"))
     return [*names, "tower-K"]
 
@@ -73,7 +73,7 @@ def load_structure(name_or_path: str | Path) -> Structure:
         if modules < 1:
             raise StructureError(f"tower-K needs K >= 1, got {text!r}")
         return structure_from_dict(tower_spec(modules), source=text)
-    library_file = resources.files("tenseg_gym") / "structures" / f"{text}.yaml"
+    library_file = resources.files("tenseg_gym.physics") / "structures" / f"{text}.yaml"
     if library_file.is_file():
         return structure_from_dict(yaml.safe_load(library_file.read_text()), source=text)
     path = Path(text)

@@ -9,10 +9,11 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from estimators import Estimator, make_estimator
+from estimators import Estimator
 
-from .envs.task import OBSERVATION_BOUND
-from .frames import body_frame_state
+from ..sensing.estimation import build_estimator
+from ..sensing.frames import body_frame_state
+from .task import OBSERVATION_BOUND
 
 FRAMES = ("world", "body")
 
@@ -40,12 +41,7 @@ class EstimatorWrapper(gym.Wrapper):
     Observation: ``Box(-1e6, 1e6, (dim_x,) or (2 dim_x,), float64)``, the posterior
     estimate x[k|k] (and diag P[k|k]). ``info`` adds ``estimate`` and ``covariance``.
 
-    Named estimators are built as follows: ``"ekf"``/``"ukf"`` on the discrete system;
-    ``"kalman"`` linearised at the equilibrium; ``"luenberger"`` the paper's continuous
-    observer on the continuous linearisation at the equilibrium, with the system's
-    noise intensities as Riccati weights (override with ``Q=``, ``R=``). Both steady-state
-    designs use ``stability_margin=DESIGN_MARGIN`` (0.05 1/s) because the rigid
-    rotation, which internal sensors cannot see, does not decay.
+    Named estimators are built by :func:`tenseg_gym.sensing.build_estimator`.
     """
 
     def __init__(
@@ -146,25 +142,3 @@ def _wrapper_chain(env: gym.Env):
     while isinstance(env, gym.Wrapper):
         yield env
         env = env.env
-
-
-#: 1/s. Internal sensors cannot see the rigid rotation, a mode that does not decay, so
-#: the steady-state gains of "kalman" and "luenberger" are designed with this margin
-#: (estimators' ``stability_margin``); their covariance/gain for that mode is then finite.
-DESIGN_MARGIN = 0.05
-
-
-def build_estimator(
-    name: str, system: Any, x_eq: np.ndarray, P0: np.ndarray, **options: Any
-) -> Estimator:
-    """A named estimator for a ``TensegritySystem`` (see :class:`EstimatorWrapper`)."""
-    if name in ("luenberger", "kalman"):
-        options.setdefault("stability_margin", DESIGN_MARGIN)
-    if name == "luenberger":
-        linear = system.continuous_linearization(x_eq)
-        options.setdefault("Q", linear.Q)
-        options.setdefault("R", linear.R)
-        return make_estimator(name, linear, dt=system.dt, x0=x_eq, **options)
-    if name == "kalman":
-        return make_estimator(name, system, x0=x_eq, x_lin=x_eq, **options)
-    return make_estimator(name, system, x0=x_eq, P0=P0, **options)

@@ -19,9 +19,9 @@ import scipy.linalg
 
 from estimators import LinearSystem, Luenberger, observer_gain, zoh
 
-from .coordinates import Basis
-from .library import load_structure
-from .model import TensegrityModel
+from ..physics.coordinates import Basis
+from ..physics.library import load_structure
+from ..physics.model import TensegrityModel
 
 ASSUMPTIONS = {
     "masses": "1 kg per node (the paper gives no masses)",

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .discrete import TensegritySystem
+from .system import TensegritySystem
 
 
 def best_rotation(positions: np.ndarray, reference: np.ndarray, masses: np.ndarray) -> np.ndarray:

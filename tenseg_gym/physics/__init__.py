@@ -1,0 +1,23 @@
+"""Physics: structures (library, YAML files, force-density prestress), node-distance
+coordinates, the compiled kernel, the model and its linearisation, simulation and
+equilibria. Knows nothing of sensors, estimators or environments."""
+
+from .equilibrium import find_equilibrium
+from .library import library_names, load_structure, structure_from_dict
+from .model import Linearization, TensegrityModel
+from .simulate import Trajectory, simulate
+from .structure import Member, Structure, StructureError
+
+__all__ = [
+    "Linearization",
+    "Member",
+    "Structure",
+    "StructureError",
+    "TensegrityModel",
+    "Trajectory",
+    "find_equilibrium",
+    "library_names",
+    "load_structure",
+    "simulate",
+    "structure_from_dict",
+]

@@ -1,0 +1,36 @@
+"""Sensing: sensors, the sampled system the estimators see (it owns the maps between
+node positions and the state x), noisy rollouts, body frames and the named estimators
+built for a tensegrity system."""
+
+from .estimation import DESIGN_MARGIN, EstimationPlant, build_estimator
+from .frames import best_rotation, body_frame_state
+from .rollout import Rollout, process_forces, rollout
+from .sensors import (
+    SENSOR_NAMES,
+    SENSORS,
+    CableLengthSensor,
+    NodeDistanceSensor,
+    NodePositionSensor,
+    Sensor,
+    make_sensor,
+)
+from .system import TensegritySystem
+
+__all__ = [
+    "DESIGN_MARGIN",
+    "EstimationPlant",
+    "SENSOR_NAMES",
+    "SENSORS",
+    "CableLengthSensor",
+    "NodeDistanceSensor",
+    "NodePositionSensor",
+    "Rollout",
+    "Sensor",
+    "TensegritySystem",
+    "best_rotation",
+    "body_frame_state",
+    "build_estimator",
+    "make_sensor",
+    "process_forces",
+    "rollout",
+]

@@ -1,0 +1,61 @@
+"""The named estimators for a :class:`~tenseg_gym.sensing.system.TensegritySystem`:
+how ``"ekf"``, ``"ukf"``, ``"kalman"``, ``"luenberger"`` (or any registered name) are
+built on a tensegrity's sampled system, used alike by the estimator wrapper of the envs
+and by ``tenseg bench``."""
+
+from __future__ import annotations
+
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from estimators import Estimator, LinearizableSystem, LinearSystem, make_estimator
+
+
+@runtime_checkable
+class EstimationPlant(LinearizableSystem, Protocol):
+    """What :func:`build_estimator` needs of a plant: the ``estimators`` protocols
+    (f, F, h, H, Q, R, dt, ``linearize``) plus ``continuous_linearization(x, u) ->
+    LinearSystem``, the continuous linearisation with Q as a spectral density (for the
+    paper's Luenberger observer). :class:`~tenseg_gym.sensing.TensegritySystem`
+    implements it."""
+
+    def continuous_linearization(
+        self, x: np.ndarray | None = None, u: np.ndarray | None = None
+    ) -> LinearSystem: ...
+
+
+#: 1/s. Internal sensors cannot see the rigid rotation, a mode that does not decay, so
+#: the steady-state gains of "kalman" and "luenberger" are designed with this margin
+#: (estimators' ``stability_margin``); their covariance/gain for that mode is then finite.
+DESIGN_MARGIN = 0.05
+
+
+def build_estimator(
+    name: str, system: EstimationPlant, x_eq: np.ndarray, P0: np.ndarray, **options: Any
+) -> Estimator:
+    """The estimator called ``name`` for ``system``, started at x_eq (dim_x,) with P0.
+
+    ``"ekf"``/``"ukf"`` (and any other registered name) run on the sampled system itself;
+    ``"kalman"`` is linearised at x_eq; ``"luenberger"`` is the paper's continuous
+    observer on the continuous linearisation at x_eq, with the system's noise
+    intensities as Riccati weights (override with ``Q=``, ``R=``). Both steady-state
+    designs use ``stability_margin=DESIGN_MARGIN`` (1/s) because the rigid rotation,
+    which internal sensors cannot see, does not decay. ``options`` go to
+    ``estimators.make_estimator``.
+    """
+    if not isinstance(system, EstimationPlant):
+        raise TypeError(
+            f"build_estimator needs an EstimationPlant (a TensegritySystem), got "
+            f"{type(system).__name__}"
+        )
+    if name in ("luenberger", "kalman"):
+        options.setdefault("stability_margin", DESIGN_MARGIN)
+    if name == "luenberger":
+        linear = system.continuous_linearization(x_eq)
+        options.setdefault("Q", linear.Q)
+        options.setdefault("R", linear.R)
+        return make_estimator(name, linear, dt=system.dt, x0=x_eq, **options)
+    if name == "kalman":
+        return make_estimator(name, system, x0=x_eq, x_lin=x_eq, **options)
+    return make_estimator(name, system, x0=x_eq, P0=P0, **options)

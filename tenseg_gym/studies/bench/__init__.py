@@ -1,0 +1,81 @@
+"""``tenseg bench``: Monte Carlo benchmark of state estimators on tensegrity structures.
+
+:mod:`.config` (scenarios, presets, the definition of every metric), :mod:`.run`
+(simulation and scoring), :mod:`.report` (table, JSON, CSV, plots).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+from pathlib import Path
+
+from rich.console import Console
+
+from .config import (
+    BUILTIN_ESTIMATORS,
+    DEFAULT_SCENARIOS,
+    REGIMES,
+    SAMPLE_TIME,
+    STRUCTURES,
+    BenchConfig,
+    Cell,
+    Task,
+    command_line,
+    default_jobs,
+    resolve_config,
+)
+from .report import render_table, write_csv, write_json, write_plots
+from .run import aggregate, run_bench, run_task
+
+__all__ = [
+    "BUILTIN_ESTIMATORS",
+    "DEFAULT_SCENARIOS",
+    "REGIMES",
+    "SAMPLE_TIME",
+    "STRUCTURES",
+    "BenchConfig",
+    "Cell",
+    "Task",
+    "aggregate",
+    "command_line",
+    "default_jobs",
+    "render_table",
+    "resolve_config",
+    "run",
+    "run_bench",
+    "run_task",
+    "write_csv",
+    "write_json",
+    "write_plots",
+]
+
+
+def run(args: argparse.Namespace) -> int:
+    """``tenseg bench``: resolve the flags, run, print the table, write the outputs."""
+    if args.noise is not None and not all(math.isfinite(v) and v > 0 for v in args.noise):
+        print(
+            f"tenseg bench: error: --noise levels must be finite numbers > 0, got {args.noise}",
+            file=sys.stderr,
+        )
+        return 2
+    config = resolve_config(args)
+    data = run_bench(config, progress=not getattr(args, "no_progress", False))
+    data["config"]["command"] = command_line(args)
+    data["config"]["cpus"] = os.cpu_count()
+    console = Console()
+    if not console.is_terminal:
+        console = Console(width=200)
+    console.print(render_table(data["rows"], data["config"]))
+    if args.json:
+        write_json(Path(args.json), data)
+        print(f"wrote {args.json}")
+    if args.csv:
+        write_csv(Path(args.csv), data["rows"])
+        print(f"wrote {args.csv}")
+    if args.plot:
+        paths = write_plots(Path(args.plot), data)
+        print(f"wrote {len(paths)} plots to {args.plot}")
+    return 0

@@ -1,0 +1,309 @@
+"""``tenseg bench`` configuration: scenarios, presets and the spec of every metric.
+
+Monte Carlo benchmark of state estimators on tensegrity structures.
+
+A *cell* (scenario) is one (structure, sensor, regime, measurement-noise level). In each
+cell, M seeded runs of T estimator steps are simulated; in every run all selected
+estimators watch the *same* noisy truth (common random numbers), so their differences
+are not sampling noise of the truth.
+
+Structures and sampling
+-----------------------
+``x-paper`` (the paper's planar X: soft two-sided springs, 1 kg nodes, vector damping)
+is sampled at dt = 0.1 s (its slowest period is ~4.4 s; 200 steps = 20 s as in the
+paper's Fig. 2); ``x``, ``prism`` and ``icosahedron`` (stiff bars, prestressed one-sided
+cables, axial damping) at dt = 0.02 s. Each sample has 10 RK4 physics substeps. Process
+noise: independent random node forces of 0.05 N per axis, held over each substep (the
+environments' default); the filters know Q (see ``tenseg_gym.discrete``).
+
+Sensors (``--sensors``), all with white noise of std ``--noise`` (m):
+
+* ``delta12`` -- the paper's delta_12 = r_2 - r_1 (both/all components);
+* ``cable-lengths`` -- the length of every cable (x-paper has none: every member);
+* ``all-distances`` -- every component of every node-distance vector delta_ij.
+
+Length readings cannot see a rigid rotation; node-distance *vectors* can. So with
+``cable-lengths`` the rotation modes (marginally stable: eigenvalue 1) are undetectable.
+The steady-state designs (``kalman``, ``luenberger``) are then built with
+``tenseg_gym.sensing.DESIGN_MARGIN`` (gains designed for A shifted by 0.05 1/s), so a
+Riccati solution exists; the rotation is simply not corrected, and node-position RMSE
+(which sees orientation) suffers for every estimator. Any (cell, estimator) pair whose
+design still fails is reported as a row with an ``error`` field and null metrics,
+never a crash.
+
+Regimes (``--regimes``)
+-----------------------
+* ``linear`` -- the plant *is* the discretised linearisation ``x[k+1] = A x + c + w``,
+  ``y = C x + d + v``: the paper's continuous A, B, c (eq. 14-16) at the linearisation
+  point, ZOH-discretised (``estimators.discretize``; Qd by Van Loan from the node-force
+  noise density; w ~ N(0, Qd), v ~ N(0, R)). (The Jacobian of the sampled RK4 step is
+  not used: at a non-equilibrium point it is the flow Jacobian along the moving
+  trajectory, which for x-paper has |eigenvalue| 1.05 per step.) The point: x-paper's given
+  configuration (not an equilibrium, c != 0, as in the paper's Fig. 2), the others'
+  prestressed equilibrium. Simulated with numpy. Every filter works on this same
+  linear model (EKF/UKF through ``estimators.LinearModel``; ``luenberger`` is the
+  paper's continuous Riccati observer on the continuous linearisation at that point,
+  ZOH-discretised). Initial perturbation: 3 cm / 3 cm/s per node axis (the paper's
+  0.03).
+* ``near`` -- nonlinear plant (``tenseg_gym.rollout``: the compiled kernel, random node
+  forces) from the stable equilibrium (x-paper: its 0.854 m square from
+  ``find_equilibrium``) with small perturbations: 1 cm / 1 cm/s per node axis.
+* ``large`` -- the same plant with 8 cm / 8 cm/s per node axis: cables go slack (the
+  fraction of steps with at least one slack cable is reported as ``slack_fraction``;
+  null for structures without cables), and the free rigid rotation becomes large.
+
+In ``near`` and ``large`` the filters are built at the equilibrium x_eq: ``kalman``
+(steady-state gain of the discrete linearisation at x_eq), ``luenberger`` (the paper's
+observer at x_eq), ``ekf``/``ukf`` on the full nonlinear sampled model; any other
+registered estimator by name (``tenseg_gym.sensing.build_estimator``).
+
+Initial estimate: the truth starts at x0 = state(r_ref + s_r n_r, s_v n_v) with standard
+normal n_r, n_v per node axis; x is linear in (r, v), so x0 ~ N(x_ref, P0) exactly, with
+P0 the image of diag(s_r^2, s_v^2). Every estimator starts at x_ref with P0 (kalman keeps
+its steady-state covariance; luenberger has none).
+
+Metrics per (cell, estimator), over runs and all steps k = 0..T of the posterior
+x[k|k] (after the update with y_k; for luenberger, its estimate at t_k):
+
+* ``rmse`` -- sqrt(mean ||x_hat - x||^2) of the minimal state x = [z, z_dot] (mixed
+  units: m and m/s);
+* ``rmse_tail`` -- the same over the second half of the run only (k >= T/2): the
+  error after the start-up transient;
+* ``rmse_position`` -- m, RMS distance between estimated and true node positions
+  relative to the centre of mass: sqrt(mean over runs, steps and nodes of
+  ||r_hat_i - r_i||^2), both through ``model.position_map``;
+* ``anees`` -- the time average over k of ANEES_k = mean over the M (non-diverged)
+  runs of NEES_k = e_k^T P_k^-1 e_k; ``anees_band`` = the two-sided 95% band
+  ``anees_band(dim_x, M)`` of a single ANEES_k; ``anees_inside_fraction`` = fraction of
+  steps k whose ANEES_k lies in the band; ``anees_inside`` = that fraction >= 0.9 (a
+  consistent filter has ~0.95; the band of the time average itself would be far
+  tighter, since it pools M T dim_x degrees of freedom, and would flag any small
+  model mismatch). Null for luenberger (no covariance);
+* ``nis`` -- mean over runs and steps of nu^T S^-1 nu (its expectation for a
+  consistent filter is ``nis_dof`` = dim_y); null for luenberger;
+* ``diverged_fraction`` -- fraction of runs that diverged: a non-finite estimate, an
+  exception inside the estimator, or an error norm ||x_hat_k - x_k|| above
+  ``DIVERGE_FACTOR`` x (sqrt(trace P0) + max_k ||x_k - x_ref||), i.e. far worse than
+  not estimating at all. Diverged runs are excluded from rmse, rmse_position, anees
+  and nis (null when every run diverged);
+* ``us_per_step`` -- microseconds of wall time in the estimator's ``update`` +
+  ``predict`` only (``time.perf_counter``), mean per step.
+
+Seeds and parallelism: run m of a cell draws everything from
+``np.random.default_rng([m, crc32(cell key)])``; the key names the structure, sensor,
+regime, noise and steps only, so a run does not depend on ``--jobs``, the estimator
+selection or the other cells. ``--jobs N`` (default: the CPU count, at most 8) maps
+(cell, seed) tasks over a ``ProcessPoolExecutor``; the results equal ``--jobs 1``
+except for ``us_per_step`` (and timing is noisier when workers share cores).
+
+Default run (``DEFAULT_SCENARIOS``): x-paper with delta12, cable-lengths and
+all-distances; x with delta12, cable-lengths and all-distances; prism with
+cable-lengths and all-distances; every regime, the four built-in estimators, noise 5 mm,
+M = 10 seeds, T = 200 steps (~2 min on 2 cores). The icosahedron (66 states) is not in
+the default run: its UKF (133 sigma points through 10 RK4 substeps) costs ~0.5 s per
+step and its EKF ~60 ms with all 198 distance components, which alone would exceed the
+10-minute budget;
+select it explicitly, e.g. ``tenseg bench --structures icosahedron --estimators
+kalman,ekf --seeds 4 --steps 100`` (sensor all-distances; delta12 and cable-lengths
+leave it undetectable for the steady-state designs).
+``--quick``: x-paper and x with delta12 and all-distances, every regime, M = 4, T = 60
+(well under a minute). Explicit ``--structures``/``--sensors`` run their full product.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from dataclasses import asdict, dataclass
+
+STRUCTURES = ("x-paper", "x", "prism", "icosahedron")
+#: the sensors a bench scenario can use (names from :data:`tenseg_gym.sensing.SENSOR_NAMES`)
+SENSOR_CHOICES = ("delta12", "cable-lengths", "all-distances")
+REGIMES = ("linear", "near", "large")
+BUILTIN_ESTIMATORS = ("luenberger", "kalman", "ekf", "ukf")
+
+#: sample time in s per structure (10 RK4 substeps each)
+SAMPLE_TIME = {"x-paper": 0.1, "x": 0.02, "prism": 0.02, "icosahedron": 0.02}
+SUBSTEPS = 10
+PROCESS_FORCE_STD = 0.05  # N per node axis per substep
+#: (position std m, velocity std m/s) per node axis of the initial perturbation
+PERTURBATION = {"linear": (0.03, 0.03), "near": (0.01, 0.01), "large": (0.08, 0.08)}
+DIVERGE_FACTOR = 10.0
+ANEES_INSIDE_RULE = 0.9
+
+DEFAULT_SCENARIOS: dict[str, tuple[str, ...]] = {
+    "x-paper": ("delta12", "cable-lengths", "all-distances"),
+    "x": ("delta12", "cable-lengths", "all-distances"),
+    "prism": ("cable-lengths", "all-distances"),
+}
+#: sensors for a structure selected with --structures but no --sensors (not in the default run)
+EXTRA_SCENARIOS: dict[str, tuple[str, ...]] = {"icosahedron": ("all-distances",)}
+DEFAULTS = {"seeds": 10, "steps": 200, "noise": [0.005]}
+QUICK = {
+    "structures": ["x-paper", "x"],
+    "sensors": ["delta12", "all-distances"],
+    "seeds": 4,
+    "steps": 60,
+    "noise": [0.005],
+}
+
+ROW_FIELDS = (
+    "structure",
+    "sensor",
+    "regime",
+    "noise",
+    "estimator",
+    "rmse",
+    "rmse_position",
+    "rmse_tail",
+    "anees",
+    "anees_band",
+    "anees_inside",
+    "anees_inside_fraction",
+    "nis",
+    "nis_dof",
+    "diverged_fraction",
+    "us_per_step",
+    "runs",
+    "steps",
+    "dim_x",
+    "slack_fraction",
+    "error",
+)
+
+
+# --------------------------------------------------------------------------- cells
+@dataclass(frozen=True)
+class Cell:
+    """One scenario: structure, sensor, regime, measurement noise std (m), steps T."""
+
+    structure: str
+    sensor: str
+    regime: str
+    noise: float
+    steps: int
+
+    def key(self) -> str:
+        """Stable text key (seeds the runs)."""
+        return f"{self.structure}|{self.sensor}|{self.regime}|{self.noise!r}|{self.steps}"
+
+    def label(self) -> str:
+        """Short name for plots and files."""
+        return f"{self.structure}_{self.sensor}_{self.regime}_{self.noise:g}"
+
+
+@dataclass(frozen=True)
+class Task:
+    """Run ``seed`` of ``cell`` with ``estimators``."""
+
+    cell_index: int
+    cell: Cell
+    seed: int
+    estimators: tuple[str, ...]
+
+
+@dataclass
+class BenchConfig:
+    """What to run (see :func:`resolve_config`)."""
+
+    scenarios: list[tuple[str, str]]  # (structure, sensor)
+    regimes: list[str]
+    estimators: list[str]
+    seeds: int
+    steps: int
+    noise: list[float]
+    jobs: int = 1
+    preset: str = "default"
+
+    def cells(self) -> list[Cell]:
+        return [
+            Cell(structure, sensor, regime, float(noise), self.steps)
+            for structure, sensor in self.scenarios
+            for regime in self.regimes
+            for noise in self.noise
+        ]
+
+    def to_json(self) -> dict:
+        data = asdict(self)
+        data["scenarios"] = [list(pair) for pair in self.scenarios]
+        cells = self.cells()
+        data["budget"] = {
+            "cells": len(cells),
+            "runs": len(cells) * self.seeds,
+            "estimator_steps": len(cells) * self.seeds * self.steps * len(self.estimators),
+        }
+        data["sample_time_s"] = {s: SAMPLE_TIME[s] for s, _ in self.scenarios}
+        data["substeps"] = SUBSTEPS
+        data["process_force_std_N"] = PROCESS_FORCE_STD
+        data["perturbation_std"] = {
+            regime: {"position_m": PERTURBATION[regime][0], "velocity_m_s": PERTURBATION[regime][1]}
+            for regime in self.regimes
+        }
+        data["divergence"] = (
+            f"non-finite, estimator exception, or ||e_k|| > {DIVERGE_FACTOR:g} x "
+            "(sqrt(trace P0) + max_k ||x_k - x_ref||); diverged runs excluded from metrics"
+        )
+        data["anees_rule"] = (
+            "anees = mean over steps of ANEES_k (mean NEES over non-diverged runs); band = "
+            "anees_band(dim_x, M) (95%); inside = fraction of steps with ANEES_k in band >= "
+            f"{ANEES_INSIDE_RULE:g}"
+        )
+        data["seeding"] = "np.random.default_rng([seed, crc32(cell key)]), seeds 0..M-1"
+        return data
+
+
+def resolve_config(args: argparse.Namespace) -> BenchConfig:
+    """Merge the preset (default or ``--quick``) with the selection flags."""
+    preset = QUICK if getattr(args, "quick", False) else DEFAULTS
+    structures = args.structures or preset.get("structures")
+    sensors = args.sensors or preset.get("sensors")
+    if structures is None and sensors is None:
+        scenarios = [(s, sensor) for s, group in DEFAULT_SCENARIOS.items() for sensor in group]
+    elif sensors is None:
+        scenarios = [
+            (s, sensor)
+            for s in structures
+            for sensor in {**DEFAULT_SCENARIOS, **EXTRA_SCENARIOS}[s]
+        ]
+    elif structures is None:
+        scenarios = [(s, sensor) for s in DEFAULT_SCENARIOS for sensor in sensors]
+    else:
+        scenarios = [(s, sensor) for s in structures for sensor in sensors]
+    noise = args.noise if args.noise else preset["noise"]
+    return BenchConfig(
+        scenarios=scenarios,
+        regimes=list(args.regimes or REGIMES),
+        estimators=list(args.estimators or BUILTIN_ESTIMATORS),
+        seeds=int(args.seeds or preset["seeds"]),
+        steps=int(args.steps or preset["steps"]),
+        noise=[float(v) for v in noise],
+        jobs=int(getattr(args, "jobs", None) or default_jobs()),
+        preset="quick" if getattr(args, "quick", False) else "default",
+    )
+
+
+def command_line(args: argparse.Namespace) -> str:
+    """The ``tenseg bench`` command line that reproduces ``args``."""
+    parts = ["tenseg", "bench"]
+    if getattr(args, "quick", False):
+        parts.append("--quick")
+    for flag in ("structures", "sensors", "regimes", "estimators"):
+        value = getattr(args, flag, None)
+        if value:
+            parts += [f"--{flag}", ",".join(value)]
+    for flag in ("seeds", "steps"):
+        value = getattr(args, flag, None)
+        if value:
+            parts += [f"--{flag}", str(value)]
+    if getattr(args, "noise", None):
+        parts += ["--noise", *(f"{v:g}" for v in args.noise)]
+    for flag in ("json", "csv", "plot"):
+        value = getattr(args, flag, None)
+        if value:
+            parts += [f"--{flag}", str(value)]
+    return " ".join(parts)
+
+
+def default_jobs() -> int:
+    """Worker processes when ``--jobs`` is not given: the CPU count, at most 8."""
+    return max(1, min(8, os.cpu_count() or 1))

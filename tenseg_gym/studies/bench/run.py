@@ -1,0 +1,401 @@
+"""``tenseg bench`` execution: set up each cell, simulate the truth, run the estimators,
+aggregate the metrics (defined in :mod:`.config`), over a process pool."""
+
+from __future__ import annotations
+
+import math
+import time
+import zlib
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+
+from estimators import LinearModel, LinearSystem, anees_band, discretize, is_diverged, nees
+
+from ...physics import TensegrityModel, find_equilibrium, load_structure
+from ...sensing import TensegritySystem, build_estimator, make_sensor, rollout
+from .config import (
+    ANEES_INSIDE_RULE,
+    DIVERGE_FACTOR,
+    PERTURBATION,
+    PROCESS_FORCE_STD,
+    ROW_FIELDS,
+    SAMPLE_TIME,
+    STRUCTURES,
+    SUBSTEPS,
+    BenchConfig,
+    Cell,
+    Task,
+)
+
+
+@dataclass
+class RunResult:
+    """One estimator on one run; arrays have T+1 entries (NaN after a failure)."""
+
+    error_norm: np.ndarray  # (T+1,) ||x_hat - x||
+    sq_error: np.ndarray  # (T+1,) ||x_hat - x||^2
+    sq_position: np.ndarray  # (T+1,) mean over nodes of ||r_hat_i - r_i||^2, m^2
+    nees: np.ndarray | None  # (T+1,)
+    nis: np.ndarray | None  # (T+1,)
+    diverged: bool
+    seconds: float  # wall time of update + predict
+    timed_steps: int
+
+
+@dataclass
+class TaskResult:
+    """All estimators on one (cell, seed)."""
+
+    cell_index: int
+    seed: int
+    runs: dict[str, RunResult] = field(default_factory=dict)
+    errors: dict[str, str] = field(default_factory=dict)  # estimator -> failure message
+    slack_fraction: float | None = None
+    dim_x: int = 0
+    dim_y: int = 0
+
+
+# ------------------------------------------------------------------- scenario setup
+class LinearPlant(LinearModel):
+    """The linear regime's plant for :func:`~tenseg_gym.sensing.build_estimator`: the
+    discrete linearisation as a :class:`~estimators.LinearModel` (f, F, h, H, Q, R, dt,
+    ``linearize``), plus ``continuous_linearization`` returning the continuous
+    linearisation at the same point (for the paper's Luenberger observer). It implements
+    the :class:`~tenseg_gym.sensing.EstimationPlant` protocol, as a TensegritySystem does.
+    """
+
+    def __init__(self, discrete: LinearSystem, continuous: LinearSystem) -> None:
+        super().__init__(discrete)
+        self._continuous = continuous
+
+    def continuous_linearization(self, x=None, u=None) -> LinearSystem:
+        """The continuous linearisation (the point is fixed: x, u are ignored)."""
+        return self._continuous
+
+
+@dataclass
+class _Setup:
+    model: Any
+    system: Any  # TensegritySystem
+    plant: Any  # what the estimators are built on (system, or LinearPlant)
+    linear: Any | None  # discrete LinearSystem of the linear regime
+    r_ref: np.ndarray  # (n, dim) reference / linearisation positions
+    x_ref: np.ndarray  # (dim_x,)
+    P0: np.ndarray  # (dim_x, dim_x)
+    scales: tuple[float, float]
+    estimators: dict[str, Any] = field(default_factory=dict)
+    errors: dict[str, str] = field(default_factory=dict)
+
+
+_SETUPS: dict[Cell, _Setup] = {}
+
+
+def _setup(cell: Cell) -> _Setup:
+    """Model, plant, P0 of a cell (cached per process)."""
+    if cell in _SETUPS:
+        return _SETUPS[cell]
+    structure = load_structure(cell.structure)
+    model = TensegrityModel(structure)
+    system = TensegritySystem(
+        model,
+        SAMPLE_TIME[cell.structure],
+        make_sensor(cell.sensor, noise_std=cell.noise),
+        substeps=SUBSTEPS,
+        process_force_std=PROCESS_FORCE_STD,
+    )
+    if cell.regime == "linear":
+        r_ref = np.array(structure.nodes, dtype=float)
+    else:
+        r_ref = find_equilibrium(model)
+    zeros = np.zeros_like(r_ref)
+    x_ref = system.state(r_ref, zeros)
+    s_r, s_v = PERTURBATION[cell.regime]
+    P0 = system.state_covariance(s_r, s_v)
+    linear = plant = None
+    if cell.regime == "linear":
+        continuous = system.continuous_linearization(x_ref)
+        linear = discretize(continuous, system.dt)  # exact ZOH; Van Loan for Qd
+        plant = LinearPlant(linear, continuous)
+    else:
+        plant = system
+    setup = _Setup(model, system, plant, linear, r_ref, x_ref, P0, (s_r, s_v))
+    _SETUPS[cell] = setup
+    return setup
+
+
+def _short(exc: BaseException) -> str:
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text if len(text) <= 120 else text[:117] + "..."
+
+
+def _estimator(setup: _Setup, name: str):
+    """The estimator ``name`` for a cell (cached), or raise with the build failure."""
+    if name in setup.errors:
+        raise ValueError(setup.errors[name])
+    if name not in setup.estimators:
+        try:
+            setup.estimators[name] = build_estimator(name, setup.plant, setup.x_ref, setup.P0)
+        except Exception as exc:  # noqa: BLE001 - any design failure becomes a row error
+            setup.errors[name] = _short(exc)
+            raise ValueError(setup.errors[name]) from None
+    return setup.estimators[name]
+
+
+# ------------------------------------------------------------------------- one run
+def _truth(setup: _Setup, cell: Cell, rng: np.random.Generator):
+    """True states x (T+1, dim_x), readings y (T+1, dim_y), positions r (T+1, n, dim)."""
+    system, model = setup.system, setup.model
+    s_r, s_v = setup.scales
+    shape = setup.r_ref.shape
+    r0 = setup.r_ref + s_r * rng.standard_normal(shape)
+    v0 = s_v * rng.standard_normal(shape)
+    T = cell.steps
+    if setup.linear is None:
+        out = rollout(system, r0, v0, T, rng)
+        return out.x, out.y, out.r
+    lin = setup.linear
+    x = np.empty((T + 1, lin.dim_x))
+    x[0] = system.state(r0, v0)
+    try:
+        chol = np.linalg.cholesky(lin.Q)
+    except np.linalg.LinAlgError:
+        # the symmetric square root: unique, unlike V sqrt(w) (V is not, for equal w)
+        w, V = np.linalg.eigh(lin.Q)
+        chol = (V * np.sqrt(np.clip(w, 0.0, None))) @ V.T
+    for k in range(T):
+        x[k + 1] = lin.A @ x[k] + lin.c + chol @ rng.standard_normal(lin.dim_x)
+    std = np.sqrt(np.diag(lin.R))
+    y = x @ lin.C.T + lin.d + std * rng.standard_normal((T + 1, lin.dim_y))
+    n_z = model.n_z
+    r = (x[:, :n_z] @ model.position_map.T).reshape(T + 1, -1)
+    r = np.array([model.unflatten(row) for row in r])
+    return x, y, r
+
+
+def _slack_fraction(model, r: np.ndarray) -> float | None:
+    """Fraction of steps with at least one slack cable; None without one-sided members."""
+    if not model.one_sided.any():
+        return None
+    lengths = np.linalg.norm(r[:, model.pj] - r[:, model.pi], axis=-1)
+    slack = (lengths < model.rest_length) & model.one_sided
+    return float(slack.any(axis=1).mean())
+
+
+def _run_estimator(est, setup: _Setup, x: np.ndarray, y: np.ndarray) -> RunResult:
+    """Run one estimator over a truth trajectory and score it."""
+    T1, n = x.shape
+    model = setup.model
+    n_z = model.n_z
+    est.reset(setup.x_ref, setup.P0)
+    estimates = np.full((T1, n), np.nan)
+    nees = np.full(T1, np.nan)
+    nis = np.full(T1, np.nan)
+    has_cov = est.P_post is not None
+    u = np.zeros(est.dim_u)
+    seconds, timed, failed = 0.0, 0, False
+    for k in range(T1):
+        try:
+            t0 = time.perf_counter()
+            est.update(y[k])
+            t1 = time.perf_counter()
+            xk = np.array(est.x_post, dtype=float)
+            P = est.P_post
+            res, S = est.y_res, est.S
+            if k + 1 < T1:
+                t2 = time.perf_counter()
+                est.predict(u)
+                seconds += (t1 - t0) + (time.perf_counter() - t2)
+                timed += 1
+        except Exception:  # noqa: BLE001 - a failing estimator is a diverged run
+            failed = True
+            break
+        if not np.all(np.isfinite(xk)):
+            failed = True
+            break
+        estimates[k] = xk
+        e = xk - x[k]
+        if P is not None:
+            nees[k] = _normalised_square(e, P)
+        if res is not None and S is not None:
+            nis[k] = _normalised_square(np.asarray(res, float), np.asarray(S, float))
+    errors = estimates - x
+    sq = np.sum(errors**2, axis=1)
+    e_pos = errors[:, :n_z] @ model.position_map.T
+    sq_pos = np.sum(e_pos**2, axis=1) / model.n_nodes
+    scale = math.sqrt(np.trace(setup.P0)) + float(np.linalg.norm(x - setup.x_ref, axis=1).max())
+    diverged = failed or is_diverged(errors, DIVERGE_FACTOR * scale)
+    return RunResult(
+        error_norm=np.sqrt(sq),
+        sq_error=sq,
+        sq_position=sq_pos,
+        nees=nees if has_cov else None,
+        nis=nis if has_cov else None,
+        diverged=bool(diverged),
+        seconds=seconds,
+        timed_steps=timed,
+    )
+
+
+def _normalised_square(v: np.ndarray, M: np.ndarray) -> float:
+    """v^T M^-1 v (:func:`estimators.nees`), NaN when M is not positive definite."""
+    try:
+        return nees(v, 0.5 * (M + M.T))
+    except ValueError:
+        return math.nan
+
+
+def run_task(task: Task) -> TaskResult:
+    """Simulate run ``task.seed`` of ``task.cell`` and score every estimator on it."""
+    cell = task.cell
+    result = TaskResult(task.cell_index, task.seed)
+    try:
+        setup = _setup(cell)
+        rng = np.random.default_rng([task.seed, zlib.crc32(cell.key().encode())])
+        x, y, r = _truth(setup, cell, rng)
+    except Exception as exc:  # noqa: BLE001 - a broken scenario becomes error rows
+        message = f"scenario failed: {_short(exc)}"
+        result.errors = {name: message for name in task.estimators}
+        return result
+    result.slack_fraction = _slack_fraction(setup.model, r)
+    result.dim_x, result.dim_y = setup.system.dim_x, setup.system.dim_y
+    for name in task.estimators:
+        try:
+            est = _estimator(setup, name)
+        except ValueError as exc:
+            result.errors[name] = str(exc)
+            continue
+        result.runs[name] = _run_estimator(est, setup, x, y)
+    return result
+
+
+# ----------------------------------------------------------------------- aggregate
+def _clean(value: Any) -> Any:
+    """float/np scalars -> JSON-friendly (NaN/inf -> None)."""
+    if value is None:
+        return None
+    if isinstance(value, bool | np.bool_):
+        return bool(value)
+    if isinstance(value, int | np.integer):
+        return int(value)
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def aggregate(cell: Cell, estimator: str, results: Sequence[TaskResult]) -> dict:
+    """The row of ``estimator`` in ``cell`` from its M task results (see module docstring)."""
+    row: dict[str, Any] = {key: None for key in ROW_FIELDS}
+    row.update(
+        structure=cell.structure,
+        sensor=cell.sensor,
+        regime=cell.regime,
+        noise=cell.noise,
+        estimator=estimator,
+        runs=len(results),
+        steps=cell.steps,
+    )
+    slack = [r.slack_fraction for r in results if r.slack_fraction is not None]
+    row["slack_fraction"] = _clean(np.mean(slack)) if slack else None
+    dims = [r.dim_x for r in results if r.dim_x]
+    row["dim_x"] = dims[0] if dims else None
+    errors = sorted({r.errors[estimator] for r in results if estimator in r.errors})
+    runs = [r.runs[estimator] for r in results if estimator in r.runs]
+    if errors and not runs:
+        row["error"] = errors[0]
+        return row
+    if errors:
+        row["error"] = f"{len(results) - len(runs)} runs failed: {errors[0]}"
+    row["diverged_fraction"] = _clean(sum(run.diverged for run in runs) / len(results))
+    timed = sum(run.timed_steps for run in runs)
+    row["us_per_step"] = _clean(1e6 * sum(run.seconds for run in runs) / max(timed, 1))
+    ok = [run for run in runs if not run.diverged]
+    if not ok:
+        return row
+    row["rmse"] = _clean(np.sqrt(np.mean([run.sq_error for run in ok])))
+    row["rmse_position"] = _clean(np.sqrt(np.mean([run.sq_position for run in ok])))
+    half = cell.steps // 2
+    row["rmse_tail"] = _clean(np.sqrt(np.mean([run.sq_error[half:] for run in ok])))
+    if ok[0].nees is not None and row["dim_x"]:
+        per_step = np.mean([run.nees for run in ok], axis=0)  # ANEES_k, (T+1,)
+        low, high = anees_band(row["dim_x"], len(ok))
+        finite = np.isfinite(per_step)
+        inside = float(np.mean((per_step >= low) & (per_step <= high) & finite))
+        row["anees"] = _clean(np.mean(per_step[finite])) if finite.any() else None
+        row["anees_band"] = [low, high]
+        row["anees_inside_fraction"] = inside
+        row["anees_inside"] = bool(inside >= ANEES_INSIDE_RULE)
+    if ok[0].nis is not None:
+        values = np.concatenate([run.nis for run in ok])
+        values = values[np.isfinite(values)]
+        row["nis"] = _clean(values.mean()) if values.size else None
+        row["nis_dof"] = results[0].dim_y
+    return row
+
+
+def _execute(tasks: list[Task], jobs: int, progress: bool) -> list[TaskResult]:
+    """Run tasks (in processes when jobs > 1) with a progress bar; input order kept."""
+    console = Console(stderr=True)
+    bar = Progress(
+        "[progress.description]{task.description}",
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=console,
+        disable=not progress,
+        transient=False,
+    )
+    results: list[TaskResult | None] = [None] * len(tasks)
+    with bar:
+        job = bar.add_task("tenseg bench", total=len(tasks))
+        if jobs <= 1:
+            for i, task in enumerate(tasks):
+                results[i] = run_task(task)
+                bar.advance(job)
+        else:
+            # expensive (large) structures first, for a better balance at the end
+            order = sorted(
+                range(len(tasks)), key=lambda i: (-STRUCTURES.index(tasks[i].cell.structure), i)
+            )
+            with ProcessPoolExecutor(max_workers=min(jobs, len(tasks))) as pool:
+                futures = {pool.submit(run_task, tasks[i]): i for i in order}
+                for future in as_completed(futures):
+                    results[futures[future]] = future.result()
+                    bar.advance(job)
+    return [r for r in results if r is not None]
+
+
+def run_bench(config: BenchConfig, progress: bool = True) -> dict:
+    """Run the benchmark; returns ``{"config": ..., "rows": [...], "curves": ...}``.
+
+    ``curves[label][estimator]`` is the (M, T+1) array of error norms (for plots;
+    not written to JSON).
+    """
+    cells = config.cells()
+    tasks = [
+        Task(i, cell, seed, tuple(config.estimators))
+        for i, cell in enumerate(cells)
+        for seed in range(config.seeds)
+    ]
+    start = time.perf_counter()
+    results = _execute(tasks, config.jobs, progress)
+    elapsed = time.perf_counter() - start
+    by_cell: dict[int, list[TaskResult]] = {}
+    for result in results:
+        by_cell.setdefault(result.cell_index, []).append(result)
+    rows, curves = [], {}
+    for i, cell in enumerate(cells):
+        group = sorted(by_cell.get(i, []), key=lambda r: r.seed)
+        curves[cell.label()] = {}
+        for name in config.estimators:
+            rows.append(aggregate(cell, name, group))
+            runs = [r.runs[name].error_norm for r in group if name in r.runs]
+            if runs:
+                curves[cell.label()][name] = (SAMPLE_TIME[cell.structure], np.array(runs))
+    data = config.to_json()
+    data["elapsed_s"] = round(elapsed, 2)
+    return {"config": data, "rows": rows, "curves": curves}
