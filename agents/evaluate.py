@@ -16,6 +16,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+import tenseg_gym  # noqa: F401  (registers the envs)
+
 from .policies import LQRPolicy, PDShapePolicy, Policy, RandomPolicy, SB3Policy, ZeroPolicy
 from .train import env_kwargs
 
@@ -26,8 +28,6 @@ def make_policy_and_env(
     env_id: str, policy: str, estimator: str | None = None, render_mode: str | None = None
 ) -> tuple[Policy, gym.Env, dict[str, Any]]:
     """The policy and the env it acts on, and the env's settings."""
-    import tenseg_gym  # noqa: F401  (registers the envs)
-
     if policy in ("lqg", "pd"):
         settings = env_kwargs("measurement", estimator or "ekf")
     elif policy == "lqr-state":

@@ -20,6 +20,7 @@ equilibrium and what its observation is.
 
 from __future__ import annotations
 
+import json
 from abc import ABC, abstractmethod
 from pathlib import Path
 from typing import Any
@@ -28,6 +29,9 @@ import control
 import gymnasium as gym
 import numpy as np
 
+from tenseg_gym.envs.shape_control import TensegrityShapeEnv
+from tenseg_gym.envs.task import ControlView
+from tenseg_gym.envs.wrappers import estimates_state
 from tenseg_gym.sensing.frames import body_frame_state
 
 
@@ -44,30 +48,23 @@ class Policy(ABC):
         """Action (k,) float32 in [-1, 1]."""
 
 
-def _task(env: gym.Env):
-    base = env.unwrapped
-    if not hasattr(base, "task"):
+def control_view(env: gym.Env) -> ControlView:
+    """The env's public :class:`~tenseg_gym.envs.task.ControlView` (TypeError for an env
+    that is not a tenseg-gym shape env)."""
+    if not isinstance(env.unwrapped, TensegrityShapeEnv):
         raise TypeError("scripted policies need a tenseg-gym env")
-    return base.task
+    return env.unwrapped.control_view()
 
 
-def _state_dim(env: gym.Env) -> int:
-    """Length of the state the observation starts with (estimate or true state)."""
-    task = _task(env)
-    wrapped_estimator = hasattr(env, "estimator") or any(
-        hasattr(e, "estimator") for e in _wrappers(env)
-    )
-    if not wrapped_estimator and env.unwrapped.observation_mode != "state":
+def _state_view(env: gym.Env) -> ControlView:
+    """The control view of an env whose observation starts with a state (estimate or true
+    state); ValueError otherwise."""
+    view = control_view(env)
+    if not estimates_state(env):
         raise ValueError(
             "this policy acts on a state: use observation='state' or an estimator (e.g. 'ekf')"
         )
-    return task.dim_x
-
-
-def _wrappers(env: gym.Env):
-    while isinstance(env, gym.Wrapper):
-        yield env
-        env = env.env
+    return view
 
 
 class ZeroPolicy(Policy):
@@ -103,15 +100,15 @@ def lqr_gain(env: gym.Env, discount: float = 0.999) -> np.ndarray:
     """K (k, dim_x) in m of rest-length change per unit of state.
 
     ``control.dlqr`` on (sqrt(discount) A, sqrt(discount) B) of the env's sampled
-    linearisation at equilibrium, with the reward's Q and R (``ShapeTask.quadratic_cost``).
+    linearisation at equilibrium, with the reward's Q and R (``ControlView.state_cost``,
+    ``control_cost``).
     The discount keeps the rigid-rotation mode (|lambda| = 1, uncontrollable by internal
     actuation and not in the cost) from blocking the Riccati solution.
     """
-    task = _task(env)
-    lin = task.system.linearize(task.x_eq)
-    Q, R = task.quadratic_cost()
+    view = control_view(env)
+    lin = view.system.linearize(view.x_eq)
     scale = np.sqrt(discount)
-    K, _, _ = control.dlqr(scale * lin.A, scale * lin.B, Q, R)
+    K, _, _ = control.dlqr(scale * lin.A, scale * lin.B, view.state_cost, view.control_cost)
     return np.asarray(K)
 
 
@@ -122,18 +119,17 @@ class LQRPolicy(Policy):
 
     name = "lqr"
 
-    def __init__(self, K: np.ndarray, task) -> None:
-        self.K, self.task = np.asarray(K), task
-        self.x_eq, self.max_change = task.x_eq, task.max_change
+    def __init__(self, K: np.ndarray, view: ControlView) -> None:
+        self.K, self.view = np.asarray(K), view
+        self.x_eq, self.max_change = view.x_eq, view.max_change
 
     @classmethod
     def for_env(cls, env: gym.Env, discount: float = 0.999) -> LQRPolicy:
-        _state_dim(env)
-        return cls(lqr_gain(env, discount), _task(env))
+        return cls(lqr_gain(env, discount), _state_view(env))
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         x = np.asarray(obs, dtype=float)[: self.x_eq.size]
-        x = body_frame_state(self.task.system, x, self.task.r_eq)
+        x = body_frame_state(self.view.system, x, self.view.r_eq)
         u = -self.K @ (x - self.x_eq)
         return np.clip(u / self.max_change, -1.0, 1.0).astype(np.float32)
 
@@ -144,13 +140,12 @@ class PDShapePolicy(Policy):
     name = "pd"
 
     def __init__(self, env: gym.Env, kp: float = 0.3, kd: float = 0.01) -> None:
-        _state_dim(env)
-        self.task = _task(env)
+        self.view = _state_view(env)
         self.kp, self.kd = float(kp), float(kd)
-        model = self.task.model
+        model = self.view.system.model
         act = model.actuated
         self.i, self.j = model.pi[act], model.pj[act]
-        r_eq = self.task.r_eq
+        r_eq = self.view.r_eq
         self.length_eq = np.linalg.norm(r_eq[self.j] - r_eq[self.i], axis=1)
 
     @classmethod
@@ -158,13 +153,13 @@ class PDShapePolicy(Policy):
         return cls(env, **gains)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        x = np.asarray(obs, dtype=float)[: self.task.dim_x]
-        r, v = self.task.system.positions(x)
+        x = np.asarray(obs, dtype=float)[: self.view.system.dim_x]
+        r, v = self.view.system.positions(x)
         delta = r[self.j] - r[self.i]
         length = np.linalg.norm(delta, axis=1)
         rate = np.einsum("ka,ka->k", delta, v[self.j] - v[self.i]) / length
         u = -self.kp * (length - self.length_eq) - self.kd * rate
-        return np.clip(u / self.task.max_change, -1.0, 1.0).astype(np.float32)
+        return np.clip(u / self.view.max_change, -1.0, 1.0).astype(np.float32)
 
 
 class SB3Policy(Policy):
@@ -205,17 +200,7 @@ class SB3Policy(Policy):
 
 
 def _read_config(folder: Path) -> dict:
-    import json
-
     path = folder / "config.json"
     if not path.is_file():
         raise FileNotFoundError(f"{folder}: no config.json")
     return json.loads(path.read_text())
-
-
-SCRIPTED = {
-    "zero": ZeroPolicy,
-    "random": RandomPolicy,
-    "lqr": LQRPolicy,
-    "pd": PDShapePolicy,
-}

@@ -19,7 +19,10 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import yaml
+
+import tenseg_gym  # noqa: F401  (registers the envs)
 
 
 def load_hyperparameters(
@@ -81,14 +84,11 @@ def train(
     for the true state and for an estimate, which makes the policy blind to the rigid
     rotation that the cost ignores and that actuation cannot undo).
     """
-    import gymnasium as gym
     import stable_baselines3
     import torch
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import VecNormalize
-
-    import tenseg_gym  # noqa: F401  (registers the envs)
 
     torch.set_num_threads(1)
     hp = load_hyperparameters(algo, env_id, overrides)

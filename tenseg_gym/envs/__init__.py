@@ -18,7 +18,8 @@ from .registration import ENV_IDS, MAX_EPISODE_STEPS, register_envs
 _LAZY = {
     "TensegrityShapeEnv": "shape_control",
     "TensegrityShapeVectorEnv": "shape_control",
-    "make_shape_env": "shape_control",
+    "make_shape_env": "make",
+    "ControlView": "task",
     "CostWeights": "task",
     "ShapeTask": "task",
     "EstimatorWrapper": "wrappers",

@@ -24,7 +24,7 @@ def register_envs() -> None:
             continue
         gym.register(
             id=env_id,
-            entry_point="tenseg_gym.envs.shape_control:make_shape_env",
+            entry_point="tenseg_gym.envs.make:make_shape_env",
             vector_entry_point="tenseg_gym.envs.shape_control:TensegrityShapeVectorEnv",
             max_episode_steps=MAX_EPISODE_STEPS,
             kwargs={"structure": structure},

@@ -13,8 +13,7 @@ from gymnasium.vector.utils import batch_space
 from ..physics.structure import Structure
 from ..sensing.sensors import Sensor
 from .rendering import StructureRenderer
-from .task import OBSERVATION_BOUND, CostWeights, ShapeTask
-from .wrappers import FRAMES, BodyFrameObservation, EstimatorWrapper
+from .task import OBSERVATION_BOUND, ControlView, CostWeights, ShapeTask
 
 OBSERVATIONS = ("measurement", "state")
 
@@ -54,10 +53,11 @@ class TensegrityShapeEnv(gym.Env):
     | Icosahedron-v0 | cable lengths      | 24 | lengths of the 24 cables (m)   |
 
     ``observation="state"``: the true minimal state x = [z, z_dot] (2 (n-1) dim,),
-    metres and m/s, for baselines. With ``estimator=...`` (see ``make_shape_env``) the
-    observation is the estimate instead. ``frame="body"`` (``make_shape_env``; a state
-    observation, true or estimated, only) rotates it about the centre of mass onto the
-    equilibrium (``tenseg_gym.frames``), so that a rigid rotation, which the reward
+    metres and m/s, for baselines. With ``estimator=...`` (see
+    :func:`tenseg_gym.envs.make.make_shape_env`) the observation is the estimate instead.
+    ``frame="body"`` (``make_shape_env``; a state observation, true or estimated, only)
+    rotates it about the centre of mass onto the equilibrium
+    (``tenseg_gym.sensing.frames``), so that a rigid rotation, which the reward
     ignores and the cables cannot undo, does not change it.
 
     ## Rewards
@@ -185,17 +185,26 @@ class TensegrityShapeEnv(gym.Env):
         state["_renderer"] = None
         return state
 
-    # ------------------------------------------------------------ helpers
-    def estimation_system(self):
-        """The ``TensegritySystem`` that matches this env (for estimators)."""
-        return self.task.system
+    # ------------------------------------------------------- public accessors
+    def control_view(self) -> ControlView:
+        """What a controller or estimator may know of this env (:class:`ControlView`:
+        the sampled system, equilibrium, action scale, initial covariance, cost)."""
+        return self.task.control_view()
+
+    @property
+    def rest_length_change(self) -> np.ndarray:
+        """(k,) m, the rest-length command held over the last step (zeros after reset);
+        what an estimator predicts with. Also ``info["rest_length_change"]``."""
+        if self._u is None:
+            raise RuntimeError("call reset() first")
+        return self._u[0].copy()
 
     def _observe(self, y: np.ndarray, status: str | None, shape_error: float):
         r = self._r[0]
         x = self.task.states(self._r, self._v)[0]
         info = {
             "state": x,
-            "com": self.task.model.masses @ r / self.task.model.masses.sum(),
+            "com": self.task.model.com(r),
             "node_positions": r.copy(),
             "measurement": y,
             "rest_length_change": self._u[0].copy(),
@@ -218,30 +227,6 @@ def check_action(action, shape: tuple[int, ...]) -> np.ndarray:
     if not np.all(np.isfinite(array)):
         raise ValueError(f"action must be finite, got {array}")
     return array
-
-
-def make_shape_env(
-    estimator: Any = None,
-    include_covariance: bool = False,
-    estimator_options: dict | None = None,
-    frame: str = "world",
-    **kwargs: Any,
-) -> gym.Env:
-    """Entry point of the registered IDs: the env, wrapped in an
-    :class:`~tenseg_gym.envs.wrappers.EstimatorWrapper` when ``estimator`` is given, then in a
-    :class:`~tenseg_gym.envs.wrappers.BodyFrameObservation` when ``frame="body"`` (a state
-    observation, true or estimated, in the equilibrium-aligned frame)."""
-    if frame not in FRAMES:
-        raise ValueError(f"frame must be one of {FRAMES}, got {frame!r}")
-    env: gym.Env = TensegrityShapeEnv(**kwargs)
-    if estimator is None:
-        if include_covariance or estimator_options:
-            raise ValueError("include_covariance and estimator_options need an estimator")
-    else:
-        env = EstimatorWrapper(
-            env, estimator, include_covariance=include_covariance, **(estimator_options or {})
-        )
-    return BodyFrameObservation(env) if frame == "body" else env
 
 
 class TensegrityShapeVectorEnv(VectorEnv):
@@ -379,7 +364,7 @@ class TensegrityShapeVectorEnv(VectorEnv):
         model = self.task.model
         info = {
             "state": self.task.states(self._r, self._v),
-            "com": np.einsum("n,bna->ba", model.masses / model.masses.sum(), self._r),
+            "com": model.com(self._r),
             "node_positions": self._r.copy(),
             "measurement": self._y.copy(),
             "rest_length_change": self._u.copy(),
@@ -396,5 +381,4 @@ __all__ = [
     "TensegrityShapeEnv",
     "TensegrityShapeVectorEnv",
     "check_action",
-    "make_shape_env",
 ]

@@ -15,7 +15,6 @@ import numpy as np
 from numba import njit
 
 from ..physics import kernel
-from ..physics.coordinates import flat_index
 from ..physics.equilibrium import find_equilibrium
 from ..physics.library import load_structure
 from ..physics.model import TensegrityModel
@@ -63,7 +62,10 @@ def evaluate_batch(
     """Shape errors and status of B copies in one pass.
 
     Returns e (B,) RMS distance error m, e_rate (B,) RMS distance rate m/s and status
-    (B,) int: OK, COLLAPSED or DIVERGED (see :meth:`ShapeTask.status`).
+    (B,) int: DIVERGED (non-finite, a node faster than max_speed or farther than
+    position_limit m from the origin), COLLAPSED (a member shorter than collapse_ratio of
+    its equilibrium length, or the RMS distance error above half the mean equilibrium
+    distance), else OK.
     """
     batch, n, dim = r.shape
     e = np.zeros(batch)
@@ -120,25 +122,28 @@ def evaluate_batch(
     return e, e_rate, status
 
 
-@njit(cache=True)
-def minimal_states(r_flat, v_flat, z_map):
-    """(B, 2 n_z) states [z_map r, z_map v] of flat positions and velocities (B, n*dim).
+@dataclass(frozen=True, eq=False)
+class ControlView:
+    """What a controller or an estimator may know of a shape env: the public accessor
+    (``env.unwrapped.control_view()``) that agents and wrappers use instead of the
+    task's internals.
 
-    Written as loops so that each copy's numbers do not depend on the batch size.
+    Attributes: ``system`` the sampled model the env steps (:class:`TensegritySystem`:
+    dt, substeps, sensor, noise, the maps between x and node positions); ``x_eq``
+    (dim_x,) the equilibrium state; ``r_eq`` (n, dim) its node positions, m;
+    ``max_change`` (k,) m, the rest-length change that action 1 asks for;
+    ``initial_covariance`` (dim_x, dim_x), the covariance of the reset state about
+    x_eq; ``state_cost`` (dim_x, dim_x) and ``control_cost`` (k, k, for u in m), the
+    reward's quadratic cost linearised at equilibrium.
     """
-    batch, size = r_flat.shape
-    n_z = z_map.shape[0]
-    out = np.zeros((batch, 2 * n_z))
-    for b in range(batch):
-        for row in range(n_z):
-            zr = 0.0
-            zv = 0.0
-            for c in range(size):
-                zr += z_map[row, c] * r_flat[b, c]
-                zv += z_map[row, c] * v_flat[b, c]
-            out[b, row] = zr
-            out[b, n_z + row] = zv
-    return out
+
+    system: TensegritySystem
+    x_eq: np.ndarray
+    r_eq: np.ndarray
+    max_change: np.ndarray
+    initial_covariance: np.ndarray
+    state_cost: np.ndarray
+    control_cost: np.ndarray
 
 
 def default_sensor(structure: Structure) -> Sensor:
@@ -245,8 +250,6 @@ class ShapeTask:
         self.sensor_std = sensor.std(model)
         self.dim_x = self.system.dim_x
         self._kernel_args = model.kernel_args()
-        order = flat_index(n, model.dim, model.ordering).ravel()
-        self._z_map = np.ascontiguousarray((model.N.T @ model.D)[:, order])  # z from flat r
 
     # ------------------------------------------------------------- episodes
     def initial_state(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -259,6 +262,19 @@ class ShapeTask:
     def initial_covariance(self) -> np.ndarray:
         """(dim_x, dim_x) covariance of the initial state about x_eq (for estimators)."""
         return self.system.state_covariance(self.reset_noise_scale, self.reset_velocity_scale)
+
+    def control_view(self) -> ControlView:
+        """The :class:`ControlView` of this task (the cost is linearised on each call)."""
+        state_cost, control_cost = self.quadratic_cost()
+        return ControlView(
+            system=self.system,
+            x_eq=self.x_eq.copy(),
+            r_eq=self.r_eq.copy(),
+            max_change=self.max_change.copy(),
+            initial_covariance=self.initial_covariance(),
+            state_cost=state_cost,
+            control_cost=control_cost,
+        )
 
     def command(self, action: np.ndarray, u: np.ndarray) -> np.ndarray:
         """New rest-length changes (B, k) m: towards action * max_change, rate-limited."""
@@ -362,22 +378,9 @@ class ShapeTask:
         distance = np.linalg.norm(delta, axis=-1)
         return np.r_[distance - self.distance_eq, np.einsum("pa,pa->p", delta, rate) / distance]
 
-    # ----------------------------------------------------------- episode end
-    def status(self, r: np.ndarray, v: np.ndarray) -> list[str | None]:
-        """Per copy: ``"diverged"`` (non-finite, a node faster than max_speed or farther than
-        POSITION_LIMIT m from the origin), ``"collapsed"`` (a member shorter than
-        collapse_ratio of its equilibrium length, or the RMS distance error above half the
-        mean equilibrium distance), or None."""
-        return [_STATUS_NAMES[code] for code in self.evaluate(r, v)[2]]
-
     def states(self, r: np.ndarray, v: np.ndarray) -> np.ndarray:
         """(B, dim_x) true states of r, v (B, n, dim) (finite)."""
-        batch = r.shape[0]
-        x = minimal_states(r.reshape(batch, -1), v.reshape(batch, -1), self._z_map)
-        if self.system.include_com:
-            w = self.model.masses / self.model.masses.sum()
-            x = np.concatenate([x, np.einsum("n,bna->ba", w, r), np.einsum("n,bna->ba", w, v)], 1)
-        return x
+        return self.system.states(r, v)
 
 
 def _with_noise(sensor: Sensor, std: float) -> Sensor:

@@ -13,6 +13,7 @@ from estimators import Estimator
 
 from ..sensing.estimation import build_estimator
 from ..sensing.frames import body_frame_state
+from .shape_control import TensegrityShapeEnv
 from .task import OBSERVATION_BOUND
 
 FRAMES = ("world", "body")
@@ -22,18 +23,19 @@ class EstimatorWrapper(gym.Wrapper):
     """Replace the observation by a state estimate built from the env's measurements.
 
     Args:
-        env: a tensegrity env (``env.unwrapped`` has ``estimation_system()`` and ``task``)
-            with ``observation="measurement"``.
+        env: a tensegrity env (``env.unwrapped`` a :class:`TensegrityShapeEnv`) with
+            ``observation="measurement"``.
         estimator: a name (``"ekf"``, ``"ukf"``, ``"kalman"``, ``"luenberger"`` or any name
             registered with ``estimators.register_estimator``) or an ``Estimator``
-            built for ``env.unwrapped.estimation_system()``.
+            built for ``env.unwrapped.control_view().system``.
         include_covariance: append the diagonal of P to the observation (zeros for an
             estimator without covariance).
         **options: passed to ``make_estimator``.
 
     Per step the estimator predicts with the rest-length command the env held over the
-    step (``info["rest_length_change"]``) and updates with the new reading
-    (``info["measurement"]``). On reset it starts at the equilibrium state with the
+    step (the env's ``rest_length_change`` property) and updates with the new reading,
+    which is the observation of the wrapped env (a measurement-mode env observes its
+    sensor's reading). On reset it starts at the equilibrium state with the
     env's initial covariance and updates with the first reading. The estimator sees the
     same model, sample time, substeps and noise levels as the env: the filter's model
     is right, so its covariance can be honest.
@@ -53,14 +55,15 @@ class EstimatorWrapper(gym.Wrapper):
     ) -> None:
         super().__init__(env)
         base = env.unwrapped
-        if not hasattr(base, "estimation_system"):
-            raise TypeError("EstimatorWrapper needs a tensegrity env (estimation_system())")
-        if getattr(base, "observation_mode", "measurement") != "measurement":
+        if not isinstance(base, TensegrityShapeEnv):
+            raise TypeError(f"EstimatorWrapper needs a tensegrity env, got {type(base).__name__}")
+        if base.observation_mode != "measurement":
             raise ValueError("EstimatorWrapper needs observation='measurement'")
-        self.system = base.estimation_system()
-        task = base.task
-        self.x_eq = task.x_eq
-        self.P0 = task.initial_covariance()
+        self.base = base
+        view = base.control_view()
+        self.system = view.system
+        self.x_eq = view.x_eq
+        self.P0 = view.initial_covariance
         if isinstance(estimator, Estimator):
             if (estimator.dim_x, estimator.dim_y) != (self.system.dim_x, self.system.dim_y):
                 raise ValueError(
@@ -78,15 +81,15 @@ class EstimatorWrapper(gym.Wrapper):
         self.observation_space = spaces.Box(-bound, bound, (size,), dtype=np.float64)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        _, info = self.env.reset(seed=seed, options=options)
+        measurement, info = self.env.reset(seed=seed, options=options)
         self.estimator.reset(self.x_eq, self.P0)
-        self.estimator.update(info["measurement"])
+        self.estimator.update(measurement)
         return self._observe(info)
 
     def step(self, action):
-        _, reward, terminated, truncated, info = self.env.step(action)
-        self.estimator.predict(info["rest_length_change"])
-        self.estimator.update(info["measurement"])
+        measurement, reward, terminated, truncated, info = self.env.step(action)
+        self.estimator.predict(self.base.rest_length_change)
+        self.estimator.update(measurement)
         obs, info = self._observe(info)
         return obs, reward, terminated, truncated, info
 
@@ -117,28 +120,42 @@ class BodyFrameObservation(gym.ObservationWrapper):
     def __init__(self, env: gym.Env) -> None:
         super().__init__(env)
         base = env.unwrapped
-        if not hasattr(base, "task"):
-            raise TypeError("BodyFrameObservation needs a tensegrity env")
+        if not isinstance(base, TensegrityShapeEnv):
+            raise TypeError(
+                f"BodyFrameObservation needs a tensegrity env, got {type(base).__name__}"
+            )
         estimating = any(isinstance(e, EstimatorWrapper) for e in _wrapper_chain(env))
-        if not estimating and getattr(base, "observation_mode", None) != "state":
+        if not estimating and base.observation_mode != "state":
             raise ValueError(
                 "frame='body' rotates a state: use observation='state' or an estimator "
                 "(raw readings have no frame)"
             )
         if any(getattr(e, "include_covariance", False) for e in _wrapper_chain(env)):
             raise ValueError("frame='body' does not rotate covariances: drop include_covariance")
-        self.task = base.task
-        if env.observation_space.shape != (self.task.dim_x,):
+        view = base.control_view()
+        self.system, self.r_eq = view.system, view.r_eq
+        if env.observation_space.shape != (self.system.dim_x,):
             raise ValueError(
-                f"expected a state observation of shape ({self.task.dim_x},), "
+                f"expected a state observation of shape ({self.system.dim_x},), "
                 f"got {env.observation_space.shape}"
             )
 
     def observation(self, observation: np.ndarray) -> np.ndarray:
-        return body_frame_state(self.task.system, observation, self.task.r_eq)
+        return body_frame_state(self.system, observation, self.r_eq)
 
 
 def _wrapper_chain(env: gym.Env):
+    """The wrappers of ``env``, outermost first."""
     while isinstance(env, gym.Wrapper):
         yield env
         env = env.env
+
+
+def estimates_state(env: gym.Env) -> bool:
+    """True when ``env``'s observation starts with a state: an :class:`EstimatorWrapper`
+    in its chain, or a base env with ``observation="state"``."""
+    if any(isinstance(e, EstimatorWrapper) for e in _wrapper_chain(env)):
+        return True
+    return (
+        isinstance(env.unwrapped, TensegrityShapeEnv) and env.unwrapped.observation_mode == "state"
+    )

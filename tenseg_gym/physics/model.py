@@ -142,6 +142,9 @@ class TensegrityModel:
         centre = np.eye(n * dim) - translation.T @ (translation * weights)
         s_from_z = np.linalg.solve(self.N.T @ self.D @ relative, np.eye(self.n_z))
         self.position_map = centre @ relative @ s_from_z
+        # z from node-major flat positions (n*dim,): the one z-map (N^T D, columns reordered)
+        node_major = flat_index(n, dim, ordering).ravel()
+        self.z_map = np.ascontiguousarray((self.N.T @ self.D)[:, node_major])
         # member force (m, dim) -> node force (ordered); its transpose maps r to member vectors
         index = flat_index(n, dim, ordering)
         self.member_to_node = np.zeros((n * dim, self.n_members * dim))
@@ -168,12 +171,16 @@ class TensegrityModel:
         return self.D @ self.flatten(r)
 
     def z(self, r: np.ndarray) -> np.ndarray:
-        """Minimal coordinates z = N^T delta, (n_z,) in m."""
-        return self.N.T @ self.delta(r)
+        """Minimal coordinates z = N^T delta = N^T D r, (n_z,) in m (``z_map`` on r)."""
+        return self.z_map @ self._positions(r, "r").ravel()
 
     def com(self, r: np.ndarray) -> np.ndarray:
-        """Centre of mass (dim,) of node positions r (n, dim) (or velocities: its velocity)."""
-        return self.masses @ self._positions(r, "r") / self.masses.sum()
+        """Centre of mass (..., dim) of node positions r (..., n, dim) (or of velocities: its
+        velocity); leading batch axes are kept."""
+        r = np.asarray(r, dtype=float)
+        if r.shape[-2:] != (self.n_nodes, self.dim):
+            raise ValueError(f"r must have shape (..., {self.n_nodes}, {self.dim}), got {r.shape}")
+        return centre_of_mass(r, self.masses)
 
     def state(self, r: np.ndarray, v: np.ndarray | None = None) -> np.ndarray:
         """x = [z, z_dot] (2 n_z,) from node positions and velocities (n, dim)."""
@@ -362,6 +369,12 @@ class TensegrityModel:
             f"TensegrityModel({self.structure.name!r}, pairs={self.pairs_mode!r}, "
             f"ordering={self.ordering!r}, damping={self.damping!r}, basis={self.basis!r})"
         )
+
+
+def centre_of_mass(r: np.ndarray, masses: np.ndarray) -> np.ndarray:
+    """Mass-weighted mean (..., dim) of node positions r (..., n, dim) with masses (n,) kg:
+    the one centre-of-mass formula (velocities give its velocity)."""
+    return np.einsum("n,...na->...a", masses / masses.sum(), r)
 
 
 def _gravity_vector(gravity: float | np.ndarray | None, dim: int) -> np.ndarray:

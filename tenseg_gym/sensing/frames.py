@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..physics.model import centre_of_mass
 from .system import TensegritySystem
 
 
@@ -21,8 +22,8 @@ def best_rotation(positions: np.ndarray, reference: np.ndarray, masses: np.ndarr
     about their own mass-weighted centre; masses (n,) in kg.
     """
     w = masses / masses.sum()
-    p = positions - w @ positions
-    q = reference - w @ reference
+    p = positions - centre_of_mass(positions, masses)
+    q = reference - centre_of_mass(reference, masses)
     u, _, vt = np.linalg.svd(p.T @ (w[:, None] * q))
     fix = np.eye(positions.shape[1])
     fix[-1, -1] = np.sign(np.linalg.det(vt.T @ u.T))
@@ -40,5 +41,5 @@ def body_frame_state(system: TensegritySystem, x: np.ndarray, reference: np.ndar
     masses = system.model.masses
     r, v = system.positions(x)
     R = best_rotation(r, reference, masses)
-    com = masses @ r / masses.sum()
+    com = centre_of_mass(r, masses)
     return system.state((r - com) @ R.T + com, v @ R.T)

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.linalg
+from numba import njit
 
 from estimators import LinearSystem, zoh
 
@@ -37,6 +38,22 @@ from ..physics import kernel
 from ..physics.coordinates import flat_index
 from ..physics.model import TensegrityModel
 from .sensors import NodeDistanceSensor, Sensor
+
+
+@njit(cache=True)
+def apply_state_maps(r_flat, v_flat, x_from_r, x_from_v):
+    """x (B, d) = r_flat x_from_r^T + v_flat x_from_v^T for r_flat, v_flat (B, n*dim) and
+    maps (d, n*dim), as loops, so that each row's numbers do not depend on B."""
+    batch, size = r_flat.shape
+    d = x_from_r.shape[0]
+    out = np.zeros((batch, d))
+    for b in range(batch):
+        for row in range(d):
+            total = 0.0
+            for c in range(size):
+                total += x_from_r[row, c] * r_flat[b, c] + x_from_v[row, c] * v_flat[b, c]
+            out[b, row] = total
+    return out
 
 
 class TensegritySystem:
@@ -100,10 +117,11 @@ class TensegritySystem:
         self.dim_u = model.n_controls
         self.dim_y = self.sensor.dim(model)
         size = n * dim
-        # maps between x and node-major flat positions r (n*dim,)
+        # the state maps, between x and node-major flat positions r (n*dim,): z = z_map r
+        # (the model's), r - r_C = positions_from_z z, r_C = com_weights r
         order = flat_index(n, dim, model.ordering).ravel()
         self._positions_from_z = np.ascontiguousarray(model.position_map[order])  # (size, n_z)
-        self._z_from_positions = np.ascontiguousarray((model.N.T @ model.D)[:, order])
+        self._z_from_positions = model.z_map  # (n_z, size)
         self._translation = np.tile(np.eye(dim), (n, 1))  # (size, dim)
         self._com_weights = np.kron(model.masses / model.masses.sum(), np.eye(dim))  # (dim, size)
         self._seed_tangent = np.zeros((2 * size, self.dim_x + self.dim_u))  # d(r, v)/d(x, u)
@@ -136,11 +154,21 @@ class TensegritySystem:
 
     # --------------------------------------------------------- conversions
     def state(self, r: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """x (dim_x,) from node positions and velocities (n, dim)."""
-        x = self.model.state(r, v)
-        if self.include_com:
-            x = np.concatenate([x, self.model.com(r), self.model.com(v)])
-        return x
+        """x (dim_x,) from node positions and velocities (n, dim) (validated)."""
+        r = self.model._positions(r, "r")
+        v = self.model._positions(v, "v")
+        return self.states(r[None], v[None])[0]
+
+    def states(self, r: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """x (B, dim_x) of B configurations r, v (B, n, dim), unchecked: the one map from
+        (r, v) to x. Each row's numbers do not depend on B (compiled loops, no BLAS)."""
+        batch = r.shape[0]
+        return apply_state_maps(
+            np.ascontiguousarray(r).reshape(batch, self._size),
+            np.ascontiguousarray(v).reshape(batch, self._size),
+            self._x_from_r,
+            self._x_from_v,
+        )
 
     def positions(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Node positions and velocities (n, dim) of x; centre of mass at 0 unless estimated."""
@@ -179,13 +207,6 @@ class TensegritySystem:
         P = position_std**2 * self._x_from_r @ self._x_from_r.T
         P += velocity_std**2 * self._x_from_v @ self._x_from_v.T
         return 0.5 * (P + P.T) + 1e-12 * np.eye(self.dim_x)
-
-    def _fast_state(self, r: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """x (..., dim_x) from node-major r, v (..., n, dim), unchecked."""
-        lead = r.shape[:-2]
-        r_flat = r.reshape(*lead, self._size)
-        v_flat = v.reshape(*lead, self._size)
-        return r_flat @ self._x_from_r.T + v_flat @ self._x_from_v.T
 
     def _batch_positions(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         X = np.asarray(X, dtype=float)
@@ -292,7 +313,7 @@ class TensegritySystem:
             r, v, self.substeps, self.physics_dt, self.method, pi, pj, mu, rest, gamma,
             one_sided, axial, model.inv_mass, forces, model.gravity,
         )  # fmt: skip
-        return self._fast_state(r, v)
+        return self.states(r, v)
 
     def h_batch(self, X: np.ndarray) -> np.ndarray:
         """h of each row of X (s, dim_x): (s, dim_y)."""
@@ -372,7 +393,7 @@ class TensegritySystem:
                 model.external_forces, model.gravity, self._work,
             )  # fmt: skip
             F = G = None
-        result = (self._fast_state(r, v), F, G)
+        result = (self.states(r[None], v[None])[0], F, G)
         for array in result:  # the cache is shared: callers must not change it
             if array is not None:
                 array.setflags(write=False)

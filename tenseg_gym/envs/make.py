@@ -1,0 +1,34 @@
+"""The entry point of the registered IDs: a shape env, wrapped as its arguments ask."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+
+from .shape_control import TensegrityShapeEnv
+from .wrappers import FRAMES, BodyFrameObservation, EstimatorWrapper
+
+
+def make_shape_env(
+    estimator: Any = None,
+    include_covariance: bool = False,
+    estimator_options: dict | None = None,
+    frame: str = "world",
+    **kwargs: Any,
+) -> gym.Env:
+    """Entry point of the registered IDs: the env, wrapped in an
+    :class:`~tenseg_gym.envs.wrappers.EstimatorWrapper` when ``estimator`` is given, then in a
+    :class:`~tenseg_gym.envs.wrappers.BodyFrameObservation` when ``frame="body"`` (a state
+    observation, true or estimated, in the equilibrium-aligned frame)."""
+    if frame not in FRAMES:
+        raise ValueError(f"frame must be one of {FRAMES}, got {frame!r}")
+    env: gym.Env = TensegrityShapeEnv(**kwargs)
+    if estimator is None:
+        if include_covariance or estimator_options:
+            raise ValueError("include_covariance and estimator_options need an estimator")
+    else:
+        env = EstimatorWrapper(
+            env, estimator, include_covariance=include_covariance, **(estimator_options or {})
+        )
+    return BodyFrameObservation(env) if frame == "body" else env
