@@ -18,6 +18,7 @@ from agents.train import run as run_train
 from estimators import available_estimators
 
 from .envs.registration import ENV_IDS
+from .sensing.sensors import SENSOR_NAMES
 from .studies import bench, paper
 from .studies.bench.config import REGIMES, SENSOR_CHOICES, STRUCTURES
 
@@ -88,11 +89,26 @@ def _add_bench(commands) -> None:
     bench = commands.add_parser("bench", help="compare state estimators over scenarios")
     bench.add_argument("--quick", action="store_true", help="small preset (< 1 min on 2 cores)")
     bench.add_argument(
-        "--structures", type=_choice_list(STRUCTURES, "structure"), help="comma-separated"
+        "--structures",
+        type=_choice_list(STRUCTURES, "structure"),
+        help=f"comma-separated, from: {', '.join(STRUCTURES)}",
     )
-    bench.add_argument("--sensors", type=_choice_list(SENSOR_CHOICES, "sensor"))
-    bench.add_argument("--regimes", type=_choice_list(REGIMES, "regime"))
-    bench.add_argument("--estimators", type=_choice_list(available_estimators(), "estimator"))
+    bench.add_argument(
+        "--sensors",
+        type=_choice_list(SENSOR_CHOICES, "sensor"),
+        help="comma-separated, from: "
+        + "; ".join(f"{name} ({SENSOR_NAMES[name]})" for name in SENSOR_CHOICES),
+    )
+    bench.add_argument(
+        "--regimes",
+        type=_choice_list(REGIMES, "regime"),
+        help=f"comma-separated, from: {', '.join(REGIMES)}",
+    )
+    bench.add_argument(
+        "--estimators",
+        type=_choice_list(available_estimators(), "estimator"),
+        help=f"comma-separated, from: {', '.join(available_estimators())}",
+    )
     bench.add_argument("--seeds", type=_positive_int, help="Monte Carlo runs per cell (M)")
     bench.add_argument("--steps", type=_positive_int, help="estimator steps per run")
     bench.add_argument(

@@ -89,12 +89,16 @@ class TensegrityShapeEnv(gym.Env):
 
     ``info``: ``state`` (true x), ``com`` (centre of mass, m), ``node_positions`` (n, dim),
     ``measurement`` (the noisy reading), ``rest_length_change`` (the held command, m),
-    ``shape_error`` (e, m), ``terminated_by`` (None, "collapsed" or "diverged").
+    ``shape_error`` (e, m), ``terminated_by`` (None, "collapsed" or "diverged"). For
+    estimators and controllers the env offers typed accessors instead: the observation
+    itself (in measurement mode, the reading), ``rest_length_change`` (property) and
+    ``control_view()`` (model, equilibrium, action scale, initial covariance, cost).
 
     ## Arguments
 
-    ``structure`` (name, YAML path or Structure), ``sensor`` (Sensor, "node-distance",
-    "cable-length", "node-position", "all-distances" or None for the default),
+    ``structure`` (name, YAML path or Structure), ``sensor`` (a Sensor, a name of
+    ``tenseg_gym.sensing.SENSOR_NAMES``: "delta12", "all-distances", "cable-lengths",
+    "node-positions", or None for the default),
     ``observation``, ``dt`` (0.02 s), ``frame_skip`` (10), ``integrator`` ("rk4"),
     ``damping`` (None: the structure's default), ``gravity`` (0 m/s^2),
     ``process_noise`` (0.05 N node-force std per substep), ``measurement_noise`` (sensor

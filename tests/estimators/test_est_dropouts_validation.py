@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
-from est_helpers import pendulum
 
 from estimators import EKF, UKF, CallableSystem, Luenberger, SteadyStateKalman
+from tests.estimators.est_helpers import pendulum
 
 X0 = np.array([0.3, -0.1])
 P0 = np.diag([0.05, 0.2])

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
-from est_helpers import kf_reference, pendulum, simulate, spring_chain
 
 from estimators import EKF, UKF, anees, anees_band, as_nonlinear, nees, rmse
+from tests.estimators.est_helpers import kf_reference, pendulum, simulate, spring_chain
 
 P0 = np.diag([0.2**2, 0.3**2])
 X0_MEAN = np.array([0.8, 0.0])
@@ -100,6 +100,7 @@ def test_ekf_equals_handwritten_kalman_on_linear_system():
         np.testing.assert_allclose(ukf.x_post, ref_post[k], rtol=1e-7, atol=1e-9)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("cls", [EKF, UKF])
 def test_covariance_stays_symmetric_positive_definite(cls):
     sys_ = pendulum(two_sensors=True)

@@ -1,9 +1,9 @@
 import control
 import numpy as np
 import pytest
-from est_helpers import random_observable, spring_chain
 
 from estimators import LinearSystem, SteadyStateKalman, discretize
+from tests.estimators.est_helpers import random_observable, spring_chain
 
 
 def _random_discrete(seed=4):

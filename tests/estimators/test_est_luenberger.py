@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
-from est_helpers import random_observable, spring_chain
 from scipy.linalg import expm, solve_continuous_are
 
 from estimators import LinearSystem, Luenberger, discretize, observer_gain
+from tests.estimators.est_helpers import random_observable, spring_chain
 
 
 def _care_gain(A, C, Q, R):

@@ -1,6 +1,5 @@
 import numpy as np
 import pytest
-from est_helpers import pendulum, spring_chain
 
 from estimators import (
     EKF,
@@ -12,6 +11,7 @@ from estimators import (
     make_estimator,
     register_estimator,
 )
+from tests.estimators.est_helpers import pendulum, spring_chain
 
 X0 = np.array([0.2, 0.0])
 

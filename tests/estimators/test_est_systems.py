@@ -1,11 +1,11 @@
 import numpy as np
 import pytest
-from est_helpers import pendulum, spring_chain
 from scipy.integrate import quad_vec
 from scipy.linalg import expm
 from scipy.signal import cont2discrete
 
 from estimators import LinearSystem, NonlinearSystem, as_nonlinear, discretize, van_loan, zoh
+from tests.estimators.est_helpers import pendulum, spring_chain
 
 
 def test_zoh_matches_cont2discrete_and_affine_term():

@@ -5,7 +5,6 @@ import itertools
 import numpy as np
 import pytest
 import scipy.linalg
-from tensegrity_helpers import LIBRARY, perturbed_state
 
 import tenseg_gym as tg
 from tenseg_gym.physics.coordinates import (
@@ -16,6 +15,7 @@ from tenseg_gym.physics.coordinates import (
     relative_coordinates,
     unflatten,
 )
+from tests.tensegrity_helpers import LIBRARY, perturbed_state
 
 OPTIONS = list(itertools.product(["all", "members"], ["axial", "vector"]))
 

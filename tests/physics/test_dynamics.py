@@ -4,9 +4,9 @@ import itertools
 
 import numpy as np
 import pytest
-from tensegrity_helpers import perturbed_state
 
 import tenseg_gym as tg
+from tests.tensegrity_helpers import perturbed_state
 
 
 def undamped_two_sided(name):

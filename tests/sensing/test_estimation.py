@@ -91,6 +91,7 @@ def test_batched_f_and_h_agree_with_single(rng):
 
 
 # ---------------------------------------------------------------------- 2. Q
+@pytest.mark.slow
 @pytest.mark.parametrize("sensor", [None, NodePositionSensor()])
 def test_Q_matches_monte_carlo_of_the_injected_noise(sensor, rng):
     system = _system("x", sensor, substeps=5, process_force_std=0.2)
@@ -183,6 +184,7 @@ def _monte_carlo(system, P0, names, runs, steps, seed):
     return out
 
 
+@pytest.mark.slow
 def test_ekf_consistent_near_equilibrium_and_ukf_agrees():
     sensor = NodeDistanceSensor(pairs=[(0, 1), (0, 2)], noise_std=0.002)
     system = _system("x", sensor, substeps=5, process_force_std=0.2)
@@ -238,6 +240,7 @@ def test_ekf_beats_steady_state_kalman_when_cables_go_slack():
 
 
 # ---------------------------------------------------- 6. covariance health
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["ekf", "ukf"])
 def test_P_stays_symmetric_positive_definite(name):
     system = _system("x", CableLengthSensor(), substeps=1, process_force_std=0.2)

@@ -1,6 +1,6 @@
 """The same numbers under every OpenBLAS kernel the CPU supports (issue: canonical basis N).
 
-Each kernel runs ``tests/determinism_probe.py`` in its own process (OpenBLAS reads
+Each kernel runs ``python -m tests.physics.determinism_probe`` in its own process (OpenBLAS reads
 ``OPENBLAS_CORETYPE`` once, at load). Skipped off x86-64 or without OpenBLAS.
 """
 
@@ -16,8 +16,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 RTOL = 1e-9
+pytestmark = pytest.mark.slow  # one subprocess per OpenBLAS kernel
 
 
 def _cpu_flags() -> set[str]:
@@ -44,10 +45,12 @@ def _probe(kernel: str | None) -> dict:
     env.pop("OPENBLAS_CORETYPE", None)
     if kernel is not None:
         env["OPENBLAS_CORETYPE"] = kernel
-    # -c puts the repository root (cwd), not tests/, first on sys.path
-    code = "import runpy; runpy.run_path('tests/determinism_probe.py', run_name='__main__')"
     done = subprocess.run(
-        [sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True
+        [sys.executable, "-m", "tests.physics.determinism_probe"],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
     )
     assert done.returncode == 0, done.stderr[-2000:]
     return json.loads(done.stdout.splitlines()[-1])

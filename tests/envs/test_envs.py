@@ -12,6 +12,8 @@ from gymnasium.utils.env_checker import check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import tenseg_gym
+from tenseg_gym.envs import EstimatorWrapper, TensegrityShapeEnv
+from tenseg_gym.envs.rendering import StructureRenderer
 
 IDS = list(tenseg_gym.ENV_IDS)
 
@@ -120,6 +122,7 @@ def test_env_pickles_and_async_vector_env_works():
         envs.close()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("env_id", IDS)
 def test_many_random_steps_stay_finite(env_id):
     # 10^5 steps through the native vector env (the same task code as the single env)
@@ -245,7 +248,15 @@ def test_rgb_array_and_record_video(tmp_path):
     human = gym.make("TensegGym/X-v0", render_mode="human")
     human.reset(seed=0)
     human.step(np.zeros(4, dtype=np.float32))
+    base = human.unwrapped
+    # human mode drew the current configuration itself (headless: on the Agg canvas)
+    shown = np.asarray(base._renderer.canvas.buffer_rgba())[..., :3]
+    task = base.control_view()
+    expected = StructureRenderer(task.system.model, task.r_eq).draw(base._r[0])
+    np.testing.assert_array_equal(shown, expected)
+    assert human.render() is None  # human mode returns no frame
     human.close()
+    assert base._renderer is None
 
 
 def test_make_by_module_prefix_without_import():
@@ -311,3 +322,46 @@ def test_bad_arguments():
         )  # fmt: skip
     with pytest.raises(ValueError, match="does not rotate covariances"):
         gym.make("TensegGym/X-v0", estimator="ekf", include_covariance=True, frame="body")
+
+
+def test_estimator_wrapper_needs_no_info_keys():
+    """The reading reaches the estimator as the observation and the held command through
+    the env's ``rest_length_change`` property: an inner wrapper that drops ``info``
+    changes nothing."""
+
+    class DropInfo(gym.Wrapper):
+        def reset(self, **kwargs):
+            return self.env.reset(**kwargs)[0], {}
+
+        def step(self, action):
+            obs, reward, terminated, truncated, _ = self.env.step(action)
+            return obs, reward, terminated, truncated, {}
+
+    plain = gym.make("TensegGym/X-v0", estimator="ekf")
+    hidden = EstimatorWrapper(DropInfo(TensegrityShapeEnv(structure="x")), "ekf")
+    a, _ = plain.reset(seed=4)
+    b, _ = hidden.reset(seed=4)
+    np.testing.assert_array_equal(a, b)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        action = rng.uniform(-1, 1, 4).astype(np.float32)
+        np.testing.assert_array_equal(plain.step(action)[0], hidden.step(action)[0])
+
+
+def test_control_view_is_what_controllers_need():
+    env = gym.make("TensegGym/Prism-v0")
+    view = env.unwrapped.control_view()
+    system = view.system
+    np.testing.assert_array_equal(view.x_eq, system.state(view.r_eq, np.zeros_like(view.r_eq)))
+    assert view.max_change.shape == (system.dim_u,) and np.all(view.max_change > 0)
+    assert view.initial_covariance.shape == (system.dim_x, system.dim_x)
+    assert view.state_cost.shape == (system.dim_x, system.dim_x)
+    assert view.control_cost.shape == (system.dim_u, system.dim_u)
+    assert np.linalg.eigvalsh(view.state_cost).min() > -1e-9  # a cost is PSD
+    # action 1 held long enough reaches max_change (the rate limit aside)
+    env.reset(seed=0)
+    for _ in range(20):
+        env.step(np.ones(system.dim_u, dtype=np.float32))
+    np.testing.assert_allclose(env.unwrapped.rest_length_change, view.max_change)
+    with pytest.raises(RuntimeError, match="reset"):
+        _ = gym.make("TensegGym/Prism-v0").unwrapped.rest_length_change

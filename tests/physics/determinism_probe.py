@@ -1,6 +1,7 @@
 """Numbers that must not depend on the BLAS kernel; prints them as JSON.
 
-Run as ``python tests/determinism_probe.py`` (``tests/test_determinism.py`` runs it under
+Run as ``python -m tests.physics.determinism_probe`` from the repository root
+(``tests/physics/test_determinism.py`` runs it under
 every OpenBLAS kernel the CPU supports and compares): the paper study (eigenvalues and
 error curve), one ``linear`` bench cell (RMSE of every estimator), and for every library
 structure, both ``pairs`` and both orderings, the z -> r -> z round-trip error and the

@@ -65,6 +65,7 @@ def test_body_frame_removes_rigid_rotation():
     np.testing.assert_allclose(policy.act(rotated), 0.0, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_short_training_run_saves_reloads_and_evaluates(tmp_path):
     out = tmp_path / "run"
     code = main(

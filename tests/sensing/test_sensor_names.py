@@ -1,0 +1,47 @@
+"""One vocabulary of sensor names for the Python API, the envs and ``tenseg bench``."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import tenseg_gym as tg
+from tenseg_gym.sensing import (
+    SENSOR_NAMES,
+    CableLengthSensor,
+    NodeDistanceSensor,
+    NodePositionSensor,
+    make_sensor,
+)
+from tenseg_gym.studies.bench.config import SENSOR_CHOICES
+
+
+def test_every_name_builds_its_sensor_with_the_noise_given():
+    model = tg.TensegrityModel(tg.load_structure("prism"))
+    expected = {
+        "delta12": (NodeDistanceSensor, 3),
+        "all-distances": (NodeDistanceSensor, 15 * 3),
+        "cable-lengths": (CableLengthSensor, 9),
+        "node-positions": (NodePositionSensor, 18),
+    }
+    assert set(SENSOR_NAMES) == set(expected)
+    for name, (cls, dim) in expected.items():
+        sensor = make_sensor(name, noise_std=0.004)
+        assert type(sensor) is cls and sensor.dim(model) == dim
+        np.testing.assert_allclose(sensor.std(model), 0.004)
+
+
+def test_bench_and_envs_take_the_same_names():
+    assert set(SENSOR_CHOICES) <= set(SENSOR_NAMES)
+    for name in SENSOR_NAMES:
+        env = gym.make("TensegGym/Prism-v0", sensor=name)
+        obs, _ = env.reset(seed=0)
+        assert obs.shape == env.observation_space.shape
+
+
+def test_unknown_and_old_names():
+    with pytest.raises(ValueError, match="choose one of: delta12, all-distances"):
+        make_sensor("gps")
+    with pytest.warns(DeprecationWarning, match="'cable-lengths'"):
+        assert isinstance(make_sensor("cable-length"), CableLengthSensor)
+    with pytest.raises(ValueError, match="by name"):
+        make_sensor(CableLengthSensor(), noise_std=0.1)
