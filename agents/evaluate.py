@@ -8,7 +8,6 @@ Episode i is reset with seed ``--seed + i``, so every policy meets the same epis
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 from typing import Any
@@ -17,17 +16,27 @@ import gymnasium as gym
 import numpy as np
 
 import tenseg_gym  # noqa: F401  (registers the envs)
+from tenseg_gym import outputs
 
 from .policies import LQRPolicy, PDShapePolicy, Policy, RandomPolicy, SB3Policy, ZeroPolicy
+from .run_folder import read_config
 from .train import env_kwargs
 
 NAMED = ("lqg", "lqr-state", "pd", "zero", "random")
 
 
 def make_policy_and_env(
-    env_id: str, policy: str, estimator: str | None = None, render_mode: str | None = None
+    env_id: str,
+    policy: str,
+    estimator: str | None = None,
+    render_mode: str | None = None,
+    trust_pickle: bool = False,
 ) -> tuple[Policy, gym.Env, dict[str, Any]]:
-    """The policy and the env it acts on, and the env's settings."""
+    """The policy and the env it acts on, and the env's settings.
+
+    ``policy`` is a scripted name (:data:`NAMED`) or a ``tenseg train`` folder, read
+    without running code from it (``trust_pickle`` admits an old folder's pickle).
+    """
     if policy in ("lqg", "pd"):
         settings = env_kwargs("measurement", estimator or "ekf")
     elif policy == "lqr-state":
@@ -42,7 +51,7 @@ def make_policy_and_env(
             raise ValueError(
                 f"unknown policy {policy!r}: use one of {NAMED} or a trained-model folder"
             )
-        config = json.loads((folder / "config.json").read_text())
+        config = read_config(folder)
         if config["env"] != env_id:
             raise ValueError(f"{folder} was trained on {config['env']}, not {env_id}")
         settings = env_kwargs(
@@ -58,13 +67,13 @@ def make_policy_and_env(
     elif policy == "random":
         agent = RandomPolicy.for_env(env, seed=0)
     else:
-        agent = SB3Policy.load(policy)
-        expected = agent.model.observation_space.shape
+        expected = tuple(config.get("observation_shape", env.observation_space.shape))
         if env.observation_space.shape != expected:
             raise ValueError(
                 f"{policy} expects observations of shape {expected}, but this env gives "
                 f"{env.observation_space.shape} (--estimator changes the observation)"
             )
+        agent = SB3Policy.load(policy, env, trust_pickle=trust_pickle)
     return agent, env, settings
 
 
@@ -97,9 +106,13 @@ def evaluate(env: gym.Env, policy: Policy, episodes: int = 10, seed: int = 1000)
 def run(args) -> int:
     """``tenseg eval`` entry point."""
     render_mode = "rgb_array" if args.video else None
-    try:
+    try:  # output paths first: a typo must not cost the evaluation
+        if args.json:
+            outputs.check_output_file(args.json, "--json")
+        if args.video:
+            outputs.check_output_folder(args.video, "--video")
         policy, env, settings = make_policy_and_env(
-            args.env, args.policy, args.estimator, render_mode
+            args.env, args.policy, args.estimator, render_mode, args.trust_pickle
         )
     except (ValueError, FileNotFoundError) as exc:
         print(f"tenseg eval: {exc}", file=sys.stderr)
@@ -116,6 +129,5 @@ def run(args) -> int:
         f"episodes; final shape error {error:.2f} +- {spread:.2f} mm"
     )
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(result, indent=2))
+        outputs.write_json(args.json, result, indent=2)
     return 0

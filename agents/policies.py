@@ -20,7 +20,6 @@ equilibrium and what its observation is.
 
 from __future__ import annotations
 
-import json
 from abc import ABC, abstractmethod
 from pathlib import Path
 from typing import Any
@@ -33,6 +32,8 @@ from tenseg_gym.envs.shape_control import TensegrityShapeEnv
 from tenseg_gym.envs.task import ControlView
 from tenseg_gym.envs.wrappers import estimates_state
 from tenseg_gym.sensing.frames import body_frame_state
+
+from .run_folder import load_model, load_normalizer, read_config
 
 
 class Policy(ABC):
@@ -163,7 +164,9 @@ class PDShapePolicy(Policy):
 
 
 class SB3Policy(Policy):
-    """A trained stable-baselines3 model saved by ``tenseg train`` (deterministic actions)."""
+    """A trained stable-baselines3 model saved by ``tenseg train`` (deterministic actions),
+    with its observation normaliser, if any. Loading runs no code from the folder
+    (:mod:`agents.run_folder`)."""
 
     name = "sb3"
 
@@ -171,25 +174,15 @@ class SB3Policy(Policy):
         self.model, self.normalizer = model, normalizer
 
     @classmethod
-    def load(cls, folder: str | Path) -> SB3Policy:
-        import pickle
+    def load(cls, folder: str | Path, env: gym.Env, trust_pickle: bool = False) -> SB3Policy:
+        """The policy of run folder ``folder`` acting on ``env`` (whose spaces it must fit).
 
-        from stable_baselines3 import PPO, SAC
-
-        folder = Path(folder)
-        if not (folder / "model.zip").is_file():
-            raise FileNotFoundError(
-                f"{folder}: no model.zip (is this a `tenseg train --out` folder?)"
-            )
-        config = _read_config(folder)
-        algo = {"ppo": PPO, "sac": SAC}[config["algo"]]
-        model = algo.load(folder / "model.zip", device="cpu")
-        normalizer = None
-        if (folder / "vecnormalize.pkl").is_file():
-            with open(folder / "vecnormalize.pkl", "rb") as handle:
-                normalizer = pickle.load(handle)
-            normalizer.training = False
-        return cls(model, normalizer)
+        Raises :class:`~agents.run_folder.RunFolderError` for a folder that is not a
+        readable run (missing or corrupt files, an old pickle without ``trust_pickle``).
+        """
+        config = read_config(folder)
+        model = load_model(folder, config, env)
+        return cls(model, load_normalizer(folder, config, trust_pickle))
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs, dtype=np.float32)[None]
@@ -197,10 +190,3 @@ class SB3Policy(Policy):
             obs = self.normalizer.normalize_obs(obs)
         action, _ = self.model.predict(obs, deterministic=True)
         return np.clip(np.asarray(action[0], dtype=np.float32), -1.0, 1.0)
-
-
-def _read_config(folder: Path) -> dict:
-    path = folder / "config.json"
-    if not path.is_file():
-        raise FileNotFoundError(f"{folder}: no config.json")
-    return json.loads(path.read_text())

@@ -1,18 +1,19 @@
 """``tenseg train``: stable-baselines3 on a tenseg-gym env, on raw readings, the true
 state or an estimator's estimate.
 
-Writes into ``--out``: ``model.zip``, ``vecnormalize.pkl`` (observation statistics,
-when the hyperparameters normalise), ``config.json`` (everything needed to rebuild the
-run: env, observation, estimator, algorithm, seed, steps, hyperparameters, versions)
-and ``monitor/*.monitor.csv`` (episode returns and lengths from SB3's Monitor).
+Writes into ``--out`` (see :mod:`agents.run_folder`): ``model.zip``,
+``normalization.json`` (observation statistics as JSON, when the hyperparameters
+normalise), ``config.json`` (everything needed to rebuild the run: env, observation,
+estimator, algorithm, seed, steps, hyperparameters, versions, and ``complete``) and
+``monitor/*.monitor.csv`` (episode returns and lengths from SB3's Monitor). A folder
+that already holds files is refused unless ``overwrite``; Ctrl-C saves what was
+trained so far (``complete: false``, ``steps_done``) before stopping.
 Hyperparameters: ``agents/hyperparams/{ppo,sac}.yaml``, ``default`` merged with the
 env's entry, as RL Zoo does.
 """
 
 from __future__ import annotations
 
-import json
-import pickle
 import platform
 import sys
 from importlib import resources
@@ -23,6 +24,9 @@ import gymnasium as gym
 import yaml
 
 import tenseg_gym  # noqa: F401  (registers the envs)
+from tenseg_gym import outputs
+
+from .run_folder import MONITOR, ObservationNormalizer, clear_run_files, save_run
 
 
 def load_hyperparameters(
@@ -62,6 +66,14 @@ def env_kwargs(observation: str, estimator: str | None, frame: str = "world") ->
     return out
 
 
+class TrainingInterrupted(KeyboardInterrupt):
+    """Ctrl-C during training, after the partial run was saved to ``folder``."""
+
+    def __init__(self, folder: Path, steps_done: int) -> None:
+        super().__init__(f"interrupted after {steps_done} steps; saved to {folder}")
+        self.folder, self.steps_done = folder, steps_done
+
+
 def train(
     env_id: str,
     out: str | Path,
@@ -74,6 +86,7 @@ def train(
     progress_bar: bool = True,
     frame: str | None = None,
     overrides: dict[str, Any] | None = None,
+    overwrite: bool = False,
 ) -> Path:
     """Train and save; returns the output folder.
 
@@ -94,8 +107,9 @@ def train(
     hp = load_hyperparameters(algo, env_id, overrides)
     frame = default_frame(observation, estimator) if frame is None else frame
     kwargs = env_kwargs(observation, estimator, frame)  # both raise before anything is written
-    out = Path(out)
-    (out / "monitor").mkdir(parents=True, exist_ok=True)
+    out = outputs.check_output_folder(out, "--out", empty=not overwrite)
+    clear_run_files(out)
+    (out / MONITOR).mkdir(parents=True, exist_ok=True)
     count = int(n_envs or hp.pop("n_envs", 1))
     hp.pop("n_envs", None)
     normalize = bool(hp.pop("normalize", False))
@@ -103,17 +117,17 @@ def train(
         lambda: gym.make(env_id, **kwargs),
         n_envs=count,
         seed=seed,
-        monitor_dir=str(out / "monitor"),
+        monitor_dir=str(out / MONITOR),
     )
     if normalize:
         venv = VecNormalize(venv, norm_obs=True, norm_reward=True, gamma=hp.get("gamma", 0.99))
     algorithm = {"ppo": PPO, "sac": SAC}[algo]
     model = algorithm("MlpPolicy", venv, seed=seed, device="cpu", verbose=0, **hp)
-    model.learn(total_timesteps=int(steps), progress_bar=progress_bar)
-    model.save(out / "model.zip")
-    if normalize:
-        with open(out / "vecnormalize.pkl", "wb") as handle:
-            pickle.dump(venv, handle)
+    interrupted = False
+    try:
+        model.learn(total_timesteps=int(steps), progress_bar=progress_bar)
+    except KeyboardInterrupt:
+        interrupted = True  # keep what was trained: saved below, marked incomplete
     config = {
         "env": env_id,
         "observation": observation,
@@ -131,9 +145,15 @@ def train(
             "gymnasium": gym.__version__,
             "torch": torch.__version__,
         },
+        "observation_shape": list(venv.observation_space.shape),
+        "complete": not interrupted,
+        "steps_done": int(model.num_timesteps),
     }
-    (out / "config.json").write_text(json.dumps(config, indent=2))
+    normalizer = ObservationNormalizer.from_vec_normalize(venv) if normalize else None
+    save_run(out, model, normalizer, config)
     venv.close()
+    if interrupted:
+        raise TrainingInterrupted(out, int(model.num_timesteps))
     return out
 
 
@@ -145,17 +165,27 @@ def run(args) -> int:
     except ValueError as exc:
         print(f"tenseg train: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
-    folder = train(
-        args.env,
-        args.out,
-        algo=args.algo,
-        steps=args.steps,
-        seed=args.seed,
-        observation=args.observation,
-        estimator=args.estimator,
-        n_envs=args.n_envs,
-        progress_bar=not args.no_progress,
-        frame=frame,
-    )
+    try:
+        outputs.check_output_folder(args.out, "--out", empty=not args.overwrite)
+    except outputs.OutputPathError as exc:
+        print(f"tenseg train: error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        folder = train(
+            args.env,
+            args.out,
+            algo=args.algo,
+            steps=args.steps,
+            seed=args.seed,
+            observation=args.observation,
+            estimator=args.estimator,
+            n_envs=args.n_envs,
+            progress_bar=not args.no_progress,
+            frame=frame,
+            overwrite=args.overwrite,
+        )
+    except TrainingInterrupted as stop:
+        print(f"tenseg train: {stop}", file=sys.stderr)
+        return 130
     print(f"saved {args.algo} model, config and monitor logs to {folder}")
     return 0

@@ -18,6 +18,7 @@ from agents.train import run as run_train
 from estimators import available_estimators
 
 from .envs.registration import ENV_IDS
+from .outputs import OutputPathError
 from .sensing.sensors import SENSOR_NAMES
 from .studies import bench, paper
 from .studies.bench.config import REGIMES, SENSOR_CHOICES, STRUCTURES
@@ -38,6 +39,16 @@ def _positive_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {value}")
+    return value
+
+
+def _nonnegative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {value}")
     return value
 
 
@@ -140,8 +151,9 @@ def _add_agents(commands) -> None:
     )
     train.add_argument("--algo", choices=["ppo", "sac"], default="ppo")
     train.add_argument("--steps", type=_positive_int, default=100_000)
-    train.add_argument("--seed", type=int, default=0)
-    train.add_argument("--out", required=True, help="output folder")
+    train.add_argument("--seed", type=_nonnegative_int, default=0)
+    train.add_argument("--out", required=True, help="output folder (must be empty or new)")
+    train.add_argument("--overwrite", action="store_true", help="replace an earlier run in --out")
     train.add_argument("--n-envs", type=_positive_int, default=None, help="parallel envs")
     train.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
@@ -152,7 +164,15 @@ def _add_agents(commands) -> None:
     )
     evaluate.add_argument("--estimator", choices=estimators, default=None)
     evaluate.add_argument("--episodes", type=_positive_int, default=10)
-    evaluate.add_argument("--seed", type=int, default=1000)
+    evaluate.add_argument(
+        "--seed", type=_nonnegative_int, default=1000, help="episode i resets with seed + i"
+    )
+    evaluate.add_argument(
+        "--trust-pickle",
+        action="store_true",
+        help="also read an old run folder's vecnormalize.pkl (a pickle runs code: only for "
+        "folders whose origin you trust)",
+    )
     evaluate.add_argument("--json", default=None)
     evaluate.add_argument("--video", default=None, help="record videos into this folder")
 
@@ -168,7 +188,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    return int(COMMANDS[args.command](args) or 0)
+    try:
+        return int(COMMANDS[args.command](args) or 0)
+    except OutputPathError as exc:  # a write that failed after the work: say so, no traceback
+        print(f"tenseg {args.command}: error: {exc}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -19,6 +19,7 @@ PACKAGES = ("estimators", "tenseg_gym", "agents")
 LAYERS = {
     "estimators": 0,
     "tenseg_gym.physics": 1,
+    "tenseg_gym.outputs": 1,
     "tenseg_gym.sensing": 2,
     "tenseg_gym.envs": 3,
     "tenseg_gym.studies": 4,

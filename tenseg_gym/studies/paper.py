@@ -10,15 +10,18 @@ and c cancel), from e(0) = 0.03 in every minimal coordinate.
 from __future__ import annotations
 
 import csv
-import json
+import io
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import scipy.linalg
+from matplotlib.figure import Figure
 
 from estimators import LinearSystem, Luenberger, observer_gain, zoh
 
+from .. import outputs
 from ..physics.coordinates import Basis
 from ..physics.library import load_structure
 from ..physics.model import TensegrityModel
@@ -169,28 +172,19 @@ def run_paper_study(
 
 
 def write_paper_outputs(study: PaperStudy, out_dir: Path, json_path: Path | None = None) -> dict:
-    """Write fig2.png, fig2.csv and the JSON file; returns the paths written."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    out_dir.mkdir(parents=True, exist_ok=True)
+    """Write fig2.png, fig2.csv and the JSON file, each atomically; returns the paths."""
     json_path = json_path or out_dir / "paper.json"
-    json_path.parent.mkdir(parents=True, exist_ok=True)
-    json_path.write_text(json.dumps(study.to_json(), indent=1))
-    with open(out_dir / "fig2.csv", "w", newline="") as handle:
-        writer = csv.writer(handle)
-        writer.writerow(["t", "error_norm", "error_norm_discrete_observer", "error_norm_rotated"])
-        for row in zip(
-            study.t,
-            study.error_norm,
-            study.error_norm_discrete,
-            study.error_norm_rotated,
-            strict=True,
-        ):
-            writer.writerow([f"{v:.10g}" for v in row])
-    fig, ax = plt.subplots(figsize=(6, 3.6))
+    outputs.write_json(json_path, study.to_json())
+    table = io.StringIO(newline="")
+    writer = csv.writer(table)
+    writer.writerow(["t", "error_norm", "error_norm_discrete_observer", "error_norm_rotated"])
+    for row in zip(
+        study.t, study.error_norm, study.error_norm_discrete, study.error_norm_rotated, strict=True
+    ):
+        writer.writerow([f"{v:.10g}" for v in row])
+    outputs.write_text(out_dir / "fig2.csv", table.getvalue())
+    fig = Figure(figsize=(6, 3.6))  # no pyplot: the caller's backend is left alone
+    ax = fig.subplots()
     label = "canonical N" if study.basis == "canonical" else "N = orth(D)"
     ax.plot(study.t, study.error_norm, label=f"|e(t)|, {label}")
     ax.plot(study.t, study.error_norm_discrete, "--", label="discrete ZOH observer")
@@ -201,15 +195,21 @@ def write_paper_outputs(study: PaperStudy, out_dir: Path, json_path: Path | None
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    fig.savefig(out_dir / "fig2.png", dpi=120)
-    plt.close(fig)
+    with outputs.atomic_path(out_dir / "fig2.png") as temporary:
+        fig.savefig(temporary, dpi=120, format="png")
     return {"png": out_dir / "fig2.png", "csv": out_dir / "fig2.csv", "json": json_path}
 
 
 def run(args) -> int:
     """``tenseg paper``: run the study, write the outputs, print a summary."""
+    try:  # checked before the study runs
+        out_dir = outputs.check_output_folder(args.out, "--out")
+        json_path = outputs.check_output_file(args.json, "--json") if args.json else None
+    except outputs.OutputPathError as exc:
+        print(f"tenseg paper: error: {exc}", file=sys.stderr)
+        return 2
     study = run_paper_study(t_final=args.t_final, dt=args.dt, basis=args.basis)
-    paths = write_paper_outputs(study, Path(args.out), Path(args.json) if args.json else None)
+    paths = write_paper_outputs(study, out_dir, json_path)
     print(f"Paper Section VI (X tensegrity, Luenberger observer, basis {study.basis})")
     print(f"  open-loop eigenvalues: max real part {study.open_loop_eigenvalues.real.max():+.4f}")
     print(

@@ -76,15 +76,17 @@ def test_short_training_run_saves_reloads_and_evaluates(tmp_path):
         ]
     )  # fmt: skip
     assert code == 0
-    for name in ["model.zip", "config.json", "vecnormalize.pkl"]:
+    for name in ["model.zip", "config.json", "normalization.json"]:
         assert (out / name).is_file()
+    assert not (out / "vecnormalize.pkl").exists()  # no pickle is written
     monitor = list((out / "monitor").glob("*.monitor.csv"))
     assert monitor and len(monitor[0].read_text().splitlines()) >= 3  # header + an episode
     config = json.loads((out / "config.json").read_text())
     assert config["estimator"] == "ekf" and config["hyperparameters"]["n_steps"] == 512
     assert config["frame"] == "body"  # the default for an estimate
-    policy = SB3Policy.load(out)
+    assert config["complete"] and config["steps_done"] >= 1024
     _, env, settings = make_policy_and_env("TensegGym/X-v0", str(out))
+    policy = SB3Policy.load(out, env)
     assert settings["frame"] == "body"  # eval rebuilds the observation it was trained on
     result = evaluate(env, policy, episodes=1)
     assert np.isfinite(result["return_mean"])

@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import json
+import signal
+import subprocess
+import sys
+import time
 
 import pytest
 
@@ -125,3 +129,27 @@ def test_non_positive_counts_exit_2(flag, capsys):
 def test_bad_noise_exits_2(capsys):
     assert main(["bench", "--noise", "-1"]) == 2
     assert "--noise" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_ctrl_c_keeps_the_finished_runs(tmp_path, quick):
+    """SIGINT to a running ``tenseg bench --jobs 2``: exit 130 at once, no traceback, and
+    the JSON holds the runs that had finished, marked incomplete. (The ``quick`` fixture
+    has compiled the kernels, so the run is under way when the signal comes.)"""
+    path = tmp_path / "partial.json"
+    process = subprocess.Popen(
+        [sys.executable, "-m", "tenseg_gym.cli", "bench", "--jobs", "2", "--json", str(path)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    time.sleep(12.0)
+    assert process.poll() is None, "the run ended before the signal"
+    process.send_signal(signal.SIGINT)
+    _, err = process.communicate(timeout=60)
+    assert process.returncode == 130, err
+    assert "Traceback" not in err and "interrupted" in err
+    data = json.loads(path.read_text())
+    assert data["config"]["complete"] is False
+    assert 0 < data["config"]["finished_runs"] < 240
+    assert data["rows"] and all(1 <= row["runs"] <= 10 for row in data["rows"])

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from rich.console import Console
 
+from ...outputs import OutputPathError, check_output_file, check_output_folder
 from .config import (
     BUILTIN_ESTIMATORS,
     DEFAULT_SCENARIOS,
@@ -61,14 +62,32 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
+    try:  # every output path is checked before any work, so no finished run is lost
+        if args.json:
+            check_output_file(args.json, "--json")
+        if args.csv:
+            check_output_file(args.csv, "--csv")
+        if args.plot:
+            check_output_folder(args.plot, "--plot")
+    except OutputPathError as exc:
+        print(f"tenseg bench: error: {exc}", file=sys.stderr)
+        return 2
     config = resolve_config(args)
     data = run_bench(config, progress=not getattr(args, "no_progress", False))
     data["config"]["command"] = command_line(args)
     data["config"]["cpus"] = os.cpu_count()
+    complete = data["config"]["complete"]
     console = Console()
     if not console.is_terminal:
         console = Console(width=200)
-    console.print(render_table(data["rows"], data["config"]))
+    if data["rows"]:
+        console.print(render_table(data["rows"], data["config"]))
+    if not complete:
+        print(
+            f"tenseg bench: interrupted: {data['config']['finished_runs']} runs had finished; "
+            'writing them (marked "complete": false)',
+            file=sys.stderr,
+        )
     if args.json:
         write_json(Path(args.json), data)
         print(f"wrote {args.json}")
@@ -78,4 +97,4 @@ def run(args: argparse.Namespace) -> int:
     if args.plot:
         paths = write_plots(Path(args.plot), data)
         print(f"wrote {len(paths)} plots to {args.plot}")
-    return 0
+    return 0 if complete else 130

@@ -3,19 +3,17 @@
 from __future__ import annotations
 
 import csv
-import json
+import io
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
+from rich.table import Table
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402  (after choosing the Agg backend)
-import numpy as np  # noqa: E402
-from rich.table import Table  # noqa: E402
-
-from .config import ROW_FIELDS  # noqa: E402
+from ... import outputs
+from .config import ROW_FIELDS
 
 
 def _fmt(value: Any, spec: str = ".3g") -> str:
@@ -93,26 +91,31 @@ def render_table(rows: Sequence[dict], config: dict):
 
 
 def write_json(path: Path, data: dict) -> None:
-    """``{"config", "rows"}`` as JSON."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps({"config": data["config"], "rows": data["rows"]}, indent=1))
+    """``{"config", "rows"}`` as JSON, written atomically."""
+    outputs.write_json(path, {"config": data["config"], "rows": data["rows"]})
 
 
 def write_csv(path: Path, rows: Iterable[dict]) -> None:
-    """One line per row; ``anees_band`` as two columns ``anees_band_low/high``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
+    """One line per row; ``anees_band`` as two columns ``anees_band_low/high``; atomic."""
     fields = [f for f in ROW_FIELDS if f != "anees_band"]
     fields.insert(fields.index("anees") + 1, "anees_band_low")
     fields.insert(fields.index("anees_band_low") + 1, "anees_band_high")
-    with open(path, "w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=fields)
-        writer.writeheader()
-        for row in rows:
-            flat = {k: row.get(k) for k in fields if k in row}
-            band = row.get("anees_band")
-            flat["anees_band_low"] = None if band is None else band[0]
-            flat["anees_band_high"] = None if band is None else band[1]
-            writer.writerow({k: "" if v is None else v for k, v in flat.items()})
+    text = io.StringIO(newline="")
+    writer = csv.DictWriter(text, fieldnames=fields)
+    writer.writeheader()
+    for row in rows:
+        flat = {k: row.get(k) for k in fields if k in row}
+        band = row.get("anees_band")
+        flat["anees_band_low"] = None if band is None else band[0]
+        flat["anees_band_high"] = None if band is None else band[1]
+        writer.writerow({k: "" if v is None else v for k, v in flat.items()})
+    outputs.write_text(path, text.getvalue())
+
+
+def _save_figure(fig, path: Path) -> None:
+    """Save a figure as PNG atomically (dpi 110)."""
+    with outputs.atomic_path(path) as temporary:
+        fig.savefig(temporary, dpi=110, format="png")
 
 
 def write_plots(folder: Path, data: dict) -> list[Path]:
@@ -124,7 +127,8 @@ def write_plots(folder: Path, data: dict) -> list[Path]:
     for label, curves in data["curves"].items():
         if not curves:
             continue
-        fig, ax = plt.subplots(figsize=(6.4, 3.8))
+        fig = Figure(figsize=(6.4, 3.8))
+        ax = fig.subplots()
         for name, (dt, runs) in curves.items():
             t = dt * np.arange(runs.shape[1])
             with np.errstate(all="ignore"):
@@ -140,8 +144,7 @@ def write_plots(folder: Path, data: dict) -> list[Path]:
         ax.legend(fontsize=8)
         fig.tight_layout()
         path = folder / f"error_{label}.png"
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
+        _save_figure(fig, path)
         written.append(path)
     rows = data["rows"]
     scenarios = []
@@ -151,7 +154,8 @@ def write_plots(folder: Path, data: dict) -> list[Path]:
             key += f"\n{row['noise']:g}"
         if key not in scenarios:
             scenarios.append(key)
-    fig, ax = plt.subplots(figsize=(max(6.0, 0.55 * len(scenarios) * len(estimators) / 2), 4.2))
+    fig = Figure(figsize=(max(6.0, 0.55 * len(scenarios) * len(estimators) / 2), 4.2))
+    ax = fig.subplots()
     width = 0.8 / max(len(estimators), 1)
     index = {key: i for i, key in enumerate(scenarios)}
     for j, name in enumerate(estimators):
@@ -173,7 +177,6 @@ def write_plots(folder: Path, data: dict) -> list[Path]:
     ax.legend(fontsize=8)
     fig.tight_layout()
     path = folder / "rmse.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save_figure(fig, path)
     written.append(path)
     return written

@@ -4,10 +4,11 @@ aggregate the metrics (defined in :mod:`.config`), over a process pool."""
 from __future__ import annotations
 
 import math
+import multiprocessing
+import signal
 import time
 import zlib
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -337,8 +338,22 @@ def aggregate(cell: Cell, estimator: str, results: Sequence[TaskResult]) -> dict
     return row
 
 
-def _execute(tasks: list[Task], jobs: int, progress: bool) -> list[TaskResult]:
-    """Run tasks (in processes when jobs > 1) with a progress bar; input order kept."""
+def _ignore_sigint() -> None:
+    """Pool worker initializer: Ctrl-C is the parent's to handle (it stops the pool)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _indexed_task(item: tuple[int, Task]) -> tuple[int, TaskResult]:
+    index, task = item
+    return index, run_task(task)
+
+
+def _execute(tasks: list[Task], jobs: int, progress: bool) -> tuple[list[TaskResult], bool]:
+    """Run tasks (in processes when jobs > 1) with a progress bar, input order kept.
+
+    Returns (the finished results, complete). Ctrl-C stops the workers at once
+    (``Pool.terminate``) and returns what had finished, with complete = False.
+    """
     console = Console(stderr=True)
     bar = Progress(
         "[progress.description]{task.description}",
@@ -350,27 +365,40 @@ def _execute(tasks: list[Task], jobs: int, progress: bool) -> list[TaskResult]:
         transient=False,
     )
     results: list[TaskResult | None] = [None] * len(tasks)
+    complete = True
     with bar:
         job = bar.add_task("tenseg bench", total=len(tasks))
-        if jobs <= 1:
-            for i, task in enumerate(tasks):
-                results[i] = run_task(task)
-                bar.advance(job)
-        else:
-            # expensive (large) structures first, for a better balance at the end
-            order = sorted(
-                range(len(tasks)), key=lambda i: (-STRUCTURES.index(tasks[i].cell.structure), i)
-            )
-            with ProcessPoolExecutor(max_workers=min(jobs, len(tasks))) as pool:
-                futures = {pool.submit(run_task, tasks[i]): i for i in order}
-                for future in as_completed(futures):
-                    results[futures[future]] = future.result()
+        try:
+            if jobs <= 1:
+                for i, task in enumerate(tasks):
+                    results[i] = run_task(task)
                     bar.advance(job)
-    return [r for r in results if r is not None]
+            else:
+                # expensive (large) structures first, for a better balance at the end
+                order = sorted(
+                    range(len(tasks)),
+                    key=lambda i: (-STRUCTURES.index(tasks[i].cell.structure), i),
+                )
+                pool = multiprocessing.Pool(min(jobs, len(tasks)), initializer=_ignore_sigint)
+                try:
+                    items = [(i, tasks[i]) for i in order]
+                    for index, result in pool.imap_unordered(_indexed_task, items):
+                        results[index] = result
+                        bar.advance(job)
+                    pool.close()
+                finally:
+                    pool.terminate()
+                    pool.join()
+        except KeyboardInterrupt:
+            complete = False
+    return [r for r in results if r is not None], complete
 
 
 def run_bench(config: BenchConfig, progress: bool = True) -> dict:
     """Run the benchmark; returns ``{"config": ..., "rows": [...], "curves": ...}``.
+
+    ``config["complete"]`` is False when Ctrl-C stopped the run: the rows then cover
+    the runs that had finished (``runs`` per row; cells with none are left out).
 
     ``curves[label][estimator]`` is the (M, T+1) array of error norms (for plots;
     not written to JSON).
@@ -382,7 +410,7 @@ def run_bench(config: BenchConfig, progress: bool = True) -> dict:
         for seed in range(config.seeds)
     ]
     start = time.perf_counter()
-    results = _execute(tasks, config.jobs, progress)
+    results, complete = _execute(tasks, config.jobs, progress)
     elapsed = time.perf_counter() - start
     by_cell: dict[int, list[TaskResult]] = {}
     for result in results:
@@ -390,6 +418,8 @@ def run_bench(config: BenchConfig, progress: bool = True) -> dict:
     rows, curves = [], {}
     for i, cell in enumerate(cells):
         group = sorted(by_cell.get(i, []), key=lambda r: r.seed)
+        if not group:
+            continue  # interrupted before any run of this cell finished
         curves[cell.label()] = {}
         for name in config.estimators:
             rows.append(aggregate(cell, name, group))
@@ -398,4 +428,6 @@ def run_bench(config: BenchConfig, progress: bool = True) -> dict:
                 curves[cell.label()][name] = (SAMPLE_TIME[cell.structure], np.array(runs))
     data = config.to_json()
     data["elapsed_s"] = round(elapsed, 2)
+    data["complete"] = complete
+    data["finished_runs"] = len(results)
     return {"config": data, "rows": rows, "curves": curves}
