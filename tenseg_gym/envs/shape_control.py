@@ -140,10 +140,12 @@ class TensegrityShapeEnv(gym.Env):
         self.observation_space = _observation_box(size)
         self._renderer: StructureRenderer | None = None
         self._r = self._v = self._u = None
+        self._ended: tuple[np.ndarray, dict] | None = None  # (obs, info) once terminated
 
     # -------------------------------------------------------------- gym api
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
+        super().reset(seed=check_seed(seed))
+        self._ended = None
         r, v = self.task.initial_state(self.np_random)
         self._r, self._v = r[None].copy(), v[None].copy()
         self._u = np.zeros((1, self.task.n_controls))
@@ -157,12 +159,19 @@ class TensegrityShapeEnv(gym.Env):
         if self._r is None:
             raise RuntimeError("call reset() before step()")
         action = check_action(action, self.action_space.shape)
+        if self._ended is not None:
+            # the episode is over: it stays over (same observation, no reward) until reset
+            gym.logger.warn("step() called after the episode terminated: call reset()")
+            obs, info = self._ended
+            return obs.copy(), 0.0, True, False, dict(info)
         task = self.task
         self._u = task.command(action[None], self._u)
         forces = task.process_forces([self.np_random])
         status, reward, error = task.transition(self._r, self._v, self._u, action[None], forces)
         y = task.measure(self._r, self._v, [self.np_random])[0]
         obs, info = self._observe(y, status[0], float(error[0]))
+        if status[0] is not None:
+            self._ended = (obs.copy(), dict(info))
         if self.render_mode == "human":
             self.render()
         return obs, float(reward[0]), status[0] is not None, False, info
@@ -223,8 +232,22 @@ def _observation_box(size: int) -> spaces.Box:
     return spaces.Box(-OBSERVATION_BOUND, OBSERVATION_BOUND, (size,), dtype=np.float64)
 
 
+def check_seed(seed: Any) -> int | None:
+    """A reset seed as a Python int (NumPy integers accepted), or None; a clear error for
+    anything else or a negative seed."""
+    if seed is None:
+        return None
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
+        raise TypeError(f"seed must be a whole number >= 0 or None, got {seed!r}")
+    if seed < 0:
+        raise ValueError(f"seed must be >= 0, got {seed}")
+    return int(seed)
+
+
 def check_action(action, shape: tuple[int, ...]) -> np.ndarray:
-    """Action as float64 (shape,); ValueError for a wrong shape or NaN/inf."""
+    """Action as float64 (shape,); ValueError for a wrong shape, complex values or NaN/inf."""
+    if np.iscomplexobj(action):
+        raise ValueError(f"action must be real, got complex values {action}")
     array = np.asarray(action, dtype=np.float64)
     if array.shape != shape:
         raise ValueError(f"action must have shape {shape}, got {array.shape}")
@@ -298,10 +321,10 @@ class TensegrityShapeVectorEnv(VectorEnv):
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
         if seed is None:
             seeds = [None] * self.num_envs
-        elif isinstance(seed, int):
-            seeds = [seed + i for i in range(self.num_envs)]
+        elif isinstance(seed, int | np.integer) and not isinstance(seed, bool):
+            seeds = [check_seed(seed) + i for i in range(self.num_envs)]
         else:
-            seeds = list(seed)
+            seeds = [check_seed(s) for s in seed]
             if len(seeds) != self.num_envs:
                 raise ValueError(f"seed list must have {self.num_envs} entries, got {len(seeds)}")
         if seed is not None or not self._rngs:
@@ -312,6 +335,8 @@ class TensegrityShapeVectorEnv(VectorEnv):
         return self._observations(), self._infos([None] * self.num_envs)
 
     def step(self, actions):
+        if not self._rngs:
+            raise RuntimeError("call reset() before step()")
         actions = check_action(actions, self.action_space.shape)
         task = self.task
         rewards = np.zeros(self.num_envs)

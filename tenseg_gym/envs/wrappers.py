@@ -30,7 +30,9 @@ class EstimatorWrapper(gym.Wrapper):
             built for ``env.unwrapped.control_view().system``.
         include_covariance: append the diagonal of P to the observation (zeros for an
             estimator without covariance).
-        **options: passed to ``make_estimator``.
+        **options: passed to ``build_estimator`` / ``make_estimator``; ``P0`` replaces the
+            initial covariance (default: the env's, that of its reset distribution) at
+            every reset.
 
     Per step the estimator predicts with the rest-length command the env held over the
     step (the env's ``rest_length_change`` property) and updates with the new reading,
@@ -63,7 +65,7 @@ class EstimatorWrapper(gym.Wrapper):
         view = base.control_view()
         self.system = view.system
         self.x_eq = view.x_eq
-        self.P0 = view.initial_covariance
+        self.P0 = np.asarray(options.pop("P0", view.initial_covariance), dtype=float)
         if isinstance(estimator, Estimator):
             if (estimator.dim_x, estimator.dim_y) != (self.system.dim_x, self.system.dim_y):
                 raise ValueError(

@@ -365,3 +365,48 @@ def test_control_view_is_what_controllers_need():
     np.testing.assert_allclose(env.unwrapped.rest_length_change, view.max_change)
     with pytest.raises(RuntimeError, match="reset"):
         _ = gym.make("TensegGym/Prism-v0").unwrapped.rest_length_change
+
+
+def test_small_misuses_get_clear_errors_or_the_obvious_behaviour():
+    vec = gym.make_vec("TensegGym/X-v0", 2, vectorization_mode="vector_entry_point")
+    with pytest.raises(RuntimeError, match="reset"):
+        vec.step(np.zeros((2, 4)))
+    a = vec.reset(seed=np.int64(5))[0]
+    np.testing.assert_array_equal(a, vec.reset(seed=5)[0])  # numpy integer seeds
+    env = gym.make("TensegGym/X-v0")
+    np.testing.assert_array_equal(env.reset(seed=np.int64(7))[0], env.reset(seed=7)[0])
+    with pytest.raises(ValueError, match=">= 0"):
+        env.reset(seed=-1)
+    with pytest.raises(ValueError, match="real"):
+        env.step(np.array([0.1j, 0, 0, 0]))
+    # an estimator option P0 replaces the initial covariance (no "multiple values" error)
+    P0 = 1e-4 * np.eye(12)
+    wrapped = gym.make("TensegGym/X-v0", estimator="ekf", estimator_options={"P0": P0})
+    wrapped.reset(seed=0)
+    np.testing.assert_array_equal(_estimator_wrapper(wrapped).P0, P0)
+
+
+def test_terminated_stays_terminated_until_reset():
+    # a collapse threshold at 99.9% of the equilibrium lengths: the first shortening ends it
+    env = TensegrityShapeEnv(structure="x", collapse_ratio=0.999)
+    env.reset(seed=0)
+    done, steps = False, 0
+    while not done:
+        _, _, done, _, info = env.step(-np.ones(4, dtype=np.float32))
+        steps += 1
+        assert steps < 100
+    assert info["terminated_by"] == "collapsed"
+    final = env._r.copy()
+    with pytest.warns(UserWarning, match="after the episode terminated"):
+        obs, reward, terminated, truncated, again = env.step(np.ones(4, dtype=np.float32))
+    assert terminated and not truncated and reward == 0.0
+    assert again["terminated_by"] == info["terminated_by"]
+    np.testing.assert_array_equal(env._r, final)  # no physics after the end
+    env.reset(seed=1)
+    assert env._ended is None  # reset starts a new episode
+
+
+def _estimator_wrapper(env):
+    while not isinstance(env, EstimatorWrapper):
+        env = env.env
+    return env
