@@ -20,7 +20,6 @@ from estimators import (
     rmse,
 )
 from estimators.systems import LinearSystem
-from tenseg_gym.physics import kernel
 from tenseg_gym.sensing import (
     CableLengthSensor,
     NodeDistanceSensor,
@@ -100,11 +99,9 @@ def test_Q_matches_monte_carlo_of_the_injected_noise(sensor, rng):
     forces = model.external_forces + system.process_force_std * rng.standard_normal(
         (N, system.substeps, model.n_nodes, model.dim)
     )
-    rest = np.broadcast_to(model.rest_length, (N, model.n_members)).copy()
-    pi, pj, mu, _, gamma, one_sided, axial = model.kernel_args()
-    kernel.step_batch(
-        r, v, system.substeps, system.physics_dt, system.method, pi, pj, mu, rest, gamma,
-        one_sided, axial, model.inv_mass, forces, model.gravity,
+    model.step_batch(
+        r, v, None, system.physics_dt, substeps=system.substeps, forces=forces,
+        integrator=system.integrator,
     )  # fmt: skip
     x_next = np.array([system.state(ri, vi) for ri, vi in zip(r, v, strict=True)])
     mean = system.f(system.reference_state, np.zeros(system.dim_u))

@@ -186,7 +186,7 @@ def test_slack_cable_carries_no_force():
     from tenseg_gym.physics import kernel
 
     jd, jv, jr = kernel.member_jacobians(
-        model.member_vectors(r), v[model.pj] - v[model.pi], *model.kernel_args()[2:]
+        model.member_vectors(r), v[model.pj] - v[model.pi], model.law, model.rest_length
     )
     assert not jd[k].any() and not jv[k].any() and not jr[k].any()
     # the same cable stretched pulls

@@ -14,7 +14,6 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from ..physics import kernel
 from ..physics.coordinates import flat_index
 from ..physics.equilibrium import find_equilibrium
 from ..physics.library import load_structure
@@ -244,7 +243,6 @@ class ShapeTask:
         self.dim_y = sensor.dim(model)
         self.sensor_std = sensor.std(model)
         self.dim_x = self.system.dim_x
-        self._kernel_args = model.kernel_args()
         order = flat_index(n, model.dim, model.ordering).ravel()
         self._z_map = np.ascontiguousarray((model.N.T @ model.D)[:, order])  # z from flat r
 
@@ -275,14 +273,9 @@ class ShapeTask:
 
         u (B, k) rest-length changes in m; forces (B, frame_skip, n, dim) node forces in N.
         """
-        model = self.model
-        pi, pj, mu, _, gamma, one_sided, axial = self._kernel_args
-        rest = np.broadcast_to(model.rest_length, (r.shape[0], model.n_members)).copy()
-        rest[:, model.actuated] += u
-        stepper = kernel.step_batch_parallel if r.shape[0] >= PARALLEL_BATCH else kernel.step_batch
-        stepper(
-            r, v, self.frame_skip, self.system.physics_dt, self.system.method, pi, pj, mu,
-            rest, gamma, one_sided, axial, model.inv_mass, forces, model.gravity,
+        self.model.step_batch(
+            r, v, u, self.system.physics_dt, substeps=self.frame_skip, forces=forces,
+            integrator=self.system.integrator, parallel=r.shape[0] >= PARALLEL_BATCH,
         )  # fmt: skip
 
     def transition(

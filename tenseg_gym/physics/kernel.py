@@ -14,18 +14,52 @@ f is the force on node j (node i gets -f). A cable with L <= rho is slack: f = 0
 A member whose nodes coincide (L = 0, only after a collapse) has no direction and no
 force.
 
-Shapes: n nodes, m members, dim 2 or 3; positions in m, velocities in m/s, forces in N.
-Member parameter arrays are (m,): ``pi, pj`` int64 node indices, ``one_sided`` bool,
-``stiffness`` N/m, ``rest`` m, ``damping`` N s/m; ``axial`` is a bool flag.
+Shapes and units: n nodes, m members, dim 2 or 3; positions r (n, dim) in m, velocities
+v (n, dim) in m/s, forces in N, accelerations in m/s^2, times in s. The member
+parameters that do not change during a run travel as one :class:`MemberLaw`; the rest
+lengths ``rest`` (m,) in m are a separate argument because controls change them (per
+call, and per copy in the batched steppers). Node arguments: ``inv_mass`` (n,) 1/kg,
+``external`` (n, dim) N (held over a step), ``gravity`` (dim,) m/s^2. ``method`` is
+:data:`RK4` or :data:`SYMPLECTIC_EULER`; ``work`` is an (8, n, dim) scratch array.
+
+RK4 is written once, as stages of the second-order system x' = y, y' = a(x, y)
+(:func:`_stage_point`, :func:`_rk4_combine`): the plain step applies it to (r, v) and
+the tangent step to (r, v) and to their tangents with the same helpers and the same
+arithmetic, so both advance the state to the same bits.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit, prange
 
 RK4 = 0
 SYMPLECTIC_EULER = 1
+#: integrator name -> ``method`` code of the steppers
+METHODS = {"rk4": RK4, "symplectic-euler": SYMPLECTIC_EULER}
+
+
+class MemberLaw(NamedTuple):
+    """The member parameters of the force law, in member order (all but the rest lengths).
+
+    ``pi``, ``pj`` (m,) int64 node indices of the two ends (f acts on node pj, -f on pi);
+    ``stiffness`` (m,) mu in N/m; ``damping`` (m,) gamma in N s/m; ``one_sided`` (m,) bool
+    (cables: no force when slack); ``axial``: True for axial damping, False for the
+    paper's vector damping. numba takes it as one argument.
+    """
+
+    pi: np.ndarray
+    pj: np.ndarray
+    stiffness: np.ndarray
+    damping: np.ndarray
+    one_sided: np.ndarray
+    axial: bool
+
+
+# ---------------------------------------------------------------------------
+# The member law
 
 
 @njit(cache=True, inline="always")
@@ -55,24 +89,34 @@ def _member_force(dl, dv, mu, rho, gamma, one_sided, axial, out):
 
 
 @njit(cache=True)
-def member_forces(delta, delta_dot, stiffness, rest, damping, one_sided, axial):
-    """(m, dim) member forces f from member vectors delta (m, dim) and rates (m, dim)."""
+def member_forces(
+    delta: np.ndarray, delta_dot: np.ndarray, law: MemberLaw, rest: np.ndarray
+) -> np.ndarray:
+    """(m, dim) member forces f in N (on the j ends) from member vectors delta (m, dim) m,
+    their rates delta_dot (m, dim) m/s and rest lengths rest (m,) m.
+
+    Only the law's stiffness, damping, one_sided and axial are used (delta is given).
+    """
     m, dim = delta.shape
     out = np.zeros((m, dim))
     for k in range(m):
         _member_force(
-            delta[k], delta_dot[k], stiffness[k], rest[k], damping[k], one_sided[k], axial, out[k]
-        )
+            delta[k], delta_dot[k], law.stiffness[k], rest[k], law.damping[k],
+            law.one_sided[k], law.axial, out[k],
+        )  # fmt: skip
     return out
 
 
 @njit(cache=True, inline="always")
-def node_forces(r, v, pi, pj, stiffness, rest, damping, one_sided, axial, out):
-    """Net elastic node forces D^T f into ``out`` (n, dim), overwriting it.
+def node_forces(r, v, law, rest, out):
+    """Net elastic node forces D^T f (n, dim) in N into ``out``, overwriting it.
 
     The same law as :func:`_member_force`, written out with scalars (this is the hot
     loop of every simulation).
     """
+    pi, pj = law.pi, law.pj
+    stiffness, damping = law.stiffness, law.damping
+    one_sided, axial = law.one_sided, law.axial
     n, dim = r.shape
     for i in range(n):
         for a in range(dim):
@@ -112,13 +156,21 @@ def node_forces(r, v, pi, pj, stiffness, rest, damping, one_sided, axial, out):
 
 @njit(cache=True, inline="always")
 def accelerations(
-    r, v, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass, external, gravity, out
-):
-    """Node accelerations (n, dim) into ``out``: H^-1 (D^T f + external) + gravity.
+    r: np.ndarray,
+    v: np.ndarray,
+    law: MemberLaw,
+    rest: np.ndarray,
+    inv_mass: np.ndarray,
+    external: np.ndarray,
+    gravity: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """Node accelerations (n, dim) in m/s^2 into ``out``: H^-1 (D^T f + external) + gravity.
 
-    inv_mass (n,) 1/kg; external (n, dim) N; gravity (dim,) m/s^2.
+    r (n, dim) m, v (n, dim) m/s, rest (m,) m, inv_mass (n,) 1/kg, external (n, dim) N,
+    gravity (dim,) m/s^2.
     """
-    node_forces(r, v, pi, pj, stiffness, rest, damping, one_sided, axial, out)
+    node_forces(r, v, law, rest, out)
     n, dim = r.shape
     for i in range(n):
         for a in range(dim):
@@ -126,149 +178,13 @@ def accelerations(
 
 
 @njit(cache=True)
-def step(
-    r, v, dt, method, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass, external,
-    gravity, work,
-):  # fmt: skip
-    """Advance (r, v) in place by one step of ``dt`` s with ``method`` (RK4 or SYMPLECTIC_EULER).
+def member_jacobians(
+    delta: np.ndarray, delta_dot: np.ndarray, law: MemberLaw, rest: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-member Jacobians of the force law at member vectors delta (m, dim) m, rates
+    delta_dot (m, dim) m/s and rest lengths rest (m,) m.
 
-    ``work`` is an (8, n, dim) scratch array. Rest lengths and external forces are held
-    constant over the step.
-    """
-    n, dim = r.shape
-    if method == SYMPLECTIC_EULER:
-        acc = work[0]
-        accelerations(
-            r, v, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass, external,
-            gravity, acc,
-        )  # fmt: skip
-        for i in range(n):
-            for a in range(dim):
-                v[i, a] += dt * acc[i, a]
-                r[i, a] += dt * v[i, a]
-        return
-    k1, k2, k3, k4 = work[0], work[1], work[2], work[3]
-    rt, vt, v2, v3 = work[4], work[5], work[6], work[7]
-    half = 0.5 * dt
-    accelerations(
-        r, v, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass, external, gravity, k1
-    )
-    for i in range(n):
-        for a in range(dim):
-            v2[i, a] = v[i, a] + half * k1[i, a]
-            rt[i, a] = r[i, a] + half * v[i, a]
-    accelerations(
-        rt, v2, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass, external, gravity,
-        k2,
-    )  # fmt: skip
-    for i in range(n):
-        for a in range(dim):
-            rt[i, a] = r[i, a] + half * v2[i, a]
-            v3[i, a] = v[i, a] + half * k2[i, a]
-    accelerations(
-        rt, v3, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass, external, gravity,
-        k3,
-    )  # fmt: skip
-    for i in range(n):
-        for a in range(dim):
-            rt[i, a] = r[i, a] + dt * v3[i, a]
-            vt[i, a] = v[i, a] + dt * k3[i, a]
-    accelerations(
-        rt, vt, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass, external, gravity,
-        k4,
-    )  # fmt: skip
-    sixth = dt / 6.0
-    for i in range(n):
-        for a in range(dim):
-            r[i, a] += sixth * (v[i, a] + 2.0 * v2[i, a] + 2.0 * v3[i, a] + vt[i, a])
-            v[i, a] += sixth * (k1[i, a] + 2.0 * k2[i, a] + 2.0 * k3[i, a] + k4[i, a])
-
-
-@njit(cache=True)
-def integrate(
-    r0, v0, n_steps, dt, method, pi, pj, stiffness, rest0, damping, one_sided, axial, inv_mass,
-    external, gravity, actuated, controls, record_every,
-):  # fmt: skip
-    """Integrate one system for ``n_steps`` steps; return (r_hist, v_hist).
-
-    controls (rows, k) are rest-length changes (m) of the ``actuated`` members (k,);
-    step s uses row min(s, rows - 1), so one row means a constant control. States are
-    recorded at step 0 and every ``record_every`` steps: (n_steps // record_every + 1, n, dim).
-    """
-    n, dim = r0.shape
-    n_rec = n_steps // record_every + 1
-    r_hist = np.empty((n_rec, n, dim))
-    v_hist = np.empty((n_rec, n, dim))
-    r = r0.copy()
-    v = v0.copy()
-    rest = rest0.copy()
-    work = np.empty((8, n, dim))
-    r_hist[0] = r
-    v_hist[0] = v
-    rows = controls.shape[0]
-    last_row = -1
-    for s in range(n_steps):
-        row = min(s, rows - 1)
-        if row != last_row:
-            for c in range(actuated.shape[0]):
-                rest[actuated[c]] = rest0[actuated[c]] + controls[row, c]
-            last_row = row
-        step(
-            r, v, dt, method, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass,
-            external, gravity, work,
-        )  # fmt: skip
-        if (s + 1) % record_every == 0:
-            idx = (s + 1) // record_every
-            r_hist[idx] = r
-            v_hist[idx] = v
-    return r_hist, v_hist
-
-
-@njit(cache=True)
-def step_batch(
-    r, v, n_substeps, dt, method, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass,
-    external, gravity,
-):  # fmt: skip
-    """Advance B systems in place by ``n_substeps`` steps each (the vector env's step).
-
-    r, v (B, n, dim); rest (B, m) per-copy rest lengths; external (B, n_substeps, n, dim)
-    node forces held over each substep (process noise, pushes). Returns nothing.
-    """
-    batch, n, dim = r.shape
-    work = np.empty((8, n, dim))
-    for b in range(batch):
-        for s in range(n_substeps):
-            step(
-                r[b], v[b], dt, method, pi, pj, stiffness, rest[b], damping, one_sided, axial,
-                inv_mass, external[b, s], gravity, work,
-            )  # fmt: skip
-
-
-@njit(cache=True, parallel=True)
-def step_batch_parallel(
-    r, v, n_substeps, dt, method, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass,
-    external, gravity,
-):  # fmt: skip
-    """:func:`step_batch` with the copies spread over threads (numba prange).
-
-    Each copy runs exactly the same :func:`step` calls, so the numbers do not depend on
-    which function or how many threads stepped it. Worth it for B >= ~16.
-    """
-    batch, n, dim = r.shape
-    for b in prange(batch):
-        work = np.empty((8, n, dim))
-        for s in range(n_substeps):
-            step(
-                r[b], v[b], dt, method, pi, pj, stiffness, rest[b], damping, one_sided, axial,
-                inv_mass, external[b, s], gravity, work,
-            )  # fmt: skip
-
-
-@njit(cache=True)
-def member_jacobians(delta, delta_dot, stiffness, rest, damping, one_sided, axial):
-    """Per-member Jacobians of the force law.
-
-    Returns (J_delta (m, dim, dim), J_rate (m, dim, dim), J_rest (m, dim)):
+    Returns (J_delta (m, dim, dim) N/m, J_rate (m, dim, dim) N s/m, J_rest (m, dim) N/m):
     df/d delta, df/d delta_dot and df/d rho. Slack cables give zeros.
 
         df/d delta (spring) = -mu [(1 - rho/L) I + (rho/L) u u^T]
@@ -279,22 +195,34 @@ def member_jacobians(delta, delta_dot, stiffness, rest, damping, one_sided, axia
     jd = np.empty((m, dim, dim))
     jv = np.empty((m, dim, dim))
     jr = np.empty((m, dim))
-    member_jacobians_into(delta, delta_dot, stiffness, rest, damping, one_sided, axial, jd, jv, jr)
+    member_jacobians_into(delta, delta_dot, law, rest, jd, jv, jr)
     return jd, jv, jr
 
 
 @njit(cache=True)
 def member_jacobians_into(
-    delta, delta_dot, stiffness, rest, damping, one_sided, axial, jd, jv, jr
-):  # fmt: skip
+    delta: np.ndarray,
+    delta_dot: np.ndarray,
+    law: MemberLaw,
+    rest: np.ndarray,
+    jd: np.ndarray,
+    jv: np.ndarray,
+    jr: np.ndarray,
+) -> None:
     """:func:`member_jacobians` written into jd, jv (m, dim, dim) and jr (m, dim)."""
+    stiffness, damping, one_sided, axial = law.stiffness, law.damping, law.one_sided, law.axial
     m, dim = delta.shape
     jd[:, :, :] = 0.0
     jv[:, :, :] = 0.0
     jr[:, :] = 0.0
     u = np.empty(dim)
     for k in range(m):
-        length = np.sqrt(np.sum(delta[k] ** 2))
+        # the sum of squares in index order from 0.0, as np.sum(delta[k] ** 2) adds it
+        # (same bits), without that expression's temporary array
+        length2 = 0.0
+        for a in range(dim):
+            length2 += delta[k, a] * delta[k, a]
+        length = np.sqrt(length2)
         stretch = length - rest[k]
         if (one_sided[k] and stretch <= 0.0) or length == 0.0:
             continue
@@ -325,34 +253,217 @@ def member_jacobians_into(
 
 
 # ---------------------------------------------------------------------------
+# Integrators, written once for x' = y, y' = a(x, y) on 2-D arrays of one shape: the
+# state (r, v) (n, dim) and its tangents (d r / d p, d v / d p) (n*dim, c) alike.
+
+
+@njit(cache=True, inline="always")
+def _stage_point(x, y, h, dx, dy, x_out, y_out):
+    """An RK4 stage's argument: x_out = x + h dx, y_out = y + h dy (2-D arrays)."""
+    rows, cols = x.shape
+    for i in range(rows):
+        for a in range(cols):
+            x_out[i, a] = x[i, a] + h * dx[i, a]
+            y_out[i, a] = y[i, a] + h * dy[i, a]
+
+
+@njit(cache=True, inline="always")
+def _rk4_combine(x, y, dt, y2, y3, y4, a1, a2, a3, a4):
+    """The RK4 update in place from the stage velocities y2..y4 and accelerations a1..a4:
+    x += dt/6 (y + 2 y2 + 2 y3 + y4), y += dt/6 (a1 + 2 a2 + 2 a3 + a4)."""
+    sixth = dt / 6.0
+    rows, cols = x.shape
+    for i in range(rows):
+        for a in range(cols):
+            x[i, a] += sixth * (y[i, a] + 2.0 * y2[i, a] + 2.0 * y3[i, a] + y4[i, a])
+            y[i, a] += sixth * (a1[i, a] + 2.0 * a2[i, a] + 2.0 * a3[i, a] + a4[i, a])
+
+
+@njit(cache=True, inline="always")
+def _euler_update(x, y, dt, acc):
+    """Symplectic (semi-implicit) Euler in place: y += dt acc, then x += dt y (new y)."""
+    rows, cols = x.shape
+    for i in range(rows):
+        for a in range(cols):
+            y[i, a] += dt * acc[i, a]
+            x[i, a] += dt * y[i, a]
+
+
+@njit(cache=True, inline="always")
+def _rk4_stage(r, v, h, dr, dv, law, rest, inv_mass, external, gravity, r_out, v_out, acc):
+    """One RK4 stage of the state: (r_out, v_out) = (r + h dr, v + h dv) and its
+    accelerations into ``acc`` (all (n, dim))."""
+    _stage_point(r, v, h, dr, dv, r_out, v_out)
+    accelerations(r_out, v_out, law, rest, inv_mass, external, gravity, acc)
+
+
+@njit(cache=True)
+def step(
+    r: np.ndarray,
+    v: np.ndarray,
+    dt: float,
+    method: int,
+    law: MemberLaw,
+    rest: np.ndarray,
+    inv_mass: np.ndarray,
+    external: np.ndarray,
+    gravity: np.ndarray,
+    work: np.ndarray,
+) -> None:
+    """Advance (r, v) (n, dim) in place by one step of ``dt`` s with ``method``.
+
+    ``work`` is an (8, n, dim) scratch array. Rest lengths rest (m,) m and external
+    forces (n, dim) N are held constant over the step. Four force evaluations per RK4
+    step, one per symplectic Euler step.
+    """
+    if method == SYMPLECTIC_EULER:
+        acc = work[0]
+        accelerations(r, v, law, rest, inv_mass, external, gravity, acc)
+        _euler_update(r, v, dt, acc)
+        return
+    k1, k2, k3, k4 = work[0], work[1], work[2], work[3]
+    rt, vt, v2, v3 = work[4], work[5], work[6], work[7]
+    half = 0.5 * dt
+    accelerations(r, v, law, rest, inv_mass, external, gravity, k1)
+    _rk4_stage(r, v, half, v, k1, law, rest, inv_mass, external, gravity, rt, v2, k2)
+    _rk4_stage(r, v, half, v2, k2, law, rest, inv_mass, external, gravity, rt, v3, k3)
+    _rk4_stage(r, v, dt, v3, k3, law, rest, inv_mass, external, gravity, rt, vt, k4)
+    _rk4_combine(r, v, dt, v2, v3, vt, k1, k2, k3, k4)
+
+
+@njit(cache=True)
+def integrate(
+    r0: np.ndarray,
+    v0: np.ndarray,
+    n_steps: int,
+    dt: float,
+    method: int,
+    law: MemberLaw,
+    rest0: np.ndarray,
+    inv_mass: np.ndarray,
+    external: np.ndarray,
+    gravity: np.ndarray,
+    actuated: np.ndarray,
+    controls: np.ndarray,
+    record_every: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Integrate one system for ``n_steps`` steps of ``dt`` s; return (r_hist, v_hist).
+
+    rest0 (m,) m are the rest lengths at u = 0; controls (rows, k) are rest-length changes
+    (m) of the ``actuated`` members (k,) int64; step s uses row min(s, rows - 1), so one
+    row means a constant control. States are recorded at step 0 and every
+    ``record_every`` steps: r_hist, v_hist (n_steps // record_every + 1, n, dim).
+    """
+    n, dim = r0.shape
+    n_rec = n_steps // record_every + 1
+    r_hist = np.empty((n_rec, n, dim))
+    v_hist = np.empty((n_rec, n, dim))
+    r = r0.copy()
+    v = v0.copy()
+    rest = rest0.copy()
+    work = np.empty((8, n, dim))
+    r_hist[0] = r
+    v_hist[0] = v
+    rows = controls.shape[0]
+    last_row = -1
+    for s in range(n_steps):
+        row = min(s, rows - 1)
+        if row != last_row:
+            for c in range(actuated.shape[0]):
+                rest[actuated[c]] = rest0[actuated[c]] + controls[row, c]
+            last_row = row
+        step(r, v, dt, method, law, rest, inv_mass, external, gravity, work)
+        if (s + 1) % record_every == 0:
+            idx = (s + 1) // record_every
+            r_hist[idx] = r
+            v_hist[idx] = v
+    return r_hist, v_hist
+
+
+@njit(cache=True)
+def step_batch(
+    r: np.ndarray,
+    v: np.ndarray,
+    n_substeps: int,
+    dt: float,
+    method: int,
+    law: MemberLaw,
+    rest: np.ndarray,
+    inv_mass: np.ndarray,
+    external: np.ndarray,
+    gravity: np.ndarray,
+) -> None:
+    """Advance B systems in place by ``n_substeps`` steps of ``dt`` s each.
+
+    r, v (B, n, dim); rest (B, m) per-copy rest lengths in m; external (B, n_substeps,
+    n, dim) node forces in N held over each substep (process noise, pushes). Callers go
+    through :meth:`TensegrityModel.step_batch`, which builds ``rest`` from controls.
+    """
+    batch, n, dim = r.shape
+    work = np.empty((8, n, dim))
+    for b in range(batch):
+        for s in range(n_substeps):
+            step(r[b], v[b], dt, method, law, rest[b], inv_mass, external[b, s], gravity, work)
+
+
+@njit(cache=True, parallel=True)
+def step_batch_parallel(
+    r: np.ndarray,
+    v: np.ndarray,
+    n_substeps: int,
+    dt: float,
+    method: int,
+    law: MemberLaw,
+    rest: np.ndarray,
+    inv_mass: np.ndarray,
+    external: np.ndarray,
+    gravity: np.ndarray,
+) -> None:
+    """:func:`step_batch` with the copies spread over threads (numba prange).
+
+    Each copy runs exactly the same :func:`step` calls, so the numbers do not depend on
+    which function or how many threads stepped it. Worth it for B >= ~16.
+    """
+    batch, n, dim = r.shape
+    for b in prange(batch):
+        work = np.empty((8, n, dim))
+        for s in range(n_substeps):
+            step(r[b], v[b], dt, method, law, rest[b], inv_mass, external[b, s], gravity, work)
+
+
+# ---------------------------------------------------------------------------
 # Multi-step drivers for the sampled systems of the estimators (one numba call per
 # sample instead of one per physics substep), with and without tangents.
 
 
 @njit(cache=True)
 def step_n(
-    r, v, n_steps, dt, method, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass,
-    external, gravity, work,
-):  # fmt: skip
+    r: np.ndarray,
+    v: np.ndarray,
+    n_steps: int,
+    dt: float,
+    method: int,
+    law: MemberLaw,
+    rest: np.ndarray,
+    inv_mass: np.ndarray,
+    external: np.ndarray,
+    gravity: np.ndarray,
+    work: np.ndarray,
+) -> None:
     """``n_steps`` calls of :func:`step` in place (constant rest lengths and forces)."""
     for _ in range(n_steps):
-        step(
-            r, v, dt, method, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass,
-            external, gravity, work,
-        )  # fmt: skip
+        step(r, v, dt, method, law, rest, inv_mass, external, gravity, work)
 
 
 @njit(cache=True)
-def _tangent_forcing(
-    r, v, dr, dv, n_param, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass,
-    actuated, scratch, out,
-):  # fmt: skip
+def _tangent_forcing(r, v, dr, dv, n_param, law, rest, inv_mass, actuated, scratch, out):
     """out (n*dim, c) = da/dr dr + da/dv dv (+ da/du on the control columns), member by member.
 
     From :func:`member_jacobians`: f acts +f on node j and -f on node i, delta = r_j - r_i,
     so each member adds H^-1 D^T (J d delta); ``scratch`` holds the work arrays
     (delta, rate, jd, jv, jr, ddr, ddv, force) that step_tangent_n allocates once.
     """
+    pi, pj = law.pi, law.pj
     n, dim = r.shape
     m = pi.shape[0]
     cols = dr.shape[1]
@@ -361,9 +472,7 @@ def _tangent_forcing(
         for a in range(dim):
             delta[k, a] = r[pj[k], a] - r[pi[k], a]
             rate[k, a] = v[pj[k], a] - v[pi[k], a]
-    member_jacobians_into(
-        delta, rate, stiffness, rest, damping, one_sided, axial, jd, jvel, jrest
-    )  # fmt: skip
+    member_jacobians_into(delta, rate, law, rest, jd, jvel, jrest)
     out[:, :] = 0.0
     for k in range(m):
         slack = True
@@ -404,125 +513,78 @@ def _tangent_forcing(
 
 @njit(cache=True)
 def step_tangent_n(
-    r, v, tr, tv, n_steps, n_param, dt, method, pi, pj, stiffness, rest, damping, one_sided,
-    axial, inv_mass, external, gravity, actuated, work,
-):  # fmt: skip
+    r: np.ndarray,
+    v: np.ndarray,
+    tr: np.ndarray,
+    tv: np.ndarray,
+    n_steps: int,
+    n_param: int,
+    dt: float,
+    method: int,
+    law: MemberLaw,
+    rest: np.ndarray,
+    inv_mass: np.ndarray,
+    external: np.ndarray,
+    gravity: np.ndarray,
+    actuated: np.ndarray,
+    work: np.ndarray,
+) -> None:
     """``n_steps`` steps of :func:`step` in place that also carry tangents.
 
-    tr, tv (n*dim, c) are d r / d p and d v / d p for c parameters p: the first
-    ``n_param`` columns are state directions (no direct forcing), the last k =
-    len(actuated) columns the controls u, whose da/du forcing is added. This is the
+    tr, tv (n*dim, c) are d r / d p and d v / d p (node-major rows) for c parameters p:
+    the first ``n_param`` columns are state directions (no direct forcing), the last
+    k = len(actuated) columns the controls u, whose da/du forcing is added. This is the
     exact derivative of the discrete RK4 (or symplectic Euler) map (RK4 on the
     variational equation), with the member Jacobians applied member by member.
+
+    The state stages are computed once and serve both the tangents and the state update,
+    with the arithmetic of :func:`step` (same bits): per RK4 step, four force and four
+    Jacobian evaluations. ``work`` is an (8, n, dim) scratch array.
     """
     n, dim = r.shape
     size = n * dim
     cols = tr.shape[1]
-    m = pi.shape[0]
+    m = law.pi.shape[0]
     # delta, rate; member Jacobians; tangents of delta, delta_dot and of a member force
+    # (three allocations, viewed as the eight arrays of _tangent_forcing)
+    per_member = np.empty((3, m, dim))
+    jacobians = np.empty((2, m, dim, dim))
+    per_force = np.empty((3, dim, cols))
     scratch = (
-        np.empty((m, dim)), np.empty((m, dim)), np.empty((m, dim, dim)),
-        np.empty((m, dim, dim)), np.empty((m, dim)), np.empty((dim, cols)),
-        np.empty((dim, cols)), np.empty((dim, cols)),
+        per_member[0], per_member[1], jacobians[0], jacobians[1], per_member[2],
+        per_force[0], per_force[1], per_force[2],
     )  # fmt: skip
-    k1 = np.empty((size, cols))
-    k2 = np.empty((size, cols))
-    k3 = np.empty((size, cols))
-    k4 = np.empty((size, cols))
-    dr = np.empty((size, cols))
-    dv = np.empty((size, cols))
-    r0 = np.empty((n, dim))
-    v0 = np.empty((n, dim))
-    rs = np.empty((n, dim))
-    vs = np.empty((n, dim))
-    acc = np.empty((n, dim))
+    # tangent stages: forcing t1..t4, stage position tangent, stage velocity tangents
+    stages = np.empty((8, size, cols))
+    t1, t2, t3, t4 = stages[0], stages[1], stages[2], stages[3]
+    dr, dv2, dv3, dv4 = stages[4], stages[5], stages[6], stages[7]
+    k1, k2, k3, k4 = work[0], work[1], work[2], work[3]
+    rt, vt, v2, v3 = work[4], work[5], work[6], work[7]
     half = 0.5 * dt
-    sixth = dt / 6.0
     for _ in range(n_steps):
         if method == SYMPLECTIC_EULER:
-            _tangent_forcing(
-                r, v, tr, tv, n_param, pi, pj, stiffness, rest, damping, one_sided, axial,
-                inv_mass, actuated, scratch, k1,
-            )  # fmt: skip
-            for s in range(size):
-                for c in range(cols):
-                    tv[s, c] += dt * k1[s, c]
-                    tr[s, c] += dt * tv[s, c]
-            step(
-                r, v, dt, method, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass,
-                external, gravity, work,
-            )  # fmt: skip
+            _tangent_forcing(r, v, tr, tv, n_param, law, rest, inv_mass, actuated, scratch, t1)
+            _euler_update(tr, tv, dt, t1)
+            accelerations(r, v, law, rest, inv_mass, external, gravity, k1)
+            _euler_update(r, v, dt, k1)
             continue
-        r0[:, :] = r
-        v0[:, :] = v
-        # stage 1 at (r0, v0) with tangents (tr, tv)
-        accelerations(
-            r0, v0, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass, external,
-            gravity, acc,
-        )  # fmt: skip
-        _tangent_forcing(
-            r0, v0, tr, tv, n_param, pi, pj, stiffness, rest, damping, one_sided, axial,
-            inv_mass, actuated, scratch, k1,
-        )  # fmt: skip
-        # stage 2 at (r0 + h/2 v0, v0 + h/2 a1); tangents (tr + h/2 tv, tv + h/2 k1)
-        for i in range(n):
-            for a in range(dim):
-                rs[i, a] = r0[i, a] + half * v0[i, a]
-                vs[i, a] = v0[i, a] + half * acc[i, a]
-        for s in range(size):
-            for c in range(cols):
-                dr[s, c] = tr[s, c] + half * tv[s, c]
-                dv[s, c] = tv[s, c] + half * k1[s, c]
-        _tangent_forcing(
-            rs, vs, dr, dv, n_param, pi, pj, stiffness, rest, damping, one_sided, axial,
-            inv_mass, actuated, scratch, k2,
-        )  # fmt: skip
-        accelerations(
-            rs, vs, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass, external,
-            gravity, acc,
-        )  # fmt: skip
-        # stage 3 at (r0 + h/2 v2, v0 + h/2 a2), v2 = vs; tangents (tr + h/2 dv2, tv + h/2 k2)
-        for i in range(n):
-            for a in range(dim):
-                rs[i, a] = r0[i, a] + half * vs[i, a]
-                vs[i, a] = v0[i, a] + half * acc[i, a]
-        for s in range(size):
-            for c in range(cols):
-                dr[s, c] = tr[s, c] + half * (tv[s, c] + half * k1[s, c])
-                dv[s, c] = tv[s, c] + half * k2[s, c]
-        _tangent_forcing(
-            rs, vs, dr, dv, n_param, pi, pj, stiffness, rest, damping, one_sided, axial,
-            inv_mass, actuated, scratch, k3,
-        )  # fmt: skip
-        accelerations(
-            rs, vs, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass, external,
-            gravity, acc,
-        )  # fmt: skip
-        # stage 4 at (r0 + h v3, v0 + h a3); tangents (tr + h dv3, tv + h k3)
-        for i in range(n):
-            for a in range(dim):
-                rs[i, a] = r0[i, a] + dt * vs[i, a]
-                vs[i, a] = v0[i, a] + dt * acc[i, a]
-        for s in range(size):
-            for c in range(cols):
-                dr[s, c] = tr[s, c] + dt * (tv[s, c] + half * k2[s, c])
-                dv[s, c] = tv[s, c] + dt * k3[s, c]
-        _tangent_forcing(
-            rs, vs, dr, dv, n_param, pi, pj, stiffness, rest, damping, one_sided, axial,
-            inv_mass, actuated, scratch, k4,
-        )  # fmt: skip
-        # combine: the r tangents of the stages are tv, tv + h/2 k1, tv + h/2 k2, tv + h k3
-        for s in range(size):
-            for c in range(cols):
-                k2r = tv[s, c] + half * k1[s, c]
-                k3r = tv[s, c] + half * k2[s, c]
-                k4r = tv[s, c] + dt * k3[s, c]
-                tr[s, c] += sixth * (tv[s, c] + 2.0 * k2r + 2.0 * k3r + k4r)
-                tv[s, c] += sixth * (k1[s, c] + 2.0 * k2[s, c] + 2.0 * k3[s, c] + k4[s, c])
-        step(
-            r, v, dt, method, pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass,
-            external, gravity, work,
-        )  # fmt: skip
+        # stage 1 at (r, v); tangents (tr, tv)
+        accelerations(r, v, law, rest, inv_mass, external, gravity, k1)
+        _tangent_forcing(r, v, tr, tv, n_param, law, rest, inv_mass, actuated, scratch, t1)
+        # stage 2 at (r + h/2 v, v + h/2 k1); tangents (tr + h/2 tv, tv + h/2 t1)
+        _rk4_stage(r, v, half, v, k1, law, rest, inv_mass, external, gravity, rt, v2, k2)
+        _stage_point(tr, tv, half, tv, t1, dr, dv2)
+        _tangent_forcing(rt, v2, dr, dv2, n_param, law, rest, inv_mass, actuated, scratch, t2)
+        # stage 3 at (r + h/2 v2, v + h/2 k2); tangents (tr + h/2 dv2, tv + h/2 t2)
+        _rk4_stage(r, v, half, v2, k2, law, rest, inv_mass, external, gravity, rt, v3, k3)
+        _stage_point(tr, tv, half, dv2, t2, dr, dv3)
+        _tangent_forcing(rt, v3, dr, dv3, n_param, law, rest, inv_mass, actuated, scratch, t3)
+        # stage 4 at (r + h v3, v + h k3); tangents (tr + h dv3, tv + h t3)
+        _rk4_stage(r, v, dt, v3, k3, law, rest, inv_mass, external, gravity, rt, vt, k4)
+        _stage_point(tr, tv, dt, dv3, t3, dr, dv4)
+        _tangent_forcing(rt, vt, dr, dv4, n_param, law, rest, inv_mass, actuated, scratch, t4)
+        _rk4_combine(tr, tv, dt, dv2, dv3, dv4, t1, t2, t3, t4)
+        _rk4_combine(r, v, dt, v2, v3, vt, k1, k2, k3, k4)
 
 
 # ---------------------------------------------------------------------------
@@ -533,48 +595,58 @@ def step_tangent_n(
 
 @njit(cache=True)
 def sampled_step_jacobian(
-    x, u, r_from_x, v_from_x, x_from_rv, n_steps, dt, method,
-    pi, pj, stiffness, rest, damping, one_sided, axial, inv_mass, external, gravity,
-    actuated, work, x_next, F,
-):  # fmt: skip
-    """x_next = f(x, u) and F = df/dx of ``n_steps`` steps with rest[actuated] += u held.
+    x: np.ndarray,
+    u: np.ndarray,
+    rv_from_x: np.ndarray,
+    x_from_rv: np.ndarray,
+    n_steps: int,
+    dt: float,
+    method: int,
+    law: MemberLaw,
+    rest: np.ndarray,
+    inv_mass: np.ndarray,
+    external: np.ndarray,
+    gravity: np.ndarray,
+    actuated: np.ndarray,
+    work: np.ndarray,
+    x_next: np.ndarray,
+    F: np.ndarray,
+) -> None:
+    """x_next = f(x, u) and F = df/dx of ``n_steps`` steps of ``dt`` s with
+    rest[actuated] += u held.
 
-    x (d,), u (k,); r_from_x, v_from_x (n*dim, d) map x to node-major flat positions and
-    velocities (and seed the tangents d r / d x, d v / d x); x_from_rv (d, 2 n*dim) maps
-    the stacked flat [r, v] back to x. Writes x_next (d,) and F (d, d); returns nothing.
+    x (d,), u (k,) m; the state maps: rv_from_x (2 n*dim, d) takes x to the stacked
+    node-major flat [r (m); v (m/s)] (and seeds the tangents d r / d x, d v / d x),
+    x_from_rv (d, 2 n*dim) takes [r; v] back to x; rest (m,) m are the rest lengths at
+    u = 0. Writes x_next (d,) and F (d, d); returns nothing.
     """
     n, dim = work.shape[1], work.shape[2]
     size = n * dim
     d = x.shape[0]
-    r = np.empty((n, dim))
-    v = np.empty((n, dim))
+    state = np.empty((2, n, dim))  # r, v; flat, the stacked [r; v]
+    r = state[0]
+    v = state[1]
     for s in range(size):
         acc_r = 0.0
         acc_v = 0.0
         for c in range(d):
-            acc_r += r_from_x[s, c] * x[c]
-            acc_v += v_from_x[s, c] * x[c]
+            acc_r += rv_from_x[s, c] * x[c]
+            acc_v += rv_from_x[size + s, c] * x[c]
         r[s // dim, s % dim] = acc_r
         v[s // dim, s % dim] = acc_v
     held = rest.copy()
     for c in range(actuated.shape[0]):
         held[actuated[c]] += u[c]
-    tangents = np.empty((2 * size, d))  # [d r / d x; d v / d x], stacked for one product
+    tangents = rv_from_x.copy()  # [d r / d x; d v / d x], stacked for one product
     tr = tangents[:size]
     tv = tangents[size:]
-    tr[:, :] = r_from_x
-    tv[:, :] = v_from_x
     no_controls = np.empty(0, dtype=actuated.dtype)  # tangents of x only: no du columns
     step_tangent_n(
-        r, v, tr, tv, n_steps, d, dt, method, pi, pj, stiffness, held, damping, one_sided,
-        axial, inv_mass, external, gravity, no_controls, work,
+        r, v, tr, tv, n_steps, d, dt, method, law, held, inv_mass, external, gravity,
+        no_controls, work,
     )  # fmt: skip
     F[:, :] = np.dot(x_from_rv, tangents)
-    rv = np.empty(2 * size)
-    for s in range(size):
-        rv[s] = r[s // dim, s % dim]
-        rv[size + s] = v[s // dim, s % dim]
-    x_next[:] = np.dot(x_from_rv, rv)
+    x_next[:] = np.dot(x_from_rv, state.reshape(2 * size))
 
 
 @njit(cache=True)

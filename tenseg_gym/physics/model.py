@@ -121,6 +121,15 @@ class TensegrityModel:
         self.damping_coefficient = structure.member_array("damping").astype(float)
         self.one_sided = np.array([m.one_sided for m in structure.members], dtype=np.bool_)
         self.axial = damping == "axial"
+        #: the member parameters of the kernel (the same arrays as pi, pj, stiffness, ...)
+        self.law = kernel.MemberLaw(
+            pi=self.pi,
+            pj=self.pj,
+            stiffness=self.stiffness,
+            damping=self.damping_coefficient,
+            one_sided=self.one_sided,
+            axial=self.axial,
+        )
         self.actuated = structure.actuated_indices
         self.n_controls = len(self.actuated)
         self.masses = structure.masses.astype(float)
@@ -226,17 +235,64 @@ class TensegrityModel:
             raise ValueError(f"control u must be finite, got {u}")
         return u
 
-    def kernel_args(self, rest: np.ndarray | None = None) -> tuple:
-        """(pi, pj, stiffness, rest, damping, one_sided, axial) for :mod:`kernel` calls."""
-        rest = self.rest_length if rest is None else rest
-        return (
-            self.pi,
-            self.pj,
-            self.stiffness,
-            np.ascontiguousarray(rest, dtype=float),
-            self.damping_coefficient,
-            self.one_sided,
-            self.axial,
+    def batch_rest_lengths(self, u: np.ndarray | None, batch: int) -> np.ndarray:
+        """(batch, m) rest lengths in m: the structure's, plus u on the actuated members.
+
+        u: None (u = 0), (k,) one control for every copy, or (batch, k) one per copy;
+        rest-length changes in m, not checked (see :meth:`check_control`).
+        """
+        rest = np.broadcast_to(self.rest_length, (batch, self.n_members)).copy()
+        if u is not None:
+            rest[:, self.actuated] += u
+        return rest
+
+    def step_batch(
+        self,
+        r: np.ndarray,
+        v: np.ndarray,
+        u: np.ndarray | None,
+        dt: float,
+        *,
+        substeps: int = 1,
+        forces: np.ndarray | None = None,
+        integrator: Literal["rk4", "symplectic-euler"] = "rk4",
+        parallel: bool = False,
+    ) -> None:
+        """Advance B copies in place by ``substeps`` compiled steps of ``dt`` s each.
+
+        The one path from controls to the batched kernel (rollouts, the environments'
+        task, the estimators' batched f). Args:
+            r, v: (B, n, dim) node positions (m) and velocities (m/s), C-contiguous
+                float64, overwritten with the state after the steps.
+            u: rest-length changes in m held over the steps: None (u = 0), (k,) for
+                every copy or (B, k) per copy; not checked (see :meth:`check_control`).
+            forces: (B, substeps, n, dim) node forces in N, row s held over substep s
+                (the model's external forces plus any noise); default the model's
+                external forces.
+            integrator: ``"rk4"`` or ``"symplectic-euler"``.
+            parallel: spread the copies over threads (``kernel.step_batch_parallel``);
+                the numbers are the same either way.
+        """
+        batch = r.shape[0]
+        if r.shape != (batch, self.n_nodes, self.dim) or v.shape != r.shape:
+            raise ValueError(
+                f"r and v must have shape (B, {self.n_nodes}, {self.dim}), got {r.shape} "
+                f"and {v.shape}"
+            )
+        method = kernel.METHODS.get(integrator)
+        if method is None:
+            raise ValueError(
+                f"integrator must be one of {tuple(kernel.METHODS)}, got {integrator!r}"
+            )
+        shape = (batch, substeps, self.n_nodes, self.dim)
+        if forces is None:
+            forces = np.ascontiguousarray(np.broadcast_to(self.external_forces, shape))
+        elif forces.shape != shape:
+            raise ValueError(f"forces must have shape {shape}, got {forces.shape}")
+        rest = self.batch_rest_lengths(u, batch)
+        stepper = kernel.step_batch_parallel if parallel else kernel.step_batch
+        stepper(
+            r, v, substeps, float(dt), method, self.law, rest, self.inv_mass, forces, self.gravity
         )
 
     def member_vectors(self, r: np.ndarray) -> np.ndarray:
@@ -250,9 +306,8 @@ class TensegrityModel:
         """(m, dim) member forces f (on the j end), N."""
         r = self._positions(r, "r")
         v = np.zeros_like(r) if v is None else self._positions(v, "v")
-        _, _, mu, rest, gamma, one_sided, axial = self.kernel_args(self.rest_lengths(u))
         return kernel.member_forces(
-            r[self.pj] - r[self.pi], v[self.pj] - v[self.pi], mu, rest, gamma, one_sided, axial
+            r[self.pj] - r[self.pi], v[self.pj] - v[self.pi], self.law, self.rest_lengths(u)
         )
 
     def accelerations(
@@ -265,7 +320,8 @@ class TensegrityModel:
         kernel.accelerations(
             r,
             v,
-            *self.kernel_args(self.rest_lengths(u)),
+            self.law,
+            self.rest_lengths(u),
             self.inv_mass,
             self.external_forces,
             self.gravity,
@@ -279,8 +335,7 @@ class TensegrityModel:
         z, z_dot = x[: self.n_z], x[self.n_z :]
         delta = (self.member_map @ z).reshape(self.n_members, self.dim)
         rate = (self.member_map @ z_dot).reshape(self.n_members, self.dim)
-        _, _, mu, rest, gamma, one_sided, axial = self.kernel_args(self.rest_lengths(u))
-        f = kernel.member_forces(delta, rate, mu, rest, gamma, one_sided, axial)
+        f = kernel.member_forces(delta, rate, self.law, self.rest_lengths(u))
         z_ddot = self.force_map @ f.ravel() + self.dynamics_map @ self.flatten(self.external_forces)
         return np.concatenate([z_dot, z_ddot])
 
@@ -299,9 +354,8 @@ class TensegrityModel:
         r = self._positions(r, "r")
         v = np.zeros_like(r) if v is None else self._positions(v, "v")
         u0 = np.zeros(self.n_controls) if u is None else self.check_control(u)
-        _, _, mu, rest, gamma, one_sided, axial = self.kernel_args(self.rest_lengths(u0))
         jd, jv, jr = kernel.member_jacobians(
-            r[self.pj] - r[self.pi], v[self.pj] - v[self.pi], mu, rest, gamma, one_sided, axial
+            r[self.pj] - r[self.pi], v[self.pj] - v[self.pi], self.law, self.rest_lengths(u0)
         )
         x0 = self.state(r, v)
         n_z = self.n_z

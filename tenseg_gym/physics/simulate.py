@@ -88,12 +88,10 @@ def simulate(
             return Trajectory(t=t, r=r0[None].copy(), v=v0[None].copy())
         r, v = _adaptive(model, r0, v0, t, table, dt, rtol, atol)
         return Trajectory(t=t, r=r, v=v)
-    method = kernel.RK4 if integrator == "rk4" else kernel.SYMPLECTIC_EULER
-    pi, pj, mu, rest, gamma, one_sided, axial = model.kernel_args()
+    method = kernel.METHODS[integrator]
     r, v = kernel.integrate(
-        r0, v0, n_steps, float(dt), method, pi, pj, mu, rest, gamma, one_sided, axial,
-        model.inv_mass, model.external_forces, model.gravity, model.actuated, table,
-        record_every,
+        r0, v0, n_steps, float(dt), method, model.law, model.rest_length, model.inv_mass,
+        model.external_forces, model.gravity, model.actuated, table, record_every,
     )  # fmt: skip
     return Trajectory(t=t, r=r, v=v)
 

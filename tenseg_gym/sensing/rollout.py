@@ -11,7 +11,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..physics import kernel
 from .system import TensegritySystem
 
 
@@ -60,13 +59,11 @@ def rollout(
     r = np.ascontiguousarray(model._positions(r0, "r0"))[None].copy()
     v = np.ascontiguousarray(model._positions(v0, "v0"))[None].copy()
     rs, vs = [r[0].copy()], [v[0].copy()]
-    pi, pj, mu, _, gamma, one_sided, axial = model.kernel_args()
     for k in range(n_steps):
-        rest = model.rest_lengths(u[k])[None]
         forces = process_forces(system, [rng])
-        kernel.step_batch(
-            r, v, system.substeps, system.physics_dt, system.method, pi, pj, mu, rest, gamma,
-            one_sided, axial, model.inv_mass, forces, model.gravity,
+        model.step_batch(
+            r, v, model.check_control(u[k]), system.physics_dt, substeps=system.substeps,
+            forces=forces, integrator=system.integrator,
         )  # fmt: skip
         rs.append(r[0].copy())
         vs.append(v[0].copy())

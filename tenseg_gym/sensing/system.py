@@ -22,8 +22,8 @@ zero-order-hold maps of one substep. Measurement noise: R from the sensor.
 
 Batched evaluation (optional extras of the protocol, used by the UKF when present):
 ``f_batch(X (s, dim_x), u) -> (s, dim_x)`` steps s states in one compiled call
-(``kernel.step_batch``) and ``h_batch(X (s, dim_x)) -> (s, dim_y)`` reads them; both
-agree with ``f`` and ``h`` row by row.
+(``TensegrityModel.step_batch``) and ``h_batch(X (s, dim_x)) -> (s, dim_y)`` reads them;
+both agree with ``f`` and ``h`` row by row.
 """
 
 from __future__ import annotations
@@ -88,7 +88,7 @@ class TensegritySystem:
         self.dt = float(dt)
         self.substeps = int(substeps)
         self.physics_dt = self.dt / self.substeps
-        self.method = kernel.RK4 if integrator == "rk4" else kernel.SYMPLECTIC_EULER
+        self.method = kernel.METHODS[integrator]
         self.integrator = integrator
         self.process_force_std = float(process_force_std)
         self.include_com = self.sensor.sees_com if include_com is None else bool(include_com)
@@ -123,6 +123,7 @@ class TensegritySystem:
             self._v_from_x[:, 2 * n_z + dim :] = self._translation
         self._x_from_r, self._x_from_v = self._state_maps()
         self._x_from_rv = np.hstack([self._x_from_r, self._x_from_v])  # (dim_x, 2 size)
+        self._rv_from_x = np.vstack([self._r_from_x, self._v_from_x])  # (2 size, dim_x)
         self._length_maps = self._difference_maps()
         self._r_from_tangent = np.ascontiguousarray(self._seed_tangent[:size])
         self._v_from_tangent = np.ascontiguousarray(self._seed_tangent[size:])
@@ -237,11 +238,9 @@ class TensegritySystem:
         x_next = np.empty(self.dim_x)
         F = np.empty((self.dim_x, self.dim_x))
         kernel.sampled_step_jacobian(
-            x, u, self._r_from_x, self._v_from_x, self._x_from_rv, self.substeps,
-            self.physics_dt, self.method, model.pi, model.pj, model.stiffness,
-            model.rest_length, model.damping_coefficient, model.one_sided, model.axial,
-            model.inv_mass, model.external_forces, model.gravity, model.actuated, self._work,
-            x_next, F,
+            x, u, self._rv_from_x, self._x_from_rv, self.substeps, self.physics_dt, self.method,
+            model.law, model.rest_length, model.inv_mass, model.external_forces, model.gravity,
+            model.actuated, self._work, x_next, F,
         )  # fmt: skip
         return x_next, F
 
@@ -279,19 +278,12 @@ class TensegritySystem:
 
     def f_batch(self, X: np.ndarray, u: np.ndarray) -> np.ndarray:
         """f of each row of X (s, dim_x) under one control u (dim_u,): (s, dim_x)."""
-        model = self.model
         u = self.model.check_control(u if u is not None else np.zeros(self.dim_u))
         r, v = self._batch_positions(X)
         r, v = np.ascontiguousarray(r), np.ascontiguousarray(v)
-        batch = r.shape[0]
-        pi, pj, mu, rest, gamma, one_sided, axial = model.kernel_args(model.rest_lengths(u))
-        rest = np.ascontiguousarray(np.broadcast_to(rest, (batch, rest.size)))
-        shape = (batch, self.substeps, model.n_nodes, model.dim)
-        forces = np.ascontiguousarray(np.broadcast_to(model.external_forces, shape))
-        kernel.step_batch(
-            r, v, self.substeps, self.physics_dt, self.method, pi, pj, mu, rest, gamma,
-            one_sided, axial, model.inv_mass, forces, model.gravity,
-        )  # fmt: skip
+        self.model.step_batch(
+            r, v, u, self.physics_dt, substeps=self.substeps, integrator=self.integrator
+        )
         return self._fast_state(r, v)
 
     def h_batch(self, X: np.ndarray) -> np.ndarray:
@@ -355,21 +347,20 @@ class TensegritySystem:
         r, v = self.positions(x)
         r, v = np.ascontiguousarray(r), np.ascontiguousarray(v)
         rest = model.rest_lengths(u)
-        args = model.kernel_args(rest)
         if tangents:
             tr = self._r_from_tangent.copy()  # step_tangent_n works in place
             tv = self._v_from_tangent.copy()
             kernel.step_tangent_n(
-                r, v, tr, tv, self.substeps, self.dim_x, self.physics_dt, self.method, *args,
-                model.inv_mass, model.external_forces, model.gravity, model.actuated,
-                self._work,
+                r, v, tr, tv, self.substeps, self.dim_x, self.physics_dt, self.method,
+                model.law, rest, model.inv_mass, model.external_forces, model.gravity,
+                model.actuated, self._work,
             )  # fmt: skip
             jac = self._x_from_r @ tr + self._x_from_v @ tv
             F, G = jac[:, : self.dim_x], jac[:, self.dim_x :]
         else:
             kernel.step_n(
-                r, v, self.substeps, self.physics_dt, self.method, *args, model.inv_mass,
-                model.external_forces, model.gravity, self._work,
+                r, v, self.substeps, self.physics_dt, self.method, model.law, rest,
+                model.inv_mass, model.external_forces, model.gravity, self._work,
             )  # fmt: skip
             F = G = None
         result = (self._fast_state(r, v), F, G)

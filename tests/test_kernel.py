@@ -1,0 +1,84 @@
+"""The compiled kernel's shared paths give the same bits: the tangent step's state, the
+serial and parallel batches, and ``TensegrityModel.step_batch`` against ``simulate``."""
+
+import numpy as np
+import pytest
+from tensegrity_helpers import perturbed_state
+
+import tenseg_gym as tg
+from tenseg_gym.physics import kernel
+
+INTEGRATORS = {"rk4": kernel.RK4, "symplectic-euler": kernel.SYMPLECTIC_EULER}
+
+
+def test_member_law_is_the_models_arrays():
+    model = tg.TensegrityModel(tg.load_structure("prism"), damping="vector")
+    law = model.law
+    assert isinstance(law, kernel.MemberLaw)
+    assert law.pi is model.pi and law.pj is model.pj and law.stiffness is model.stiffness
+    assert law.damping is model.damping_coefficient and law.one_sided is model.one_sided
+    assert law.axial is False
+
+
+@pytest.mark.parametrize("integrator", INTEGRATORS)
+@pytest.mark.parametrize("name", ["x", "icosahedron"])
+def test_tangent_step_advances_the_state_like_step(name, integrator, rng):
+    s = tg.load_structure(name)
+    model = tg.TensegrityModel(s)
+    r0, v0 = perturbed_state(s, rng, 0.02)
+    r0, v0 = np.ascontiguousarray(r0), np.ascontiguousarray(v0)
+    rest = model.rest_lengths(0.01 * rng.standard_normal(model.n_controls))
+    method, dt, steps = INTEGRATORS[integrator], 1e-3, 7
+    work = np.empty((8, model.n_nodes, model.dim))
+    nodes = (model.inv_mass, model.external_forces, model.gravity)
+    r, v = r0.copy(), v0.copy()
+    kernel.step_n(r, v, steps, dt, method, model.law, rest, *nodes, work)
+    rt, vt = r0.copy(), v0.copy()
+    size = model.n_nodes * model.dim
+    tr = rng.standard_normal((size, 5))
+    tv = rng.standard_normal((size, 5))
+    kernel.step_tangent_n(
+        rt, vt, tr, tv, steps, 5, dt, method, model.law, rest, *nodes, np.empty(0, np.int64), work
+    )
+    np.testing.assert_array_equal(rt, r)
+    np.testing.assert_array_equal(vt, v)
+
+
+@pytest.mark.parametrize("integrator", INTEGRATORS)
+def test_model_step_batch_matches_simulate_bit_for_bit(integrator, rng):
+    s = tg.load_structure("prism")
+    model = tg.TensegrityModel(s, gravity=9.81)
+    batch, substeps, dt = 20, 3, 1e-3
+    r0 = np.stack([perturbed_state(s, rng, 0.02)[0] for _ in range(batch)])
+    u = 0.01 * rng.standard_normal((batch, model.n_controls))
+    results = []
+    for parallel in (False, True):
+        r, v = r0.copy(), np.zeros_like(r0)
+        model.step_batch(r, v, u, dt, substeps=substeps, integrator=integrator, parallel=parallel)
+        results.append((r, v))
+    np.testing.assert_array_equal(results[0][0], results[1][0])
+    np.testing.assert_array_equal(results[0][1], results[1][1])
+    for b in (0, batch - 1):
+        trajectory = tg.simulate(
+            model, r0[b], None, substeps * dt, dt, integrator=integrator, controls=u[b]
+        )
+        np.testing.assert_array_equal(results[0][0][b], trajectory.r[-1])
+        np.testing.assert_array_equal(results[0][1][b], trajectory.v[-1])
+    # one (k,) control for every copy is the same as that row repeated
+    r1, v1 = r0.copy(), np.zeros_like(r0)
+    model.step_batch(r1, v1, u[0], dt, substeps=substeps, integrator=integrator)
+    r2, v2 = r0.copy(), np.zeros_like(r0)
+    model.step_batch(
+        r2, v2, np.tile(u[0], (batch, 1)), dt, substeps=substeps, integrator=integrator
+    )
+    np.testing.assert_array_equal(r1, r2)
+    np.testing.assert_array_equal(v1, v2)
+
+
+def test_model_step_batch_rejects_bad_inputs():
+    model = tg.TensegrityModel(tg.load_structure("x"))
+    r = np.zeros((2, model.n_nodes, model.dim))
+    with pytest.raises(ValueError, match="shape"):
+        model.step_batch(r, np.zeros((3, model.n_nodes, model.dim)), None, 1e-3)
+    with pytest.raises(ValueError, match="integrator"):
+        model.step_batch(r, r.copy(), None, 1e-3, integrator="euler")
