@@ -5,7 +5,8 @@ SyncVectorEnv over the same env, in one run.
     python benchmarks/envs.py [--env TensegGym/X-v0] [--quick] [--json FILE]
 
 Steps per second count env steps (num_envs per vector step). Random actions from a
-seeded generator; the best of ``--repeats`` timings of at least ``--min-time`` s each.
+seeded generator; the best of ``--repeats`` timings of about ``--min-time`` s each, after
+one warm-up step (``timing.best_rate``).
 Target: native vector env >= 10x SyncVectorEnv at num_envs = 256.
 """
 
@@ -15,28 +16,12 @@ import argparse
 import json
 import os
 import platform
-import time
 
 import gymnasium as gym
 import numpy as np
+from timing import best_rate, repeat_calls
 
 import tenseg_gym  # noqa: F401  (registers the envs)
-
-
-def steps_per_second(step, batch: int, min_time: float, repeats: int) -> float:
-    """Best env-steps/s of ``step()`` (one call = ``batch`` env steps)."""
-    step()  # warm up (JIT, caches)
-    best = 0.0
-    for _ in range(repeats):
-        calls, start = 0, time.perf_counter()
-        while True:
-            step()
-            calls += 1
-            elapsed = time.perf_counter() - start
-            if elapsed >= min_time:
-                break
-        best = max(best, calls * batch / elapsed)
-    return best
 
 
 def single_env(env_id: str, min_time: float, repeats: int) -> float:
@@ -50,7 +35,7 @@ def single_env(env_id: str, min_time: float, repeats: int) -> float:
         if terminated or truncated:
             env.reset()
 
-    return steps_per_second(step, 1, min_time, repeats)
+    return best_rate(repeat_calls(step), min_time, repeats)
 
 
 def vector_env(env_id: str, n: int, mode: str, min_time: float, repeats: int) -> float:
@@ -62,7 +47,7 @@ def vector_env(env_id: str, n: int, mode: str, min_time: float, repeats: int) ->
     def step() -> None:
         envs.step(rng.uniform(-1, 1, shape).astype(np.float32))
 
-    rate = steps_per_second(step, n, min_time, repeats)
+    rate = best_rate(repeat_calls(step), min_time, repeats, items_per_step=n)
     envs.close()
     return rate
 

@@ -23,8 +23,8 @@ process_force_std=0.2)`` for
 
 BLAS runs on one thread (set here unless the environment says otherwise). The ratio
 column is us/step divided by the floor of the same structure and run. The
-cases of a structure are timed in interleaved rounds (best round per case), so that
-machine load hits the floor and the estimators alike.
+cases of a structure are timed in interleaved rounds (best round per case,
+``timing.interleaved``), so that machine load hits the floor and the estimators alike.
 """
 
 from __future__ import annotations
@@ -38,32 +38,13 @@ for _variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import json  # noqa: E402
-import time  # noqa: E402
 
 import numpy as np  # noqa: E402
+from timing import interleaved  # noqa: E402
 
 import tenseg_gym as tg  # noqa: E402
 from estimators import make_estimator  # noqa: E402
 from tenseg_gym.sensing import CableLengthSensor, NodeDistanceSensor, TensegritySystem  # noqa: E402
-
-
-def _time_interleaved(cases: list[tuple], repeat: int) -> list[float]:
-    """Best of ``repeat`` rounds per case, in microseconds per call.
-
-    Each round runs every case once (``number`` calls each) in turn, so the floor and
-    the estimators meet the same machine load: on a shared machine the ratios are
-    steadier than the absolute times.
-    """
-    for case in cases:
-        case[3]()  # warm up (compilation, caches)
-    best = [np.inf] * len(cases)
-    for _ in range(repeat):
-        for index, (_, _, _, fn, number) in enumerate(cases):
-            start = time.perf_counter()
-            for _ in range(number):
-                fn()
-            best[index] = min(best[index], (time.perf_counter() - start) / number)
-    return [b * 1e6 for b in best]
 
 
 def _floor(system):
@@ -150,7 +131,7 @@ def run(quick: bool = False) -> list[dict]:
             ("model f+F", "cable-length", 10, _model_step(system10, "f+F"), slow),
             ("ekf", "cable-length", 10, _estimator_step("ekf", system10), slow),
         ]  # fmt: skip
-        times = _time_interleaved(cases, repeat)
+        times = [1e6 * t for t in interleaved([(c[3], c[4]) for c in cases], repeat)]
         floor = times[0]
         for (label, sensor, substeps, _, _), us in zip(cases, times, strict=True):
             rows.append(

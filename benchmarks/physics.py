@@ -44,12 +44,12 @@ import argparse
 import json
 import platform
 import sys
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from timing import best_rate
 
 import tenseg_gym as tg
 
@@ -68,33 +68,11 @@ QUICK_K = (1, 5, 10, 20)
 PERTURBATION = 0.01  # m, standard deviation of the initial node displacement
 CHECK_TIME = 1.0  # s, length of the correctness run
 ROLLOUT_CHUNK = 2000  # steps per mujoco.rollout call (bounds the state-history memory)
+# timing.best_rate: a warm-up of 100 steps, then timed runs of at least 100 steps
+STEPS = {"warmup": 100, "start": 100}
 
 
-# --------------------------------------------------------------------------- timing
-def best_rate(run: Callable[[int], None], min_seconds: float, repeats: int) -> float:
-    """Best steps/s of ``run(n_steps)`` over ``repeats`` runs of at least ``min_seconds``.
-
-    ``run`` is called once first as a warm-up; the step count is then calibrated so that
-    one run takes about ``min_seconds`` (at least 100 steps).
-    """
-    n = 100
-    run(n)  # warm-up (JIT, caches, allocations)
-    while True:
-        start = time.perf_counter()
-        run(n)
-        elapsed = time.perf_counter() - start
-        if elapsed >= 0.2 * min_seconds:
-            break
-        n *= 4
-    n = max(100, int(np.ceil(n * 1.1 * min_seconds / elapsed)))
-    best = 0.0
-    for _ in range(repeats):
-        start = time.perf_counter()
-        run(n)
-        best = max(best, n / (time.perf_counter() - start))
-    return best
-
-
+# ---------------------------------------------------------------------- the systems
 def perturbed_state(structure: tg.Structure, seed: int = 0) -> np.ndarray:
     """Reference node positions plus a PERTURBATION-sized Gaussian displacement, (n, dim)."""
     rng = np.random.default_rng(seed)
@@ -272,7 +250,7 @@ def speed(
     result: dict[str, Any] = {
         "nodes": structure.n_nodes,
         "members": structure.n_members,
-        "tenseg": best_rate(tenseg_runner(model, r0), min_seconds, repeats),
+        "tenseg": best_rate(tenseg_runner(model, r0), min_seconds, repeats, **STEPS),
         "mujoco": {},
     }
     if mujoco is None:
@@ -281,12 +259,12 @@ def speed(
         mj_model = mujoco_model(structure, joint)
         data = mujoco.MjData(mj_model)
         mujoco_set_state(mj_model, data, structure, r0)
-        entry = {"mj_step": best_rate(mj_step_runner(mj_model, data), min_seconds, repeats)}
+        run = mj_step_runner(mj_model, data)
+        entry = {"mj_step": best_rate(run, min_seconds, repeats, **STEPS)}
         mujoco_set_state(mj_model, data, structure, r0)
         with mj_rollout.Rollout(nthread=0) as roller:
-            entry["rollout"] = best_rate(
-                rollout_runner(mj_model, data, roller), min_seconds, repeats
-            )
+            run = rollout_runner(mj_model, data, roller)
+            entry["rollout"] = best_rate(run, min_seconds, repeats, **STEPS)
         result["mujoco"][joint] = entry
     best_joint, best_method = max(
         ((j, k) for j in result["mujoco"] for k in result["mujoco"][j]),
@@ -305,7 +283,8 @@ def scaling(ks: list[int], min_seconds: float, repeats: int) -> dict[str, Any]:
     for k in ks:
         structure = tg.load_structure(f"tower-{k}")
         model = tg.TensegrityModel(structure, pairs="members", damping="axial")
-        rate = best_rate(tenseg_runner(model, perturbed_state(structure)), min_seconds, repeats)
+        run = tenseg_runner(model, perturbed_state(structure))
+        rate = best_rate(run, min_seconds, repeats, **STEPS)
         us = 1e6 / rate
         rows.append(
             {

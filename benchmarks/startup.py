@@ -1,6 +1,6 @@
 """Start-up cost: ``import tenseg_gym`` plus a first short ``simulate``, in a fresh
 process, with an empty numba cache (cold: everything compiles) and then again with
-the cache that run wrote (warm). Target: warm under 2 s.
+the cache that run wrote (warm, best of 3: ``timing.best_of``). Target: warm under 2 s.
 
     python benchmarks/startup.py
 """
@@ -11,6 +11,8 @@ import os
 import subprocess
 import sys
 import tempfile
+
+from timing import best_of
 
 CODE = """
 import time
@@ -34,7 +36,7 @@ def timed(cache_dir: str) -> float:
 def main() -> None:
     with tempfile.TemporaryDirectory() as cache:
         cold = timed(cache)
-        warm = min(timed(cache) for _ in range(3))
+        warm = best_of(lambda: timed(cache), 3)
     print(
         f"import tenseg_gym + first simulate: cold (empty numba cache) {cold:.2f} s, "
         f"warm {warm:.2f} s (target < 2 s: {'met' if warm < 2 else 'NOT met'})"
