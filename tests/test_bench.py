@@ -39,7 +39,10 @@ def quick(tmp_path_factory) -> dict:
 def test_quick_preset_json_has_every_field(quick):
     config, rows = quick["config"], quick["rows"]
     assert config["preset"] == "quick"
-    assert config["seeds"] == bench_config.QUICK["seeds"] and config["steps"] == bench_config.QUICK["steps"]
+    assert (
+        config["seeds"] == bench_config.QUICK["seeds"]
+        and config["steps"] == bench_config.QUICK["steps"]
+    )
     assert "budget" in config and "anees_rule" in config
     expected = (
         len(bench_config.QUICK["structures"])
