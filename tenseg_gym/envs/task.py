@@ -9,6 +9,8 @@ random node forces, the sensor reads with noise, and the cost is evaluated.
 from __future__ import annotations
 
 import copy
+import math
+import numbers
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,6 +19,7 @@ from numba import njit
 from ..physics.equilibrium import find_equilibrium
 from ..physics.library import load_structure
 from ..physics.model import TensegrityModel
+from ..physics.stability import STABILITY_LIMIT, max_stable_step
 from ..physics.structure import Structure
 from ..sensing.rollout import process_forces
 from ..sensing.sensors import CableLengthSensor, NodeDistanceSensor, Sensor, make_sensor
@@ -190,7 +193,8 @@ class ShapeTask:
             "max_speed": max_speed,
         }
         for name, value in checks.items():
-            if not (isinstance(value, int | float) and np.isfinite(value) and value >= 0):
+            real = isinstance(value, numbers.Real) and not isinstance(value, bool)
+            if not (real and np.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
         if dt <= 0 or max_speed <= 0:
             raise ValueError("dt and max_speed must be > 0")
@@ -200,7 +204,9 @@ class ShapeTask:
             )
         if not 0 < collapse_ratio < 1:
             raise ValueError(f"collapse_ratio must be in (0, 1), got {collapse_ratio}")
-        if int(frame_skip) < 1:
+        if isinstance(frame_skip, bool) or not isinstance(frame_skip, numbers.Integral):
+            raise ValueError(f"frame_skip must be a whole number >= 1, got {frame_skip!r}")
+        if frame_skip < 1:
             raise ValueError(f"frame_skip must be >= 1, got {frame_skip!r}")
         if sensor is None or isinstance(sensor, str):
             # sensors the env builds read with DEFAULT_MEASUREMENT_NOISE unless told
@@ -213,6 +219,15 @@ class ShapeTask:
             sensor = _with_noise(sensor, measurement_noise)
         self.structure = structure
         self.model = TensegrityModel(structure, damping=damping, gravity=gravity or None)
+        if integrator in STABILITY_LIMIT and dt / frame_skip > max_stable_step(
+            self.model, integrator
+        ):
+            smallest = math.ceil(dt / max_stable_step(self.model, integrator))
+            raise ValueError(
+                f"frame_skip={frame_skip} makes the physics step {dt / frame_skip:.4g} s, beyond "
+                f"{integrator}'s stability limit {max_stable_step(self.model, integrator):.4g} s "
+                f"for '{structure.name}': use frame_skip >= {smallest} (or a smaller dt)"
+            )
         if self.model.n_controls == 0:
             raise ValueError(f"structure '{structure.name}' has no actuated members")
         self.sensor = sensor

@@ -6,6 +6,7 @@ kernel's accelerations to ``scipy.integrate.solve_ivp``.
 
 from __future__ import annotations
 
+import numbers
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
@@ -14,10 +15,13 @@ import numpy as np
 
 from . import kernel
 from .model import TensegrityModel
+from .stability import check_time_step
 
 Integrator = Literal["rk4", "symplectic-euler", "adaptive"]
 INTEGRATORS: tuple[str, ...] = ("rk4", "symplectic-euler", "adaptive")
 Form = Literal["node-position", "node-distance"]
+#: a recorded state farther than this many structure sizes from the origin has diverged
+DIVERGENCE_SCALE = 1.0e3
 
 
 @dataclass(frozen=True)
@@ -65,8 +69,9 @@ def simulate(
     """
     if integrator not in INTEGRATORS:
         raise ValueError(f"integrator must be one of {INTEGRATORS}, got {integrator!r}")
-    if not (np.isfinite(dt) and dt > 0):
+    if not (_is_real(dt) and np.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+    check_time_step(model, float(dt), integrator, "simulate: dt")
     if not (np.isfinite(t_final) and t_final >= 0):
         raise ValueError(f"t_final must be >= 0 s, got {t_final!r}")
     if int(record_every) < 1:
@@ -93,7 +98,28 @@ def simulate(
         r0, v0, n_steps, float(dt), method, model.law, model.rest_length, model.inv_mass,
         model.external_forces, model.gravity, model.actuated, table, record_every,
     )  # fmt: skip
+    _check_bounded(model, t, r, v)
     return Trajectory(t=t, r=r, v=v)
+
+
+def _is_real(value) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+def _check_bounded(model: TensegrityModel, t: np.ndarray, r: np.ndarray, v: np.ndarray) -> None:
+    """RuntimeError at the first recorded state that is non-finite or farther than
+    DIVERGENCE_SCALE structure sizes from the origin (a motion that blew up)."""
+    size = float(np.ptp(model.structure.nodes, axis=0).max()) or 1.0
+    limit = DIVERGENCE_SCALE * max(size, float(np.abs(r[0]).max()))
+    bad = ~(np.isfinite(r).all(axis=(1, 2)) & np.isfinite(v).all(axis=(1, 2)))
+    bad |= np.abs(np.nan_to_num(r, nan=np.inf)).max(axis=(1, 2)) > limit
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise RuntimeError(
+            f"simulate: the state diverged at t = {t[k]:.4g} s (non-finite, or a node "
+            f"farther than {limit:.3g} m from the origin); the step passed the stability "
+            "check, so the motion itself (forces, initial speeds, controls) blew up"
+        )
 
 
 def _control_table(

@@ -28,6 +28,8 @@ both agree with ``f`` and ``h`` row by row.
 
 from __future__ import annotations
 
+import numbers
+
 import numpy as np
 import scipy.linalg
 from numba import njit
@@ -37,7 +39,12 @@ from estimators import LinearSystem, zoh
 from ..physics import kernel
 from ..physics.coordinates import flat_index
 from ..physics.model import TensegrityModel
+from ..physics.stability import check_time_step
 from .sensors import NodeDistanceSensor, Sensor
+
+
+def _is_real(value) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
 
 
 @njit(cache=True)
@@ -88,14 +95,14 @@ class TensegritySystem:
         q_floor: float = 1e-12,
         reference: np.ndarray | None = None,
     ) -> None:
-        if not (isinstance(dt, int | float) and np.isfinite(dt) and dt > 0):
+        if not (_is_real(dt) and np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
         if not (isinstance(substeps, int | np.integer) and substeps >= 1):
             raise ValueError(f"substeps must be a whole number >= 1, got {substeps!r}")
         if integrator not in ("rk4", "symplectic-euler"):
             raise ValueError(f"integrator must be 'rk4' or 'symplectic-euler', got {integrator!r}")
         if not (
-            isinstance(process_force_std, int | float)
+            _is_real(process_force_std)
             and np.isfinite(process_force_std)
             and process_force_std >= 0
         ):
@@ -105,6 +112,12 @@ class TensegritySystem:
         self.dt = float(dt)
         self.substeps = int(substeps)
         self.physics_dt = self.dt / self.substeps
+        check_time_step(
+            model,
+            self.physics_dt,
+            integrator,
+            f"the physics step dt / substeps = {dt:g} / {substeps}",
+        )
         self.method = kernel.METHODS[integrator]
         self.integrator = integrator
         self.process_force_std = float(process_force_std)

@@ -355,7 +355,7 @@ def test_fused_cable_lengths_reject_a_zero_length_cable():
     from tenseg_gym.sensing.sensors import CableLengthSensor
 
     model = tg.TensegrityModel(tg.load_structure("x"))
-    system = TensegritySystem(model, 0.02, CableLengthSensor())
+    system = TensegritySystem(model, 0.02, CableLengthSensor(), substeps=2)
     k = int(np.flatnonzero(model.one_sided)[0])
     pair = (int(model.pi[k]), int(model.pj[k]))
     message = re.escape(f"reading 0 (nodes {pair}) has zero length")
@@ -375,7 +375,7 @@ def test_a_sensor_subclass_that_reads_otherwise_gets_no_compiled_shortcut():
             return 2 * super().value(model, r, v)[:, None, None] * d_pos, d_vel
 
     model = tg.TensegrityModel(tg.load_structure("x"))
-    system = TensegritySystem(model, 0.02, Stretch())
+    system = TensegritySystem(model, 0.02, Stretch(), substeps=2)
     assert Stretch().length_ends(model) is None
     assert CableLengthSensor().length_ends(model) is not None
     x = system.reference_state
