@@ -187,5 +187,8 @@ def run(args) -> int:
     except TrainingInterrupted as stop:
         print(f"tenseg train: {stop}", file=sys.stderr)
         return 130
+    except KeyboardInterrupt:
+        print("tenseg train: interrupted before training started; nothing saved", file=sys.stderr)
+        return 130
     print(f"saved {args.algo} model, config and monitor logs to {folder}")
     return 0

@@ -5,6 +5,10 @@ from __future__ import annotations
 import base64
 import json
 import pickle
+import signal
+import subprocess
+import sys
+import time
 import zipfile
 from pathlib import Path
 
@@ -138,3 +142,29 @@ def test_eval_seed_must_be_non_negative(capsys):
         main(["eval", "--env", "TensegGym/X-v0", "--policy", "zero", "--seed", "-1"])
     assert stop.value.code == 2
     assert ">= 0" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_ctrl_c_during_training_saves_a_checkpoint(tmp_path):
+    out = tmp_path / "interrupted"
+    process = subprocess.Popen(
+        [sys.executable, "-m", "tenseg_gym.cli", "train", "--env", "TensegGym/X-v0",
+         "--steps", "1000000", "--out", str(out), "--n-envs", "1", "--no-progress"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+
+    def episodes_logged() -> int:  # Monitor writes a line per finished episode
+        logs = list((out / "monitor").glob("*.monitor.csv"))
+        return len(logs[0].read_text().splitlines()) - 2 if logs else 0
+
+    deadline = time.time() + 180
+    while episodes_logged() < 2 and time.time() < deadline:
+        time.sleep(0.5)  # wait until training is under way
+    process.send_signal(signal.SIGINT)
+    _, err = process.communicate(timeout=120)
+    assert process.returncode == 130, err
+    assert "Traceback" not in err and "saved to" in err
+    config = read_config(out)
+    assert config["complete"] is False and 0 < config["steps_done"] < 1_000_000
+    _, env, _ = make_policy_and_env("TensegGym/X-v0", str(out))
+    assert SB3Policy.load(out, env).act(env.reset(seed=0)[0]).shape == (4,)
