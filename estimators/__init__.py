@@ -1,4 +1,5 @@
-"""Generic state estimation: Luenberger observer, steady-state Kalman, EKF, UKF.
+"""Generic state estimation: Luenberger observer, steady-state Kalman, EKF, UKF, and the
+posterior Cramér-Rao bound (``pcrb``) that no estimator can beat.
 
 The package knows no tensegrity: it works on any :class:`LinearSystem` or
 :class:`NonlinearSystem`. See ``estimators.base`` for the predict/update/step
@@ -12,6 +13,7 @@ from .kalman import SteadyStateKalman, filter_gain_from_prior
 from .luenberger import Luenberger
 from .metrics import anees, anees_band, is_diverged, nees, nis, rmse
 from .observability import ModeObservability, ObservabilityResult, observability
+from .pcrb import PCRBResult, pcrb
 from .registry import available_estimators, make_estimator, register_estimator
 from .systems import (
     BatchedDynamics,
@@ -46,6 +48,7 @@ __all__ = [
     "ModeObservability",
     "NonlinearSystem",
     "ObservabilityResult",
+    "PCRBResult",
     "SteadyStateKalman",
     "anees",
     "anees_band",
@@ -61,6 +64,7 @@ __all__ = [
     "nis",
     "observability",
     "observer_gain",
+    "pcrb",
     "register_estimator",
     "rmse",
     "van_loan",

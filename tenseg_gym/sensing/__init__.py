@@ -1,6 +1,6 @@
 """Sensing: sensors, the sampled system the estimators see (it owns the maps between
-node positions and the state x), noisy rollouts, body frames and the named estimators
-built for a tensegrity system."""
+node positions and the state x), noisy rollouts, body frames, the rigid-motion-invariant
+shape of a state and the named estimators built for a tensegrity system."""
 
 from .estimation import DESIGN_MARGIN, EstimationPlant, build_estimator
 from .frames import best_rotation, body_frame_state
@@ -14,6 +14,7 @@ from .sensors import (
     Sensor,
     make_sensor,
 )
+from .shape import node_pairs, rotation_directions, sees_rotation, shape_map
 from .system import TensegritySystem
 
 __all__ = [
@@ -31,6 +32,10 @@ __all__ = [
     "body_frame_state",
     "build_estimator",
     "make_sensor",
+    "node_pairs",
     "process_forces",
     "rollout",
+    "rotation_directions",
+    "sees_rotation",
+    "shape_map",
 ]

@@ -1,0 +1,119 @@
+"""The shape of a tensegrity state: quantities a rigid motion does not change.
+
+``shape_map`` gives s(x) = [d_ij, d_ij_dot for every node pair i < j], the distances
+|r_j - r_i| (m) and their rates (m/s), and its Jacobian ds/dx (rows: distances, then
+rates, pairs in ``node_pairs`` order). A rigid rotation or translation of the whole
+structure (positions and velocities alike) leaves s unchanged, so ds/dx annihilates the
+directions of ``rotation_directions``: estimation errors and bounds in s are what a sensor
+that cannot see the pose (cable lengths) still constrains.
+
+Both read x = [z, z_dot] (or [z, z_dot, r_C, v_C]) through the model's ``position_map``
+(node positions relative to the centre of mass from z); the centre of mass drops out.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from ..physics.coordinates import flat_index
+from .system import TensegritySystem
+
+__all__ = ["node_pairs", "rotation_directions", "sees_rotation", "shape_map"]
+
+
+def node_pairs(n_nodes: int) -> tuple[np.ndarray, np.ndarray]:
+    """(i, j) index arrays (P,) of every node pair i < j, P = n (n - 1) / 2, row-major."""
+    i, j = np.triu_indices(int(n_nodes), k=1)
+    return i, j
+
+
+def _node_maps(system: TensegritySystem) -> np.ndarray:
+    """(n, dim, n_z): the rows of ``position_map`` for each node and axis."""
+    model = system.model
+    index = flat_index(model.n_nodes, model.dim, model.ordering)
+    return model.position_map[index]
+
+
+def _check_states(system: TensegritySystem, x: ArrayLike) -> np.ndarray:
+    arr = np.asarray(x, dtype=float)
+    if arr.ndim == 0 or arr.shape[-1] != system.dim_x:
+        raise ValueError(f"x must have shape (..., {system.dim_x}), got {np.shape(x)}")
+    if not np.isfinite(arr).all():
+        raise ValueError("x contains NaN or inf")
+    return arr
+
+
+def shape_map(
+    system: TensegritySystem, x: ArrayLike, jacobian: bool = True
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """(s (..., 2P), ds/dx (..., 2P, dim_x) or None) of states x (..., dim_x).
+
+    s = [d_p for p in pairs, d_dot_p for p in pairs] with delta_p = r_j - r_i,
+    d_p = |delta_p| (m) and d_dot_p = delta_p . delta_dot_p / d_p (m/s). The Jacobian:
+    dd/dz = (delta/d)^T D_p, dd_dot/dz = (delta_dot / d - d_dot delta / d^2)^T D_p,
+    dd_dot/dz_dot = (delta/d)^T D_p, with D_p (dim, n_z) the map from z to delta_p; zero
+    columns for the centre of mass. Raises ValueError for a wrong shape, a non-finite x
+    or two coincident nodes (no derivative).
+    """
+    x = _check_states(system, x)
+    n_z = system.n_z
+    nodes = _node_maps(system)
+    i, j = node_pairs(system.model.n_nodes)
+    D = nodes[j] - nodes[i]  # (P, dim, n_z)
+    delta = np.einsum("pan,...n->...pa", D, x[..., :n_z])
+    rate = np.einsum("pan,...n->...pa", D, x[..., n_z : 2 * n_z])
+    d = np.linalg.norm(delta, axis=-1)  # (..., P)
+    if np.any(d == 0.0):
+        where = np.argwhere(d == 0.0)[0]
+        p = int(where[-1])
+        raise ValueError(f"nodes {int(i[p])} and {int(j[p])} coincide: the shape has no derivative")
+    unit = delta / d[..., None]
+    d_dot = np.einsum("...pa,...pa->...p", unit, rate)
+    s = np.concatenate([d, d_dot], axis=-1)
+    if not jacobian:
+        return s, None
+    P = d.shape[-1]
+    J = np.zeros((*x.shape[:-1], 2 * P, system.dim_x))
+    along = np.einsum("...pa,pan->...pn", unit, D)  # (delta / d)^T D_p
+    bend = (rate - d_dot[..., None] * unit) / d[..., None]
+    J[..., :P, :n_z] = along
+    J[..., P:, :n_z] = np.einsum("...pa,pan->...pn", bend, D)
+    J[..., P:, n_z : 2 * n_z] = along
+    return s, J
+
+
+def rotation_directions(system: TensegritySystem, x: ArrayLike) -> np.ndarray:
+    """(dim_x, k) the tangents at x (dim_x,) of the rigid rotations about the centre of
+    mass: positions and velocities both turned (k = 1 in 2-D, 3 in 3-D), in x units per
+    radian. A sensor whose readings do not change under them (lengths) cannot see the
+    orientation; :func:`shape_map`'s Jacobian annihilates them."""
+    x = _check_states(system, x)
+    if x.ndim != 1:
+        raise ValueError(f"x must have shape ({system.dim_x},), got {x.shape}")
+    r, v = system.positions(x)
+    com = np.average(r, axis=0, weights=system.model.masses)
+    r = r - com
+    dim = system.model.dim
+    if dim == 2:
+        generators = [np.array([[0.0, -1.0], [1.0, 0.0]])]
+    else:
+        generators = []
+        for axis in range(3):
+            G = np.zeros((3, 3))
+            b, c = (axis + 1) % 3, (axis + 2) % 3
+            G[c, b], G[b, c] = 1.0, -1.0  # e_axis x (.)
+            generators.append(G)
+    columns = []
+    for G in generators:
+        columns.append(system.state(r @ G.T, v @ G.T))
+    return np.stack(columns, axis=1)
+
+
+def sees_rotation(system: TensegritySystem, x: ArrayLike, rtol: float = 1e-9) -> bool:
+    """Whether the sensor's Jacobian H(x) responds to a rigid rotation at x (dim_x,):
+    ||H U|| > rtol ||H|| ||U|| for U = :func:`rotation_directions` (lengths: False;
+    node-distance vectors, node positions: True)."""
+    U = rotation_directions(system, x)
+    H = system.H(x)
+    return bool(np.linalg.norm(H @ U) > rtol * np.linalg.norm(H) * np.linalg.norm(U))
