@@ -1,13 +1,21 @@
-"""``tenseg bench``: the quick preset, EKF vs steady-state Kalman, --jobs, bad flags."""
+"""``tenseg bench``: the quick preset, EKF vs steady-state Kalman, the PCRB and the
+efficiencies, --jobs, bad flags."""
 
 from __future__ import annotations
 
+import csv
 import json
+import math
 
+import numpy as np
 import pytest
+from rich.console import Console
 
 from tenseg_gym.cli import main
+from tenseg_gym.studies.bench import Cell, Task, aggregate, render_table, run_task
 from tenseg_gym.studies.bench import config as bench_config
+from tenseg_gym.studies.bench.report import efficiency_text
+from tenseg_gym.studies.bench.run import _setup
 
 REQUIRED = (
     "structure",
@@ -16,6 +24,15 @@ REQUIRED = (
     "estimator",
     "rmse",
     "rmse_position",
+    "rmse_shape",
+    "rmse_bound",
+    "rmse_position_bound",
+    "rmse_shape_bound",
+    "efficiency",
+    "efficiency_position",
+    "efficiency_shape",
+    "efficiency_se",
+    "unobservable_dim",
     "anees",
     "anees_band",
     "nis",
@@ -33,7 +50,10 @@ def quick(tmp_path_factory) -> dict:
         ["bench", "--quick", "--jobs", "2", "--json", str(path), "--csv", str(folder / "q.csv")]
     )
     assert code == 0
-    return json.loads(path.read_text())
+    data = json.loads(path.read_text())
+    with open(folder / "q.csv", newline="") as handle:
+        data["csv"] = list(csv.DictReader(handle))
+    return data
 
 
 def test_quick_preset_json_has_every_field(quick):
@@ -76,6 +96,127 @@ def test_ekf_beats_steady_state_kalman_in_large_regime(quick):
         assert row["rmse"] < kalman["rmse"], (structure, sensor)
         compared += 1
     assert compared >= 2
+
+
+def test_quick_preset_reports_the_bound_and_every_efficiency(quick):
+    rows = quick["rows"]
+    by_cell: dict[tuple, list[dict]] = {}
+    for row in rows:
+        if row["error"] is not None:
+            continue
+        by_cell.setdefault((row["structure"], row["sensor"], row["regime"]), []).append(row)
+        assert row["unobservable_dim"] == 0  # delta12 and all-distances see the pose
+        for metric in ("", "_position", "_shape"):
+            bound, error = row[f"rmse{metric}_bound"], row[f"rmse{metric}"]
+            assert bound is not None and bound > 0, (row["estimator"], metric)
+            assert row[f"efficiency{metric}"] == pytest.approx(bound / error, rel=1e-12)
+        assert row["efficiency_se"] > 0
+        assert efficiency_text(row) == f"{row['efficiency']:.2f} ±{row['efficiency_se']:.2f}"
+    assert len(by_cell) == len(rows) // len(bench_config.BUILTIN_ESTIMATORS)
+    for cell_rows in by_cell.values():  # one truth per cell: one bound (no run diverged)
+        bounds = {row["rmse_bound"] for row in cell_rows if row["diverged_fraction"] == 0}
+        assert len(bounds) == 1
+    # the CSV carries the same numbers
+    assert len(quick["csv"]) == len(rows)
+    for line, row in zip(quick["csv"], rows, strict=True):
+        for key in ("rmse_bound", "rmse_position_bound", "efficiency"):
+            value = row[key]
+            assert line[key] == ("" if value is None else str(value)), key
+
+
+def test_table_has_one_efficiency_column_filled_for_every_row(quick):
+    table = render_table(quick["rows"], quick["config"])
+    headers = [str(column.header) for column in table.columns]
+    assert headers.count("eff") == 1
+    cells = list(table.columns[headers.index("eff")].cells)
+    assert len(cells) == len(quick["rows"])
+    assert all(cell != "-" for cell in cells)
+
+
+def test_orientation_unobservable_bench_rows_have_no_finite_world_bound(tmp_path):
+    path = tmp_path / "lengths.json"
+    argv = [
+        "bench", "--structures", "x", "--sensors", "cable-lengths", "--regimes", "linear,near",
+        "--estimators", "kalman,ekf", "--seeds", "2", "--steps", "40", "--jobs", "1",
+        "--json", str(path), "--plot", str(tmp_path / "plots"),
+    ]  # fmt: skip
+    assert main(argv) == 0
+    rows = json.loads(path.read_text())["rows"]
+    assert len(rows) == 4
+    for row in rows:
+        assert row["unobservable_dim"] >= 1
+        assert row["rmse_bound"] is None and row["efficiency"] is None
+        assert row["rmse_position_bound"] is None and row["efficiency_position"] is None
+        assert row["rmse_shape_bound"] > 0 and row["efficiency_shape"] > 0
+        assert efficiency_text(row).startswith(f"{row['efficiency_shape']:.2f}* ±")
+    console = Console(width=250, record=True)
+    console.print(render_table(rows, json.loads(path.read_text())["config"]))
+    assert "orientation is unobservable" in console.export_text()
+    plots = sorted(p.name for p in (tmp_path / "plots").iterdir())
+    assert plots == [
+        "error_x_cable-lengths_linear_0.005.png",
+        "error_x_cable-lengths_near_0.005.png",
+        "rmse.png",
+    ]
+
+
+def _kalman_mse_distribution(setup, steps: int) -> tuple[float, float]:
+    """(E s, Var s) of one run's s = mean over k = 0..T of ||e_k||^2 for the time-varying
+    Kalman filter on the linear plant (exact: e_k is Gaussian with covariance B_k and
+    E[e_k e_j^T] = Psi_kj B_j, Psi_kj = prod_(i = j+1..k) (I - K_i C) A), so that
+    Var s = 2 / (T+1)^2 sum_(j, k) ||E[e_k e_j^T]||_F^2."""
+    lin = setup.linear
+    A, C, Q, R = lin.A, lin.C, lin.Q, lin.R
+    n = A.shape[0]
+    P = setup.P0.copy()
+    covariances, closed_loop = [], []
+    for k in range(steps):
+        if k:
+            P = A @ P @ A.T + Q
+        K = P @ C.T @ np.linalg.inv(C @ P @ C.T + R)
+        IKC = np.eye(n) - K @ C
+        P = IKC @ P @ IKC.T + K @ R @ K.T
+        covariances.append(P)
+        closed_loop.append(IKC @ A)
+    total = 0.0
+    for j in range(steps):
+        cross = covariances[j]
+        total += np.sum(cross**2)
+        for k in range(j + 1, steps):
+            cross = closed_loop[k] @ cross
+            total += 2.0 * np.sum(cross**2)
+    mean = float(np.mean([np.trace(B) for B in covariances]))
+    return mean, 2.0 * total / steps**2
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("structure", "sensor"), [("x-paper", "delta12"), ("prism", "all-distances")]
+)
+def test_linear_regime_ekf_efficiency_is_one_within_the_monte_carlo_error(structure, sensor):
+    """In ``linear`` the EKF is the time-varying Kalman filter of the true model, so its
+    efficiency is 1 up to the Monte Carlo error of M = 200 runs. The interval: the
+    sample mean of the per-run mean square errors s_m has mean b^2 = rmse_bound^2 and
+    variance Var(s) / M, both exact here (see ``_kalman_mse_distribution``); the test
+    accepts |mean s - b^2| <= 3.29 sd, i.e. efficiency in [b / sqrt(b^2 + 3.29 sd),
+    b / sqrt(b^2 - 3.29 sd)]. 3.29: the two-sided 99.9% point of the normal
+    approximation to a mean of M independent runs, so that a correct filter passes for
+    almost any choice of seeds (the per-run errors are skewed); M is large enough that
+    the interval lies within +-10% (asserted), so a filter 10% off the bound fails."""
+    M, T = 200, 60
+    cell = Cell(structure, sensor, "linear", 0.005, T)
+    results = [run_task(Task(0, cell, seed, ("ekf",))) for seed in range(M)]
+    row = aggregate(cell, "ekf", results)
+    b2, var = _kalman_mse_distribution(_setup(cell), T + 1)
+    assert row["rmse_bound"] ** 2 == pytest.approx(b2, rel=1e-10)  # the bound is exact
+    half = 3.29 * math.sqrt(var / M)
+    low, high = math.sqrt(b2 / (b2 + half)), math.sqrt(b2 / (b2 - half))
+    assert 0.9 < low and high < 1.1
+    assert row["diverged_fraction"] == 0
+    assert low <= row["efficiency"] <= high
+    # the row's standard error, from the runs' spread, estimates the exact one
+    exact = 0.5 * row["efficiency"] * math.sqrt(var / M) / b2
+    assert row["efficiency_se"] == pytest.approx(exact, rel=0.3)
 
 
 def _small(tmp_path, jobs: int) -> list[dict]:

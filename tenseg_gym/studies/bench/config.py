@@ -72,6 +72,33 @@ x[k|k] (after the update with y_k; for luenberger, its estimate at t_k):
 * ``rmse_position`` -- m, RMS distance between estimated and true node positions
   relative to the centre of mass: sqrt(mean over runs, steps and nodes of
   ||r_hat_i - r_i||^2), both through ``model.position_map``;
+* ``rmse_shape`` -- the error of the rigid-motion-invariant shape
+  (``tenseg_gym.sensing.shape_map``: every node-pair distance d_ij, m, and its rate,
+  m/s): sqrt(mean over runs, steps and node pairs of (d_hat - d)^2 + (d_dot_hat -
+  d_dot)^2), mixed units like ``rmse``. In ``linear`` the shape is linearised at the
+  linearisation point, as the plant is: ds/dx(x_ref) (x_hat - x);
+* ``rmse_bound``, ``rmse_position_bound``, ``rmse_shape_bound`` -- the posterior
+  Cramér-Rao bound (``estimators.pcrb``) of the same three quantities, same units:
+  sqrt(mean over the same runs and steps of trace B_k), with B_k the covariance-form
+  PCRB after the reading y_k along each run's own truth (the plant's Jacobians at the
+  true states, the filters' Q, R and P0; node positions and shape through their
+  Jacobians, to first order). Exact in ``linear`` (it is the time-varying Kalman
+  covariance there); a first-order bound in ``near`` and ``large`` (the truth's node
+  forces are the filters' additive Q only to first order). Null where it is infinite:
+  a quantity that sees a direction no reading informs and the dynamics do not forget
+  (``unobservable_dim`` > 0). With cable lengths that is the rigid rotation (found by
+  the linear plant's own test in ``linear``; given as ``rotation_directions`` in
+  ``near``/``large``, where a rotation-blind sensor is detected from H at x_ref): the
+  state and node positions relative to the centre of mass see the orientation, so their
+  bounds are null; the shape does not, so ``rmse_shape_bound`` stays finite;
+* ``efficiency``, ``efficiency_position``, ``efficiency_shape`` -- bound / error of the
+  same quantity (``rmse_bound / rmse`` etc.): 1 = at the limit, below 1 = that far from
+  it. Above 1 only by Monte Carlo chance, or in ``near``/``large`` where the bound is a
+  first-order one; ``efficiency_se`` (``_position_se``, ``_shape_se``) -- its Monte
+  Carlo standard error from the spread over the M runs of each run's mean square bound
+  b_m and error s_m (delta method: var(log efficiency) = var(b_m / mean b - s_m / mean s)
+  / 4M; the per-run errors are heavy-tailed, so with M = 10 this is itself rough);
+  ``unobservable_dim`` -- the dimension of those directions (0: observable);
 * ``anees`` -- the time average over k of ANEES_k = mean over the M (non-diverged)
   runs of NEES_k = e_k^T P_k^-1 e_k; ``anees_band`` = the two-sided 95% band
   ``anees_band(dim_x, M)`` of a single ANEES_k; ``anees_inside_fraction`` = fraction of
@@ -156,6 +183,17 @@ ROW_FIELDS = (
     "rmse",
     "rmse_position",
     "rmse_tail",
+    "rmse_shape",
+    "rmse_bound",
+    "rmse_position_bound",
+    "rmse_shape_bound",
+    "efficiency",
+    "efficiency_position",
+    "efficiency_shape",
+    "efficiency_se",
+    "efficiency_position_se",
+    "efficiency_shape_se",
+    "unobservable_dim",
     "anees",
     "anees_band",
     "anees_inside",
@@ -249,6 +287,10 @@ class BenchConfig:
             f"{ANEES_INSIDE_RULE:g}"
         )
         data["seeding"] = "np.random.default_rng([seed, crc32(cell key)]), seeds 0..M-1"
+        data["bound"] = (
+            "estimators.pcrb: covariance-form PCRB along each run's truth, mean over the "
+            "runs of the rmse; efficiency = bound / rmse; null where unobservable"
+        )
         return data
 
 

@@ -34,6 +34,18 @@ def _note(error: str | None) -> str:
     return error if len(error) <= 48 else error[:45] + "..."
 
 
+def efficiency_text(row: dict) -> str:
+    """The table's efficiency: ``efficiency`` (state bound / rmse), or where the state
+    bound is infinite (orientation unobservable) ``efficiency_shape`` marked ``*``; with
+    its Monte Carlo standard error when there is one."""
+    for key, mark in (("efficiency", ""), ("efficiency_shape", "*")):
+        value = row.get(key)
+        if value is not None:
+            se = row.get(f"{key}_se")
+            return f"{value:.2f}{mark}" + ("" if se is None else f" ±{se:.2f}")
+    return "-"
+
+
 def render_table(rows: Sequence[dict], config: dict):
     """A rich Table of the rows."""
     budget = config["budget"]
@@ -41,7 +53,12 @@ def render_table(rows: Sequence[dict], config: dict):
         f"tenseg bench ({config['preset']}): M = {config['seeds']} seeds, T = {config['steps']} "
         f"steps, {budget['cells']} cells, {config.get('elapsed_s', '?')} s"
     )
-    table = Table(title=title, show_lines=False)
+    caption = (
+        "eff = PCRB / RMSE of x (1: at the limit) ± its Monte Carlo standard error; * = of "
+        "the shape (pair distances and rates), where the orientation is unobservable and the "
+        "bound of x infinite"
+    )
+    table = Table(title=title, caption=caption, show_lines=False)
     for name, justify in [
         ("structure", "left"),
         ("sensor", "left"),
@@ -51,6 +68,7 @@ def render_table(rows: Sequence[dict], config: dict):
         ("RMSE x", "right"),
         ("RMSE pos mm", "right"),
         ("RMSE tail", "right"),
+        ("eff", "right"),
         ("ANEES", "right"),
         ("band", "right"),
         ("in", "center"),
@@ -80,6 +98,7 @@ def render_table(rows: Sequence[dict], config: dict):
             _fmt(row["rmse"], ".4f"),
             _fmt(pos, ".2f"),
             _fmt(row["rmse_tail"], ".4f"),
+            efficiency_text(row),
             _fmt(row["anees"], ".3g"),
             "-" if band is None else f"{band[0]:.2f}-{band[1]:.2f}",
             "-" if inside is None else ("yes" if inside else "no"),
@@ -115,29 +134,57 @@ def write_csv(path: Path, rows: Iterable[dict]) -> None:
             writer.writerow({k: "" if v is None else v for k, v in flat.items()})
 
 
+def _rms_band(runs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """RMS over runs (M, T+1) and the 10-90% band, NaN (failed steps) left out."""
+    with np.errstate(all="ignore"):
+        rms = np.sqrt(np.nanmean(runs**2, axis=0))
+        low, high = np.nanpercentile(runs, [10, 90], axis=0)
+    return rms, low, high
+
+
 def write_plots(folder: Path, data: dict) -> list[Path]:
-    """One PNG per scenario (error norm vs time, mean and 10-90% band) and rmse.png."""
+    """One PNG per scenario and rmse.png.
+
+    Per scenario, against time: the state error norm ||x_hat - x|| (left) and the RMS
+    shape error per node pair (right) of every estimator, RMS over the runs with the
+    10-90% band of the runs, and under them the PCRB of the same quantity (dashed
+    black; on the left only where the orientation is observable). rmse.png: node
+    position RMSE per scenario and estimator, with the bound as a black bar.
+    """
     folder.mkdir(parents=True, exist_ok=True)
     written = []
     estimators = data["config"]["estimators"]
     colours = {name: f"C{i}" for i, name in enumerate(estimators)}
     for label, curves in data["curves"].items():
-        if not curves:
+        if not curves.get("state"):
             continue
-        fig, ax = plt.subplots(figsize=(6.4, 3.8))
-        for name, (dt, runs) in curves.items():
-            t = dt * np.arange(runs.shape[1])
-            with np.errstate(all="ignore"):
-                mean = np.nanmean(runs, axis=0)
-                low, high = np.nanpercentile(runs, [10, 90], axis=0)
-            ax.plot(t, mean, color=colours[name], label=name)
-            ax.fill_between(t, low, high, color=colours[name], alpha=0.2, linewidth=0)
-        ax.set_yscale("log")
-        ax.set_xlabel("t, s")
-        ax.set_ylabel("state estimation error norm")
-        ax.set_title(label.replace("_", "  "))
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        fig, axes = plt.subplots(1, 2, figsize=(10.5, 3.8))
+        for ax, kind, ylabel in (
+            (axes[0], "state", "state error norm (x units)"),
+            (axes[1], "shape", "shape error per pair (m, m/s)"),
+        ):
+            steps = 0
+            for name, runs in curves[kind].items():
+                t = curves["dt"] * np.arange(runs.shape[1])
+                steps = runs.shape[1]
+                rms, low, high = _rms_band(runs)
+                ax.plot(t, rms, color=colours[name], label=name)
+                ax.fill_between(t, low, high, color=colours[name], alpha=0.2, linewidth=0)
+            bound = curves.get(f"bound_{kind}")
+            if bound is not None:
+                t = curves["dt"] * np.arange(bound.size)
+                ax.plot(t, bound, color="black", linestyle="--", label="PCRB")
+            elif kind == "state" and steps:
+                ax.text(
+                    0.5, 0.04, "PCRB infinite: orientation unobservable",
+                    transform=ax.transAxes, ha="center", fontsize=8,
+                )  # fmt: skip
+            ax.set_yscale("log")
+            ax.set_xlabel("t, s")
+            ax.set_ylabel(ylabel)
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7)
+        fig.suptitle(label.replace("_", "  ") + "  (lines: RMS over runs; band: 10-90%)")
         fig.tight_layout()
         path = folder / f"error_{label}.png"
         fig.savefig(path, dpi=110)
@@ -165,10 +212,27 @@ def write_plots(folder: Path, data: dict) -> list[Path]:
             xs.append(index[key] + (j - (len(estimators) - 1) / 2) * width)
             hs.append(row["rmse_position"] * 1e3)
         ax.bar(xs, hs, width=width, color=colours[name], label=name)
+    bounds: dict[str, float] = {}
+    # the bound over the most runs (a row's bound covers that estimator's non-diverged runs)
+    for row in sorted(rows, key=lambda r: r["diverged_fraction"] or 0.0):
+        if row["rmse_position_bound"] is None:
+            continue
+        key = f"{row['structure']}\n{row['sensor']}\n{row['regime']}"
+        if len(data["config"]["noise"]) > 1:
+            key += f"\n{row['noise']:g}"
+        bounds.setdefault(key, row["rmse_position_bound"] * 1e3)
+    for key, value in bounds.items():
+        ax.hlines(value, index[key] - 0.45, index[key] + 0.45, color="black", linewidth=1.5)
+    if bounds:
+        ax.plot([], [], color="black", linewidth=1.5, label="PCRB")
     ax.set_xticks(range(len(scenarios)), scenarios, fontsize=6)
     ax.set_yscale("log")
     ax.set_ylabel("node position RMSE, mm")
-    ax.set_title("Estimator comparison (missing bar: not designable or all runs diverged)")
+    ax.set_title(
+        "Estimator comparison (missing bar: not designable or all runs diverged; no black "
+        "bar: bound infinite)",
+        fontsize=9,
+    )
     ax.grid(alpha=0.3, axis="y")
     ax.legend(fontsize=8)
     fig.tight_layout()

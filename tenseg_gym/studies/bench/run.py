@@ -15,10 +15,26 @@ import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 
-from estimators import LinearModel, LinearSystem, anees_band, discretize, is_diverged, nees
+from estimators import (
+    LinearModel,
+    LinearSystem,
+    anees_band,
+    discretize,
+    is_diverged,
+    nees,
+    pcrb,
+)
 
 from ...physics import TensegrityModel, find_equilibrium, load_structure
-from ...sensing import TensegritySystem, build_estimator, make_sensor, rollout
+from ...sensing import (
+    TensegritySystem,
+    build_estimator,
+    make_sensor,
+    rollout,
+    rotation_directions,
+    sees_rotation,
+    shape_map,
+)
 from .config import (
     ANEES_INSIDE_RULE,
     DIVERGE_FACTOR,
@@ -41,11 +57,23 @@ class RunResult:
     error_norm: np.ndarray  # (T+1,) ||x_hat - x||
     sq_error: np.ndarray  # (T+1,) ||x_hat - x||^2
     sq_position: np.ndarray  # (T+1,) mean over nodes of ||r_hat_i - r_i||^2, m^2
+    sq_shape: np.ndarray  # (T+1,) mean over node pairs of the squared shape error
     nees: np.ndarray | None  # (T+1,)
     nis: np.ndarray | None  # (T+1,)
     diverged: bool
     seconds: float  # wall time of update + predict
     timed_steps: int
+
+
+@dataclass
+class BoundResult:
+    """The PCRB of one run's truth, in the units of the matching RunResult arrays; +inf
+    at the steps where the quantity sees an undetectable direction."""
+
+    sq_state: np.ndarray  # (T+1,) trace B_k
+    sq_position: np.ndarray  # (T+1,) mean over nodes of the node-position bound, m^2
+    sq_shape: np.ndarray  # (T+1,) mean over node pairs of the shape bound
+    undetectable: int  # dimension of the undetectable directions (0: observable)
 
 
 @dataclass
@@ -59,6 +87,8 @@ class TaskResult:
     slack_fraction: float | None = None
     dim_x: int = 0
     dim_y: int = 0
+    bound: BoundResult | None = None
+    bound_error: str | None = None
 
 
 # ------------------------------------------------------------------- scenario setup
@@ -89,6 +119,9 @@ class _Setup:
     x_ref: np.ndarray  # (dim_x,)
     P0: np.ndarray  # (dim_x, dim_x)
     scales: tuple[float, float]
+    position_jacobian: np.ndarray  # (n*dim, dim_x) / sqrt(n): x -> node positions rel. com
+    rotation_blind: bool  # the sensor cannot see a rigid rotation (length readings)
+    shape_jacobian: np.ndarray | None  # linear regime: ds/dx at x_ref / sqrt(pairs)
     estimators: dict[str, Any] = field(default_factory=dict)
     errors: dict[str, str] = field(default_factory=dict)
 
@@ -124,7 +157,17 @@ def _setup(cell: Cell) -> _Setup:
         plant = LinearPlant(linear, continuous)
     else:
         plant = system
-    setup = _Setup(model, system, plant, linear, r_ref, x_ref, P0, (s_r, s_v))
+    position_jacobian = np.zeros((model.n_nodes * model.dim, system.dim_x))
+    position_jacobian[:, : model.n_z] = model.position_map / math.sqrt(model.n_nodes)
+    blind = not sees_rotation(system, x_ref)
+    pairs = model.n_nodes * (model.n_nodes - 1) // 2
+    shape_jacobian = None
+    if linear is not None:  # the linear plant's shape: linearised at its point, as it is
+        shape_jacobian = shape_map(system, x_ref)[1] / math.sqrt(pairs)
+    setup = _Setup(
+        model, system, plant, linear, r_ref, x_ref, P0, (s_r, s_v), position_jacobian, blind,
+        shape_jacobian,
+    )  # fmt: skip
     _SETUPS[cell] = setup
     return setup
 
@@ -228,17 +271,72 @@ def _run_estimator(est, setup: _Setup, x: np.ndarray, y: np.ndarray) -> RunResul
     sq = np.sum(errors**2, axis=1)
     e_pos = errors[:, :n_z] @ model.position_map.T
     sq_pos = np.sum(e_pos**2, axis=1) / model.n_nodes
+    if setup.shape_jacobian is not None:
+        sq_shape = np.sum((errors @ setup.shape_jacobian.T) ** 2, axis=1)
+    else:
+        sq_shape = _shape_errors(setup.system, estimates, x)
     scale = math.sqrt(np.trace(setup.P0)) + float(np.linalg.norm(x - setup.x_ref, axis=1).max())
     diverged = failed or is_diverged(errors, DIVERGE_FACTOR * scale)
     return RunResult(
         error_norm=np.sqrt(sq),
         sq_error=sq,
         sq_position=sq_pos,
+        sq_shape=sq_shape,
         nees=nees if has_cov else None,
         nis=nis if has_cov else None,
         diverged=bool(diverged),
         seconds=seconds,
         timed_steps=timed,
+    )
+
+
+def _shape_errors(system: TensegritySystem, estimates: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """(T+1,) mean over node pairs of (d_hat - d)^2 + (d_dot_hat - d_dot)^2 (m^2 and
+    m^2/s^2; ``shape_map``); NaN where the estimate is missing or degenerate."""
+    out = np.full(x.shape[0], np.nan)
+    valid = np.flatnonzero(np.isfinite(estimates).all(axis=1))
+    if valid.size == 0:
+        return out
+    try:
+        s_hat = shape_map(system, estimates[valid], jacobian=False)[0]
+    except ValueError:  # two estimated nodes coincide: no shape error to report
+        return out
+    s_true = shape_map(system, x[valid], jacobian=False)[0]
+    out[valid] = 2.0 * np.mean((s_hat - s_true) ** 2, axis=1)  # 2P entries, per pair
+    return out
+
+
+def _bound(setup: _Setup, x: np.ndarray, y: np.ndarray) -> BoundResult:
+    """The PCRB along one run's truth x (T+1, dim_x) with its readings' dropouts y
+    (``estimators.pcrb`` on the plant; the rigid rotations given as unobservable in the
+    nonlinear regimes when the sensor cannot see them)."""
+    system = setup.system
+    pairs = system.model.n_nodes * (system.model.n_nodes - 1) // 2
+    scale = 1.0 / math.sqrt(pairs)
+
+    def shape_jacobian(state: np.ndarray) -> np.ndarray:
+        return scale * shape_map(system, state)[1]
+
+    def rotations(state: np.ndarray) -> np.ndarray:
+        return rotation_directions(system, state)
+
+    # the linear plant's own test finds its unobservable directions exactly; along a noisy
+    # nonlinear run a symmetry must be given (see estimators.pcrb)
+    given = rotations if setup.rotation_blind and setup.linear is None else None
+    shape = shape_jacobian if setup.shape_jacobian is None else setup.shape_jacobian
+    result = pcrb(
+        setup.plant,
+        x,
+        setup.P0,
+        measurements=y,
+        maps={"position": setup.position_jacobian, "shape": shape},
+        unobservable=given,
+    )
+    return BoundResult(
+        sq_state=result.mse,
+        sq_position=result.maps["position"],
+        sq_shape=result.maps["shape"],
+        undetectable=int(result.undetectable.max()),
     )
 
 
@@ -264,6 +362,10 @@ def run_task(task: Task) -> TaskResult:
         return result
     result.slack_fraction = _slack_fraction(setup.model, r)
     result.dim_x, result.dim_y = setup.system.dim_x, setup.system.dim_y
+    try:
+        result.bound = _bound(setup, x, y)
+    except Exception as exc:  # noqa: BLE001 - a failed bound leaves the metrics without one
+        result.bound_error = f"bound failed: {_short(exc)}"
     for name in task.estimators:
         try:
             est = _estimator(setup, name)
@@ -305,11 +407,15 @@ def aggregate(cell: Cell, estimator: str, results: Sequence[TaskResult]) -> dict
     row["dim_x"] = dims[0] if dims else None
     errors = sorted({r.errors[estimator] for r in results if estimator in r.errors})
     runs = [r.runs[estimator] for r in results if estimator in r.runs]
+    bounds = [r.bound for r in results if estimator in r.runs]
     if errors and not runs:
         row["error"] = errors[0]
         return row
     if errors:
         row["error"] = f"{len(results) - len(runs)} runs failed: {errors[0]}"
+    bound_errors = sorted({r.bound_error for r in results if r.bound_error})
+    if bound_errors and row["error"] is None:  # the metrics stand; the bound fields are null
+        row["error"] = bound_errors[0]
     row["diverged_fraction"] = _clean(sum(run.diverged for run in runs) / len(results))
     timed = sum(run.timed_steps for run in runs)
     row["us_per_step"] = _clean(1e6 * sum(run.seconds for run in runs) / max(timed, 1))
@@ -318,8 +424,28 @@ def aggregate(cell: Cell, estimator: str, results: Sequence[TaskResult]) -> dict
         return row
     row["rmse"] = _clean(np.sqrt(np.mean([run.sq_error for run in ok])))
     row["rmse_position"] = _clean(np.sqrt(np.mean([run.sq_position for run in ok])))
+    row["rmse_shape"] = _clean(np.sqrt(np.mean([run.sq_shape for run in ok])))
     half = cell.steps // 2
     row["rmse_tail"] = _clean(np.sqrt(np.mean([run.sq_error[half:] for run in ok])))
+    ok_bounds = [b for run, b in zip(runs, bounds, strict=True) if not run.diverged]
+    if all(b is not None for b in ok_bounds):  # the bound over the same runs as the rmse
+        row["unobservable_dim"] = max(b.undetectable for b in ok_bounds)
+        for metric, attr, error_attr in (
+            ("", "sq_state", "sq_error"),
+            ("_position", "sq_position", "sq_position"),
+            ("_shape", "sq_shape", "sq_shape"),
+        ):
+            per_run_bound = np.array([np.mean(getattr(b, attr)) for b in ok_bounds])
+            bound = _clean(np.sqrt(per_run_bound.mean()))
+            row[f"rmse{metric}_bound"] = bound
+            error = row[f"rmse{metric}"]
+            if bound is not None and error:
+                efficiency = bound / error
+                row[f"efficiency{metric}"] = _clean(efficiency)
+                per_run_error = np.array([np.mean(getattr(run, error_attr)) for run in ok])
+                row[f"efficiency{metric}_se"] = _efficiency_se(
+                    efficiency, per_run_bound, per_run_error
+                )
     if ok[0].nees is not None and row["dim_x"]:
         per_step = np.mean([run.nees for run in ok], axis=0)  # ANEES_k, (T+1,)
         low, high = anees_band(row["dim_x"], len(ok))
@@ -335,6 +461,16 @@ def aggregate(cell: Cell, estimator: str, results: Sequence[TaskResult]) -> dict
         row["nis"] = _clean(values.mean()) if values.size else None
         row["nis_dof"] = results[0].dim_y
     return row
+
+
+def _efficiency_se(efficiency: float, bounds: np.ndarray, errors: np.ndarray) -> float | None:
+    """Monte Carlo standard error of efficiency = sqrt(mean b_m / mean s_m) from M
+    independent runs' mean square bound b_m and error s_m (delta method on the log:
+    var(log efficiency) = var(b_m / mean b - s_m / mean s) / (4 M)); None for M < 2."""
+    if errors.size < 2 or not (np.isfinite(errors).all() and errors.mean() > 0):
+        return None
+    spread = bounds / bounds.mean() - errors / errors.mean()
+    return _clean(0.5 * efficiency * np.std(spread, ddof=1) / math.sqrt(errors.size))
 
 
 def _execute(tasks: list[Task], jobs: int, progress: bool) -> list[TaskResult]:
@@ -369,11 +505,19 @@ def _execute(tasks: list[Task], jobs: int, progress: bool) -> list[TaskResult]:
     return [r for r in results if r is not None]
 
 
+def _bound_curve(values: list[np.ndarray]) -> np.ndarray | None:
+    """(T+1,) sqrt of the mean over runs of a bound, or None where it is infinite."""
+    curve = np.sqrt(np.mean(values, axis=0))
+    return curve if np.isfinite(curve).all() else None
+
+
 def run_bench(config: BenchConfig, progress: bool = True) -> dict:
     """Run the benchmark; returns ``{"config": ..., "rows": [...], "curves": ...}``.
 
-    ``curves[label][estimator]`` is the (M, T+1) array of error norms (for plots;
-    not written to JSON).
+    ``curves[label]`` (for plots; not written to JSON) holds ``dt`` (s), ``state`` and
+    ``shape``: estimator -> (M, T+1) error norms of x and RMS shape errors per node
+    pair, and ``bound_state``, ``bound_shape``: (T+1,) the matching PCRB (root of the
+    mean over runs), None when infinite (orientation unobservable) or not computed.
     """
     cells = config.cells()
     tasks = [
@@ -390,12 +534,22 @@ def run_bench(config: BenchConfig, progress: bool = True) -> dict:
     rows, curves = [], {}
     for i, cell in enumerate(cells):
         group = sorted(by_cell.get(i, []), key=lambda r: r.seed)
-        curves[cell.label()] = {}
+        state, shape = {}, {}
         for name in config.estimators:
             rows.append(aggregate(cell, name, group))
-            runs = [r.runs[name].error_norm for r in group if name in r.runs]
+            runs = [r.runs[name] for r in group if name in r.runs]
             if runs:
-                curves[cell.label()][name] = (SAMPLE_TIME[cell.structure], np.array(runs))
+                state[name] = np.array([run.error_norm for run in runs])
+                shape[name] = np.sqrt(np.array([run.sq_shape for run in runs]))
+        bounds = [r.bound for r in group]
+        complete = bool(bounds) and all(b is not None for b in bounds)
+        curves[cell.label()] = {
+            "dt": SAMPLE_TIME[cell.structure],
+            "state": state,
+            "shape": shape,
+            "bound_state": _bound_curve([b.sq_state for b in bounds]) if complete else None,
+            "bound_shape": _bound_curve([b.sq_shape for b in bounds]) if complete else None,
+        }
     data = config.to_json()
     data["elapsed_s"] = round(elapsed, 2)
     return {"config": data, "rows": rows, "curves": curves}
