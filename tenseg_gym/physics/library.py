@@ -24,6 +24,11 @@ Without ``prestress`` every builder gives ``rest_length``; with it none does, an
 rest lengths are found from the geometry so that the given node positions are an
 equilibrium (cables in tension, bars in compression).
 
+Files are UTF-8. A key given twice in one mapping (at any level: a top-level key, a node,
+a group, a builder field) is an error naming the file, the line and the key, as is a
+value of the wrong type (``dim`` the integer 2 or 3, ``masses`` a mapping, numbers where
+numbers go, ...); every error is a :class:`StructureError` that starts with the file.
+
 Library names: ``x-paper``, ``x``, ``prism``, ``icosahedron`` (YAML files shipped in
 ``tenseg_gym/physics/structures``) and ``tower-K`` for K >= 1 stacked prism modules.
 """
@@ -55,6 +60,74 @@ _TOP_KEYS = {
 }
 _BUILDER_KEYS = {"kind", "stiffness", "damping", "rest_length", "actuated"}
 _TOWER = re.compile(r"^tower-(\d+)$")
+_MERGE_TAG = "tag:yaml.org,2002:merge"
+
+
+class _StrictLoader(yaml.SafeLoader):
+    """PyYAML's SafeLoader that refuses a key repeated in one mapping, at any depth.
+
+    ``name`` is the file name that PyYAML's own error marks (syntax errors) show.
+    Explicit keys may override those brought in by a merge key (``<<: *anchor``), as
+    YAML allows; two explicit equal keys raise :class:`StructureError` with the file,
+    both lines and the path of the mapping.
+    """
+
+    def __init__(self, stream: str, name: str) -> None:
+        super().__init__(stream)
+        self.name = name
+        self._where: dict[int, tuple[str, ...]] = {}  # id(mapping node) -> its key path
+
+    def construct_document(self, node: yaml.Node) -> Any:
+        self._where[id(node)] = ()
+        return super().construct_document(node)
+
+    def construct_mapping(self, node: yaml.Node, deep: bool = False) -> dict:
+        if isinstance(node, yaml.MappingNode):
+            where = self._where.get(id(node))
+            first_at: dict[Any, str] = {}
+            for key_node, value_node in node.value:
+                if key_node.tag == _MERGE_TAG:
+                    continue
+                key = self.construct_object(key_node, deep=True)
+                try:
+                    seen = key in first_at
+                except TypeError:  # unhashable: SafeConstructor raises its own error
+                    continue
+                mark = key_node.start_mark
+                at = f"line {mark.line + 1}, column {mark.column + 1}"
+                if seen:
+                    if where is None:  # a mapping inside a list
+                        inside = f"in the mapping of line {node.start_mark.line + 1}"
+                    else:
+                        inside = "under " + ".".join(where) if where else "at the top level"
+                    raise StructureError(
+                        f"{self.name}: {at}: duplicate key {str(key)!r} {inside} "
+                        f"(first given at {first_at[key]}); each key may appear once"
+                    )
+                first_at[key] = at
+                if where is not None:
+                    self._where[id(value_node)] = (*where, str(key))
+        return super().construct_mapping(node, deep=deep)
+
+
+def _load_yaml(raw: bytes, name: str) -> Any:
+    """Parse the bytes of a structure file ``name``: UTF-8, YAML, no repeated keys."""
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw.count(b"\n", 0, exc.start) + 1
+        column = exc.start - (raw.rfind(b"\n", 0, exc.start) + 1) + 1
+        raise StructureError(
+            f"{name}: not UTF-8 text: byte 0x{raw[exc.start]:02x} at line {line}, column "
+            f"{column} ({exc.reason}); save the file as UTF-8"
+        ) from None
+    loader = _StrictLoader(text, name)
+    try:
+        return loader.get_single_data()
+    except yaml.YAMLError as exc:
+        raise StructureError(f"{name}: not valid YAML: {exc}") from None
+    finally:
+        loader.dispose()
 
 
 def library_names() -> list[str]:
@@ -75,16 +148,17 @@ def load_structure(name_or_path: str | Path) -> Structure:
         return structure_from_dict(tower_spec(modules), source=text)
     library_file = resources.files("tenseg_gym.physics") / "structures" / f"{text}.yaml"
     if library_file.is_file():
-        return structure_from_dict(yaml.safe_load(library_file.read_text()), source=text)
+        data = _load_yaml(library_file.read_bytes(), f"{text}.yaml")
+        return structure_from_dict(data, source=text)
     path = Path(text)
     if path.suffix in (".yaml", ".yml") or path.exists():
         if not path.is_file():
             raise StructureError(f"{path}: no such structure file")
         try:
-            data = yaml.safe_load(path.read_text())
-        except yaml.YAMLError as exc:
-            raise StructureError(f"{path}: not valid YAML: {exc}") from None
-        return structure_from_dict(data, source=str(path))
+            raw = path.read_bytes()
+        except OSError as exc:
+            raise StructureError(f"{path}: cannot read the file: {exc.strerror}") from None
+        return structure_from_dict(_load_yaml(raw, str(path)), source=str(path))
     raise StructureError(
         f"unknown structure {text!r}: use a YAML file path or one of {library_names()}"
     )
@@ -104,37 +178,41 @@ def structure_from_dict(data: Any, source: str = "<dict>") -> Structure:
 def _parse(data: Any, source: str) -> Structure:
     if not isinstance(data, dict):
         raise StructureError("the file must hold a mapping with nodes, pair_groups, builders")
-    unknown = set(data) - _TOP_KEYS
+    unknown = {str(k) for k in data} - _TOP_KEYS
     if unknown:
         raise StructureError(f"unknown keys {sorted(unknown)}; allowed {sorted(_TOP_KEYS)}")
     for key in ("dim", "nodes", "pair_groups", "builders"):
         if key not in data:
             raise StructureError(f"missing key '{key}'")
     dim = data["dim"]
-    if dim not in (2, 3):
-        raise StructureError(f"dim must be 2 or 3, got {dim!r}")
-    nodes_in = data["nodes"]
-    if not isinstance(nodes_in, dict) or not nodes_in:
+    if isinstance(dim, bool) or not isinstance(dim, int | np.integer) or dim not in (2, 3):
+        raise StructureError(f"dim must be 2 or 3 (an integer), got {dim!r}")
+    name = data.get("name", Path(source).stem)
+    if not isinstance(name, str) or not name:
+        raise StructureError(f"name must be a non-empty string, got {name!r}")
+    nodes_in = _mapping(data["nodes"], "nodes", "name: [coordinates]", required=True)
+    if not nodes_in:
         raise StructureError("nodes must be a non-empty mapping name: [coordinates]")
-    names = [str(k) for k in nodes_in]
+    names = [_name(k, "node") for k in nodes_in]
     positions = []
-    for name, xyz in nodes_in.items():
+    for label, xyz in zip(names, nodes_in.values(), strict=True):
         if not isinstance(xyz, list | tuple) or len(xyz) != dim:
-            raise StructureError(f"node '{name}' needs {dim} coordinates, got {xyz!r}")
-        positions.append([_number(c, f"node '{name}' coordinate") for c in xyz])
+            raise StructureError(f"node '{label}' needs {dim} coordinates, got {xyz!r}")
+        positions.append([_number(c, f"node '{label}' coordinate") for c in xyz])
     nodes = np.array(positions, dtype=float)
-    index = {name: k for k, name in enumerate(names)}
+    index = {label: k for k, label in enumerate(names)}
 
     masses = np.full(len(names), _number(data.get("node_mass", 1.0), "node_mass"))
-    for name, mass in (data.get("masses") or {}).items():
-        if str(name) not in index:
-            raise StructureError(f"masses: unknown node '{name}'; nodes are {names}")
-        masses[index[str(name)]] = _number(mass, f"mass of node '{name}'")
+    for node, mass in _mapping(data.get("masses"), "masses", "{node: kg}").items():
+        label = _name(node, "masses: node")
+        if label not in index:
+            raise StructureError(f"masses: unknown node '{label}'; nodes are {names}")
+        masses[index[label]] = _number(mass, f"mass of node '{label}'")
 
-    groups = data["pair_groups"]
-    builders = data["builders"]
-    if not isinstance(groups, dict) or not isinstance(builders, dict):
-        raise StructureError("pair_groups and builders must be mappings keyed by group name")
+    groups = _mapping(data["pair_groups"], "pair_groups", "group: [[node, node], ...]", True)
+    builders = _mapping(data["builders"], "builders", "group: {kind: ..., ...}", True)
+    groups = {_name(k, "pair_groups: group"): v for k, v in groups.items()}
+    builders = {_name(k, "builders: group"): v for k, v in builders.items()}
     prestress = data.get("prestress")
     pairs: list[tuple[int, int]] = []
     params: list[dict] = []
@@ -148,14 +226,15 @@ def _parse(data: Any, source: str) -> Structure:
         for pair in pair_list:
             if not isinstance(pair, list | tuple) or len(pair) != 2:
                 raise StructureError(f"group '{group}': pair {pair!r} is not [node, node]")
-            for end in pair:
-                if str(end) not in index:
+            ends = [_name(end, f"group '{group}': pair {pair!r}: node") for end in pair]
+            for end in ends:
+                if end not in index:
                     raise StructureError(
                         f"group '{group}': pair {list(pair)} names unknown node '{end}'"
                     )
-            pairs.append((index[str(pair[0])], index[str(pair[1])]))
+            pairs.append((index[ends[0]], index[ends[1]]))
             params.append(builder)
-            group_names.append(str(group))
+            group_names.append(group)
     extra = set(builders) - set(groups)
     if extra:
         raise StructureError(f"builders {sorted(extra)} have no pair group")
@@ -176,15 +255,13 @@ def _parse(data: Any, source: str) -> Structure:
         )
         for (i, j), p, rho, g in zip(pairs, params, rest, group_names, strict=True)
     )
-    defaults = data.get("defaults") or {}
+    defaults = _mapping(data.get("defaults"), "defaults", "e.g. {damping: axial}")
     allowed = {"damping": ("axial", "vector"), "pairs": ("all", "members"),
                "ordering": ("node-major", "axis-major")}  # fmt: skip
-    if not isinstance(defaults, dict):
-        raise StructureError("defaults must be a mapping, e.g. {damping: axial}")
     for key, value in defaults.items():
         if key not in allowed:
             raise StructureError(f"defaults: unknown key '{key}'; allowed {sorted(allowed)}")
-        if value not in allowed[key]:
+        if not isinstance(value, str) or value not in allowed[key]:
             raise StructureError(f"defaults: {key} must be one of {allowed[key]}, got {value!r}")
     return Structure(
         dim=dim,
@@ -192,9 +269,30 @@ def _parse(data: Any, source: str) -> Structure:
         node_names=tuple(names),
         masses=masses,
         members=members,
-        name=str(data.get("name", Path(source).stem)),
+        name=name,
         defaults=dict(defaults),
     )
+
+
+def _mapping(value: Any, what: str, form: str, required: bool = False) -> dict:
+    """``value`` if it is a mapping; an absent optional one (None, an empty ``key:``) is {}."""
+    if value is None and not required:
+        return {}
+    if not isinstance(value, dict):
+        raise StructureError(
+            f"{what} must be a mapping {form}, got {type(value).__name__} {value!r}"
+        )
+    return value
+
+
+def _name(value: Any, what: str) -> str:
+    """A node or group name: a string or a whole number (YAML reads ``1`` as an int)."""
+    if isinstance(value, bool) or not isinstance(value, str | int | np.integer):
+        raise StructureError(
+            f"{what} name must be a string or a whole number, got {value!r} "
+            "(quote it: YAML reads yes/no/on/off as booleans and ~ as null)"
+        )
+    return str(value)
 
 
 def _number(value: Any, what: str) -> float:
@@ -213,12 +311,12 @@ def _number(value: Any, what: str) -> float:
 def _builder(group: str, spec: Any, with_rest_length: bool) -> dict:
     where = f"builders '{group}'"
     if not isinstance(spec, dict):
-        raise StructureError(f"{where}: expected a mapping of parameters")
-    unknown = set(spec) - _BUILDER_KEYS
+        raise StructureError(f"{where}: expected a mapping of parameters, got {spec!r}")
+    unknown = {str(k) for k in spec} - _BUILDER_KEYS
     if unknown:
         raise StructureError(f"{where}: unknown fields {sorted(unknown)}")
     kind = spec.get("kind")
-    if kind not in MEMBER_KINDS:
+    if not isinstance(kind, str) or kind not in MEMBER_KINDS:
         raise StructureError(f"{where}: kind must be one of {MEMBER_KINDS}, got {kind!r}")
     if "stiffness" not in spec:
         raise StructureError(f"{where}: missing field 'stiffness'")
@@ -229,7 +327,7 @@ def _builder(group: str, spec: Any, with_rest_length: bool) -> dict:
         "actuated": spec.get("actuated", False),
     }
     if not isinstance(out["actuated"], bool):
-        raise StructureError(f"{where}: actuated must be true or false")
+        raise StructureError(f"{where}: actuated must be true or false, got {out['actuated']!r}")
     if with_rest_length:
         if "rest_length" not in spec:
             raise StructureError(f"{where}: missing field 'rest_length' (or give 'prestress')")
@@ -247,18 +345,27 @@ def _prestressed_rest_lengths(
     prestress: Any,
 ) -> np.ndarray:
     if not isinstance(prestress, dict) or set(prestress) != {"group", "force_density"}:
-        raise StructureError("prestress needs exactly 'group' and 'force_density'")
+        raise StructureError(
+            f"prestress must be a mapping of exactly 'group' and 'force_density', got {prestress!r}"
+        )
     order = list(dict.fromkeys(group_names))
-    reference = prestress["group"]
+    reference = _name(prestress["group"], "prestress: group")
     if reference not in order:
         raise StructureError(f"prestress: unknown group '{reference}'; groups are {order}")
     target = _number(prestress["force_density"], "prestress: force_density")
+    if target <= 0:
+        raise StructureError(f"prestress: force_density must be > 0 N/m, got {target}")
     pair_array = np.array(pairs)
     group_of_member = np.array([order.index(g) for g in group_names])
     for k, (i, j) in enumerate(pairs):
         if np.linalg.norm(nodes[j] - nodes[i]) <= 1e-12:
             raise StructureError(f"group '{group_names[k]}': pair {k} has zero length")
     weights = self_stress(nodes, pair_array, group_of_member)
+    if abs(weights[order.index(reference)]) <= 1e-8 * np.abs(weights).max():
+        raise StructureError(
+            f"prestress: the self-stress carries no force in group '{reference}'; "
+            "choose another prestress.group"
+        )
     weights = weights * (target / weights[order.index(reference)])
     q = weights[group_of_member]
     lengths = np.linalg.norm(nodes[pair_array[:, 1]] - nodes[pair_array[:, 0]], axis=1)

@@ -78,8 +78,9 @@ class Structure:
 
     def __post_init__(self) -> None:
         where = f"structure '{self.name}'"
-        if self.dim not in (2, 3):
-            raise StructureError(f"{where}: dim must be 2 or 3, got {self.dim!r}")
+        dim_ok = isinstance(self.dim, int | np.integer) and not isinstance(self.dim, bool)
+        if not dim_ok or self.dim not in (2, 3):
+            raise StructureError(f"{where}: dim must be 2 or 3 (an integer), got {self.dim!r}")
         try:
             nodes = np.array(self.nodes, dtype=float)
         except (TypeError, ValueError) as exc:

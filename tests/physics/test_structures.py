@@ -2,6 +2,7 @@
 
 import dataclasses
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -173,3 +174,128 @@ def test_error_prestress_without_self_stress(tmp_path):
     text += "prestress: {group: side, force_density: 1.0}\n"
     # a triangle of two cables and a bar admits no self-stress
     check_error(tmp_path, text, "no self-stress")
+
+
+# ----------------------------------------------------------- malformed files: keys, bytes, types
+
+
+def check_duplicate(tmp_path, text, key, line, where):
+    path = write(tmp_path, text, "broken.yaml")
+    with pytest.raises(tg.StructureError) as info:
+        tg.load_structure(path)
+    message = str(info.value)
+    assert message.startswith(str(path)), message
+    assert f"line {line}," in message and f"duplicate key '{key}'" in message, message
+    assert where in message, message
+
+
+def test_error_duplicate_top_level_key(tmp_path):
+    # a second dim would silently win; line 14 of the dedented text (it starts with "\n")
+    check_duplicate(tmp_path, GOOD + "dim: 3\n", "dim", 14, "at the top level")
+
+
+def test_error_duplicate_node(tmp_path):
+    # a repeated node would move it
+    text = GOOD.replace("  c: [0.0, 1.0]\n", "  c: [0.0, 1.0]\n  a: [5.0, 5.0]\n")
+    check_duplicate(tmp_path, text, "a", 8, "under nodes")
+
+
+def test_error_duplicate_group_and_builder(tmp_path):
+    # a repeated cable group would drop cables ...
+    text = GOOD.replace("  diag: [[b, c]]\n", "  diag: [[b, c]]\n  side: [[b, c]]\n")
+    check_duplicate(tmp_path, text, "side", 11, "under pair_groups")
+    # ... a repeated builder would change their kind
+    bar = "  side: {kind: bar, stiffness: 1.0, rest_length: 1.0}\n"
+    text = GOOD.replace("builders:\n", "builders:\n" + bar)
+    check_duplicate(tmp_path, text, "side", 13, "under builders")
+
+
+def test_error_duplicate_field_inside_a_builder(tmp_path):
+    text = GOOD.replace("damping: 0.1}\n  diag", "damping: 0.1, kind: bar}\n  diag")
+    check_duplicate(tmp_path, text, "kind", 12, "under builders.side")
+
+
+def test_error_duplicate_with_prestress_names_the_key_not_the_geometry(tmp_path):
+    # the shipped X with its bar group given twice: the key is named, not the geometry
+    source = (Path(tg.__file__).parent / "physics" / "structures" / "x.yaml").read_text()
+    bars = "  bar: [[n1, n4], [n2, n3]]\n"
+    text = source.replace(bars, bars + "  bar: [[n1, n4]]\n")
+    path = tmp_path / "broken.yaml"
+    path.write_text(text)
+    with pytest.raises(tg.StructureError, match="duplicate key 'bar' under pair_groups") as info:
+        tg.load_structure(path)
+    assert "self-stress" not in str(info.value)
+
+
+def test_error_not_utf8_names_the_file(tmp_path):
+    path = tmp_path / "latin1.yaml"
+    path.write_bytes(GOOD.replace("side", "s\xefde").encode("latin-1"))
+    with pytest.raises(tg.StructureError) as info:
+        tg.load_structure(path)
+    message = str(info.value)
+    assert message.startswith(str(path)) and "not UTF-8" in message and "0xef" in message
+    assert "line 9" in message, message
+
+
+def test_error_yaml_syntax_names_the_file(tmp_path):
+    check_error(tmp_path, GOOD.replace("c: [0.0, 1.0]", "c: [0.0, 1.0"), "not valid YAML", "line")
+
+
+@pytest.mark.parametrize("value", ["2.0", "true", "'2'", "[2]"])
+def test_error_dim_must_be_the_integer_2_or_3(tmp_path, value):
+    check_error(tmp_path, GOOD.replace("dim: 2", f"dim: {value}"), "dim must be 2 or 3")
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "fragments"),
+    [
+        ("node_mass: 1.0", "masses: [1, 2]", ["masses must be a mapping", "list"]),
+        ("node_mass: 1.0", "node_mass: heavy", ["node_mass must be a number", "heavy"]),
+        ("node_mass: 1.0", "node_mass: [1.0]", ["node_mass must be a number"]),
+        ("node_mass: 1.0", "node_mass: 1.0\nmasses: {a: true}", ["mass of node 'a'", "number"]),
+        ("nodes:\n  a: [0.0, 0.0]", "nodes:\n  yes: [0.0, 0.0]", ["node name", "True"]),
+        ("b: [1.0, 0.0]", "b: {x: 1.0, y: 0.0}", ["node 'b' needs 2 coordinates"]),
+        ("b: [1.0, 0.0]", "b: [one, 0.0]", ["node 'b' coordinate must be a number"]),
+        ("diag: [[b, c]]", "diag: [[b, [c]]]", ["group 'diag'", "node name"]),
+        ("diag: [[b, c]]", "diag: [b, c]", ["group 'diag': pair 'b' is not [node, node]"]),
+        ("diag: [[b, c]]", "diag: {b: c}", ["group 'diag': expected a list"]),
+        ("stiffness: 100.0", "stiffness: '100 N/m'", ["builders 'diag'", "stiffness", "number"]),
+        ("damping: 0.1}\n  diag", "damping: 0.1, actuated: 1}\n  diag", ["actuated must be true"]),
+        ("kind: bar", "kind: [bar]", ["builders 'diag'", "kind must be one of"]),
+        ("dim: 2", "dim: 2\nname: [x]", ["name must be a non-empty string"]),
+        ("dim: 2", "dim: 2\ndefaults: [axial]", ["defaults must be a mapping"]),
+        ("dim: 2", "dim: 2\ndefaults: {damping: [axial]}", ["defaults: damping must be one of"]),
+    ],
+)
+def test_error_wrong_types(tmp_path, old, new, fragments):
+    assert old in GOOD
+    check_error(tmp_path, GOOD.replace(old, new, 1), *fragments)
+
+
+def test_error_pair_groups_must_be_a_mapping(tmp_path):
+    text = GOOD.replace("  side: [[a, b], [a, c]]\n  diag: [[b, c]]\n", "  - [[a, b]]\n")
+    check_error(tmp_path, text, "pair_groups must be a mapping", "list")
+
+
+def test_error_prestress_types(tmp_path):
+    text = GOOD.replace(", rest_length: 0.9", "").replace(", rest_length: 1.5", "")
+    check_error(tmp_path, text + "prestress: [side, 1.0]\n", "prestress must be a mapping")
+    check_error(
+        tmp_path, text + "prestress: {group: side, force_density: -1.0}\n", "force_density", "> 0"
+    )
+
+
+def test_structure_refuses_a_float_dim():
+    s = tg.load_structure("x")
+    with pytest.raises(tg.StructureError, match=r"dim must be 2 or 3 \(an integer\), got 2.0"):
+        dataclasses.replace(s, dim=2.0)
+
+
+def test_merge_keys_may_be_overridden(tmp_path):
+    # YAML's merge key: explicit keys override merged ones; that is not a duplicate
+    text = GOOD.replace(
+        "builders:\n  side: {kind: cable, stiffness: 10.0, rest_length: 0.9, damping: 0.1}",
+        "builders:\n  side: &cable {kind: cable, stiffness: 10.0, rest_length: 0.9, damping: 0.1}",
+    ).replace("  diag: {kind: bar,", "  diag: {<<: *cable, kind: bar,")
+    s = tg.load_structure(write(tmp_path, text))
+    assert s.members[2].kind == "bar" and s.members[2].stiffness == 100.0
