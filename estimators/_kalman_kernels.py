@@ -43,7 +43,7 @@ def joseph_update(x, P, residual, H, R):
     """Kalman update in Joseph form; returns (x+, P+, S, S^-1, K).
 
     x (n,), P (n, n) symmetric prior; residual y - h(x) (k,); H (k, n); R (k, k).
-    S = H P H^T + R, K = P H^T S^-1, x+ = x + K residual and
+    S = H P H^T + R, K = P H^T S^-1 (by a solve), x+ = x + K residual and
 
         P+ = (I - K H) P (I - K H)^T + K R K^T = P - K (P H^T)^T + (K S - P H^T) K^T
 
@@ -62,7 +62,45 @@ def joseph_update(x, P, residual, H, R):
     S = product(H, PHT) + R
     S = 0.5 * (S + S.T)
     SI = np.linalg.inv(S)
-    K = product(PHT, SI)
+    # K from a solve, not from SI: backward stable, so the gain error stays within the
+    # stationary form's reach (second order) even when cond(S) ~ 1e10 (a diffuse prior)
+    K = np.linalg.solve(S, np.ascontiguousarray(PHT.T)).T
     x_post = x + product(K, residual.reshape(-1, 1))[:, 0]
     P_post = P - product(K, PHT.T) + product(product(K, S) - PHT, K.T)
     return x_post, 0.5 * (P_post + P_post.T), S, SI, K
+
+
+@njit(cache=True)
+def positive_definite(P):
+    """True when the symmetric (n, n) matrix P has a Cholesky factor (every pivot > 0 and
+    finite): the positive-definiteness test of every filter step, without LAPACK's
+    per-call cost and without raising. NaN or inf entries give False."""
+    n = P.shape[0]
+    L = np.zeros((n, n))
+    for j in range(n):
+        pivot = P[j, j]
+        for k in range(j):
+            pivot -= L[j, k] * L[j, k]
+        if not pivot > 0.0 or not np.isfinite(pivot):  # also catches NaN
+            return False
+        d = np.sqrt(pivot)
+        L[j, j] = d
+        for i in range(j + 1, n):
+            total = P[i, j]
+            for k in range(j):
+                total -= L[i, k] * L[j, k]
+            L[i, j] = total / d
+    return True
+
+
+@njit(cache=True)
+def lost_noise_row(S, R):
+    """Index of the first row i whose measurement noise R[i, i] > 0 is below half an ulp
+    of S[i, i] = (H P H^T)[i, i] + R[i, i] -- adding it changed nothing: the prior is too
+    large for the update to be computed in double precision -- or -1 if there is none.
+    S, R (k, k)."""
+    half_eps = 0.5 * 2.220446049250313e-16
+    for i in range(S.shape[0]):
+        if R[i, i] > 0.0 and R[i, i] <= half_eps * abs(S[i, i]):
+            return i
+    return -1

@@ -20,6 +20,25 @@ Input rules (all estimators):
 * After an update that used measurements, ``y_res`` is the innovation of the used
   rows and ``S`` its covariance (None where the estimator has none), ``rows`` the
   indices used; after a skipped update all three are ``None``.
+
+Out-of-range readings: an estimator may carry a ``measurement_bound`` (dim_y,), the
+largest plausible |y_i| in the units of y (constructor option ``measurement_bound=``, a
+scalar or one value per row, inf for no bound; by default the system's own
+``measurement_bound`` attribute, if it has one, else none). A finite reading with
+|y_i| > bound_i is rejected: treated exactly like a NaN dropout of that row, and counted
+in ``rejected`` (rows rejected since the last ``reset``); ``rejected_rows`` holds the
+rows rejected by the last update. So an absurd reading (1e6 m from a 1 m structure, a
+1e300 glitch) neither moves the estimate nor poisons the covariance.
+
+Covariance health (estimators with a propagated P: EKF, UKF): after every predict and
+update, P must be symmetric positive definite. A P that is not, but only by round-off
+(smallest eigenvalue >= -``INDEFINITE_RTOL`` times the largest |eigenvalue|), is repaired
+by :func:`estimators._linalg.repair_covariance` (eigenvalues clipped to a small floor)
+and counted in ``repairs`` (since the last reset). A P that is indefinite beyond
+round-off, or not finite, raises ValueError naming the estimator and the step: it is
+never kept. An update whose measurement noise is lost in round-off against H P H^T (a
+prior covariance too large for double precision) raises ValueError too. The steady-state
+Kalman filter's constant covariances are checked the same way, once, at design.
 """
 
 from __future__ import annotations
@@ -30,8 +49,14 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ._checks import Array, as_covariance, as_measurement, as_vector
+from ._kalman_kernels import positive_definite
+from ._linalg import repair_covariance, symmetrize
 
-__all__ = ["Estimator"]
+__all__ = ["INDEFINITE_RTOL", "Estimator"]
+
+#: A covariance whose smallest eigenvalue is below -INDEFINITE_RTOL * max|eigenvalue| is
+#: indefinite beyond round-off: an error, not a repair (the rule of ``as_covariance``).
+INDEFINITE_RTOL = 1e-8
 
 
 class Estimator(ABC):
@@ -39,7 +64,16 @@ class Estimator(ABC):
 
     name: str = "estimator"
 
-    def __init__(self, dim_x: int, dim_u: int, dim_y: int) -> None:
+    def __init__(
+        self,
+        dim_x: int,
+        dim_u: int,
+        dim_y: int,
+        measurement_bound: ArrayLike | None = None,
+        system: object | None = None,
+    ) -> None:
+        """``measurement_bound``: see the module docstring; None takes the ``system``'s
+        ``measurement_bound`` attribute when it has one (else no bound)."""
         self.dim_x = int(dim_x)
         self.dim_u = int(dim_u)
         self.dim_y = int(dim_y)
@@ -50,6 +84,39 @@ class Estimator(ABC):
         self.rows: Array | None = None
         self._all_rows = np.arange(self.dim_y)
         self._all_rows.setflags(write=False)  # shared by every full update as ``rows``
+        if measurement_bound is None:
+            measurement_bound = getattr(system, "measurement_bound", None)
+        self.measurement_bound = measurement_bound
+        self.rejected = 0
+        self.rejected_rows: Array = np.zeros(0, dtype=int)
+        self.repairs = 0
+
+    # -- measurement bound ------------------------------------------------------
+    @property
+    def measurement_bound(self) -> Array | None:
+        """(dim_y,) largest plausible |y_i|, or None (no bound); see the module docstring."""
+        return self._bound
+
+    @measurement_bound.setter
+    def measurement_bound(self, value: ArrayLike | None) -> None:
+        if value is None:
+            self._bound = None
+            return
+        try:
+            bound = np.array(value, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"measurement_bound must be numeric, got {value!r}") from None
+        if bound.ndim == 0:
+            bound = np.full(self.dim_y, float(bound))
+        if bound.shape != (self.dim_y,):
+            raise ValueError(
+                f"measurement_bound must be a scalar or have shape ({self.dim_y},), "
+                f"got shape {bound.shape}"
+            )
+        if np.isnan(bound).any() or (bound <= 0).any():
+            raise ValueError(f"measurement_bound must be > 0 (inf: no bound), got {bound}")
+        bound.setflags(write=False)
+        self._bound = None if np.isinf(bound).all() else bound
 
     # -- state ------------------------------------------------------------------
     @property
@@ -73,6 +140,9 @@ class Estimator(ABC):
         self.x_post = self.x.copy()
         self.P_post = None if self.P is None else self.P.copy()
         self.y_res = self.S = self.rows = None
+        self.rejected = 0
+        self.rejected_rows = np.zeros(0, dtype=int)
+        self.repairs = 0
 
     # -- validation -------------------------------------------------------------
     def check_x(self, x: ArrayLike, name: str = "x") -> Array:
@@ -107,8 +177,19 @@ class Estimator(ABC):
         self._predict(self.check_u(u))
 
     def update(self, y: ArrayLike) -> None:
-        """Correct the estimate with measurement ``y`` (dim_y,); NaN rows are dropped."""
+        """Correct the estimate with measurement ``y`` (dim_y,); NaN rows are dropped, and
+        so are rows beyond ``measurement_bound`` (counted in ``rejected``)."""
         y, complete = self._measurement(y)
+        bound = getattr(self, "_bound", None)  # None also for a subclass that skipped __init__
+        if bound is not None:
+            out = np.abs(y) > bound  # False for NaN
+            if out.any():
+                self.rejected_rows = np.flatnonzero(out)
+                self.rejected += self.rejected_rows.size
+                y = np.where(out, np.nan, y)
+                complete = False
+            elif self.rejected_rows.size:
+                self.rejected_rows = np.zeros(0, dtype=int)
         missing = None if complete else np.isnan(y)
         if missing is None:
             self._update(y, self._all_rows)
@@ -143,6 +224,33 @@ class Estimator(ABC):
 
         Must set ``self.y_res`` (k,) and ``self.S`` ((k, k) or None).
         """
+
+    def _healthy(self, P: Array, where: str, symmetric: bool = False) -> Array:
+        """P symmetrised, checked positive definite; repaired (and counted in ``repairs``)
+        when only round-off made it indefinite; ValueError otherwise (module docstring).
+
+        ``where`` names the step for the message, e.g. ``"after the update"``;
+        ``symmetric=True`` skips the symmetrisation of a P that is exactly symmetric.
+        """
+        if not symmetric:
+            P = symmetrize(P)
+        if positive_definite(P):
+            return P
+        P = symmetrize(P)
+        if not np.isfinite(P).all():
+            raise ValueError(
+                f"{self.name}: the covariance P {where} contains NaN or inf: the filter diverged"
+            )
+        eig = np.linalg.eigvalsh(P)
+        scale = max(float(np.abs(eig).max()), 1e-300)
+        if eig[0] < -INDEFINITE_RTOL * scale:
+            raise ValueError(
+                f"{self.name}: the covariance P {where} is indefinite beyond round-off "
+                f"(smallest eigenvalue {eig[0]:.3g}, largest |eigenvalue| {scale:.3g}): the "
+                "step lost its precision; was P or the measurement/process noise extreme?"
+            )
+        self.repairs += 1
+        return repair_covariance(P)
 
     def _skip_update(self) -> None:
         """Called instead of :meth:`_update` when every entry of y is NaN (default: no-op)."""

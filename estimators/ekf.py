@@ -16,6 +16,13 @@ Jacobians are the system's analytic ``F`` and ``H`` (no finite differences). A s
 may offer ``f_and_F(x, u) -> (f, F)`` and ``h_and_H(x) -> (h, H)``, each evaluating the
 model once; the EKF then uses them (the results must equal f, F, h, H). With NaN
 dropouts the update uses only the finite rows: h(x)[rows], H(x)[rows], R[rows, rows].
+
+Robustness (``estimators.base``): readings beyond ``measurement_bound`` are dropped and
+counted; P is checked positive definite after every step (round-off defects repaired and
+counted in ``repairs``, anything worse a ValueError); an update in which some R[i, i]
+vanishes in round-off against (H P H^T)[i, i] raises ValueError: the prior is too large
+for a covariance-form filter in double precision (for the tensegrity X with 1 cm
+readings, P0 up to ~1e12 I works, 1e200 I is refused at the first update).
 """
 
 from __future__ import annotations
@@ -25,7 +32,7 @@ from filterpy.kalman import ExtendedKalmanFilter
 from numpy.typing import ArrayLike
 
 from ._checks import Array, all_finite, as_covariance, as_matrix, as_vector
-from ._kalman_kernels import covariance_predict, joseph_update
+from ._kalman_kernels import covariance_predict, joseph_update, lost_noise_row, positive_definite
 from .base import Estimator
 from .systems import FusedDynamics, FusedMeasurement, NonlinearSystem
 
@@ -41,9 +48,11 @@ def _check_system(system: object) -> NonlinearSystem:
     return system
 
 
-def _check_fused(value: Array, jac: Array, value_shape: tuple, jac_shape: tuple, name: str):
-    """Shapes, dtype and finiteness of a system's fused (value, Jacobian) pair; the
-    compiled update does no bounds checks, so a wrong shape must stop here."""
+def _check_fused(
+    value: Array, jac: Array, value_shape: tuple, jac_shape: tuple, name: str, x: Array
+):
+    """Shapes, dtype and finiteness of a system's fused (value, Jacobian) pair at the
+    estimate x; the compiled update does no bounds checks, so a wrong shape must stop here."""
     for what, array, shape in (("value", value, value_shape), ("Jacobian", jac, jac_shape)):
         if not isinstance(array, np.ndarray) or array.shape != shape:
             got = getattr(array, "shape", type(array).__name__)
@@ -51,7 +60,12 @@ def _check_fused(value: Array, jac: Array, value_shape: tuple, jac_shape: tuple,
         if array.dtype != np.float64:
             raise ValueError(f"{name} returned a {what} of dtype {array.dtype}, expected float64")
     if not (all_finite(value) and all_finite(jac)):
-        raise ValueError(f"{name} returned non-finite values")
+        raise ValueError(f"{name} returned non-finite values{_at(x)}")
+
+
+def _at(x: Array) -> str:
+    """Where a system call was made, for its error message: the size of the estimate."""
+    return f" at an estimate x with max|x| = {float(np.abs(x).max(initial=0.0)):.3g}"
 
 
 class EKF(Estimator):
@@ -62,6 +76,9 @@ class EKF(Estimator):
     system : NonlinearSystem (discrete, analytic Jacobians).
     x0 : (dim_x,) initial prior mean, default zeros.
     P0 : (dim_x, dim_x) initial prior covariance, default identity.
+    measurement_bound : scalar or (dim_y,) largest plausible |y_i| (units of y); readings
+        beyond it are rejected as dropouts (``estimators.base``). Default: the system's
+        ``measurement_bound`` attribute if it has one, else no bound.
 
     ``kf`` is the underlying filterpy object (its x is a column (dim_x, 1)).
     """
@@ -69,10 +86,14 @@ class EKF(Estimator):
     name = "ekf"
 
     def __init__(
-        self, system: NonlinearSystem, x0: ArrayLike | None = None, P0: ArrayLike | None = None
+        self,
+        system: NonlinearSystem,
+        x0: ArrayLike | None = None,
+        P0: ArrayLike | None = None,
+        measurement_bound: ArrayLike | None = None,
     ) -> None:
         self.system = _check_system(system)
-        super().__init__(system.dim_x, system.dim_u, system.dim_y)
+        super().__init__(system.dim_x, system.dim_u, system.dim_y, measurement_bound, system)
         self.Q = as_covariance(system.Q, self.dim_x, "system.Q")
         self.R = as_covariance(system.R, self.dim_y, "system.R")
         self.kf = ExtendedKalmanFilter(self.dim_x, self.dim_y, self.dim_u)
@@ -109,14 +130,19 @@ class EKF(Estimator):
         x_old = self.x  # a view: f and F must not change their input
         if self._fused_f:
             x_new, F = sys_.f_and_F(x_old, u)
-            _check_fused(x_new, F, (n,), (n, n), "system.f_and_F(x, u)")
+            _check_fused(x_new, F, (n,), (n, n), "system.f_and_F(x, u)", x_old)
         else:
-            F = as_matrix(sys_.F(x_old, u), n, n, "system.F(x, u)")
-            x_new = as_vector(sys_.f(x_old, u), n, "system.f(x, u)")
+            try:
+                F = as_matrix(sys_.F(x_old, u), n, n, "system.F(x, u)")
+                x_new = as_vector(sys_.f(x_old, u), n, "system.f(x, u)")
+            except ValueError as exc:
+                raise ValueError(f"{exc}{_at(x_old)}") from None
         kf = self.kf
+        P_new = covariance_predict(F, kf.P, self.Q)  # symmetrised by the kernel
+        P = self._healthy(P_new, "after the predict", symmetric=True)
         kf.F = F
         kf.x = x_new.reshape(-1, 1)
-        kf.P = covariance_predict(F, kf.P, self.Q)
+        kf.P = P
         kf.x_prior, kf.P_prior = kf.x.copy(), kf.P.copy()
 
     def _update(self, y: Array, rows: Array) -> None:
@@ -126,10 +152,13 @@ class EKF(Estimator):
         full = k == self.dim_y
         if self._fused_h:
             hx, H = sys_.h_and_H(x)
-            _check_fused(hx, H, (self.dim_y,), (self.dim_y, n), "system.h_and_H(x)")
+            _check_fused(hx, H, (self.dim_y,), (self.dim_y, n), "system.h_and_H(x)", x)
         else:
-            hx = as_vector(sys_.h(x), self.dim_y, "system.h(x)")
-            H = as_matrix(sys_.H(x), self.dim_y, n, "system.H(x)")
+            try:
+                hx = as_vector(sys_.h(x), self.dim_y, "system.h(x)")
+                H = as_matrix(sys_.H(x), self.dim_y, n, "system.H(x)")
+            except ValueError as exc:
+                raise ValueError(f"{exc}{_at(x)}") from None
         if full:
             R = self.R
         else:
@@ -138,10 +167,34 @@ class EKF(Estimator):
         try:
             x_post, P_post, S, SI, K = joseph_update(x, kf.P, res, H, R)
         except np.linalg.LinAlgError:
+            _check_innovation_covariance(H @ kf.P @ H.T + R, R, rows, self.name)
             raise ValueError("innovation covariance H P H^T + R is singular") from None
+        _check_innovation_covariance(S, R, rows, self.name)
+        if not all_finite(x_post):
+            raise ValueError(
+                f"{self.name}: the update gave a non-finite estimate (largest |innovation| "
+                f"{float(np.abs(res).max()):.3g}); set measurement_bound to reject such readings"
+            )
+        P_post = self._healthy(P_post, "after the update", symmetric=True)  # as the kernel left it
         kf.x = x_post.reshape(-1, 1)
         kf.P = P_post
         kf.y, kf.S, kf.SI, kf.K = res.reshape(-1, 1), S, SI, K
         kf.z = y.reshape(-1, 1)  # y is the caller's validated copy
         kf.x_post, kf.P_post = kf.x.copy(), kf.P.copy()
         self.y_res, self.S = res.copy(), S.copy()  # not views of the filterpy attributes
+
+
+def _check_innovation_covariance(S: Array, R: Array, rows: Array, name: str) -> None:
+    """ValueError unless S (k, k) is positive definite and keeps every R[i, i] (k, k) of
+    the used ``rows`` (k,): where adding R[i, i] to H P H^T changed nothing in double
+    precision, the gain and posterior are round-off, not information."""
+    lost = lost_noise_row(S, R)
+    if lost >= 0:
+        raise ValueError(
+            f"{name}: the measurement noise of row {int(rows[lost])} (R = {R[lost, lost]:.3g}) "
+            f"is lost in round-off against the predicted spread H P H^T = "
+            f"{S[lost, lost]:.3g}: the prior covariance P is too large for double precision "
+            "(H P H^T above ~1e16 times R); start from a smaller P0"
+        )
+    if not positive_definite(S):
+        raise ValueError(f"{name}: the innovation covariance H P H^T + R is not positive definite")

@@ -10,7 +10,9 @@ filter uses the *filter* form
 
 so L = A K and both recursions give the same x[k+1|k] (tested). ``P`` is not
 propagated: after ``predict`` it is the steady-state prior, after ``update`` the
-steady-state posterior in Joseph form (I - K C) P (I - K C)^T + K R K^T.
+steady-state posterior in Joseph form (I - K C) P (I - K C)^T + K R K^T. Both are
+checked once, at design: made positive definite if round-off left them indefinite (or
+singular), a ValueError if they are indefinite beyond round-off (``estimators.base``).
 
 Dropouts: when some rows of y are NaN, the gain for that row subset is the
 steady-state gain of the reduced system (C[rows], R[rows, rows]) -- the filter one
@@ -56,6 +58,8 @@ class SteadyStateKalman(Estimator):
     stability_margin : 1/s, >= 0; the gain is designed on exp(-margin dt) A (see
         ``Luenberger``) so that undetectable modes with |lambda| = 1 still admit a DARE
         solution; P_prior / P_posterior then belong to that shifted design.
+    measurement_bound : scalar or (p,) largest plausible |y_i| (units of y); readings
+        beyond it are rejected as dropouts and counted (``estimators.base``). Default none.
 
     Attributes: ``K`` (n, p) filter gain, ``L`` (n, p) predictor gain from dlqe,
     ``P_prior`` / ``P_posterior`` (n, n) steady-state covariances, ``discrete`` the
@@ -70,6 +74,7 @@ class SteadyStateKalman(Estimator):
         dt: float | None = None,
         x0: ArrayLike | None = None,
         stability_margin: float = 0.0,
+        measurement_bound: ArrayLike | None = None,
     ) -> None:
         if not isinstance(system, LinearSystem):
             raise ValueError(f"SteadyStateKalman needs a LinearSystem, got {type(system).__name__}")
@@ -83,16 +88,18 @@ class SteadyStateKalman(Estimator):
             if dt is None:
                 raise ValueError("a continuous system needs dt (s) to be discretised")
             sysd = discretize(system, as_positive_float(dt, "dt"))
-        super().__init__(sysd.dim_x, sysd.dim_u, sysd.dim_y)
+        super().__init__(sysd.dim_x, sysd.dim_u, sysd.dim_y, measurement_bound)
         self.discrete = sysd
         self.dt = float(sysd.dt)
         if not (np.isfinite(stability_margin) and stability_margin >= 0):
             raise ValueError(f"stability_margin must be >= 0 (1/s), got {stability_margin!r}")
         self._A_design = design_matrix(sysd, stability_margin)
         self.L, self.P_prior = discrete_observer_gain(self._A_design, sysd.C, sysd.Q, sysd.R)
+        self.P_prior = self._healthy(self.P_prior, "of the design (the DARE solution)")
         self.K, self.S_steady, self.P_posterior = filter_gain_from_prior(
             self.P_prior, sysd.C, sysd.R
         )
+        self.P_posterior = self._healthy(self.P_posterior, "of the design (posterior)")
         if stability_margin > 0:
             self.L = sysd.A @ self.K  # the predictor gain of the filter that runs on A
         self._cache: dict[tuple[int, ...], tuple[Array, Array, Array]] = {
@@ -127,9 +134,11 @@ class SteadyStateKalman(Estimator):
             C, R = s.C[idx], s.R[np.ix_(idx, idx)]
             try:
                 _, P = discrete_observer_gain(self._A_design, C, s.Q, R)
+                P = self._healthy(P, f"of the design for rows {list(key)}")
             except ValueError:
                 P = self.P_prior
-            self._cache[key] = filter_gain_from_prior(P, C, R)
+            K, S, P_post = filter_gain_from_prior(P, C, R)
+            self._cache[key] = (K, S, self._healthy(P_post, f"posterior for rows {list(key)}"))
         return self._cache[key]
 
     def _update(self, y: Array, rows: Array) -> None:

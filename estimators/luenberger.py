@@ -76,6 +76,8 @@ class Luenberger(Estimator):
         exp(-margin dt) A (discrete), so that modes the output cannot see and that do
         not decay (|lambda| = 1, Re = 0) still admit a Riccati solution. The observer
         itself runs on the true A. 0 (default) is the plain design.
+    measurement_bound : scalar or (p,) largest plausible |y_i| (units of y); readings
+        beyond it are rejected as dropouts and counted (``estimators.base``). Default none.
     """
 
     name = "luenberger"
@@ -89,12 +91,13 @@ class Luenberger(Estimator):
         L: ArrayLike | None = None,
         x0: ArrayLike | None = None,
         stability_margin: float = 0.0,
+        measurement_bound: ArrayLike | None = None,
     ) -> None:
         if not isinstance(system, LinearSystem):
             raise ValueError(f"Luenberger needs a LinearSystem, got {type(system).__name__}")
         if not (np.isfinite(stability_margin) and stability_margin >= 0):
             raise ValueError(f"stability_margin must be >= 0 (1/s), got {stability_margin!r}")
-        super().__init__(system.dim_x, system.dim_u, system.dim_y)
+        super().__init__(system.dim_x, system.dim_u, system.dim_y, measurement_bound)
         self.system = system
         self.continuous = not system.is_discrete
         if self.continuous:

@@ -22,7 +22,12 @@ Built-ins and what they need:
     A NonlinearSystem, or a LinearSystem (continuous needs ``dt``) viewed through
     :func:`~estimators.systems.as_nonlinear`.
 ``"ukf"`` -> :class:`~estimators.ukf.UKF`
-    As "ekf"; optional ``alpha``, ``beta``, ``kappa``.
+    As "ekf"; optional ``alpha``, ``beta``, ``kappa`` (default 1, 2, 0).
+
+Every built-in factory also accepts ``measurement_bound`` (a scalar or (dim_y,), the
+largest plausible |y_i|; readings beyond it are rejected as dropouts and counted in
+``est.rejected``, see ``estimators.base``); by default the ``system``'s own
+``measurement_bound`` attribute, if it has one.
 """
 
 from __future__ import annotations
@@ -99,6 +104,13 @@ def _reset(est: Estimator, x0: ArrayLike | None, P0: ArrayLike | None) -> Estima
     return est
 
 
+def _bound(system: Any, measurement_bound: ArrayLike | None) -> ArrayLike | None:
+    """The bound given, else the system's ``measurement_bound`` attribute (or None)."""
+    if measurement_bound is not None:
+        return measurement_bound
+    return getattr(system, "measurement_bound", None)
+
+
 def _make_luenberger(
     system: Any,
     *,
@@ -111,9 +123,13 @@ def _make_luenberger(
     x_lin: ArrayLike | None = None,
     u_lin: ArrayLike | None = None,
     stability_margin: float = 0.0,
+    measurement_bound: ArrayLike | None = None,
 ) -> Estimator:
     lin = _linear(system, x0, x_lin, u_lin)
-    observer = Luenberger(lin, Q=Q, R=R, dt=dt, L=L, stability_margin=stability_margin)
+    observer = Luenberger(
+        lin, Q=Q, R=R, dt=dt, L=L, stability_margin=stability_margin,
+        measurement_bound=_bound(system, measurement_bound),
+    )  # fmt: skip
     return _reset(observer, x0, P0)
 
 
@@ -126,9 +142,14 @@ def _make_kalman(
     x_lin: ArrayLike | None = None,
     u_lin: ArrayLike | None = None,
     stability_margin: float = 0.0,
+    measurement_bound: ArrayLike | None = None,
 ) -> Estimator:
     lin = _linear(system, x0, x_lin, u_lin)
-    return _reset(SteadyStateKalman(lin, dt=dt, stability_margin=stability_margin), x0, P0)
+    bound = _bound(system, measurement_bound)
+    kalman = SteadyStateKalman(
+        lin, dt=dt, stability_margin=stability_margin, measurement_bound=bound
+    )
+    return _reset(kalman, x0, P0)
 
 
 def _nonlinear(system: Any, dt: float | None) -> NonlinearSystem:
@@ -141,8 +162,10 @@ def _make_ekf(
     dt: float | None = None,
     x0: ArrayLike | None = None,
     P0: ArrayLike | None = None,
+    measurement_bound: ArrayLike | None = None,
 ) -> Estimator:
-    return EKF(_nonlinear(system, dt), x0=x0, P0=P0)
+    bound = _bound(system, measurement_bound)
+    return EKF(_nonlinear(system, dt), x0=x0, P0=P0, measurement_bound=bound)
 
 
 def _make_ukf(
@@ -154,8 +177,12 @@ def _make_ukf(
     alpha: float = 1.0,
     beta: float = 2.0,
     kappa: float = 0.0,
+    measurement_bound: ArrayLike | None = None,
 ) -> Estimator:
-    return UKF(_nonlinear(system, dt), alpha=alpha, beta=beta, kappa=kappa, x0=x0, P0=P0)
+    return UKF(
+        _nonlinear(system, dt), alpha=alpha, beta=beta, kappa=kappa, x0=x0, P0=P0,
+        measurement_bound=_bound(system, measurement_bound),
+    )  # fmt: skip
 
 
 register_estimator("luenberger", _make_luenberger)

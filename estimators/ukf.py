@@ -1,80 +1,108 @@
-"""Unscented Kalman filter on filterpy's ``UnscentedKalmanFilter``.
+"""Unscented Kalman filter, with filterpy's ``UnscentedKalmanFilter`` as the state holder.
 
-Sigma points: ``MerweScaledSigmaPoints(n, alpha, beta, kappa)``. Default
-alpha = 1, beta = 2, kappa = 0: then lambda = alpha^2 (n + kappa) - n = 0, the mean
-weight of the centre point is 0 and every covariance weight is non-negative, so the
-predicted covariance is a sum of PSD terms plus Q and cannot turn indefinite. (Small
-alpha such as 1e-3 gives a centre weight near -1e6 and loses definiteness easily.)
+Sigma points: ``MerweScaledSigmaPoints(n, alpha, beta, kappa)``: the centre x and
+x +- sqrt(n + lambda) (rows of the upper Cholesky factor of P), lambda = alpha^2 (n + kappa)
+- n, each outer point with weight W = 1 / (2 (n + lambda)). Default alpha = 1, beta = 2,
+kappa = 0 (lambda = 0): the points sit at +- sqrt(n) standard deviations, so the transform
+averages the model over the whole uncertainty (one-sided cables included) instead of
+differentiating it at the mean.
 
-Robustness rule: before sigma points are drawn (every predict and update) P is
-symmetrised, and if its Cholesky fails its eigenvalues are clipped to at least
-``eps = max(1e-15, 1e-12 * max|P_ij|)`` (see ``_linalg.repair_covariance``); the
-square root handed to filterpy also falls back to this repair on ``LinAlgError``.
-P is symmetrised (and repaired the same way) after every step, so it stays
-symmetric positive definite.
+Transform, centred on the centre point. With D_i = Y_i - Y_0 the deviations of the
+transformed points from the transformed centre and m = W sum_i D_i,
 
-The control u reaches ``fx(x, dt, u=u)`` through filterpy's ``predict(**fx_args)``.
-Dropouts: filterpy's UKF has a fixed dim_z, so the update passes a reduced
-measurement function ``hx(x)[rows]`` and ``R[rows, rows]`` for the finite rows of y
-(filterpy's update rebuilds its measurement sigma points per call, so this is
-exact). The sigma points for the update are redrawn from the current (x, P), so an
+    mean = Y_0 + m,    cov = W sum_i D_i D_i^T + (beta - alpha^2) m m^T (+ noise)
+
+which is filterpy's ``unscented_transform`` with the Merwe weights rearranged exactly, but
+a sum of positive semi-definite terms for any alpha <= sqrt(beta): no negative centre
+weight (small alpha is safe), no cancellation of large terms. The cross-covariance is
+W sum_i Dx_i Dz_i^T + (beta - alpha^2) m_x m_z^T in the same way.
+
+Update. S and Pxz from the transform, K = Pxz S^-1 by a Cholesky solve, and
+
+    P+ = P - K Pxz^T - Pxz K^T + K S K^T
+
+which equals filterpy's P - K S K^T for the exact gain but is stationary in K: a gain
+error dK changes P+ only by dK S dK^T (the Joseph form's property; the EKF uses the same
+expression with Pxz = P H^T).
+
+Diffuse start. An update that shrinks some state variance by more than
+``DIFFUSE_SHRINK`` (1e4: the prior was 100 times less certain than the data in that
+direction, e.g. P0 = 1e6 I, or a long dropout) means the prior was diffuse; the directions
+the data have not reached yet (velocities, after a first position reading) are still
+diffuse, and sigma points drawn there lie at absurd states. The predict right after such
+an update is therefore linearised -- x = f(x, u), P = F P F^T + Q with the system's F, as
+the EKF does -- and counted in ``diffuse_steps``; the unscented predict resumes after the
+first update that shrinks no variance that much (after two updates on a diffuse start).
+
+Why (the diffuse-start failure before this design: P - K S K^T with filterpy's explicit
+inverse, and unscented predicts throughout): from P0 = 1e6 I on the X tensegrity with
+every node-distance vector read at 1 cm (dt 0.02 s, 10 substeps, no process noise), S =
+H P H^T + R has a condition number ~1e10; the inverse and P - K S K^T then lost the first
+posterior in round-off (position variances ~0.25 m^2 instead of 1e-4, indefinite in
+other directions, clipped to 1e-6: falsely certain from the first step). And the first
+predict drew the velocity sigma points at +- sqrt(12) * 1000 m/s: metres away after one
+step, a statistical linearisation of the dynamics over a region far larger than the
+structure, unlike the model near the estimate; the next updates put the velocities
+hundreds of m/s off with a covariance claiming a few m/s, and with no process noise the
+filter never recovered. After 500 steps 10 of 16 seeds ended more than 1 cm off (up to
+0.96 m, state error ~100) with an S as tight as the EKF's; with the update fixed alone,
+4 of 16 still did. Now all 16 end within 0.8 mm, as the EKF does.
+
+Robustness (``estimators.base``): readings beyond ``measurement_bound`` are dropped and
+counted; P is checked positive definite before sigma points are drawn and after every
+step (round-off defects repaired and counted in ``repairs``, anything worse a
+ValueError); an update whose R is lost in round-off against H P H^T raises ValueError.
+
+The control u reaches f(x, u). Dropouts: the update uses the rows ``rows`` of h and
+R[rows, rows]. The sigma points of an update are drawn from the current (x, P), so an
 update may come first (``step`` order) or follow a manual change of x or P.
 
 Batched systems: if the system also offers ``f_batch(X (s, dim_x), u) -> (s, dim_x)``
 (and/or ``h_batch(X (s, dim_x)) -> (s, dim_y)``), all sigma points are propagated (read)
-in one call instead of one ``f`` (``h``) call per point; the filterpy object's
-``compute_process_sigmas`` hook is overridden for f, and the update does filterpy's
-steps itself for h (same formulas: S and x from the unscented transform, K = Pxz S^-1,
-P -= K S K^T). The results equal the per-point path up to round-off.
+in one call instead of one ``f`` (``h``) call per point; ``f_and_F`` (FusedDynamics), if
+offered, serves the linearised predict. The results equal the per-point path up to
+round-off.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter, unscented_transform
+import scipy.linalg
+from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 from numpy.typing import ArrayLike
 
-from ._checks import Array, as_covariance, as_vector
-from ._linalg import repair_covariance, robust_sqrt
+from ._checks import Array, as_covariance, as_matrix, as_vector
+from ._kalman_kernels import covariance_predict
+from ._linalg import repair_covariance, robust_sqrt, symmetrize
 from .base import Estimator
-from .ekf import _check_system
-from .systems import BatchedDynamics, BatchedMeasurement, NonlinearSystem
+from .ekf import _at, _check_fused, _check_innovation_covariance, _check_system
+from .systems import BatchedDynamics, BatchedMeasurement, FusedDynamics, NonlinearSystem
 
-__all__ = ["UKF"]
+__all__ = ["DIFFUSE_SHRINK", "UKF", "centred_transform"]
+
+#: An update that divides some state variance by more than this found the prior diffuse:
+#: the next predict is linearised (module docstring).
+DIFFUSE_SHRINK = 1e4
 
 
-class _BatchUKF(UnscentedKalmanFilter):
-    """filterpy's UKF with optional batched f (``fx_batch(sigmas, **fx_args)``)."""
+def centred_transform(
+    points: Array, weight: float, shift_weight: float, noise: Array | None = None
+) -> tuple[Array, Array, Array, Array]:
+    """Unscented transform of transformed sigma points, centred on the centre point.
 
-    fx_batch = None
-
-    def compute_process_sigmas(self, dt, fx=None, **fx_args):
-        if self.fx_batch is None or fx is not None:
-            return super().compute_process_sigmas(dt, fx, **fx_args)
-        sigmas = self.points_fn.sigma_points(self.x, self.P)
-        self.sigmas_f = self.fx_batch(sigmas, **fx_args)
-        return None
-
-    def cross_variance(self, x, z, sigmas_f, sigmas_h):
-        if self.residual_x is np.subtract and self.residual_z is np.subtract:
-            return (self.Wc[:, None] * (sigmas_f - x)).T @ (sigmas_h - z)
-        return super().cross_variance(x, z, sigmas_f, sigmas_h)
-
-    def update_with_sigmas(self, z, R, sigmas_h):
-        """filterpy's ``update`` with the measurement sigma points already computed."""
-        self.sigmas_h = sigmas_h
-        zp, self.S = unscented_transform(
-            sigmas_h, self.Wm, self.Wc, R, self.z_mean, self.residual_z
-        )
-        self.SI = self.inv(self.S)
-        Pxz = self.cross_variance(self.x, zp, self.sigmas_f, sigmas_h)
-        self.K = Pxz @ self.SI
-        self.y = self.residual_z(z, zp)
-        self.x = self.state_add(self.x, self.K @ self.y)
-        self.P = self.P - self.K @ (self.S @ self.K.T)
-        self.z = np.array(z, copy=True)
-        self.x_post = self.x.copy()
-        self.P_post = self.P.copy()
+    points (2n+1, d): Y_0 (the transformed centre) first, then the 2n outer points, each
+    of weight ``weight`` W > 0; ``shift_weight`` is beta - alpha^2; ``noise`` (d, d) is
+    added to the covariance. Returns (mean (d,), cov (d, d), D (2n, d), m (d,)) with
+    D = Y_i - Y_0 and m = W sum D_i, mean = Y_0 + m, cov = W D^T D + shift_weight m m^T
+    + noise (symmetrised): filterpy's ``unscented_transform`` with Merwe weights,
+    rearranged without negative weights.
+    """
+    D = points[1:] - points[0]
+    m = weight * D.sum(axis=0)
+    cov = weight * (D.T @ D) + shift_weight * np.outer(m, m)
+    if noise is not None:
+        cov = cov + noise
+    return points[0] + m, symmetrize(cov), D, m
 
 
 class UKF(Estimator):
@@ -82,13 +110,21 @@ class UKF(Estimator):
 
     Parameters
     ----------
-    system : NonlinearSystem (only f and h are used).
-    alpha, beta, kappa : Merwe scaled sigma point parameters (default 1, 2, 0).
+    system : NonlinearSystem (f and h; F only for the linearised predicts of a diffuse
+        start).
+    alpha, beta, kappa : Merwe scaled sigma point parameters (default 1, 2, 0);
+        0 < alpha <= sqrt(beta) and n + kappa > 0.
     x0 : (dim_x,) initial prior mean, default zeros.
     P0 : (dim_x, dim_x) initial prior covariance, default identity; a singular or
         slightly indefinite P0 is repaired, not rejected.
+    measurement_bound : scalar or (dim_y,) largest plausible |y_i| (units of y); readings
+        beyond it are rejected as dropouts (``estimators.base``). Default: the system's
+        ``measurement_bound`` attribute if it has one, else no bound.
 
-    ``kf`` is the underlying filterpy object.
+    ``kf`` is the underlying filterpy object: it holds x, P, Q, R, the sigma points
+    (``sigmas_f``, ``sigmas_h``), K, S, SI, y, z and the priors and posteriors, as
+    filterpy's own predict and update would set them. ``diffuse_steps`` counts the
+    linearised predicts since the last reset.
     """
 
     name = "ukf"
@@ -101,15 +137,25 @@ class UKF(Estimator):
         kappa: float = 0.0,
         x0: ArrayLike | None = None,
         P0: ArrayLike | None = None,
+        measurement_bound: ArrayLike | None = None,
     ) -> None:
         self.system = _check_system(system)
-        super().__init__(system.dim_x, system.dim_u, system.dim_y)
-        if not alpha > 0:
-            raise ValueError(f"alpha must be > 0, got {alpha}")
-        self.points = MerweScaledSigmaPoints(
-            self.dim_x, alpha=alpha, beta=beta, kappa=kappa, sqrt_method=robust_sqrt
-        )
+        super().__init__(system.dim_x, system.dim_u, system.dim_y, measurement_bound, system)
         n, p = self.dim_x, self.dim_y
+        if not (np.isfinite(alpha) and alpha > 0):
+            raise ValueError(f"alpha must be > 0, got {alpha}")
+        if not (np.isfinite(beta) and beta >= alpha**2):
+            raise ValueError(
+                f"beta must be >= alpha^2 = {alpha**2:.3g} (the covariance weight of the mean "
+                f"shift, beta - alpha^2, must not be negative), got {beta}"
+            )
+        if not (np.isfinite(kappa) and n + kappa > 0):
+            raise ValueError(f"kappa must be > -dim_x = {-n}, got {kappa}")
+        self.points = MerweScaledSigmaPoints(
+            n, alpha=alpha, beta=beta, kappa=kappa, sqrt_method=robust_sqrt
+        )
+        self._weight = float(self.points.Wm[1])  # every outer point; > 0
+        self._shift_weight = float(beta - alpha**2)
 
         def fx(x: Array, dt: float, u: Array) -> Array:
             return as_vector(self.system.f(x, u), n, "system.f(x, u)")
@@ -117,20 +163,12 @@ class UKF(Estimator):
         def hx(x: Array) -> Array:
             return as_vector(self.system.h(x), p, "system.h(x)")
 
-        self._hx = hx
-        self.kf = _BatchUKF(n, p, float(system.dt), hx, fx, self.points, sqrt_fn=robust_sqrt)
-        if isinstance(system, BatchedDynamics):
-            f_batch = system.f_batch
-
-            def fx_batch(X: Array, u: Array) -> Array:
-                out = np.asarray(f_batch(X, u), dtype=float)
-                if out.shape != X.shape or not np.isfinite(out).all():
-                    raise ValueError(
-                        f"system.f_batch(X, u) must return finite values of shape {X.shape}"
-                    )
-                return out
-
-            self.kf.fx_batch = fx_batch
+        self._fx, self._hx = fx, hx
+        self.kf = UnscentedKalmanFilter(
+            n, p, float(system.dt), hx, fx, self.points, sqrt_fn=robust_sqrt
+        )
+        self._f_batch = system.f_batch if isinstance(system, BatchedDynamics) else None
+        self._fused_f = isinstance(system, FusedDynamics)
         self._h_batch = system.h_batch if isinstance(system, BatchedMeasurement) else None
         self.kf.Q = as_covariance(system.Q, n, "system.Q")
         self.kf.R = as_covariance(system.R, p, "system.R")
@@ -156,36 +194,110 @@ class UKF(Estimator):
         self.kf.x = x0.copy()
         self.kf.P = np.eye(self.dim_x) if P0 is None else repair_covariance(P0)
         self.kf.x_prior, self.kf.P_prior = self.kf.x.copy(), self.kf.P.copy()
+        self._diffuse = False  # set by an update that found the prior diffuse
+        self.diffuse_steps = 0
+
+    def _sigma_points(self, where: str) -> Array:
+        """(2n+1, n) sigma points of the current (x, P); P checked (and kept) first."""
+        kf = self.kf
+        kf.P = self._healthy(kf.P, where)
+        return self.points.sigma_points(kf.x, kf.P)
 
     def _predict(self, u: Array) -> None:
+        if self._diffuse:
+            self._linearised_predict(u)
+            return
         kf = self.kf
-        kf.P = repair_covariance(kf.P)
-        kf.predict(u=u)
-        kf.P = repair_covariance(kf.P)
-        kf.P_prior = kf.P.copy()
+        sigmas = self._sigma_points("before the predict")
+        if self._f_batch is not None:
+            out = np.asarray(self._f_batch(sigmas, u), dtype=float)
+            if out.shape != sigmas.shape or not np.isfinite(out).all():
+                raise ValueError(
+                    f"system.f_batch(X, u) must return finite values of shape {sigmas.shape}"
+                    f"{_at(sigmas)} (the sigma points)"
+                )
+        else:
+            try:
+                out = np.array([self._fx(s, kf._dt, u) for s in sigmas])
+            except ValueError as exc:
+                raise ValueError(f"{exc}{_at(sigmas)} (the sigma points)") from None
+        x, P, _, _ = centred_transform(out, self._weight, self._shift_weight, kf.Q)
+        kf.sigmas_f = out
+        kf.x = x
+        kf.P = self._healthy(P, "after the predict")
+        kf.x_prior, kf.P_prior = kf.x.copy(), kf.P.copy()
+
+    def _linearised_predict(self, u: Array) -> None:
+        """x = f(x, u), P = F P F^T + Q (the EKF's predict), for a diffuse prior."""
+        kf, sys_, n = self.kf, self.system, self.dim_x
+        x = kf.x
+        if self._fused_f:
+            x_new, F = sys_.f_and_F(x, u)
+            _check_fused(x_new, F, (n,), (n, n), "system.f_and_F(x, u)", x)
+        else:
+            try:
+                F = as_matrix(sys_.F(x, u), n, n, "system.F(x, u)")
+                x_new = as_vector(sys_.f(x, u), n, "system.f(x, u)")
+            except ValueError as exc:
+                raise ValueError(f"{exc}{_at(x)}") from None
+        P = covariance_predict(F, self._healthy(kf.P, "before the predict"), kf.Q)
+        kf.x = np.array(x_new, dtype=float)
+        kf.P = self._healthy(P, "after the (linearised) predict")
+        kf.x_prior, kf.P_prior = kf.x.copy(), kf.P.copy()
+        self._diffuse = False
+        self.diffuse_steps += 1
 
     def _update(self, y: Array, rows: Array) -> None:
         kf = self.kf
-        kf.P = repair_covariance(kf.P)
-        kf.sigmas_f = self.points.sigma_points(kf.x, kf.P)
-        R = kf.R if rows.size == self.dim_y else kf.R[np.ix_(rows, rows)]
+        sigmas = self._sigma_points("before the update")
+        kf.sigmas_f = sigmas
+        full = rows.size == self.dim_y
+        R = kf.R if full else kf.R[np.ix_(rows, rows)]
+        if self._h_batch is not None:
+            readings = np.asarray(self._h_batch(sigmas), dtype=float)
+            shape = (sigmas.shape[0], self.dim_y)
+            if readings.shape != shape or not np.isfinite(readings).all():
+                raise ValueError(
+                    f"system.h_batch(X) must return finite values of shape {shape}"
+                    f"{_at(sigmas)} (the sigma points)"
+                )
+        else:
+            try:
+                readings = np.array([self._hx(s) for s in sigmas])
+            except ValueError as exc:
+                raise ValueError(f"{exc}{_at(sigmas)} (the sigma points)") from None
+        if not full:
+            readings = readings[:, rows]
+        w, c = self._weight, self._shift_weight
+        zp, S, Dz, mz = centred_transform(readings, w, c, R)
+        Dx = sigmas[1:] - sigmas[0]
+        mx = w * Dx.sum(axis=0)
+        Pxz = w * (Dx.T @ Dz) + c * np.outer(mx, mz)
+        _check_innovation_covariance(S, R, rows, self.name)
         try:
-            if self._h_batch is not None:
-                sigmas_h = np.asarray(self._h_batch(kf.sigmas_f), dtype=float)
-                shape = (kf.sigmas_f.shape[0], self.dim_y)
-                if sigmas_h.shape != shape or not np.isfinite(sigmas_h).all():
-                    raise ValueError(
-                        f"system.h_batch(X) must return finite values of shape {shape}"
-                    )
-                kf.update_with_sigmas(y, R, sigmas_h[:, rows])
-            else:
-
-                def hx_rows(x: Array) -> Array:
-                    return self._hx(x)[rows]
-
-                kf.update(y, R=R, hx=hx_rows)
-        except np.linalg.LinAlgError:
-            raise ValueError("innovation covariance of the UKF update is singular") from None
-        kf.P = repair_covariance(kf.P)
-        self.y_res = np.array(kf.y)
-        self.S = np.array(kf.S)
+            factor = scipy.linalg.cho_factor(S)
+        except scipy.linalg.LinAlgError:
+            raise ValueError(
+                f"{self.name}: the innovation covariance of the update is not positive definite"
+            ) from None
+        K = scipy.linalg.cho_solve(factor, Pxz.T).T
+        res = y - zp
+        x = kf.x + K @ res
+        if not np.isfinite(x).all():
+            raise ValueError(
+                f"{self.name}: the update gave a non-finite estimate (largest |innovation| "
+                f"{float(np.abs(res).max()):.3g}); set measurement_bound to reject such readings"
+            )
+        prior = kf.P
+        P = self._healthy(prior - K @ Pxz.T - Pxz @ K.T + (K @ S) @ K.T, "after the update")
+        # the prior was diffuse if the data shrank some variance by more than DIFFUSE_SHRINK
+        self._diffuse = bool(np.any(np.diagonal(prior) > DIFFUSE_SHRINK * np.diagonal(P)))
+        kf.sigmas_h = readings
+        kf.K, kf.S, kf.y = K, S, res
+        kf.SI = scipy.linalg.cho_solve(factor, np.eye(S.shape[0]))
+        kf.x = x
+        kf.P = P
+        kf.z = y.copy()
+        kf.x_post, kf.P_post = kf.x.copy(), kf.P.copy()
+        self.y_res = res.copy()
+        self.S = S.copy()

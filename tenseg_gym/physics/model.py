@@ -14,7 +14,8 @@ is x = [z, z_dot] (2 n_z,), n_z = (n-1) dim; the centre of mass r_C is the part 
 that delta cannot see.
 
 Controls u (k,) are changes of the rest lengths (m) of the k actuated members, in
-member order; u = 0 is the structure's own rest lengths.
+member order; u = 0 is the structure's own rest lengths. Every rest length must stay
+positive: a u with rest + u <= 0 is refused (ValueError naming the member).
 """
 
 from __future__ import annotations
@@ -222,7 +223,8 @@ class TensegrityModel:
         return rest
 
     def check_control(self, u: np.ndarray) -> np.ndarray:
-        """u as a (k,) float array; a clear ValueError for a wrong shape or NaN/inf."""
+        """u as a (k,) float array (m); a clear ValueError for a wrong shape, NaN/inf, or a
+        change that leaves an actuated member a rest length <= 0 (naming the member)."""
         u = np.asarray(u, dtype=float)
         if u.shape != (self.n_controls,):
             raise ValueError(
@@ -231,6 +233,15 @@ class TensegrityModel:
             )
         if not np.all(np.isfinite(u)):
             raise ValueError(f"control u must be finite, got {u}")
+        rest = self.rest_length[self.actuated] + u
+        if not np.all(rest > 0):
+            k = int(np.flatnonzero(~(rest > 0))[0])
+            member = int(self.actuated[k])
+            raise ValueError(
+                f"control u[{k}] = {u[k]:.4g} m leaves {self.structure.member_label(member)} "
+                f"a rest length of {rest[k]:.4g} m; rest lengths must stay > 0, so "
+                f"u[{k}] > {-self.rest_length[member]:.4g} m"
+            )
         return u
 
     def kernel_args(self, rest: np.ndarray | None = None) -> tuple:

@@ -158,6 +158,10 @@ class Structure:
         j = self.member_array("j")
         return np.linalg.norm(r[j] - r[i], axis=1)
 
+    def member_label(self, index: int) -> str:
+        """``member k (a-b, group 'g')``: how error messages name member ``index``."""
+        return _member_label(self.members[index], index, self.node_names)
+
     def with_members(self, **changes) -> Structure:
         """A copy with every member changed by ``dataclasses.replace(member, **changes)``."""
         members = tuple(dataclasses.replace(m, **changes) for m in self.members)

@@ -2,7 +2,7 @@
 node positions and the state x), noisy rollouts, body frames and the named estimators
 built for a tensegrity system."""
 
-from .estimation import DESIGN_MARGIN, EstimationPlant, build_estimator
+from .estimation import DESIGN_MARGIN, EstimationPlant, build_estimator, measurement_bound
 from .frames import best_rotation, body_frame_state
 from .rollout import Rollout, process_forces, rollout
 from .sensors import (
@@ -31,6 +31,7 @@ __all__ = [
     "body_frame_state",
     "build_estimator",
     "make_sensor",
+    "measurement_bound",
     "process_forces",
     "rollout",
 ]

@@ -11,6 +11,8 @@ import numpy as np
 
 from estimators import Estimator, LinearizableSystem, LinearSystem, make_estimator
 
+from .system import TensegritySystem
+
 
 @runtime_checkable
 class EstimationPlant(LinearizableSystem, Protocol):
@@ -31,6 +33,16 @@ class EstimationPlant(LinearizableSystem, Protocol):
 DESIGN_MARGIN = 0.05
 
 
+def measurement_bound(system: object) -> np.ndarray | None:
+    """(dim_y,) largest plausible |reading| of ``system``'s sensor, in its units: the
+    system's own ``measurement_bound`` if it has one, else for a TensegritySystem its
+    sensor's ``reading_bound`` (a multiple of the structure's size); None otherwise."""
+    bound = getattr(system, "measurement_bound", None)
+    if bound is None and isinstance(system, TensegritySystem):
+        bound = system.sensor.reading_bound(system.model)
+    return bound
+
+
 def build_estimator(
     name: str, system: EstimationPlant, x_eq: np.ndarray, P0: np.ndarray, **options: Any
 ) -> Estimator:
@@ -41,8 +53,10 @@ def build_estimator(
     observer on the continuous linearisation at x_eq, with the system's noise
     intensities as Riccati weights (override with ``Q=``, ``R=``). Both steady-state
     designs use ``stability_margin=DESIGN_MARGIN`` (1/s) because the rigid rotation,
-    which internal sensors cannot see, does not decay. ``options`` go to
-    ``estimators.make_estimator``.
+    which internal sensors cannot see, does not decay. Readings beyond the sensor's
+    physical range (:func:`measurement_bound`) are rejected as dropouts and counted in
+    ``est.rejected`` (override with ``measurement_bound=``; None: the default, inf: no
+    bound). ``options`` go to ``estimators.make_estimator``.
     """
     if not isinstance(system, EstimationPlant):
         raise TypeError(
@@ -55,7 +69,11 @@ def build_estimator(
         linear = system.continuous_linearization(x_eq)
         options.setdefault("Q", linear.Q)
         options.setdefault("R", linear.R)
-        return make_estimator(name, linear, dt=system.dt, x0=x_eq, **options)
-    if name == "kalman":
-        return make_estimator(name, system, x0=x_eq, x_lin=x_eq, **options)
-    return make_estimator(name, system, x0=x_eq, P0=P0, **options)
+        est = make_estimator(name, linear, dt=system.dt, x0=x_eq, **options)
+    elif name == "kalman":
+        est = make_estimator(name, system, x0=x_eq, x_lin=x_eq, **options)
+    else:
+        est = make_estimator(name, system, x0=x_eq, P0=P0, **options)
+    if options.get("measurement_bound") is None:  # set here: any registered factory works
+        est.measurement_bound = measurement_bound(system)
+    return est

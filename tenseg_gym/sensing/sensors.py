@@ -15,6 +15,15 @@ Jacobians dy/dr, dy/dv, so that estimators can use it in minimal coordinates.
 Noise is white Gaussian with standard deviation ``noise_std`` (m, or m/s for rates),
 a scalar or one value per reading; ``R = diag(noise_std**2)``.
 
+Physical range: ``reading_bound(model)`` (p,) is the largest |reading| a sensor can
+physically give, in its units, derived from the structure's size L (the largest distance
+between two nodes of the reference configuration): ``READING_BOUND_FACTOR`` L (10 L) for
+node-distance components and member lengths (no member stretches to ten times the
+structure), ``READING_BOUND_FACTOR`` L omega for their rates (omega the fastest member
+frequency, sqrt(2 max stiffness / min mass)), ``POSITION_BOUND_FACTOR`` L (1000 L) for
+absolute positions (the structure may travel). The estimators built for a tensegrity
+(``build_estimator``) reject readings beyond it as dropouts and count them.
+
 Resolved node and member indices (and constant Jacobians) are cached per model
 (weakly, so a sensor does not keep a model alive); changing a sensor's attributes
 after construction invalidates the cache.
@@ -33,6 +42,24 @@ import numpy as np
 from ..physics.model import TensegrityModel
 
 NodeRef = int | str
+
+#: node-distance components and member lengths beyond this many structure sizes are not
+#: physical readings (see the module docstring)
+READING_BOUND_FACTOR = 10.0
+#: absolute positions beyond this many structure sizes from the origin are not physical
+POSITION_BOUND_FACTOR = 1000.0
+
+
+def structure_size(model: TensegrityModel) -> float:
+    """The largest distance (m) between two nodes of the reference configuration."""
+    nodes = model.structure.nodes
+    return float(np.linalg.norm(nodes[:, None, :] - nodes[None, :, :], axis=-1).max())
+
+
+def fastest_frequency(model: TensegrityModel) -> float:
+    """An upper bound (rad/s) on any member's oscillation frequency:
+    sqrt(2 max stiffness / min mass)."""
+    return float(np.sqrt(2.0 * model.stiffness.max() / model.masses.min()))
 
 
 def _indices(values: Sequence, what: str) -> tuple[int, ...]:
@@ -129,6 +156,12 @@ class Sensor(ABC):
         """(i, j) node indices (p,) if reading k is the distance |r_j[k] - r_i[k]| (m),
         letting a discrete system evaluate it compiled; None for other sensors."""
         return None
+
+    def reading_bound(self, model: TensegrityModel) -> np.ndarray:
+        """(p,) largest physically possible |reading|, in the sensor's units (module
+        docstring). This base version bounds nothing (inf); the sensors here override it,
+        and so should a new sensor."""
+        return np.full(self.dim(model), np.inf)
 
     def R(self, model: TensegrityModel) -> np.ndarray:
         """(p, p) measurement noise covariance."""
@@ -233,6 +266,15 @@ class NodeDistanceSensor(Sensor):
             y = np.concatenate([y, rate.reshape(*rate.shape[:-2], -1)], axis=-1)
         return y
 
+    def reading_bound(self, model: TensegrityModel) -> np.ndarray:
+        """10 L (m) for every component, 10 L omega (m/s) for every rate (module docstring)."""
+        index, comps = self._resolve(model)
+        size = READING_BOUND_FACTOR * structure_size(model)
+        bound = np.full(len(index) * len(comps), size)
+        if self.rates:
+            bound = np.concatenate([bound, bound * fastest_frequency(model)])
+        return bound
+
     def jacobian(self, model, r, v):
         d_pos, d_vel = self._cached(model, "jacobian", lambda: self._build_jacobian(model))
         return d_pos.copy(), d_vel.copy()
@@ -310,6 +352,10 @@ class CableLengthSensor(Sensor):
         delta = r[..., model.pj[chosen], :] - r[..., model.pi[chosen], :]
         return np.linalg.norm(delta, axis=-1)
 
+    def reading_bound(self, model: TensegrityModel) -> np.ndarray:
+        """10 L (m) for every length (module docstring)."""
+        return np.full(self.dim(model), READING_BOUND_FACTOR * structure_size(model))
+
     def length_ends(self, model: TensegrityModel) -> tuple[np.ndarray, np.ndarray] | None:
         if type(self).value is not CableLengthSensor.value:
             return None  # a subclass that reads something else: no compiled shortcut
@@ -368,6 +414,10 @@ class NodePositionSensor(Sensor):
 
     def dim(self, model: TensegrityModel) -> int:
         return len(self._resolve(model)) * model.dim
+
+    def reading_bound(self, model: TensegrityModel) -> np.ndarray:
+        """1000 L (m) for every coordinate (module docstring)."""
+        return np.full(self.dim(model), POSITION_BOUND_FACTOR * structure_size(model))
 
     def value(self, model, r, v):
         chosen = self._resolve(model)

@@ -1,5 +1,6 @@
 """The node-distance model: D, N, minimal coordinates, analytic linearisation."""
 
+import dataclasses
 import itertools
 
 import numpy as np
@@ -210,3 +211,27 @@ def test_bad_inputs_raise_clear_errors():
         tg.TensegrityModel(s, pairs="some")
     with pytest.raises(ValueError, match="damping"):
         tg.TensegrityModel(s, damping="viscous")
+
+
+def test_negative_or_zero_rest_length_is_refused():
+    s = tg.load_structure("x")
+    for rest in (-0.3, 0.0):
+        member = dataclasses.replace(s.members[2], rest_length=rest)
+        with pytest.raises(tg.StructureError, match=r"member 2 \(n2-n4.*rest_length must be > 0"):
+            dataclasses.replace(s, members=s.members[:2] + (member,) + s.members[3:])
+    model = tg.TensegrityModel(s)
+    u = np.zeros(model.n_controls)
+    u[1] = -model.rest_length[model.actuated[1]]  # rest + u = 0
+    pattern = r"u\[1\] = .* leaves member 1 \(n1-n3, group 'cable'\) a rest length of 0 m"
+    with pytest.raises(ValueError, match=pattern):
+        model.rest_lengths(u)
+    u[1] -= 0.1  # and below
+    for call in (
+        lambda: model.accelerations(s.nodes, u=u),
+        lambda: model.member_forces(s.nodes, u=u),
+        lambda: model.linearize(s.nodes, u=u),
+        lambda: tg.simulate(model, s.nodes, None, t_final=0.1, dt=0.01, controls=u),
+        lambda: tg.simulate(model, s.nodes, None, t_final=0.1, dt=0.01, controls=lambda t: u),
+    ):
+        with pytest.raises(ValueError, match=r"u\[1\] = .*rest lengths must stay > 0"):
+            call()
