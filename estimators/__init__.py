@@ -3,8 +3,13 @@
 The package knows no tensegrity: it works on any :class:`LinearSystem` or
 :class:`NonlinearSystem`. See ``estimators.base`` for the predict/update/step
 conventions and ``estimators.registry`` for what each named estimator needs.
+
+Importing the package first makes numba's on-disk cache of its compiled kernels safe to
+depend on (``estimators._numba_cache``): no writable cache location means compiling in
+every process with one :class:`NumbaCacheWarning`, a damaged cache entry is recompiled.
 """
 
+from ._numba_cache import NumbaCacheWarning
 from .base import Estimator
 from .design import design_matrix, discrete_observer_gain, observer_gain
 from .ekf import EKF
@@ -45,6 +50,7 @@ __all__ = [
     "Luenberger",
     "ModeObservability",
     "NonlinearSystem",
+    "NumbaCacheWarning",
     "ObservabilityResult",
     "SteadyStateKalman",
     "anees",

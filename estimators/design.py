@@ -5,7 +5,6 @@ shift of A."""
 
 from __future__ import annotations
 
-import control
 import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike
@@ -28,6 +27,8 @@ def observer_gain(A: ArrayLike, C: ArrayLike, Q: ArrayLike, R: ArrayLike) -> tup
     not stabilising (some eigenvalue of A - L C has Re >= -STABILITY_MARGIN), e.g.
     when (A, C) is not detectable.
     """
+    import control  # here, not at the top: python-control (and matplotlib) load in ~1 s
+
     A = np.asarray(A, dtype=float)
     n = A.shape[0]
     C = np.asarray(C, float)
@@ -61,6 +62,8 @@ def discrete_observer_gain(
     ValueError when the solution is not stabilising (some eigenvalue of A - L C has
     |z| >= 1 - STABILITY_MARGIN); python-control itself can return such a solution.
     """
+    import control  # here, not at the top (see observer_gain)
+
     A = np.asarray(A, dtype=float)
     n = A.shape[0]
     C = np.asarray(C, float)

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import control
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -88,6 +87,8 @@ def observability(
     if C.ndim != 2:
         raise ValueError(f"C must be a 2-D (p, {n}) matrix, got shape {C.shape}")
     C = as_matrix(C, C.shape[0], n, "C")
+    import control  # here, not at the top: python-control (and matplotlib) load in ~1 s
+
     O = np.asarray(control.obsv(A, C), dtype=float)
     rank = numerical_rank(O, rtol)
     eigvals, eigvecs = np.linalg.eig(A)

@@ -6,7 +6,14 @@ Public API: :class:`Structure`, :class:`Member`, :func:`load_structure`,
 :mod:`.sensing`, the environments in :mod:`.envs`, the paper's study and the benchmark
 in :mod:`.studies`. Layers, lowest first: ``estimators`` (a separate package) <-
 ``physics`` <- ``sensing`` <- ``envs`` <- ``studies`` <- ``cli``; nothing imports upward.
+
+The first import, ``estimators._numba_cache``, makes numba's on-disk cache of the compiled
+kernels safe to depend on before any kernel is defined: with no writable cache location
+they are compiled in every process (one ``estimators.NumbaCacheWarning``), and a damaged
+cache entry is recompiled instead of raising.
 """
+
+import estimators._numba_cache  # noqa: F401  (before any @njit(cache=True) below)
 
 from ._moved import install_moved_module_aliases
 from .envs.registration import ENV_IDS, register_envs

@@ -1,0 +1,134 @@
+"""Numba's on-disk cache of compiled kernels, made safe to depend on.
+
+The kernels of ``estimators`` and ``tenseg_gym`` are ``@njit(cache=True)``. Numba alone
+makes two failures of that cache fatal:
+
+* no writable cache location (the package's ``__pycache__``, ``NUMBA_CACHE_DIR``, the user
+  cache directory ``~/.cache/numba``): decorating raises ``RuntimeError: cannot cache
+  function ...: no locator available``, so ``import tenseg_gym`` fails;
+* a damaged cache entry (a truncated ``.nbc`` data or ``.nbi`` index file, say after a
+  full disk or a killed process): loading it raises ``EOFError`` (or another unpickling
+  error) instead of compiling afresh.
+
+:func:`install` (run once per process when ``estimators`` is imported; ``tenseg_gym``
+imports this module before its own kernels) turns both into what a cache should be, a
+speed-up only:
+
+* no writable location: the function is compiled in memory in every process, uncached,
+  with ONE :class:`NumbaCacheWarning` per process that says how to fix it (set
+  ``NUMBA_CACHE_DIR`` to a writable directory);
+* a damaged entry is a cache miss: the function is recompiled and the entry rewritten,
+  with one :class:`NumbaCacheWarning` per damaged file.
+
+It wraps three numba methods (``Dispatcher.enable_caching``, ``Cache.load_overload`` and
+``IndexDataCacheFile._load_index``), process-wide, so other numba users in the process
+get the same fallback; a method numba no longer has is left alone. Everything else
+(where the cache lives, what invalidates it) stays numba's.
+"""
+
+from __future__ import annotations
+
+import functools
+import warnings
+from typing import Any
+
+from numba.core import caching, dispatcher
+
+__all__ = ["NumbaCacheWarning", "install"]
+
+_MARK = "_tenseg_cache_guard"
+
+
+class NumbaCacheWarning(RuntimeWarning):
+    """Numba's cache could not be used; kernels are compiled instead (slower start)."""
+
+
+_warned_uncached = False
+_warned_files: set[str] = set()
+
+
+def _warn_uncached(py_func: Any) -> None:
+    global _warned_uncached
+    if _warned_uncached:
+        return
+    _warned_uncached = True
+    warnings.warn(
+        f"numba cannot cache compiled kernels ({py_func.__module__}.{py_func.__qualname__} "
+        "and the rest): no writable cache location (the package's __pycache__, "
+        "NUMBA_CACHE_DIR, the user cache directory). They are compiled in every process "
+        "instead; set NUMBA_CACHE_DIR to a writable directory to cache them.",
+        NumbaCacheWarning,
+        stacklevel=4,
+    )
+
+
+def _warn_damaged(entry: str, exc: BaseException) -> None:
+    if entry in _warned_files:
+        return
+    _warned_files.add(entry)
+    warnings.warn(
+        f"numba cache entry {entry} is damaged ({type(exc).__name__}: {exc}); "
+        "ignored: the function is recompiled and the entry rewritten",
+        NumbaCacheWarning,
+        stacklevel=4,
+    )
+
+
+def _wrap(owner: type, name: str, make: Any) -> None:
+    original = getattr(owner, name, None)
+    if original is None or getattr(original, _MARK, False):
+        return
+    wrapped = functools.wraps(original)(make(original))
+    setattr(wrapped, _MARK, True)
+    setattr(owner, name, wrapped)
+
+
+def _enable_caching(original: Any) -> Any:
+    def enable_caching(self: Any) -> None:
+        try:
+            original(self)
+        except RuntimeError as exc:
+            if "no locator available" not in str(exc):
+                raise
+            _warn_uncached(self.py_func)  # self._cache stays numba's NullCache
+
+    return enable_caching
+
+
+def _load_overload(original: Any) -> Any:
+    def load_overload(self: Any, sig: Any, target_context: Any) -> Any:
+        try:
+            return original(self, sig, target_context)
+        except Exception as exc:  # noqa: BLE001 - any damage to an entry is a cache miss
+            func = getattr(self, "_py_func", None)
+            name = getattr(func, "__qualname__", repr(self))
+            module = getattr(func, "__module__", "?")
+            _warn_damaged(f"of {module}.{name} in {getattr(self, '_cache_path', '?')}", exc)
+            return None
+
+    return load_overload
+
+
+def _load_index(original: Any) -> Any:
+    def _load_index(self: Any) -> dict:
+        try:
+            return original(self)
+        except Exception as exc:  # noqa: BLE001 - a damaged index is an empty one
+            _warn_damaged(f"index {getattr(self, '_index_path', '?')}", exc)
+            return {}
+
+    return _load_index
+
+
+def install() -> None:
+    """Install the fallbacks described in the module docstring (idempotent)."""
+    _wrap(dispatcher.Dispatcher, "enable_caching", _enable_caching)
+    _wrap(caching.Cache, "load_overload", _load_overload)
+    index_file = getattr(caching, "IndexDataCacheFile", None) or getattr(
+        caching, "_IndexDataCacheFile", None
+    )
+    if index_file is not None:
+        _wrap(index_file, "_load_index", _load_index)
+
+
+install()

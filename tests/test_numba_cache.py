@@ -1,0 +1,153 @@
+"""numba's on-disk cache is a speed-up only: no writable location means compiling in every
+process with one warning, a damaged entry is recompiled (``estimators._numba_cache``)."""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import shutil
+import subprocess
+import sys
+import textwrap
+import warnings
+from pathlib import Path
+
+import numba
+import pytest
+from numba.core import caching
+
+from estimators import NumbaCacheWarning, _numba_cache
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: a short run through kernels of both packages: physics (simulate), sensing (the sampled
+#: system's fused step) and estimators (the EKF's compiled update)
+PROBE = textwrap.dedent(
+    """
+    import json, warnings
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        import numpy as np
+        import tenseg_gym as tg
+        from estimators import EKF
+        from tenseg_gym.sensing import TensegritySystem
+        model = tg.TensegrityModel(tg.load_structure("x"))
+        traj = tg.simulate(model, model.structure.nodes, None, t_final=0.05, dt=0.01)
+        system = TensegritySystem(model, 0.02)
+        ekf = EKF(system, x0=system.reference_state)
+        ekf.step(np.zeros(system.dim_u), system.h(system.reference_state))
+    print(json.dumps({
+        "package": tg.__file__,
+        "ok": bool(traj.r.shape[0] == 6 and np.all(np.isfinite(ekf.x))),
+        "warnings": [[w.category.__name__, str(w.message)] for w in caught],
+    }))
+    """
+)
+
+
+def _run(env: dict[str, str], pythonpath: Path, cwd: Path) -> dict:
+    full = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
+    full.update(env, PYTHONPATH=str(pythonpath), PYTHONDONTWRITEBYTECODE="1")
+    done = subprocess.run(
+        [sys.executable, "-c", PROBE], env=full, cwd=cwd, capture_output=True, text=True
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def _copy_packages(target: Path) -> None:
+    for package in ("tenseg_gym", "estimators"):
+        shutil.copytree(
+            ROOT / package, target / package, ignore=shutil.ignore_patterns("__pycache__")
+        )
+
+
+@pytest.mark.slow
+def test_no_writable_cache_location_runs_uncached_with_one_warning(tmp_path):
+    """The package's __pycache__, NUMBA_CACHE_DIR, HOME and the user cache directory all
+    unwritable -- for root too: each is a path through a regular file, where mkdir fails."""
+    tree = tmp_path / "tree"
+    _copy_packages(tree)
+    for directory in [tree, *tree.rglob("*")]:
+        if directory.is_dir() and directory.name != "structures":
+            (directory / "__pycache__").write_text("a file, not a directory")
+    blocker = tmp_path / "blocker"
+    blocker.write_text("a regular file")
+    env = {
+        "HOME": str(blocker / "home"),
+        "XDG_CACHE_HOME": str(blocker / "cache"),
+        "NUMBA_CACHE_DIR": str(blocker / "numba"),
+        "MPLCONFIGDIR": str(tmp_path / "mpl"),
+    }
+    before = sorted(p for p in tree.rglob("*"))
+    result = _run(env, tree, tmp_path)
+    assert result["package"] == str(tree / "tenseg_gym" / "__init__.py")
+    assert result["ok"]
+    assert len(result["warnings"]) == 1, result["warnings"]
+    category, message = result["warnings"][0]
+    assert category == "NumbaCacheWarning"
+    assert "no writable cache location" in message and "NUMBA_CACHE_DIR" in message
+    assert sorted(p for p in tree.rglob("*")) == before  # nothing was cached anywhere
+
+
+def _truncate(path: Path, size: int) -> None:
+    with open(path, "r+b") as f:
+        f.truncate(size)
+
+
+@pytest.mark.slow
+def test_a_damaged_cache_entry_is_recompiled(tmp_path):
+    """Truncated data (.nbc) and index (.nbi) files: emptied (EOFError) or cut in half
+    (UnpicklingError). Each is a cache miss: recompiled, rewritten, reported once."""
+    cache = tmp_path / "cache"
+    env = {"NUMBA_CACHE_DIR": str(cache)}
+    first = _run(env, ROOT, tmp_path)
+    assert first["ok"] and first["warnings"] == []
+    indexes = sorted(cache.rglob("*.nbi"))
+    assert len({f.parent for f in indexes}) == 3  # physics, sensing and estimators kernels
+    damaged = {}
+    for k, index in enumerate(indexes):
+        target = index if k % 2 else next(index.parent.glob(index.stem + ".*.nbc"))
+        size = target.stat().st_size
+        damaged[target] = 0 if k % 4 < 2 else size // 2
+        _truncate(target, damaged[target])
+    assert any(f.suffix == ".nbc" for f in damaged) and any(f.suffix == ".nbi" for f in damaged)
+    second = _run(env, ROOT, tmp_path)
+    assert second["ok"]
+    assert second["warnings"], "the damage must be reported"
+    for category, message in second["warnings"]:
+        assert category == "NumbaCacheWarning" and "is damaged" in message, message
+    for path, size in damaged.items():  # rewritten whole
+        assert path.stat().st_size > max(size, 100), path
+    # a third run loads every entry without a word
+    assert _run(env, ROOT, tmp_path)["warnings"] == []
+
+
+def test_a_function_without_a_cache_location_compiles_with_one_warning(monkeypatch):
+    """In-process: a function whose source file does not exist has no cache locator."""
+    monkeypatch.setattr(_numba_cache, "_warned_uncached", False)
+    namespace: dict = {}
+    exec(compile("def f(x):\n    return x + 1\n", "<no file>", "exec"), namespace)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        f = numba.njit(cache=True)(namespace["f"])
+        g = numba.njit(cache=True)(namespace["f"])
+    assert f(1) == 2 and g(2.0) == 3.0
+    assert [w.category for w in caught] == [NumbaCacheWarning]
+
+
+def test_a_damaged_index_is_an_empty_one(tmp_path):
+    index = caching.IndexDataCacheFile(str(tmp_path), "kernel.f-1.py311", source_stamp=b"x")
+    (tmp_path / "kernel.f-1.py311.nbi").write_bytes(pickle.dumps(numba.__version__)[:-2])
+    with pytest.warns(NumbaCacheWarning, match="index .*kernel.f-1.py311.nbi is damaged"):
+        assert index._load_index() == {}
+    index.save("key", b"data")  # and is rewritten whole
+    assert index.load("key") == b"data"
+
+
+def test_install_is_idempotent():
+    before = numba.core.dispatcher.Dispatcher.enable_caching
+    _numba_cache.install()
+    assert numba.core.dispatcher.Dispatcher.enable_caching is before
+    assert getattr(before, "_tenseg_cache_guard", False)
