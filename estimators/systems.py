@@ -32,6 +32,7 @@ from ._checks import Array, as_covariance, as_matrix, as_positive_float, as_vect
 __all__ = [
     "BatchedDynamics",
     "BatchedMeasurement",
+    "BoundedMeasurement",
     "CallableSystem",
     "FusedDynamics",
     "FusedMeasurement",
@@ -214,6 +215,15 @@ class LinearizableSystem(NonlinearSystem, Protocol):
     with Q, R and dt)."""
 
     def linearize(self, x: Array, u: Array | None = None) -> LinearSystem: ...
+
+
+@runtime_checkable
+class BoundedMeasurement(Protocol):
+    """A system that declares ``measurement_bound`` (dim_y,): the largest plausible |y_i|
+    of each reading, in the units of y (inf: no bound). Estimators built on it drop a
+    finite reading beyond it like a dropout and count it (``estimators.base``)."""
+
+    measurement_bound: Array
 
 
 @runtime_checkable

@@ -141,6 +141,9 @@ def _control_table(
         )
     if not np.all(np.isfinite(table)):
         raise ValueError("controls must be finite")
+    bad = np.flatnonzero(np.any(table[:n_steps] <= -model.rest_length[model.actuated], axis=1))
+    if bad.size:  # a rest length <= 0: the model's check names the member
+        model.check_control(table[bad[0]])
     return np.ascontiguousarray(table)
 
 

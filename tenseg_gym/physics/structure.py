@@ -78,8 +78,9 @@ class Structure:
 
     def __post_init__(self) -> None:
         where = f"structure '{self.name}'"
-        if self.dim not in (2, 3):
-            raise StructureError(f"{where}: dim must be 2 or 3, got {self.dim!r}")
+        dim_ok = isinstance(self.dim, int | np.integer) and not isinstance(self.dim, bool)
+        if not dim_ok or self.dim not in (2, 3):
+            raise StructureError(f"{where}: dim must be 2 or 3 (an integer), got {self.dim!r}")
         try:
             nodes = np.array(self.nodes, dtype=float)
         except (TypeError, ValueError) as exc:
@@ -156,6 +157,10 @@ class Structure:
         i = self.member_array("i")
         j = self.member_array("j")
         return np.linalg.norm(r[j] - r[i], axis=1)
+
+    def member_label(self, index: int) -> str:
+        """``member k (a-b, group 'g')``: how error messages name member ``index``."""
+        return _member_label(self.members[index], index, self.node_names)
 
     def with_members(self, **changes) -> Structure:
         """A copy with every member changed by ``dataclasses.replace(member, **changes)``."""

@@ -112,12 +112,8 @@ class TensegritySystem:
         self.dt = float(dt)
         self.substeps = int(substeps)
         self.physics_dt = self.dt / self.substeps
-        check_time_step(
-            model,
-            self.physics_dt,
-            integrator,
-            f"the physics step dt / substeps = {dt:g} / {substeps}",
-        )
+        what = f"the physics step (dt / substeps = {dt:g} s / {substeps})"
+        check_time_step(model, self.physics_dt, integrator, what)
         self.method = kernel.METHODS[integrator]
         self.integrator = integrator
         self.process_force_std = float(process_force_std)
@@ -162,6 +158,9 @@ class TensegritySystem:
         self._cache_key: bytes | None = None
         self._cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.R = self.sensor.R(model)
+        #: (dim_y,) largest plausible |reading| (``estimators.BoundedMeasurement``)
+        self.measurement_bound = self.sensor.reading_bound(model)
+        self._u_floor = -model.rest_length[model.actuated]  # u at which a rest length is 0
         reference = model.structure.nodes if reference is None else reference
         self.reference_state = self.state(reference, np.zeros((n, dim)))
         self.Q = self._process_noise(q_floor)
@@ -266,9 +265,13 @@ class TensegritySystem:
     def f_and_F(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(f(x, u) (dim_x,), F(x, u) (dim_x, dim_x)) in one compiled call, uncached.
 
-        For estimators that validate x and u themselves (the EKF): no input checks.
+        For estimators that validate x and u themselves (the EKF): no shape or finiteness
+        checks; only a control that leaves a rest length <= 0 is refused (by
+        ``model.check_control``, which names the member).
         """
         model = self.model
+        if np.any(u <= self._u_floor):
+            model.check_control(u)
         x_next = np.empty(self.dim_x)
         F = np.empty((self.dim_x, self.dim_x))
         kernel.sampled_step_jacobian(

@@ -58,3 +58,17 @@ def test_simulate_stops_on_a_state_that_blows_up():
     v0[0] = [1e9, 0, 0]
     with pytest.raises(RuntimeError, match="diverged at t ="):
         tg.simulate(model, s.nodes, v0, 0.5, 1e-3)
+
+
+def test_controls_that_leave_a_rest_length_non_positive_are_refused_everywhere():
+    s = tg.load_structure("x")
+    model = tg.TensegrityModel(s)
+    u = np.zeros(model.n_controls)
+    u[1] = -model.rest_length[model.actuated[1]] - 0.1
+    table = np.zeros((100, model.n_controls))
+    table[50] = u
+    with pytest.raises(ValueError, match="rest lengths must stay > 0"):
+        tg.simulate(model, s.nodes, None, 0.1, 1e-3, controls=table)
+    system = TensegritySystem(model, 0.02, CableLengthSensor(), substeps=10)
+    with pytest.raises(ValueError, match="rest lengths must stay > 0"):
+        system.f_and_F(system.reference_state, u)  # the EKF's unchecked fast path
