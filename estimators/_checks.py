@@ -17,6 +17,10 @@ Array = NDArray[np.float64]
 
 
 def _to_float(value: ArrayLike, name: str) -> Array:
+    """value as a new float array; ValueError for non-numeric or complex input (a cast
+    would silently drop the imaginary part)."""
+    if np.iscomplexobj(value):
+        raise ValueError(f"{name} must be real, got complex values")
     try:
         return np.array(value, dtype=float)
     except (TypeError, ValueError) as exc:

@@ -157,3 +157,12 @@ def test_fused_system_calls_with_wrong_shapes_raise_clear_errors():
     est = EKF(Fused("H"), x0=np.zeros(2))
     with pytest.raises(ValueError, match=r"h_and_H\(x\) returned a Jacobian of dtype float32"):
         est.update(np.zeros(base.dim_y))
+
+
+def test_complex_readings_and_controls_are_refused():
+    system = pendulum()
+    ekf = EKF(system)
+    with pytest.raises(ValueError, match="y must be real"):
+        ekf.update(np.full(system.dim_y, 0.1 + 0.2j))
+    with pytest.raises(ValueError, match="must be real"):
+        ekf.predict(np.full(system.dim_u, 1j))
