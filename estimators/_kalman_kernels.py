@@ -39,11 +39,68 @@ def covariance_predict(F, P, Q):
 
 
 @njit(cache=True)
+def _cholesky_into(A, L):
+    """Lower Cholesky factor of the symmetric (n, n) A into L (n, n); False (L partly
+    written) when a pivot is not positive and finite, i.e. A is not positive definite."""
+    n = A.shape[0]
+    for j in range(n):
+        pivot = A[j, j]
+        for k in range(j):
+            pivot -= L[j, k] * L[j, k]
+        if not pivot > 0.0 or not np.isfinite(pivot):  # also catches NaN
+            return False
+        d = np.sqrt(pivot)
+        L[j, j] = d
+        for i in range(j + 1, n):
+            total = A[i, j]
+            for k in range(j):
+                total -= L[i, k] * L[j, k]
+            L[i, j] = total / d
+        for i in range(j):
+            L[i, j] = 0.0
+    return True
+
+
+@njit(cache=True)
+def _cholesky_solve(L, B):
+    """X (k, m) with L L^T X = B (k, m), L lower triangular (k, k): two triangular
+    solves, row by row (contiguous rows of X and B)."""
+    k, m = B.shape
+    X = B.copy()
+    for i in range(k):  # forward: L Z = B
+        for j in range(i):
+            lij = L[i, j]
+            for c in range(m):
+                X[i, c] -= lij * X[j, c]
+        inv = 1.0 / L[i, i]
+        for c in range(m):
+            X[i, c] *= inv
+    for i in range(k - 1, -1, -1):  # backward: L^T X = Z
+        for j in range(i + 1, k):
+            lji = L[j, i]
+            for c in range(m):
+                X[i, c] -= lji * X[j, c]
+        inv = 1.0 / L[i, i]
+        for c in range(m):
+            X[i, c] *= inv
+    return X
+
+
+@njit(cache=True)
+def positive_definite(P):
+    """True when the symmetric (n, n) matrix P has a Cholesky factor (every pivot > 0 and
+    finite), without LAPACK's per-call cost and without raising. NaN or inf give False."""
+    return _cholesky_into(P, np.empty(P.shape))
+
+
+@njit(cache=True)
 def joseph_update(x, P, residual, H, R):
-    """Kalman update in Joseph form; returns (x+, P+, S, S^-1, K).
+    """Kalman update in Joseph form; returns (x+, P+, S, S^-1, K, lost, healthy).
 
     x (n,), P (n, n) symmetric prior; residual y - h(x) (k,); H (k, n); R (k, k).
-    S = H P H^T + R, K = P H^T S^-1 (by a solve), x+ = x + K residual and
+    S = H P H^T + R, K = P H^T S^-1 (Cholesky solve: backward stable, so the gain error
+    stays second order in the Joseph form even when cond(S) ~ 1e10, a diffuse prior),
+    x+ = x + K residual and
 
         P+ = (I - K H) P (I - K H)^T + K R K^T = P - K (P H^T)^T + (K S - P H^T) K^T
 
@@ -54,43 +111,42 @@ def joseph_update(x, P, residual, H, R):
     semi-definiteness: on an ill-conditioned P with a tiny R, its smallest eigenvalue
     can come out a few orders of magnitude further below zero (relative to |P|) than
     the factored form's, still far above the plain P - K H P's. P+ is symmetrised.
-    Raises ``numpy.linalg.LinAlgError`` if S is singular.
 
-    Unchecked: the caller passes float64 arrays of the stated shapes.
+    ``lost``: the first row whose R[i, i] vanished in round-off against S[i, i]
+    (:func:`lost_noise_row`), or -1. ``healthy``: whether x+ is finite and P+ positive
+    definite (its Cholesky factor exists). Raises ``numpy.linalg.LinAlgError`` if S is not positive
+    definite. Unchecked: the caller passes float64 arrays of the stated shapes.
     """
     PHT = product(P, H.T)
     S = product(H, PHT) + R
     S = 0.5 * (S + S.T)
-    SI = np.linalg.inv(S)
-    # K from a solve, not from SI: backward stable, so the gain error stays within the
-    # stationary form's reach (second order) even when cond(S) ~ 1e10 (a diffuse prior)
-    K = np.linalg.solve(S, np.ascontiguousarray(PHT.T)).T
+    k = S.shape[0]
+    L = np.empty((k, k))
+    if not _cholesky_into(S, L):
+        raise np.linalg.LinAlgError("innovation covariance is not positive definite")
+    K = _cholesky_solve(L, np.ascontiguousarray(PHT.T)).T
+    SI = _cholesky_solve(L, np.eye(k))
     x_post = x + product(K, residual.reshape(-1, 1))[:, 0]
     P_post = P - product(K, PHT.T) + product(product(K, S) - PHT, K.T)
-    return x_post, 0.5 * (P_post + P_post.T), S, SI, K
+    P_post = 0.5 * (P_post + P_post.T)
+    lost = lost_noise_row(S, R)
+    healthy = _cholesky_into(P_post, np.empty(P_post.shape))
+    finite = True
+    for i in range(x_post.shape[0]):
+        if not np.isfinite(x_post[i]):
+            finite = False
+    return x_post, P_post, S, SI, K, lost, healthy and finite
 
 
 @njit(cache=True)
-def positive_definite(P):
-    """True when the symmetric (n, n) matrix P has a Cholesky factor (every pivot > 0 and
-    finite): the positive-definiteness test of every filter step, without LAPACK's
-    per-call cost and without raising. NaN or inf entries give False."""
-    n = P.shape[0]
-    L = np.zeros((n, n))
-    for j in range(n):
-        pivot = P[j, j]
-        for k in range(j):
-            pivot -= L[j, k] * L[j, k]
-        if not pivot > 0.0 or not np.isfinite(pivot):  # also catches NaN
-            return False
-        d = np.sqrt(pivot)
-        L[j, j] = d
-        for i in range(j + 1, n):
-            total = P[i, j]
-            for k in range(j):
-                total -= L[i, k] * L[j, k]
-            L[i, j] = total / d
-    return True
+def count_beyond(y, bound):
+    """How many finite entries of y (k,) exceed bound (k,) in absolute value (NaN counts
+    as within: it is a dropout already)."""
+    count = 0
+    for i in range(y.shape[0]):
+        if abs(y[i]) > bound[i]:
+            count += 1
+    return count
 
 
 @njit(cache=True)

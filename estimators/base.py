@@ -49,7 +49,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ._checks import Array, as_covariance, as_measurement, as_vector
-from ._kalman_kernels import positive_definite
+from ._kalman_kernels import count_beyond, positive_definite
 from ._linalg import repair_covariance, symmetrize
 from .systems import BoundedMeasurement
 
@@ -64,6 +64,7 @@ class Estimator(ABC):
     """Abstract recursive state estimator (see module docstring for conventions)."""
 
     name: str = "estimator"
+    _bound: Array | None = None  # measurement_bound (see the property)
 
     def __init__(
         self,
@@ -181,16 +182,15 @@ class Estimator(ABC):
         """Correct the estimate with measurement ``y`` (dim_y,); NaN rows are dropped, and
         so are rows beyond ``measurement_bound`` (counted in ``rejected``)."""
         y, complete = self._measurement(y)
-        bound = getattr(self, "_bound", None)  # None also for a subclass that skipped __init__
-        if bound is not None:
+        bound = self._bound
+        if bound is not None and count_beyond(y, bound):  # compiled: cheap when none is
             out = np.abs(y) > bound  # False for NaN
-            if out.any():
-                self.rejected_rows = np.flatnonzero(out)
-                self.rejected += self.rejected_rows.size
-                y = np.where(out, np.nan, y)
-                complete = False
-            elif self.rejected_rows.size:
-                self.rejected_rows = np.zeros(0, dtype=int)
+            self.rejected_rows = np.flatnonzero(out)
+            self.rejected += self.rejected_rows.size
+            y = np.where(out, np.nan, y)
+            complete = False
+        elif self.rejected_rows.size:
+            self.rejected_rows = np.zeros(0, dtype=int)
         missing = None if complete else np.isnan(y)
         if missing is None:
             self._update(y, self._all_rows)

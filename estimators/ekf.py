@@ -18,8 +18,9 @@ model once; the EKF then uses them (the results must equal f, F, h, H). With NaN
 dropouts the update uses only the finite rows: h(x)[rows], H(x)[rows], R[rows, rows].
 
 Robustness (``estimators.base``): readings beyond ``measurement_bound`` are dropped and
-counted; P is checked positive definite after every step (round-off defects repaired and
-counted in ``repairs``, anything worse a ValueError); an update in which some R[i, i]
+counted; P is checked positive definite once a step, inside the compiled update (or after a
+predict that no update followed; round-off defects repaired and counted in ``repairs``,
+anything worse a ValueError); an update in which some R[i, i]
 vanishes in round-off against (H P H^T)[i, i] raises ValueError: the prior is too large
 for a covariance-form filter in double precision (for the tensegrity X with 1 cm
 readings, P0 up to ~1e12 I works, 1e200 I is refused at the first update).
@@ -124,6 +125,7 @@ class EKF(Estimator):
         self.kf.x = x0.reshape(-1, 1).copy()
         self.kf.P = np.eye(self.dim_x) if P0 is None else P0.copy()
         self.kf.x_prior, self.kf.P_prior = self.kf.x.copy(), self.kf.P.copy()
+        self._checked_since_predict = False
 
     def _predict(self, u: Array) -> None:
         sys_, n = self.system, self.dim_x
@@ -138,8 +140,11 @@ class EKF(Estimator):
             except ValueError as exc:
                 raise ValueError(f"{exc}{_at(x_old)}") from None
         kf = self.kf
-        P_new = covariance_predict(F, kf.P, self.Q)  # symmetrised by the kernel
-        P = self._healthy(P_new, "after the predict", symmetric=True)
+        P = covariance_predict(F, kf.P, self.Q)  # symmetrised by the kernel
+        if not self._checked_since_predict:
+            # P is checked once a step: by the update; here only when none came between
+            P = self._healthy(P, "after the predict", symmetric=True)
+        self._checked_since_predict = False
         kf.F = F
         kf.x = x_new.reshape(-1, 1)
         kf.P = P
@@ -165,17 +170,21 @@ class EKF(Estimator):
             hx, H, R = hx[rows], H[rows], self.R[np.ix_(rows, rows)]
         res = y - hx
         try:
-            x_post, P_post, S, SI, K = joseph_update(x, kf.P, res, H, R)
+            x_post, P_post, S, SI, K, lost, healthy = joseph_update(x, kf.P, res, H, R)
         except np.linalg.LinAlgError:
             _check_innovation_covariance(H @ kf.P @ H.T + R, R, rows, self.name)
             raise ValueError("innovation covariance H P H^T + R is singular") from None
-        _check_innovation_covariance(S, R, rows, self.name)
-        if not all_finite(x_post):
-            raise ValueError(
-                f"{self.name}: the update gave a non-finite estimate (largest |innovation| "
-                f"{float(np.abs(res).max()):.3g}); set measurement_bound to reject such readings"
-            )
-        P_post = self._healthy(P_post, "after the update", symmetric=True)  # as the kernel left it
+        if lost >= 0:
+            _check_innovation_covariance(S, R, rows, self.name)
+        if not healthy:  # x+ non-finite, or the kernel's Cholesky of P+ failed
+            if not all_finite(x_post):
+                raise ValueError(
+                    f"{self.name}: the update gave a non-finite estimate (largest |innovation| "
+                    f"{float(np.abs(res).max()):.3g}); set measurement_bound to reject such "
+                    "readings"
+                )
+            P_post = self._healthy(P_post, "after the update", symmetric=True)  # repair or raise
+        self._checked_since_predict = True
         kf.x = x_post.reshape(-1, 1)
         kf.P = P_post
         kf.y, kf.S, kf.SI, kf.K = res.reshape(-1, 1), S, SI, K

@@ -611,14 +611,15 @@ def sampled_step_jacobian(
     work: np.ndarray,
     x_next: np.ndarray,
     F: np.ndarray,
-) -> None:
+) -> int:
     """x_next = f(x, u) and F = df/dx of ``n_steps`` steps of ``dt`` s with
     rest[actuated] += u held.
 
     x (d,), u (k,) m; the state maps: rv_from_x (2 n*dim, d) takes x to the stacked
     node-major flat [r (m); v (m/s)] (and seeds the tangents d r / d x, d v / d x),
     x_from_rv (d, 2 n*dim) takes [r; v] back to x; rest (m,) m are the rest lengths at
-    u = 0. Writes x_next (d,) and F (d, d); returns nothing.
+    u = 0. Writes x_next (d,) and F (d, d) and returns -1; returns the index c of the
+    first control that leaves its member a rest length <= 0 (writing nothing) instead.
     """
     n, dim = work.shape[1], work.shape[2]
     size = n * dim
@@ -637,6 +638,8 @@ def sampled_step_jacobian(
     held = rest.copy()
     for c in range(actuated.shape[0]):
         held[actuated[c]] += u[c]
+        if not held[actuated[c]] > 0.0:
+            return c
     tangents = rv_from_x.copy()  # [d r / d x; d v / d x], stacked for one product
     tr = tangents[:size]
     tv = tangents[size:]
@@ -647,6 +650,7 @@ def sampled_step_jacobian(
     )  # fmt: skip
     F[:, :] = np.dot(x_from_rv, tangents)
     x_next[:] = np.dot(x_from_rv, state.reshape(2 * size))
+    return -1
 
 
 @njit(cache=True)

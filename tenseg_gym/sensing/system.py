@@ -160,7 +160,6 @@ class TensegritySystem:
         self.R = self.sensor.R(model)
         #: (dim_y,) largest plausible |reading| (``estimators.BoundedMeasurement``)
         self.measurement_bound = self.sensor.reading_bound(model)
-        self._u_floor = -model.rest_length[model.actuated]  # u at which a rest length is 0
         reference = model.structure.nodes if reference is None else reference
         self.reference_state = self.state(reference, np.zeros((n, dim)))
         self.Q = self._process_noise(q_floor)
@@ -270,15 +269,15 @@ class TensegritySystem:
         ``model.check_control``, which names the member).
         """
         model = self.model
-        if np.any(u <= self._u_floor):
-            model.check_control(u)
         x_next = np.empty(self.dim_x)
         F = np.empty((self.dim_x, self.dim_x))
-        kernel.sampled_step_jacobian(
+        bad = kernel.sampled_step_jacobian(
             x, u, self._rv_from_x, self._x_from_rv, self.substeps, self.physics_dt, self.method,
             model.law, model.rest_length, model.inv_mass, model.external_forces, model.gravity,
             model.actuated, self._work, x_next, F,
         )  # fmt: skip
+        if bad >= 0:  # a rest length <= 0: the model's check names the member
+            model.check_control(u)
         return x_next, F
 
     def h_and_H(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -152,7 +152,8 @@ def test_compiled_joseph_update_matches_the_textbook_forms():
     H = rng.standard_normal((k, n))
     R = np.diag(rng.uniform(0.1, 1.0, k))
     x, res = rng.standard_normal(n), rng.standard_normal(k)
-    x_post, P_post, S, SI, K = joseph_update(x, P, res, H, R)
+    x_post, P_post, S, SI, K, lost, healthy = joseph_update(x, P, res, H, R)
+    assert lost == -1 and healthy
     S_ref = H @ P @ H.T + R
     K_ref = P @ H.T @ np.linalg.inv(S_ref)
     np.testing.assert_allclose(S, S_ref, rtol=1e-13)
