@@ -126,7 +126,7 @@ except for ``us_per_step`` (and timing is noisier when workers share cores).
 Default run (``DEFAULT_SCENARIOS``): x-paper with delta12, cable-lengths and
 all-distances; x with delta12, cable-lengths and all-distances; prism with
 cable-lengths and all-distances; every regime, the four built-in estimators, noise 5 mm,
-M = 10 seeds, T = 200 steps (~2 min on 2 cores). The icosahedron (66 states) is not in
+M = 10 seeds, T = 200 steps (about 75 s on 2 cores). The icosahedron (66 states) is not in
 the default run: its UKF (133 sigma points through 10 RK4 substeps) costs ~0.5 s per
 step and its EKF ~60 ms with all 198 distance components, which alone would exceed the
 10-minute budget;
