@@ -13,7 +13,6 @@ Target: native vector env >= 10x SyncVectorEnv at num_envs = 256.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 
@@ -22,6 +21,7 @@ import numpy as np
 from timing import best_rate, repeat_calls
 
 import tenseg_gym  # noqa: F401  (registers the envs)
+from tenseg_gym import outputs
 
 
 def single_env(env_id: str, min_time: float, repeats: int) -> float:
@@ -60,6 +60,11 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
+    try:
+        if args.json:
+            outputs.check_output_file(args.json, "--json")
+    except outputs.OutputPathError as exc:
+        parser.error(str(exc))
     sizes = [1, 4, 16, 64, 256] if args.quick else [1, 4, 16, 64, 256, 1024]
     sync_sizes = [1, 16, 256] if args.quick else [1, 4, 16, 64, 256]
     min_time = args.min_time or (0.3 if args.quick else 1.0)
@@ -90,8 +95,7 @@ def main() -> None:
             "ratio_at_256": ratio_256,
             "cpus": os.cpu_count(),
         }
-        with open(args.json, "w") as handle:
-            json.dump(payload, handle, indent=1)
+        outputs.write_json(args.json, payload)
 
 
 if __name__ == "__main__":

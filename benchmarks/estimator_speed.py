@@ -37,13 +37,13 @@ for _variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_variable, "1")
 
 import argparse  # noqa: E402
-import json  # noqa: E402
 
 import numpy as np  # noqa: E402
 from timing import interleaved  # noqa: E402
 
 import tenseg_gym as tg  # noqa: E402
 from estimators import make_estimator  # noqa: E402
+from tenseg_gym import outputs  # noqa: E402
 from tenseg_gym.sensing import CableLengthSensor, NodeDistanceSensor, TensegritySystem  # noqa: E402
 
 
@@ -153,6 +153,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--quick", action="store_true", help="fewer repetitions")
     parser.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
     args = parser.parse_args(argv)
+    try:
+        if args.json:
+            outputs.check_output_file(args.json, "--json")
+    except outputs.OutputPathError as exc:
+        parser.error(str(exc))
     rows = run(quick=args.quick)
     head = f"{'structure':<12} {'states':>6} {'estimator':<14} {'sensor':<13} {'sub':>3}"
     print(f"{head} {'us/step':>10} {'x floor':>8}")
@@ -162,8 +167,7 @@ def main(argv: list[str] | None = None) -> None:
             f"{r['substeps']:>3} {r['us_per_step']:>10.1f} {r['ratio_to_floor']:>8.2f}"
         )
     if args.json:
-        with open(args.json, "w") as handle:
-            json.dump(rows, handle, indent=1)
+        outputs.write_json(args.json, rows)
 
 
 if __name__ == "__main__":

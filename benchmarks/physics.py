@@ -41,7 +41,6 @@ Run from the repository root::
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import sys
 from collections.abc import Callable
@@ -52,6 +51,7 @@ import numpy as np
 from timing import best_rate
 
 import tenseg_gym as tg
+from tenseg_gym import outputs
 
 try:
     import mujoco
@@ -389,6 +389,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--min-time", type=float, help="seconds per timing run (default 0.5)")
     parser.add_argument("--repeats", type=int, help="timing runs, best taken (default 3)")
     args = parser.parse_args(argv)
+    try:
+        if args.json:
+            outputs.check_output_file(args.json, "--json")
+    except outputs.OutputPathError as exc:
+        parser.error(str(exc))
     if args.kmax < 1:
         parser.error("--kmax must be >= 1")
 
@@ -443,7 +448,7 @@ def main(argv: list[str] | None = None) -> int:
     print_scaling(report["scaling"])
 
     if args.json:
-        args.json.write_text(json.dumps(report, indent=2))
+        outputs.write_json(args.json, report, indent=2)
         print(f"\nwrote {args.json}")
     met = all(res.get("meets_target", False) for res in report["speed"].values())
     print(f"\ntarget >= {TARGET_RATIO:g}x MuJoCo on every structure: {'met' if met else 'NOT met'}")

@@ -14,11 +14,12 @@ OUT/ablation.json; existing runs under OUT are reused.
 from __future__ import annotations
 
 import argparse
-import json
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
+
+from tenseg_gym import outputs
 
 ENV_ID = "TensegGym/X-v0"
 LINEAR = {"pi": [], "vf": [64, 64]}
@@ -63,7 +64,10 @@ def main() -> None:
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--out", default="out/ppo-ablation")
     args = parser.parse_args()
-    out = Path(args.out)
+    try:  # before the training runs
+        out = outputs.check_output_folder(args.out, "--out")
+    except outputs.OutputPathError as exc:
+        parser.error(str(exc))
     jobs = [
         (label, seed, args.steps, args.episodes, str(out / f"variant{i}" / f"seed{seed}"))
         for i, label in enumerate(VARIANTS)
@@ -87,9 +91,8 @@ def main() -> None:
         per_seed = ", ".join(f"{m:.0f}" for m in means)
         ratio = np.mean(means) / lqg["return_mean"]
         lines.append(f"| {label} | {np.mean(means):.1f} | {per_seed} | {ratio:.2f} | {final:.2f} |")
-    out.mkdir(parents=True, exist_ok=True)
     payload = {"config": vars(args), "lqg": lqg, "runs": runs}
-    (out / "ablation.json").write_text(json.dumps(payload, indent=1))
+    outputs.write_json(out / "ablation.json", payload)
     print("\n".join(lines))
 
 

@@ -19,11 +19,12 @@ OUT/results.json and OUT/results.md.
 from __future__ import annotations
 
 import argparse
-import json
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
+
+from tenseg_gym import outputs
 
 CONFIGS = {  # the frame of a state observation is tenseg train's default: the body frame
     "PPO, true state": {"observation": "state", "estimator": None},
@@ -69,7 +70,10 @@ def main() -> None:
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--out", default="out/agents")
     args = parser.parse_args()
-    out = Path(args.out)
+    try:  # before ~25 minutes of training
+        out = outputs.check_output_folder(args.out, "--out")
+    except outputs.OutputPathError as exc:
+        parser.error(str(exc))
     envs = args.envs.split(",")
     jobs = [
         (env_id, label, seed, args.steps, args.episodes, str(_run_folder(out, env_id, label, seed)))
@@ -109,9 +113,8 @@ def main() -> None:
                     "final_shape_error_mm": 1000 * r["final_shape_error_mean"],
                 }
             )
-    out.mkdir(parents=True, exist_ok=True)
     payload = {"config": vars(args), "rows": rows, "runs": learned, "scripted": fixed}
-    (out / "results.json").write_text(json.dumps(payload, indent=1))
+    outputs.write_json(out / "results.json", payload)
     lines = [
         f"PPO: {args.steps} env steps per run, {args.seeds} training seeds; every policy "
         f"evaluated on the same {args.episodes} episodes.",
@@ -126,7 +129,7 @@ def main() -> None:
             f"{row['final_shape_error_mm']:.2f} |"
         )
     lines += ["", *_against_lqg(learned, fixed, envs)]
-    (out / "results.md").write_text("\n".join(lines) + "\n")
+    outputs.write_text(out / "results.md", "\n".join(lines) + "\n")
     print("\n".join(lines))
 
 
