@@ -194,6 +194,9 @@ def main(argv: list[str] | None = None) -> int:
     except OutputPathError as exc:  # a write that failed after the work: say so, no traceback
         print(f"tenseg {args.command}: error: {exc}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:  # bench and train keep their results themselves
+        print(f"tenseg {args.command}: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":
