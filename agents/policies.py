@@ -24,7 +24,6 @@ from abc import ABC, abstractmethod
 from pathlib import Path
 from typing import Any
 
-import control
 import gymnasium as gym
 import numpy as np
 
@@ -109,6 +108,8 @@ def lqr_gain(env: gym.Env, discount: float = 0.999) -> np.ndarray:
     view = control_view(env)
     lin = view.system.linearize(view.x_eq)
     scale = np.sqrt(discount)
+    import control  # here, not at the top: python-control (and matplotlib) load in ~0.4 s
+
     K, _, _ = control.dlqr(scale * lin.A, scale * lin.B, view.state_cost, view.control_cost)
     return np.asarray(K)
 

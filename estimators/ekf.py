@@ -29,7 +29,6 @@ readings, P0 up to ~1e12 I works, 1e200 I is refused at the first update).
 from __future__ import annotations
 
 import numpy as np
-from filterpy.kalman import ExtendedKalmanFilter
 from numpy.typing import ArrayLike
 
 from ._checks import Array, all_finite, as_covariance, as_matrix, as_vector
@@ -97,6 +96,10 @@ class EKF(Estimator):
         super().__init__(system.dim_x, system.dim_u, system.dim_y, measurement_bound, system)
         self.Q = as_covariance(system.Q, self.dim_x, "system.Q")
         self.R = as_covariance(system.R, self.dim_y, "system.R")
+        # imported here, not at the top: filterpy loads scipy.stats (~0.4 s), which the
+        # package and the tenseg CLI should not pay before a filter is built
+        from filterpy.kalman import ExtendedKalmanFilter
+
         self.kf = ExtendedKalmanFilter(self.dim_x, self.dim_y, self.dim_u)
         self.kf.Q = self.Q
         self.kf.R = self.R

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.stats import chi2
 
 from ._checks import Array
 
@@ -103,6 +102,8 @@ def anees_band(n: int, M: int, confidence: float = 0.95) -> tuple[float, float]:
         raise ValueError(f"confidence must be in (0, 1), got {confidence}")
     a = 1.0 - confidence
     dof = int(n) * int(M)
+    from scipy.stats import chi2  # here, not at the top: scipy.stats takes ~0.4 s to load
+
     return float(chi2.ppf(a / 2, dof) / M), float(chi2.ppf(1 - a / 2, dof) / M)
 
 

@@ -68,7 +68,6 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.linalg
-from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 from numpy.typing import ArrayLike
 
 from ._checks import Array, as_covariance, as_matrix, as_vector
@@ -151,6 +150,9 @@ class UKF(Estimator):
             )
         if not (np.isfinite(kappa) and n + kappa > 0):
             raise ValueError(f"kappa must be > -dim_x = {-n}, got {kappa}")
+        # imported here, not at the top: filterpy loads scipy.stats (see estimators.ekf)
+        from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+
         self.points = MerweScaledSigmaPoints(
             n, alpha=alpha, beta=beta, kappa=kappa, sqrt_method=robust_sqrt
         )

@@ -17,7 +17,6 @@ from pathlib import Path
 
 import numpy as np
 import scipy.linalg
-from matplotlib.figure import Figure
 
 from estimators import LinearSystem, Luenberger, observer_gain, zoh
 
@@ -183,6 +182,8 @@ def write_paper_outputs(study: PaperStudy, out_dir: Path, json_path: Path | None
     ):
         writer.writerow([f"{v:.10g}" for v in row])
     outputs.write_text(out_dir / "fig2.csv", table.getvalue())
+    from matplotlib.figure import Figure  # here: matplotlib loads in ~0.3 s
+
     fig = Figure(figsize=(6, 3.6))  # no pyplot: the caller's backend is left alone
     ax = fig.subplots()
     label = "canonical N" if study.basis == "canonical" else "N = orth(D)"

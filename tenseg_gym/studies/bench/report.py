@@ -9,7 +9,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from matplotlib.figure import Figure
 from rich.table import Table
 
 from ... import outputs
@@ -154,6 +153,8 @@ def write_plots(folder: Path, data: dict) -> list[Path]:
     black; on the left only where the orientation is observable). rmse.png: node
     position RMSE per scenario and estimator, with the bound as a black bar.
     """
+    from matplotlib.figure import Figure  # here: matplotlib loads in ~0.3 s, plots are rare
+
     folder.mkdir(parents=True, exist_ok=True)
     written = []
     estimators = data["config"]["estimators"]
