@@ -6,6 +6,8 @@ File format (all lengths in m, masses in kg, stiffness in N/m, damping in N s/m)
     dim: 3                      # 2 or 3
     node_mass: 0.2              # mass of every node ...
     masses: {t0: 0.3}           # ... unless given here per node (optional)
+    node_radius: 0.05           # contact radius of every node in m (optional, default 0)
+    radii: {t0: 0.08}           # ... unless given here per node (optional)
     nodes:                      # named nodes
       b0: [1.0, 0.0, 0.0]
       t0: [-0.866, 0.5, 1.0]
@@ -52,6 +54,8 @@ _TOP_KEYS = {
     "dim",
     "node_mass",
     "masses",
+    "node_radius",
+    "radii",
     "nodes",
     "pair_groups",
     "builders",
@@ -209,6 +213,13 @@ def _parse(data: Any, source: str) -> Structure:
             raise StructureError(f"masses: unknown node '{label}'; nodes are {names}")
         masses[index[label]] = _number(mass, f"mass of node '{label}'")
 
+    radius = np.full(len(names), _number(data.get("node_radius", 0.0), "node_radius"))
+    for node, value in _mapping(data.get("radii"), "radii", "{node: m}").items():
+        label = _name(node, "radii: node")
+        if label not in index:
+            raise StructureError(f"radii: unknown node '{label}'; nodes are {names}")
+        radius[index[label]] = _number(value, f"radius of node '{label}'")
+
     groups = _mapping(data["pair_groups"], "pair_groups", "group: [[node, node], ...]", True)
     builders = _mapping(data["builders"], "builders", "group: {kind: ..., ...}", True)
     groups = {_name(k, "pair_groups: group"): v for k, v in groups.items()}
@@ -271,6 +282,7 @@ def _parse(data: Any, source: str) -> Structure:
         members=members,
         name=name,
         defaults=dict(defaults),
+        node_radius=radius,
     )
 
 

@@ -64,6 +64,8 @@ class Structure:
         members: tuple of :class:`Member`.
         name: a label used in error messages and plots.
         defaults: model options the structure recommends, e.g. ``{"damping": "vector"}``.
+        node_radius: (n,) contact radius of each node in metres, >= 0 (the end caps that
+            touch the ground; 0, the default, is a point). Only ground contact uses it.
 
     ``dataclasses.replace`` works on it (validation runs again) and on its members.
     """
@@ -75,6 +77,7 @@ class Structure:
     members: tuple[Member, ...]
     name: str = "structure"
     defaults: dict = field(default_factory=dict, compare=False)
+    node_radius: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         where = f"structure '{self.name}'"
@@ -111,6 +114,22 @@ class Structure:
                 raise StructureError(
                     f"{where}: node '{names[k]}' mass must be finite and > 0 kg, got {masses[k]}"
                 )
+        radius = np.zeros(n) if self.node_radius is None else self.node_radius
+        try:
+            radius = np.array(radius, dtype=float).reshape(-1)
+        except (TypeError, ValueError) as exc:
+            raise StructureError(f"{where}: node_radius is not numeric: {exc}") from None
+        if radius.shape == (1,):
+            radius = np.full(n, radius[0])
+        if radius.shape != (n,):
+            raise StructureError(
+                f"{where}: node_radius must be a number or have shape ({n},), got {radius.shape}"
+            )
+        for k in range(n):
+            if not math.isfinite(radius[k]) or radius[k] < 0:
+                raise StructureError(
+                    f"{where}: node '{names[k]}' radius must be finite and >= 0 m, got {radius[k]}"
+                )
         members = tuple(self.members)
         if not members:
             raise StructureError(f"{where}: has no members")
@@ -126,6 +145,8 @@ class Structure:
             seen[key] = index
         nodes.setflags(write=False)
         masses.setflags(write=False)
+        radius.setflags(write=False)
+        object.__setattr__(self, "node_radius", radius)
         object.__setattr__(self, "nodes", nodes)
         object.__setattr__(self, "node_names", names)
         object.__setattr__(self, "masses", masses)
@@ -169,7 +190,14 @@ class Structure:
 
     def __hash__(self) -> int:  # by value, consistent with __eq__
         return hash(
-            (self.dim, self.node_names, self.members, self.nodes.tobytes(), self.masses.tobytes())
+            (
+                self.dim,
+                self.node_names,
+                self.members,
+                self.nodes.tobytes(),
+                self.masses.tobytes(),
+                self.node_radius.tobytes(),
+            )
         )
 
     def __eq__(self, other: object) -> bool:
@@ -181,6 +209,7 @@ class Structure:
             and self.members == other.members
             and np.array_equal(self.nodes, other.nodes)
             and np.array_equal(self.masses, other.masses)
+            and np.array_equal(self.node_radius, other.node_radius)
         )
 
 

@@ -299,3 +299,20 @@ def test_merge_keys_may_be_overridden(tmp_path):
     ).replace("  diag: {kind: bar,", "  diag: {<<: *cable, kind: bar,")
     s = tg.load_structure(write(tmp_path, text))
     assert s.members[2].kind == "bar" and s.members[2].stiffness == 100.0
+
+
+def test_node_radius_default_scalar_and_per_node(tmp_path):
+    assert np.array_equal(tg.load_structure(write(tmp_path, GOOD)).node_radius, np.zeros(3))
+    s = tg.load_structure(write(tmp_path, GOOD + "node_radius: 0.05\nradii: {b: 0.08}\n"))
+    assert np.array_equal(s.node_radius, [0.05, 0.08, 0.05])
+    assert s != tg.load_structure(write(tmp_path, GOOD + "node_radius: 0.05\n"))
+
+
+def test_error_bad_node_radius(tmp_path):
+    check_error(tmp_path, GOOD + "radii: {b: -0.1}\n", "node 'b'", "radius", ">= 0")
+    check_error(tmp_path, GOOD + "radii: {d: 0.1}\n", "radii", "unknown node 'd'")
+    with pytest.raises(
+        tg.StructureError, match=r"node_radius must be a number or have shape \(3,\)"
+    ):
+        s = tg.load_structure(write(tmp_path, GOOD))
+        dataclasses.replace(s, node_radius=[0.1, 0.2])
