@@ -21,6 +21,7 @@ from .envs.registration import ENV_IDS
 from .outputs import OutputPathError
 from .sensing.sensors import SENSOR_NAMES
 from .studies import bench, paper
+from .studies.backends import BACKENDS
 from .studies.bench.config import REGIMES, SENSOR_CHOICES, STRUCTURES
 
 #: sub-command -> its ``run(args) -> int``
@@ -131,6 +132,19 @@ def _add_bench(commands) -> None:
         type=_positive_int,
         default=None,
         help="worker processes (default: the CPU count, at most 8; results do not depend on it)",
+    )
+    bench.add_argument(
+        "--backend",
+        choices=BACKENDS,
+        default="local",
+        help="where the runs go: local (--jobs processes; default) or ray (Ray tasks; "
+        'needs pip install -e ".[ray]"; results do not depend on it)',
+    )
+    bench.add_argument(
+        "--address",
+        default=None,
+        help="with --backend ray: the cluster to join (auto: the one started by "
+        "`ray start --head` on this machine; default: start a local Ray instance)",
     )
     bench.add_argument("--json", default=None, help="write results as JSON")
     bench.add_argument("--csv", default=None, help="write results as CSV")

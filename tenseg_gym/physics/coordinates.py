@@ -20,6 +20,7 @@ from typing import Literal
 
 import numpy as np
 import scipy.linalg
+import scipy.sparse
 
 Ordering = Literal["node-major", "axis-major"]
 Pairs = Literal["all", "members"]
@@ -47,6 +48,22 @@ def node_distance_matrix(
     if ordering == "axis-major":
         return np.kron(eye, d0)
     raise ValueError(f"ordering must be 'node-major' or 'axis-major', got {ordering!r}")
+
+
+def sparse_node_distance_matrix(
+    n_nodes: int, dim: int, pairs: np.ndarray, ordering: Ordering
+) -> scipy.sparse.csr_array:
+    """D of :func:`node_distance_matrix` as a sparse (CSR) matrix: 2 P dim non-zeros,
+    built in O(P dim) time and memory (the dense D is O(P n dim^2))."""
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    count = len(pairs)
+    rows = flat_index(count, dim, ordering)  # (P, dim) row of component a of pair p
+    node = flat_index(n_nodes, dim, ordering)  # (n, dim) column of node k, axis a
+    row = np.concatenate([rows.ravel(), rows.ravel()])
+    col = np.concatenate([node[pairs[:, 1]].ravel(), node[pairs[:, 0]].ravel()])
+    value = np.concatenate([np.ones(count * dim), -np.ones(count * dim)])
+    shape = (count * dim, n_nodes * dim)
+    return scipy.sparse.csr_array(scipy.sparse.coo_array((value, (row, col)), shape=shape))
 
 
 def flat_index(count: int, dim: int, ordering: Ordering) -> np.ndarray:

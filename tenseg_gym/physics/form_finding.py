@@ -14,23 +14,27 @@ matrix. From q the rest length follows from the member law
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse
 
 from .structure import StructureError
 
 
-def equilibrium_matrix(nodes: np.ndarray, pairs: np.ndarray) -> np.ndarray:
-    """(n*dim, m) matrix mapping force densities q (m,) to net node forces (n*dim,), N.
+def equilibrium_matrix(nodes: np.ndarray, pairs: np.ndarray) -> scipy.sparse.csr_array:
+    """(n*dim, m) sparse matrix mapping force densities q (m,) to net node forces (n*dim,), N.
 
-    nodes: (n, dim) positions in metres; pairs: (m, 2) node indices (i, j).
+    nodes: (n, dim) positions in metres; pairs: (m, 2) node indices (i, j). Column k holds
+    delta_k at node i and -delta_k at node j: 2 m dim non-zeros, O(m) time and memory.
     """
     nodes = np.asarray(nodes, dtype=float)
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
     n, dim = nodes.shape
-    out = np.zeros((n * dim, len(pairs)))
-    for k, (i, j) in enumerate(pairs):
-        d = nodes[j] - nodes[i]
-        out[i * dim : (i + 1) * dim, k] += d
-        out[j * dim : (j + 1) * dim, k] -= d
-    return out
+    delta = nodes[pairs[:, 1]] - nodes[pairs[:, 0]]  # (m, dim)
+    axes = np.arange(dim)
+    row = np.concatenate([(pairs[:, :1] * dim + axes).ravel(), (pairs[:, 1:] * dim + axes).ravel()])
+    col = np.tile(np.repeat(np.arange(len(pairs)), dim), 2)
+    value = np.concatenate([delta.ravel(), -delta.ravel()])
+    shape = (n * dim, len(pairs))
+    return scipy.sparse.csr_array(scipy.sparse.coo_array((value, (row, col)), shape=shape))
 
 
 def self_stress(
@@ -52,8 +56,10 @@ def self_stress(
     n_groups = int(group_of_member.max()) + 1
     grouping = np.zeros((len(pairs), n_groups))
     grouping[np.arange(len(pairs)), group_of_member] = 1.0
-    matrix = equilibrium_matrix(nodes, pairs) @ grouping
-    _, singular, vt = np.linalg.svd(matrix)
+    matrix = np.asarray(equilibrium_matrix(nodes, pairs) @ grouping)  # (n*dim, g), dense
+    # thin SVD for the usual tall matrix (n*dim >= g): vt is (g, g) either way, and the
+    # full U (n*dim, n*dim) would be quadratic in nodes
+    _, singular, vt = np.linalg.svd(matrix, full_matrices=matrix.shape[0] < matrix.shape[1])
     scale = singular[0] if singular.size else 1.0
     smallest = singular[-1] if len(singular) == n_groups else 0.0
     if smallest > tolerance * scale:

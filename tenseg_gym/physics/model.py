@@ -21,9 +21,11 @@ positive: a u with rest + u <= 0 is refused (ValueError naming the member).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Literal
 
 import numpy as np
+import scipy.sparse
 
 from . import kernel
 from .coordinates import (
@@ -36,11 +38,16 @@ from .coordinates import (
     node_distance_matrix,
     pair_list,
     relative_coordinates,
+    sparse_node_distance_matrix,
     unflatten,
 )
 from .structure import Structure
 
 Damping = Literal["axial", "vector"]
+
+#: pairs="all" is refused above this many nodes: its n(n-1)/2 pairs make D and N
+#: quadratic in nodes (at 300 nodes a dense N already takes ~1 GB)
+ALL_PAIRS_MAX_NODES = 300
 
 
 @dataclass(frozen=True)
@@ -81,10 +88,18 @@ class TensegrityModel:
             the basis: anything in z coordinates (x, P, an error curve from e(0) given in
             z); results that do not: eigenvalues, node positions, member lengths.
 
-    Attributes (all in the chosen ordering): ``D`` (P*dim, n*dim), ``N`` (P*dim, n_z),
-    ``position_map`` (n*dim, n_z) from z to node positions relative to the centre of
-    mass, ``member_map`` (m*dim, n_z) from z to member vectors (member-major),
-    ``force_map`` (n_z, m*dim) from member forces to z''.
+    Attributes (all in the chosen ordering): ``D`` (P*dim, n*dim) and ``D_sparse`` (the
+    same, scipy.sparse CSR), ``N`` (P*dim, n_z), ``position_map`` (n*dim, n_z) from z to
+    node positions relative to the centre of mass, ``z_map`` (n_z, n*dim),
+    ``member_map`` (m*dim, n_z) from z to member vectors (member-major), ``force_map``
+    (n_z, m*dim) from member forces to z''.
+
+    Cost: construction is linear in members (the kernel's member arrays only); stepping,
+    forces, energy and sensor readings use nothing more. The maps above are built on first
+    access (linearisation, minimal coordinates, the estimators' systems) and are dense:
+    O(n^2) memory each and O(n^3) time for N (an eigendecomposition). :meth:`map_cost`
+    gives the bytes before anything is built. ``pairs="all"`` has n(n-1)/2 pairs, quadratic
+    in nodes, and is refused above ``ALL_PAIRS_MAX_NODES`` nodes.
     """
 
     def __init__(
@@ -138,34 +153,129 @@ class TensegrityModel:
         self.gravity = _gravity_vector(gravity, dim)
         self.external_forces = _external(external_forces, n, dim)
 
-        # node-distance coordinates and minimal coordinates
+        # node-distance coordinates and minimal coordinates: built on first use (below)
+        if basis not in ("canonical", "orth"):
+            raise ValueError(f"basis must be 'canonical' or 'orth', got {basis!r}")
+        if pairs not in ("all", "members"):
+            raise ValueError(f"pairs must be 'all' or 'members', got {pairs!r}")
+        if pairs == "all" and n > ALL_PAIRS_MAX_NODES:
+            count = n * (n - 1) // 2
+            raise ValueError(
+                f"pairs='all' on {n} nodes means {count} node pairs: the paper's D is quadratic "
+                f"in nodes (dense N would take {count * dim * self.n_z * 8 / 1e9:.1f} GB); it is "
+                f"refused above {ALL_PAIRS_MAX_NODES} nodes: use pairs='members' (linear in "
+                "members)"
+            )
+
+    # ------------------------------------------------- maps, built on first use
+    # Stepping, forces, energy and sensor readings need none of these; linearisation,
+    # minimal coordinates and the estimators do. Each is computed once, on first access,
+    # by the same operations as an eager build (so the same numbers bit for bit).
+    @cached_property
+    def pairs(self) -> np.ndarray:
+        """(P, 2) node index pairs of delta: P = m (``"members"``) or n(n-1)/2 (``"all"``)."""
         member_pairs = np.stack([self.pi, self.pj], axis=1)
-        self.pairs = pair_list(n, member_pairs, pairs)
-        self.D = node_distance_matrix(n, dim, self.pairs, ordering)
-        relative = relative_coordinates(n, dim, ordering)
-        self.N = column_space_basis(self.D, relative, basis)
+        return pair_list(self.n_nodes, member_pairs, self.pairs_mode)
+
+    @cached_property
+    def D_sparse(self) -> scipy.sparse.csr_array:
+        """D (P*dim, n*dim) as a sparse matrix: 2 P dim non-zeros, O(P) time and memory."""
+        return sparse_node_distance_matrix(self.n_nodes, self.dim, self.pairs, self.ordering)
+
+    @cached_property
+    def D(self) -> np.ndarray:
+        """D (P*dim, n*dim), dense: O(P n) memory (``D_sparse`` is linear in P)."""
+        return node_distance_matrix(self.n_nodes, self.dim, self.pairs, self.ordering)
+
+    @cached_property
+    def N(self) -> np.ndarray:
+        """N (P*dim, n_z), an orthonormal basis of col(D). Dense: O(P n) memory and
+        O(n^3) time (an eigendecomposition of the (n_z, n_z) Gram matrix); see
+        :meth:`map_cost`."""
+        relative = relative_coordinates(self.n_nodes, self.dim, self.ordering)
+        return column_space_basis(self.D, relative, self.basis)
+
+    @cached_property
+    def position_map(self) -> np.ndarray:
+        """(n*dim, n_z) from z to node positions relative to the centre of mass. Dense."""
         # r relative to the centre of mass from z, exactly (no pseudo-inverse): for
         # r = T s + translation, z = N^T D T s with N^T D T invertible, so s = (N^T D T)^-1 z
+        n, dim, ordering = self.n_nodes, self.dim, self.ordering
+        relative = relative_coordinates(n, dim, ordering)
         weights = np.kron(self.masses / self.masses.sum(), np.ones(dim))
         weights = flatten(unflatten(weights, dim, "node-major"), ordering)
         translation = flatten(np.broadcast_to(np.eye(dim), (n, dim, dim)).swapaxes(0, 1), ordering)
         centre = np.eye(n * dim) - translation.T @ (translation * weights)
         s_from_z = np.linalg.solve(self.N.T @ self.D @ relative, np.eye(self.n_z))
-        self.position_map = centre @ relative @ s_from_z
-        # z from node-major flat positions (n*dim,): the one z-map (N^T D, columns reordered)
-        node_major = flat_index(n, dim, ordering).ravel()
-        self.z_map = np.ascontiguousarray((self.N.T @ self.D)[:, node_major])
-        # member force (m, dim) -> node force (ordered); its transpose maps r to member vectors
-        index = flat_index(n, dim, ordering)
-        self.member_to_node = np.zeros((n * dim, self.n_members * dim))
+        return centre @ relative @ s_from_z
+
+    @cached_property
+    def z_map(self) -> np.ndarray:
+        """(n_z, n*dim) z from node-major flat positions: the one z-map (N^T D, columns
+        reordered). Dense."""
+        node_major = flat_index(self.n_nodes, self.dim, self.ordering).ravel()
+        return np.ascontiguousarray((self.N.T @ self.D)[:, node_major])
+
+    @cached_property
+    def member_to_node(self) -> np.ndarray:
+        """(n*dim, m*dim) member forces (member-major) to node forces (ordered); its
+        transpose maps r to member vectors. Dense."""
+        n, dim = self.n_nodes, self.dim
+        index = flat_index(n, dim, self.ordering)
+        out = np.zeros((n * dim, self.n_members * dim))
         for k in range(self.n_members):
             for a in range(dim):
-                self.member_to_node[index[self.pj[k], a], k * dim + a] += 1.0
-                self.member_to_node[index[self.pi[k], a], k * dim + a] -= 1.0
-        self.member_map = self.member_to_node.T @ self.position_map
-        inv_mass_flat = flatten(np.repeat(self.inv_mass[:, None], dim, axis=1), ordering)
-        self.dynamics_map = self.N.T @ self.D * inv_mass_flat  # N^T D H^-1, (n_z, n*dim)
-        self.force_map = self.dynamics_map @ self.member_to_node
+                out[index[self.pj[k], a], k * dim + a] += 1.0
+                out[index[self.pi[k], a], k * dim + a] -= 1.0
+        return out
+
+    @cached_property
+    def member_map(self) -> np.ndarray:
+        """(m*dim, n_z) from z to member vectors (member-major). Dense."""
+        return self.member_to_node.T @ self.position_map
+
+    @cached_property
+    def dynamics_map(self) -> np.ndarray:
+        """N^T D H^-1, (n_z, n*dim). Dense."""
+        inv_mass_flat = flatten(np.repeat(self.inv_mass[:, None], self.dim, axis=1), self.ordering)
+        return self.N.T @ self.D * inv_mass_flat
+
+    @cached_property
+    def force_map(self) -> np.ndarray:
+        """(n_z, m*dim) from member forces to z''. Dense."""
+        return self.dynamics_map @ self.member_to_node
+
+    def map_cost(self) -> dict[str, float]:
+        """Estimated bytes of the dense maps (before any is built), by name, and their
+        ``"total"``: what linearisation or an estimator on this model will allocate.
+
+        The maps are dense, so they grow as (rows x columns) with rows and columns
+        linear in nodes and members: tower-1000 (3003 nodes, 9000 members,
+        n_z = 9006) needs about 0.65 GB for each of N, position_map, z_map,
+        member_to_node, member_map, dynamics_map and force_map, 4.5 GB in all, and
+        N costs an O(n_z^3) eigendecomposition (minutes there).
+        """
+        rows = len(self.pairs) * self.dim if "pairs" in self.__dict__ else None
+        if rows is None:
+            rows = self.dim * (
+                self.n_members
+                if self.pairs_mode == "members"
+                else self.n_nodes * (self.n_nodes - 1) // 2
+            )
+        flat, n_z, member_flat = self.n_nodes * self.dim, self.n_z, self.n_members * self.dim
+        sizes = {
+            "D": rows * flat,
+            "N": rows * n_z,
+            "position_map": flat * n_z,
+            "z_map": n_z * flat,
+            "member_to_node": flat * member_flat,
+            "member_map": member_flat * n_z,
+            "dynamics_map": n_z * flat,
+            "force_map": n_z * member_flat,
+        }
+        out = {name: 8.0 * size for name, size in sizes.items()}
+        out["total"] = sum(out.values())
+        return out
 
     # ----------------------------------------------------------- coordinates
     def flatten(self, r: np.ndarray) -> np.ndarray:
@@ -215,7 +325,7 @@ class TensegrityModel:
     def output_matrix(self, C1: np.ndarray, C2: np.ndarray | None = None) -> np.ndarray:
         """C = [C1 N, C2 N] (p, 2 n_z) for y = C1 delta + C2 delta_dot (eq. 17-21)."""
         C1 = np.atleast_2d(np.asarray(C1, dtype=float))
-        rows = self.D.shape[0]
+        rows = len(self.pairs) * self.dim
         if C1.shape[1] != rows:
             raise ValueError(f"C1 must have {rows} columns (len(delta)), got shape {C1.shape}")
         C2 = np.zeros_like(C1) if C2 is None else np.atleast_2d(np.asarray(C2, dtype=float))

@@ -53,7 +53,12 @@ POSITION_BOUND_FACTOR = 1000.0
 def structure_size(model: TensegrityModel) -> float:
     """The largest distance (m) between two nodes of the reference configuration."""
     nodes = model.structure.nodes
-    return float(np.linalg.norm(nodes[:, None, :] - nodes[None, :, :], axis=-1).max())
+    # row blocks of the distance matrix: O(n^2) time, O(n) memory per block
+    block = max(1, 2**20 // len(nodes))
+    return max(
+        float(np.linalg.norm(nodes[k : k + block, None, :] - nodes[None, :, :], axis=-1).max())
+        for k in range(0, len(nodes), block)
+    )
 
 
 def fastest_frequency(model: TensegrityModel) -> float:
@@ -298,7 +303,7 @@ class NodeDistanceSensor(Sensor):
         Raises ValueError when a pair is not among the model's pairs.
         """
         d_pos, d_vel = self.jacobian(model, None, None)
-        flat = model.D.shape[1]
+        flat = model.n_nodes * model.dim
         jr = np.array([model.flatten(row) for row in d_pos]).reshape(-1, flat)
         jv = np.array([model.flatten(row) for row in d_vel]).reshape(-1, flat)
         # dy/dr = C1 D: for a translation-invariant reading, jr = jr P_rel with P_rel the

@@ -63,6 +63,52 @@ def apply_state_maps(r_flat, v_flat, x_from_r, x_from_v):
     return out
 
 
+#: bytes of dense matrices above which :class:`TensegritySystem` refuses to build unless
+#: asked (``max_bytes=``)
+MAX_SYSTEM_BYTES = 2e9
+
+
+def estimated_bytes(model: TensegrityModel, include_com: bool = False) -> dict[str, float]:
+    """Estimated bytes a :class:`TensegritySystem` (and a filter on it) allocates, by part:
+
+    ``"maps"``: the model's dense maps not built yet (``TensegrityModel.map_cost``);
+    ``"system"``: the system's own state maps and tangent seeds (about 10 (n dim) dim_x
+    numbers); ``"per_covariance"``: one (dim_x, dim_x) matrix, of which Q, the Van Loan
+    block of its discretisation (4x), an EKF's P and F and the UKF's sigma points each
+    take one or more; ``"total"``: maps + system + 8 covariances, about what a system
+    with an EKF holds (measured on tower-30 and tower-60: held 1.08x this, peak while
+    building 1.85x). Linear-size arrays are left out.
+    """
+    dim_x = 2 * model.n_z + (2 * model.dim if include_com else 0)
+    size = model.n_nodes * model.dim
+    costs = model.map_cost()
+    maps = sum(v for k, v in costs.items() if k != "total" and k not in model.__dict__)
+    system = 8.0 * (10 * size * (dim_x + model.n_controls))
+    per_covariance = 8.0 * dim_x**2
+    return {
+        "maps": maps,
+        "system": system,
+        "per_covariance": per_covariance,
+        "total": maps + system + 8 * per_covariance,
+    }
+
+
+def _check_size(model: TensegrityModel, include_com: bool, max_bytes: float) -> None:
+    if not (_is_real(max_bytes) and max_bytes > 0):
+        raise ValueError(f"max_bytes must be a positive number of bytes or None, got {max_bytes!r}")
+    cost = estimated_bytes(model, include_com)
+    if cost["total"] > max_bytes:
+        dim_x = 2 * model.n_z + (2 * model.dim if include_com else 0)
+        raise ValueError(
+            f"a TensegritySystem on {model.structure.name} ({model.n_nodes} nodes, dim_x = "
+            f"{dim_x}) needs about {cost['total'] / 1e9:.1f} GB of dense matrices (model maps "
+            f"{cost['maps'] / 1e9:.1f} GB, system maps {cost['system'] / 1e9:.1f} GB, "
+            f"{cost['per_covariance'] / 1e9:.2f} GB per dim_x^2 matrix such as P, F, Q) and "
+            f"~{2.0 * dim_x**3:.1e} flops per filter step, more than max_bytes = "
+            f"{max_bytes / 1e9:.1f} GB; pass max_bytes=None (or a larger bound) to build it anyway"
+        )
+
+
 class TensegritySystem:
     """A sampled :class:`TensegrityModel` with a sensor (see the module docstring).
 
@@ -79,6 +125,11 @@ class TensegritySystem:
         reference: (n, dim) node positions of the linearisation point of Q and of
             :meth:`continuous_linearization` (default the structure's nodes; the envs pass
             their equilibrium).
+        max_bytes: refuse (ValueError, with the estimate) a system whose dense matrices
+            would take more than this many bytes (:func:`estimated_bytes`; default
+            ``MAX_SYSTEM_BYTES``, 2 GB); None builds it whatever the size. Everything
+            here is dense in dim_x = 2 (n-1) dim: a filter on tower-1000 (18k states)
+            needs tens of GB and O(dim_x^3) flops a step, not a reasonable default.
 
     f, F and G share a one-entry cache: the arrays they return are read-only.
     """
@@ -94,6 +145,7 @@ class TensegritySystem:
         include_com: bool | None = None,
         q_floor: float = 1e-12,
         reference: np.ndarray | None = None,
+        max_bytes: float | None = MAX_SYSTEM_BYTES,
     ) -> None:
         if not (_is_real(dt) and np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
@@ -120,6 +172,8 @@ class TensegritySystem:
         self.include_com = self.sensor.sees_com if include_com is None else bool(include_com)
         if self.sensor.sees_com and not self.include_com:
             raise ValueError(f"{self.sensor.name} sees the centre of mass: include_com must be on")
+        if max_bytes is not None:
+            _check_size(model, self.include_com, max_bytes)
         n, dim, n_z = model.n_nodes, model.dim, model.n_z
         self.n_z = n_z
         self.dim_x = 2 * n_z + (2 * dim if self.include_com else 0)

@@ -15,6 +15,7 @@ from pathlib import Path
 from rich.console import Console
 
 from ...outputs import OutputPathError, check_output_file, check_output_folder
+from ..backends import BackendError
 from .config import (
     BUILTIN_ESTIMATORS,
     DEFAULT_SCENARIOS,
@@ -62,6 +63,9 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
+    if getattr(args, "address", None) is not None and getattr(args, "backend", "local") != "ray":
+        print("tenseg bench: error: --address needs --backend ray", file=sys.stderr)
+        return 2
     try:  # every output path is checked before any work, so no finished run is lost
         if args.json:
             check_output_file(args.json, "--json")
@@ -73,7 +77,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"tenseg bench: error: {exc}", file=sys.stderr)
         return 2
     config = resolve_config(args)
-    data = run_bench(config, progress=not getattr(args, "no_progress", False))
+    try:
+        data = run_bench(config, progress=not getattr(args, "no_progress", False))
+    except BackendError as exc:
+        print(f"tenseg bench: error: {exc}", file=sys.stderr)
+        return 2
     data["config"]["command"] = command_line(args)
     data["config"]["cpus"] = os.cpu_count()
     complete = data["config"]["complete"]

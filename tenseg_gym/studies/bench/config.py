@@ -120,8 +120,11 @@ Seeds and parallelism: run m of a cell draws everything from
 ``np.random.default_rng([m, crc32(cell key)])``; the key names the structure, sensor,
 regime, noise and steps only, so a run does not depend on ``--jobs``, the estimator
 selection or the other cells. ``--jobs N`` (default: the CPU count, at most 8) maps
-(cell, seed) tasks over a ``ProcessPoolExecutor``; the results equal ``--jobs 1``
-except for ``us_per_step`` (and timing is noisier when workers share cores).
+(cell, seed) tasks over a process pool; ``--backend ray [--address ADDR]`` runs each
+(cell, seed) as a Ray task instead (a local Ray instance, or the cluster at ADDR;
+``--jobs`` is then unused: the cluster's CPUs set the parallelism). The results equal
+``--jobs 1`` on every backend except for ``us_per_step`` (and timing is noisier when
+workers share cores).
 
 Default run (``DEFAULT_SCENARIOS``): x-paper with delta12, cable-lengths and
 all-distances; x with delta12, cable-lengths and all-distances; prism with
@@ -252,6 +255,8 @@ class BenchConfig:
     noise: list[float]
     jobs: int = 1
     preset: str = "default"
+    backend: str = "local"  # where the runs go (``..backends``): "local" or "ray"
+    address: str | None = None  # the Ray cluster (None: a local Ray instance)
 
     def cells(self) -> list[Cell]:
         return [
@@ -321,6 +326,8 @@ def resolve_config(args: argparse.Namespace) -> BenchConfig:
         noise=[float(v) for v in noise],
         jobs=int(getattr(args, "jobs", None) or default_jobs()),
         preset="quick" if getattr(args, "quick", False) else "default",
+        backend=getattr(args, "backend", None) or "local",
+        address=getattr(args, "address", None),
     )
 
 
@@ -339,6 +346,10 @@ def command_line(args: argparse.Namespace) -> str:
             parts += [f"--{flag}", str(value)]
     if getattr(args, "noise", None):
         parts += ["--noise", *(f"{v:g}" for v in args.noise)]
+    if getattr(args, "backend", None) not in (None, "local"):
+        parts += ["--backend", args.backend]
+    if getattr(args, "address", None):
+        parts += ["--address", args.address]
     for flag in ("json", "csv", "plot"):
         value = getattr(args, flag, None)
         if value:

@@ -4,8 +4,6 @@ aggregate the metrics (defined in :mod:`.config`), over a process pool."""
 from __future__ import annotations
 
 import math
-import multiprocessing
-import signal
 import time
 import zlib
 from collections.abc import Sequence
@@ -36,6 +34,7 @@ from ...sensing import (
     sees_rotation,
     shape_map,
 )
+from ..backends import open_backend
 from .config import (
     ANEES_INSIDE_RULE,
     DIVERGE_FACTOR,
@@ -474,21 +473,15 @@ def _efficiency_se(efficiency: float, bounds: np.ndarray, errors: np.ndarray) ->
     return _clean(0.5 * efficiency * np.std(spread, ddof=1) / math.sqrt(errors.size))
 
 
-def _ignore_sigint() -> None:
-    """Pool worker initializer: Ctrl-C is the parent's to handle (it stops the pool)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
-def _indexed_task(item: tuple[int, Task]) -> tuple[int, TaskResult]:
-    index, task = item
-    return index, run_task(task)
-
-
-def _execute(tasks: list[Task], jobs: int, progress: bool) -> tuple[list[TaskResult], bool]:
-    """Run tasks (in processes when jobs > 1) with a progress bar, input order kept.
+def _execute(
+    tasks: list[Task], jobs: int, progress: bool, backend: str = "local", address: str | None = None
+) -> tuple[list[TaskResult], bool]:
+    """Run tasks on the backend (:mod:`..backends`: this process when ``jobs == 1``, a
+    process pool, or Ray tasks) with a progress bar, input order kept.
 
     Returns (the finished results, complete). Ctrl-C stops the workers at once
-    (``Pool.terminate``) and returns what had finished, with complete = False.
+    (``Pool.terminate``, ``ray.cancel``) and returns what had finished, with complete =
+    False.
     """
     console = Console(stderr=True)
     bar = Progress(
@@ -502,29 +495,18 @@ def _execute(tasks: list[Task], jobs: int, progress: bool) -> tuple[list[TaskRes
     )
     results: list[TaskResult | None] = [None] * len(tasks)
     complete = True
+    # expensive (large) structures first, for a better balance at the end
+    order = sorted(range(len(tasks)), key=lambda i: (-STRUCTURES.index(tasks[i].cell.structure), i))
+    if backend == "local" and jobs <= 1:
+        order = list(range(len(tasks)))
+    pool = open_backend(backend, jobs=min(jobs, max(1, len(tasks))), address=address)
     with bar:
         job = bar.add_task("tenseg bench", total=len(tasks))
         try:
-            if jobs <= 1:
-                for i, task in enumerate(tasks):
-                    results[i] = run_task(task)
+            with pool:
+                for position, result in pool.imap_unordered(run_task, [tasks[i] for i in order]):
+                    results[order[position]] = result
                     bar.advance(job)
-            else:
-                # expensive (large) structures first, for a better balance at the end
-                order = sorted(
-                    range(len(tasks)),
-                    key=lambda i: (-STRUCTURES.index(tasks[i].cell.structure), i),
-                )
-                pool = multiprocessing.Pool(min(jobs, len(tasks)), initializer=_ignore_sigint)
-                try:
-                    items = [(i, tasks[i]) for i in order]
-                    for index, result in pool.imap_unordered(_indexed_task, items):
-                        results[index] = result
-                        bar.advance(job)
-                    pool.close()
-                finally:
-                    pool.terminate()
-                    pool.join()
         except KeyboardInterrupt:
             complete = False
     return [r for r in results if r is not None], complete
@@ -554,7 +536,7 @@ def run_bench(config: BenchConfig, progress: bool = True) -> dict:
         for seed in range(config.seeds)
     ]
     start = time.perf_counter()
-    results, complete = _execute(tasks, config.jobs, progress)
+    results, complete = _execute(tasks, config.jobs, progress, config.backend, config.address)
     elapsed = time.perf_counter() - start
     by_cell: dict[int, list[TaskResult]] = {}
     for result in results:

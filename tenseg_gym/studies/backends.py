@@ -1,0 +1,188 @@
+"""Where independent jobs run: this process, a local process pool, or a Ray cluster.
+
+One small interface for ``tenseg bench`` and the agents' sweeps::
+
+    with open_backend("local", jobs=2) as backend:  # or open_backend("ray", address="auto")
+        for index, result in backend.imap_unordered(function, items):
+            ...  # results arrive as they finish; index is the item's position in items
+
+``function`` must be a module-level function (it is pickled by reference) and every
+item and result picklable. The results do not depend on the backend: each job is
+computed from its item alone (seeds travel in the items).
+
+* ``"local"``: ``jobs == 1`` runs in this process, in order; ``jobs > 1`` a
+  ``multiprocessing.Pool`` whose workers ignore SIGINT (Ctrl-C is the caller's).
+* ``"ray"``: each item is one Ray task (1 CPU). Without ``address`` (and no Ray already
+  initialised in this process) a local Ray instance is started on this machine and shut
+  down afterwards; ``address="auto"`` joins the cluster started by ``ray start --head``
+  on this machine, ``address="HOST:PORT"`` another head. An already initialised Ray
+  (``ray.init(...)`` by the caller, as the tests do) is used as it is and left running.
+  Every machine of a cluster needs the project installed (``pip install -e ".[ray]"``).
+  Ray is an optional extra: without it, ``open_backend("ray")`` raises
+  :class:`BackendError` saying how to install it.
+
+Ctrl-C: the KeyboardInterrupt reaches the caller's loop; leaving the ``with`` block stops
+what is still running (``Pool.terminate``; ``ray.cancel(force=True)``), so the caller
+keeps the results it had received.
+"""
+
+from __future__ import annotations
+
+import importlib
+import multiprocessing
+import signal
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Iterator, Sequence
+from types import ModuleType
+from typing import Any, Literal
+
+BackendName = Literal["local", "ray"]
+BACKENDS: tuple[str, ...] = ("local", "ray")
+RAY_INSTALL_HINT = 'pip install -e ".[ray]"  (or: pip install "ray==2.60.0")'
+
+
+class BackendError(RuntimeError):
+    """A backend cannot be used (Ray missing, a cluster address that does not answer)."""
+
+
+class Backend(ABC):
+    """Runs ``function(item)`` for every item; see the module docstring."""
+
+    name: str = ""
+
+    @abstractmethod
+    def imap_unordered(
+        self, function: Callable[[Any], Any], items: Sequence[Any]
+    ) -> Iterator[tuple[int, Any]]:
+        """Yield ``(index, function(items[index]))`` for every item, as each finishes."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Stop whatever is still running and release the workers (idempotent)."""
+
+    def __enter__(self) -> Backend:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class SerialBackend(Backend):
+    """Every job in this process, in input order."""
+
+    name = "local"
+
+    def imap_unordered(self, function, items):
+        for index, item in enumerate(items):
+            yield index, function(item)
+
+    def close(self) -> None:
+        pass  # nothing runs outside the caller's loop
+
+
+def _ignore_sigint() -> None:
+    """Pool worker initializer: Ctrl-C is the parent's to handle (it stops the pool)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _indexed(job: tuple[Callable[[Any], Any], int, Any]) -> tuple[int, Any]:
+    function, index, item = job
+    return index, function(item)
+
+
+class PoolBackend(Backend):
+    """A ``multiprocessing.Pool`` of ``jobs`` worker processes (created on first use)."""
+
+    name = "local"
+
+    def __init__(self, jobs: int) -> None:
+        self.jobs = int(jobs)
+        self._pool: Any = None
+
+    def imap_unordered(self, function, items):
+        if not items:
+            return
+        if self._pool is None:
+            self._pool = multiprocessing.Pool(
+                min(self.jobs, len(items)), initializer=_ignore_sigint
+            )
+        jobs = [(function, index, item) for index, item in enumerate(items)]
+        yield from self._pool.imap_unordered(_indexed, jobs)
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.terminate()
+            self._pool.join()
+            self._pool = None
+
+
+def import_ray() -> ModuleType:
+    """The ``ray`` module, or a :class:`BackendError` saying how to install it."""
+    try:
+        return importlib.import_module("ray")
+    except ImportError:
+        raise BackendError(
+            f"the ray backend needs Ray, which is not installed: {RAY_INSTALL_HINT}"
+        ) from None
+
+
+class RayBackend(Backend):
+    """Each job a Ray task with ``cpus_per_job`` CPUs (see the module docstring)."""
+
+    name = "ray"
+
+    def __init__(self, address: str | None = None, cpus_per_job: float = 1.0) -> None:
+        self.ray = import_ray()
+        self.address = address
+        self.cpus_per_job = float(cpus_per_job)
+        self._owned = False
+        self._pending: list[Any] = []
+        if not self.ray.is_initialized():
+            try:
+                self.ray.init(
+                    address=address,
+                    include_dashboard=False,
+                    configure_logging=False,
+                    log_to_driver=True,
+                )
+            except (ConnectionError, RuntimeError, ValueError) as exc:
+                where = f"the Ray cluster at {address!r}" if address else "a local Ray instance"
+                raise BackendError(f"cannot start or join {where}: {exc}") from None
+            self._owned = True
+
+    def cluster_cpus(self) -> float:
+        """CPUs the cluster offers (all nodes)."""
+        return float(self.ray.cluster_resources().get("CPU", 0.0))
+
+    def imap_unordered(self, function, items):
+        remote = self.ray.remote(num_cpus=self.cpus_per_job, max_retries=0)(function)
+        index_of = {}
+        for index, item in enumerate(items):
+            index_of[remote.remote(item)] = index
+        self._pending = list(index_of)
+        while self._pending:
+            done, self._pending = self.ray.wait(self._pending, num_returns=1)
+            for ref in done:
+                yield index_of[ref], self.ray.get(ref)
+
+    def close(self) -> None:
+        for ref in self._pending:
+            self.ray.cancel(ref, force=True)
+        self._pending = []
+        if self._owned and self.ray.is_initialized():
+            self.ray.shutdown()
+            self._owned = False
+
+
+def open_backend(name: str = "local", *, jobs: int = 1, address: str | None = None) -> Backend:
+    """The backend called ``name`` (``"local"`` with ``jobs`` processes, or ``"ray"``
+    at ``address``); a ValueError for an unknown name or an address without Ray."""
+    if name not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {name!r}")
+    if name == "local":
+        if address is not None:
+            raise ValueError("address is for the ray backend (--backend ray)")
+        if not (isinstance(jobs, int) and jobs >= 1):
+            raise ValueError(f"jobs must be a whole number >= 1, got {jobs!r}")
+        return SerialBackend() if jobs == 1 else PoolBackend(jobs)
+    return RayBackend(address)
