@@ -3,6 +3,7 @@ against LQG, LQR on the true state and the zero policy.
 
     python benchmarks/rl_results.py [--envs TensegGym/X-v0,TensegGym/Prism-v0] [--seeds 5]
         [--steps 60000] [--episodes 20] [--jobs 2] [--out out/agents]
+        [--backend local|ray] [--address ADDR]
 
 Each PPO configuration (``tenseg train``'s defaults: state observations in the body
 frame, the hyperparameters of ``agents/hyperparams/ppo.yaml``) is trained with
@@ -14,17 +15,26 @@ of the mean episode return, and the standard deviation across training seeds (fo
 scripted policies: across episodes); a second table gives each training seed's return
 as a ratio to LQG's and the share of the common episodes won against LQG. Writes
 OUT/results.json and OUT/results.md.
+
+Where the jobs run (``tenseg_gym.studies.backends``): ``--backend local`` (default) on
+``--jobs`` processes; ``--backend ray`` as one Ray task per (env, configuration, seed)
+training + evaluation and per scripted evaluation, on a local Ray instance or the
+cluster at ``--address`` (``auto``: the one ``ray start --head`` started on this
+machine). The results and their layout are the same either way; on a cluster of
+several machines, OUT must be a folder every machine sees at the same path (each run
+folder is written by the machine that trained it; the two result files by this one).
+No hyperparameter search is offered here (one would be built on Ray Tune).
 """
 
 from __future__ import annotations
 
 import argparse
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
 from tenseg_gym import outputs
+from tenseg_gym.studies.backends import BACKENDS, BackendError, open_backend
 
 CONFIGS = {  # the frame of a state observation is tenseg train's default: the body frame
     "PPO, true state": {"observation": "state", "estimator": None},
@@ -61,7 +71,15 @@ def _scripted(job: tuple) -> dict:
     return {"env": env_id, "config": label, **evaluate(env, policy, episodes)}
 
 
-def main() -> None:
+def _run_all(backend, function, jobs: list[tuple]) -> list[dict]:
+    """function(job) for every job on the backend, in the order of jobs."""
+    results: list[dict | None] = [None] * len(jobs)
+    for index, result in backend.imap_unordered(function, jobs):
+        results[index] = result
+    return results
+
+
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--envs", default="TensegGym/X-v0,TensegGym/Prism-v0")
     parser.add_argument("--seeds", type=int, default=5)
@@ -69,7 +87,11 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--out", default="out/agents")
-    args = parser.parse_args()
+    parser.add_argument("--backend", choices=BACKENDS, default="local")
+    parser.add_argument("--address", default=None, help="with --backend ray: the cluster")
+    args = parser.parse_args(argv)
+    if args.address is not None and args.backend != "ray":
+        parser.error("--address needs --backend ray")
     try:  # before ~25 minutes of training
         out = outputs.check_output_folder(args.out, "--out")
     except outputs.OutputPathError as exc:
@@ -82,9 +104,13 @@ def main() -> None:
         for seed in range(args.seeds)
     ]
     scripted = [(env_id, label, args.episodes) for env_id in envs for label in SCRIPTED]
-    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        learned = list(pool.map(_train_and_eval, jobs))
-        fixed = list(pool.map(_scripted, scripted))
+    try:
+        backend = open_backend(args.backend, jobs=args.jobs, address=args.address)
+    except BackendError as exc:
+        parser.error(str(exc))
+    with backend:
+        learned = _run_all(backend, _train_and_eval, jobs)
+        fixed = _run_all(backend, _scripted, scripted)
     rows = []
     for env_id in envs:
         for label in CONFIGS:

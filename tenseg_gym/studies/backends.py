@@ -90,6 +90,11 @@ def _indexed(job: tuple[Callable[[Any], Any], int, Any]) -> tuple[int, Any]:
     return index, function(item)
 
 
+def _call(function: Callable[[Any], Any], item: Any) -> Any:
+    """One Ray task: ``function(item)`` (any picklable callable, builtins too)."""
+    return function(item)
+
+
 class PoolBackend(Backend):
     """A ``multiprocessing.Pool`` of ``jobs`` worker processes (created on first use)."""
 
@@ -139,11 +144,10 @@ class RayBackend(Backend):
         self._pending: list[Any] = []
         if not self.ray.is_initialized():
             try:
+                # a local instance talks over the loopback only
+                local = {} if address else {"_node_ip_address": "127.0.0.1"}
                 self.ray.init(
-                    address=address,
-                    include_dashboard=False,
-                    configure_logging=False,
-                    log_to_driver=True,
+                    address=address, include_dashboard=False, configure_logging=False, **local
                 )
             except (ConnectionError, RuntimeError, ValueError) as exc:
                 where = f"the Ray cluster at {address!r}" if address else "a local Ray instance"
@@ -155,13 +159,14 @@ class RayBackend(Backend):
         return float(self.ray.cluster_resources().get("CPU", 0.0))
 
     def imap_unordered(self, function, items):
-        remote = self.ray.remote(num_cpus=self.cpus_per_job, max_retries=0)(function)
+        remote = self.ray.remote(num_cpus=self.cpus_per_job, max_retries=0)(_call)
         index_of = {}
         for index, item in enumerate(items):
-            index_of[remote.remote(item)] = index
+            index_of[remote.remote(function, item)] = index
         self._pending = list(index_of)
         while self._pending:
-            done, self._pending = self.ray.wait(self._pending, num_returns=1)
+            # a short timeout: Python runs its SIGINT handler between the waits only
+            done, self._pending = self.ray.wait(self._pending, num_returns=1, timeout=0.2)
             for ref in done:
                 yield index_of[ref], self.ray.get(ref)
 

@@ -20,6 +20,7 @@ from tenseg_gym.studies.bench import Cell, Task, aggregate, render_table, run_ta
 from tenseg_gym.studies.bench import config as bench_config
 from tenseg_gym.studies.bench.report import efficiency_text
 from tenseg_gym.studies.bench.run import _setup
+from tests.studies.test_backends import ray_probe
 
 REQUIRED = (
     "structure",
@@ -237,6 +238,34 @@ def _small(tmp_path, jobs: int) -> list[dict]:
     return rows
 
 
+#: what may differ between two runs of the same bench: where and how fast it ran
+RUN_METADATA = ("jobs", "backend", "address", "elapsed_s", "command", "cpus")
+
+
+def _results(data: dict) -> dict:
+    """The JSON without the run metadata and the timings (``us_per_step``)."""
+    data = json.loads(json.dumps(data))
+    data.pop("csv", None)
+    for key in RUN_METADATA:
+        data["config"].pop(key)
+    for row in data["rows"]:
+        row.pop("us_per_step")
+    return data
+
+
+def test_ray_backend_quick_json_equals_local(quick, tmp_path):
+    """``tenseg bench --quick --backend ray`` on a local Ray of 2 CPUs writes the JSON of
+    the local process pool (the ``quick`` fixture), timings and run metadata aside."""
+    path = tmp_path / "ray.json"
+    out = ray_probe("cli", "bench", "--quick", "--backend", "ray", "--json", str(path))
+    assert out["code"] == 0 and out["ray_still_running"] is True
+    data = json.loads(path.read_text())
+    assert data["config"]["backend"] == "ray" and quick["config"]["backend"] == "local"
+    assert data["config"]["complete"] is True
+    assert _results(data) == _results(quick)
+    assert len(data["rows"]) == len(quick["rows"]) > 0
+
+
 def test_jobs_2_equals_jobs_1(tmp_path):
     one, two = _small(tmp_path, 1), _small(tmp_path, 2)
     assert one == two
@@ -270,6 +299,29 @@ def test_non_positive_counts_exit_2(flag, capsys):
 def test_bad_noise_exits_2(capsys):
     assert main(["bench", "--noise", "-1"]) == 2
     assert "--noise" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_ctrl_c_with_the_ray_backend_keeps_the_finished_runs(tmp_path):
+    """SIGINT to ``tenseg bench --backend ray`` (its own local Ray instance): the Ray
+    tasks are cancelled and Ray shut down, exit 130, no traceback, finished runs kept."""
+    pytest.importorskip("ray", reason="the ray extra (pip install -e '.[ray]') is not installed")
+    path = tmp_path / "partial.json"
+    process = subprocess.Popen(
+        [sys.executable, "-m", "tenseg_gym.cli", "bench", "--backend", "ray", "--json", str(path)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    time.sleep(40.0)  # Ray's start-up (~10 s here) and some runs
+    assert process.poll() is None, "the run ended before the signal"
+    process.send_signal(signal.SIGINT)
+    _, err = process.communicate(timeout=120)
+    assert process.returncode == 130, err
+    assert "Traceback" not in err and "interrupted" in err
+    data = json.loads(path.read_text())
+    assert data["config"]["complete"] is False and data["config"]["backend"] == "ray"
+    assert 0 < data["config"]["finished_runs"] < 240
 
 
 @pytest.mark.slow
