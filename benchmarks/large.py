@@ -45,7 +45,7 @@ start = time.perf_counter()
 import numpy as np
 import tenseg_gym as tg
 k, maps = int(sys.argv[1]), sys.argv[2] == "1"
-out = {"K": k}
+out = {"K": k, "package": tg.__file__}
 t = time.perf_counter(); s = tg.load_structure(f"tower-{k}")
 out["load_s"] = time.perf_counter() - t
 out["nodes"], out["members"] = s.n_nodes, s.n_members
@@ -78,6 +78,7 @@ def run_child(k: int, maps: bool, checkout: Path, timeout: float) -> dict:
             capture_output=True,
             text=True,
             env=env,
+            cwd=checkout,  # python -c puts the working folder first on sys.path
             timeout=timeout,
         )
     except subprocess.TimeoutExpired:

@@ -45,6 +45,17 @@ from .structure import Structure
 
 Damping = Literal["axial", "vector"]
 
+#: the dense maps of a model, built on first use (see ``TensegrityModel.map_cost``)
+DENSE_MAPS = (
+    "D",
+    "N",
+    "position_map",
+    "z_map",
+    "member_to_node",
+    "member_map",
+    "dynamics_map",
+    "force_map",
+)
 #: pairs="all" is refused above this many nodes: its n(n-1)/2 pairs make D and N
 #: quadratic in nodes (at 300 nodes a dense N already takes ~1 GB)
 ALL_PAIRS_MAX_NODES = 300
@@ -245,23 +256,24 @@ class TensegrityModel:
         """(n_z, m*dim) from member forces to z''. Dense."""
         return self.dynamics_map @ self.member_to_node
 
-    def map_cost(self) -> dict[str, float]:
-        """Estimated bytes of the dense maps (before any is built), by name, and their
+    def built_maps(self) -> tuple[str, ...]:
+        """Names of the dense maps built so far (``DENSE_MAPS`` order)."""
+        return tuple(name for name in DENSE_MAPS if name in self.__dict__)
+
+    def map_cost(self, unbuilt_only: bool = False) -> dict[str, float]:
+        """Bytes of the dense maps (computed before any is built), by name, and their
         ``"total"``: what linearisation or an estimator on this model will allocate.
+        ``unbuilt_only``: leave out the maps already built (:meth:`built_maps`).
 
         The maps are dense, so they grow as (rows x columns) with rows and columns
-        linear in nodes and members: tower-1000 (3003 nodes, 9000 members,
-        n_z = 9006) needs about 0.65 GB for each of N, position_map, z_map,
-        member_to_node, member_map, dynamics_map and force_map, 4.5 GB in all, and
-        N costs an O(n_z^3) eigendecomposition (minutes there).
+        linear in nodes and members: tower-1000 (3003 nodes, 9003 members, n_z = 9006)
+        needs 1.95 GB for each of D, N, member_to_node, member_map and force_map and
+        0.65 GB for each of position_map, z_map and dynamics_map, 11.7 GB in all, and N
+        costs an O(n_z^3) eigendecomposition (minutes there). Sizes are of the full maps
+        whether or not some are built already, unless ``unbuilt_only``.
         """
-        rows = len(self.pairs) * self.dim if "pairs" in self.__dict__ else None
-        if rows is None:
-            rows = self.dim * (
-                self.n_members
-                if self.pairs_mode == "members"
-                else self.n_nodes * (self.n_nodes - 1) // 2
-            )
+        n = self.n_nodes
+        rows = self.dim * (self.n_members if self.pairs_mode == "members" else n * (n - 1) // 2)
         flat, n_z, member_flat = self.n_nodes * self.dim, self.n_z, self.n_members * self.dim
         sizes = {
             "D": rows * flat,
@@ -273,7 +285,8 @@ class TensegrityModel:
             "dynamics_map": n_z * flat,
             "force_map": n_z * member_flat,
         }
-        out = {name: 8.0 * size for name, size in sizes.items()}
+        skip = self.built_maps() if unbuilt_only else ()
+        out = {name: 8.0 * size for name, size in sizes.items() if name not in skip}
         out["total"] = sum(out.values())
         return out
 

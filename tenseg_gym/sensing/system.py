@@ -81,8 +81,7 @@ def estimated_bytes(model: TensegrityModel, include_com: bool = False) -> dict[s
     """
     dim_x = 2 * model.n_z + (2 * model.dim if include_com else 0)
     size = model.n_nodes * model.dim
-    costs = model.map_cost()
-    maps = sum(v for k, v in costs.items() if k != "total" and k not in model.__dict__)
+    maps = model.map_cost(unbuilt_only=True)["total"]
     system = 8.0 * (10 * size * (dim_x + model.n_controls))
     per_covariance = 8.0 * dim_x**2
     return {

@@ -13,8 +13,9 @@ computed from its item alone (seeds travel in the items).
 * ``"local"``: ``jobs == 1`` runs in this process, in order; ``jobs > 1`` a
   ``multiprocessing.Pool`` whose workers ignore SIGINT (Ctrl-C is the caller's).
 * ``"ray"``: each item is one Ray task (1 CPU). Without ``address`` (and no Ray already
-  initialised in this process) a local Ray instance is started on this machine and shut
-  down afterwards; ``address="auto"`` joins the cluster started by ``ray start --head``
+  initialised in this process) a local Ray instance is started on this machine (on the
+  loopback, with Ray's usage statistics off unless ``RAY_USAGE_STATS_ENABLED`` says
+  otherwise) and shut down afterwards; ``address="auto"`` joins the cluster started by ``ray start --head``
   on this machine, ``address="HOST:PORT"`` another head. An already initialised Ray
   (``ray.init(...)`` by the caller, as the tests do) is used as it is and left running.
   Every machine of a cluster needs the project installed (``pip install -e ".[ray]"``).
@@ -30,6 +31,7 @@ from __future__ import annotations
 
 import importlib
 import multiprocessing
+import os
 import signal
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator, Sequence
@@ -144,8 +146,10 @@ class RayBackend(Backend):
         self._pending: list[Any] = []
         if not self.ray.is_initialized():
             try:
-                # a local instance talks over the loopback only
+                # a local instance talks over the loopback only, and reports no usage
+                # statistics unless the user asked for them
                 local = {} if address else {"_node_ip_address": "127.0.0.1"}
+                os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
                 self.ray.init(
                     address=address, include_dashboard=False, configure_logging=False, **local
                 )

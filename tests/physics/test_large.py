@@ -19,21 +19,10 @@ import pytest
 import tenseg_gym as tg
 from tenseg_gym.physics.coordinates import node_distance_matrix, sparse_node_distance_matrix
 from tenseg_gym.physics.form_finding import equilibrium_matrix, structure_residual
-from tenseg_gym.physics.model import ALL_PAIRS_MAX_NODES
+from tenseg_gym.physics.model import ALL_PAIRS_MAX_NODES, DENSE_MAPS
 from tenseg_gym.sensing.sensors import CableLengthSensor, structure_size
 from tenseg_gym.sensing.system import TensegritySystem, estimated_bytes
 from tests.tensegrity_helpers import LIBRARY
-
-DENSE_MAPS = (
-    "D",
-    "N",
-    "position_map",
-    "z_map",
-    "member_to_node",
-    "member_map",
-    "dynamics_map",
-    "force_map",
-)
 
 #: MB of Python/NumPy allocations allowed for loading tower-1000 and for stepping it
 #: (linear: its member arrays are ~0.1 MB each; the dense maps would be 0.65-1.95 GB each)
@@ -76,7 +65,7 @@ def test_tower_1000_steps_within_memory_and_builds_no_dense_map(tower_1000):
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     assert peak / 1e6 < STEP_MB, f"1000 RK4 steps of tower-1000 allocated {peak / 1e6:.0f} MB"
-    assert not any(name in model.__dict__ for name in DENSE_MAPS)
+    assert model.built_maps() == ()
     assert np.all(np.isfinite(r)) and np.all(np.isfinite(v)) and np.all(np.isfinite(y))
     # it moved, and internal forces kept the total momentum (an independent check)
     assert np.abs(r[0] - structure.nodes).max() > 1e-3
@@ -122,13 +111,17 @@ def test_sparse_D_equals_dense_D(name, pairs, ordering):
 
 def test_maps_built_on_first_use_and_costed():
     model = tg.TensegrityModel(tg.load_structure("tower-2"), pairs="members")
-    assert not any(name in model.__dict__ for name in DENSE_MAPS)
+    assert model.built_maps() == ()
     cost = model.map_cost()
+    assert model.N.shape == (model.n_members * 3, model.n_z)
+    assert model.built_maps() == ("D", "N")
+    assert set(model.map_cost(unbuilt_only=True)) == {*DENSE_MAPS[2:], "total"}
     model.linearize(model.structure.nodes)
+    assert model.built_maps() == DENSE_MAPS
     for name in DENSE_MAPS:
-        assert name in model.__dict__
         assert getattr(model, name).nbytes == cost[name], name
     assert cost["total"] == sum(cost[name] for name in DENSE_MAPS)
+    assert model.map_cost(unbuilt_only=True) == {"total": 0.0}
     # later accesses return the same arrays, not a rebuild
     assert model.N is model.N and model.force_map is model.force_map
 
@@ -160,7 +153,7 @@ def test_filter_on_tower_1000_is_refused_with_its_cost(tower_1000):
     assert cost["total"] > 20e9
     with pytest.raises(ValueError, match=r"dim_x = 18012\).* GB.*max_bytes"):
         TensegritySystem(model, 0.01, CableLengthSensor(), substeps=10)
-    assert not any(name in model.__dict__ for name in DENSE_MAPS)  # refused before building
+    assert model.built_maps() == ()  # refused before building anything
 
 
 def test_system_size_check_passes_small_structures_and_explicit_bounds():

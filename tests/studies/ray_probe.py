@@ -14,14 +14,17 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import runpy
 import sys
 from pathlib import Path
 
-import ray
+os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # before Ray reads it
 
-from tenseg_gym.cli import main
-from tenseg_gym.studies.backends import open_backend
+import ray  # noqa: E402
+
+from tenseg_gym.cli import main  # noqa: E402
+from tenseg_gym.studies.backends import open_backend  # noqa: E402
 
 
 def run(argv: list[str]) -> dict:

@@ -1,5 +1,6 @@
 """``tenseg bench`` execution: set up each cell, simulate the truth, run the estimators,
-aggregate the metrics (defined in :mod:`.config`), over a process pool."""
+aggregate the metrics (defined in :mod:`.config`), on a backend of :mod:`..backends`
+(this process, a process pool, or Ray tasks)."""
 
 from __future__ import annotations
 
