@@ -15,8 +15,9 @@ computed from its item alone (seeds travel in the items).
 * ``"ray"``: each item is one Ray task (1 CPU). Without ``address`` (and no Ray already
   initialised in this process) a local Ray instance is started on this machine (on the
   loopback, with Ray's usage statistics off unless ``RAY_USAGE_STATS_ENABLED`` says
-  otherwise) and shut down afterwards; ``address="auto"`` joins the cluster started by ``ray start --head``
-  on this machine, ``address="HOST:PORT"`` another head. An already initialised Ray
+  otherwise) and shut down afterwards; ``address="auto"`` joins the cluster started by
+  ``ray start --head`` on this machine, ``address="HOST:PORT"`` another head (refused at
+  once when nothing listens there). An already initialised Ray
   (``ray.init(...)`` by the caller, as the tests do) is used as it is and left running.
   Every machine of a cluster needs the project installed (``pip install -e ".[ray]"``).
   Ray is an optional extra: without it, ``open_backend("ray")`` raises
@@ -33,6 +34,7 @@ import importlib
 import multiprocessing
 import os
 import signal
+import socket
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator, Sequence
 from types import ModuleType
@@ -133,6 +135,23 @@ def import_ray() -> ModuleType:
         ) from None
 
 
+def _check_reachable(address: str | None, timeout: float = 5.0) -> None:
+    """A BackendError at once when nothing listens at a ``HOST:PORT`` address (Ray itself
+    retries for minutes); ``None``, ``"auto"`` and ``ray://`` addresses are Ray's to check."""
+    if address is None or address == "auto" or "://" in address:
+        return
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit():
+        raise BackendError(f"Ray address must be 'auto' or HOST:PORT, got {address!r}")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout).close()
+    except OSError as exc:
+        raise BackendError(
+            f"nothing answers at the Ray address {address!r} ({exc}); start the head there "
+            "with `ray start --head --port=PORT`, or use --address auto on the head"
+        ) from None
+
+
 class RayBackend(Backend):
     """Each job a Ray task with ``cpus_per_job`` CPUs (see the module docstring)."""
 
@@ -145,6 +164,7 @@ class RayBackend(Backend):
         self._owned = False
         self._pending: list[Any] = []
         if not self.ray.is_initialized():
+            _check_reachable(address)
             try:
                 # a local instance talks over the loopback only, and reports no usage
                 # statistics unless the user asked for them

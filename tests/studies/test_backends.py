@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -70,3 +71,15 @@ def test_missing_ray_is_a_clear_error(monkeypatch):
 def test_bench_address_without_ray_backend_exits_2(capsys):
     assert main(["bench", "--quick", "--address", "auto"]) == 2
     assert "--address needs --backend ray" in capsys.readouterr().err
+
+
+def test_ray_address_where_nothing_listens_exits_2_at_once(capsys):
+    pytest.importorskip("ray", reason="the ray extra (pip install -e '.[ray]') is not installed")
+    with socket.socket() as probe:  # a loopback port that was free a moment ago
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    assert main(["bench", "--quick", "--backend", "ray", "--address", f"127.0.0.1:{port}"]) == 2
+    err = capsys.readouterr().err
+    assert "nothing answers at the Ray address" in err and "ray start --head" in err
+    with pytest.raises(BackendError, match="HOST:PORT"):
+        open_backend("ray", address="no-port-here")
