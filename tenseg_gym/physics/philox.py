@@ -1,0 +1,134 @@
+"""Counter-based normal draws (Philox4x64-10 + Box-Muller), compiled, per copy.
+
+The envs draw their process and sensor noise here, inside compiled code, so that a batch
+of copies draws in one call and copy b's numbers depend only on its own key and
+counter, never on the batch it is stepped in: a native vector env copy seeded
+``seed + i`` equals a single env seeded ``seed + i``.
+
+Generator: Philox4x64-10 (Salmon, Moraes, Dror, Shaw, "Parallel random numbers: as easy
+as 1, 2, 3", SC 2011), a bijection of a 256-bit counter under a 128-bit key; the same
+function as NumPy's ``np.random.Philox``. NumPy increments its counter *before* each
+block, so ``np.random.Philox(key=k, counter=c).random_raw(4)`` is
+``philox4x64(c + 1, k)`` (tested bit for bit). (Philox4x32-10 would give only 32-bit
+words and has no NumPy reference to test against; the 4x64 variant costs a 64x64->128-bit
+multiply, done here with four 32-bit products.)
+
+Stream layout: a copy's episode has a key (two uint64 words, drawn from the copy's
+``np.random.Generator`` at reset: :func:`draw_key`); the normals for control step
+``step`` and purpose ``stream`` (:data:`FORCES`, :data:`READINGS`) come from the
+counters ``(j, step, stream, 0)``, j = 0, 1, ..., each block giving four normals.
+
+Normal transform: Box-Muller, exact for exact uniforms. A uint64 word w gives the
+uniform ``(w >> 11) * 2**-53`` in [0, 1) (NumPy's ``random()`` map); from a pair
+(u1, u2), with ``s = 1 - u1`` in (0, 1], ``sqrt(-2 ln s) (cos 2 pi u2, sin 2 pi u2)``
+are two independent standard normals. The uniforms are 53-bit, so the tails are cut at
+sqrt(-2 ln 2**-53) = 8.57 sigma (probability 1e-17 per draw).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+#: counter word 2 of the node-force noise of a control step
+FORCES = 0
+#: counter word 2 of the sensor noise of a reading
+READINGS = 1
+
+_M0 = np.uint64(0xD2E7470EE14C6C93)
+_M1 = np.uint64(0xCA5A826395121157)
+_W0 = np.uint64(0x9E3779B97F4A7C15)
+_W1 = np.uint64(0xBB67AE8584CAA73B)
+_LOW32 = np.uint64(0xFFFFFFFF)
+_S32 = np.uint64(32)
+_S11 = np.uint64(11)
+_TWO_M53 = 1.0 / 9007199254740992.0
+_TWO_PI = 2.0 * np.pi
+
+
+@njit(cache=True, inline="always")
+def _mulhilo(a, b):
+    """(high, low) 64-bit words of the 128-bit product of uint64 a and b."""
+    a_lo = a & _LOW32
+    a_hi = a >> _S32
+    b_lo = b & _LOW32
+    b_hi = b >> _S32
+    t = a_lo * b_lo
+    u = a_hi * b_lo + (t >> _S32)
+    w = a_lo * b_hi + (u & _LOW32)
+    return a_hi * b_hi + (u >> _S32) + (w >> _S32), a * b
+
+
+@njit(cache=True)
+def philox4x64(c0, c1, c2, c3, k0, k1):
+    """Philox4x64-10 of the counter (c0, c1, c2, c3) under the key (k0, k1), all uint64:
+    a tuple of four uint64 words."""
+    for r in range(10):
+        if r > 0:
+            k0 = k0 + _W0
+            k1 = k1 + _W1
+        hi0, lo0 = _mulhilo(_M0, c0)
+        hi1, lo1 = _mulhilo(_M1, c2)
+        c0, c1, c2, c3 = hi1 ^ c1 ^ k0, lo1, hi0 ^ c3 ^ k1, lo0
+    return c0, c1, c2, c3
+
+
+@njit(cache=True, inline="always")
+def _normal_pair(w1, w2):
+    s = 1.0 - (w1 >> _S11) * _TWO_M53
+    radius = np.sqrt(-2.0 * np.log(s))
+    angle = _TWO_PI * ((w2 >> _S11) * _TWO_M53)
+    return radius * np.cos(angle), radius * np.sin(angle)
+
+
+@njit(cache=True)
+def fill_normals(k0, k1, step, stream, out):
+    """Standard normals into the 1-D float64 ``out`` from counters (j, step, stream, 0)
+    under the key (k0, k1) (uint64), four per block j (the last block's extra ones are
+    dropped)."""
+    size = out.shape[0]
+    c1 = np.uint64(step)
+    c2 = np.uint64(stream)
+    zero = np.uint64(0)
+    for j in range((size + 3) // 4):
+        w0, w1, w2, w3 = philox4x64(np.uint64(j), c1, c2, zero, k0, k1)
+        z0, z1 = _normal_pair(w0, w1)
+        z2, z3 = _normal_pair(w2, w3)
+        base = 4 * j
+        out[base] = z0
+        if base + 1 < size:
+            out[base + 1] = z1
+        if base + 2 < size:
+            out[base + 2] = z2
+        if base + 3 < size:
+            out[base + 3] = z3
+
+
+@njit(cache=True, parallel=True)
+def scaled_normals_batch(keys, steps, stream, offset, scale, out):
+    """out[b] = offset + scale * (standard normals of copy b), in place, for every copy.
+
+    keys (B, 2) uint64, steps (B,) int64 control-step counters, stream the purpose
+    (:data:`FORCES`, :data:`READINGS`); out (B, m) float64 (contiguous); offset and
+    scale broadcast against a row: float64 arrays (m,) or (1,). Copy b's numbers depend
+    only on its key, step and stream.
+    """
+    batch, size = out.shape
+    for b in prange(batch):
+        row = out[b]
+        fill_normals(keys[b, 0], keys[b, 1], steps[b], stream, row)
+        for i in range(size):
+            row[i] = offset[i % offset.shape[0]] + scale[i % scale.shape[0]] * row[i]
+
+
+def draw_key(rng: np.random.Generator) -> np.ndarray:
+    """(2,) uint64 Philox key of a new episode, drawn from ``rng`` (one ``integers`` call)."""
+    return rng.integers(0, 2**64, size=2, dtype=np.uint64, endpoint=False)
+
+
+def normals(key: np.ndarray, step: int, stream: int, size: int) -> np.ndarray:
+    """(size,) standard normals of one key (2,) uint64, step and stream (a convenience
+    for tests and single draws; the envs call :func:`scaled_normals_batch`)."""
+    out = np.empty(size)
+    fill_normals(np.uint64(key[0]), np.uint64(key[1]), int(step), int(stream), out)
+    return out
