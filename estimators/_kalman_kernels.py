@@ -9,7 +9,7 @@ loops, which skip BLAS's per-call cost.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 #: multiply-adds below which :func:`product` loops instead of calling BLAS
 SMALL_PRODUCT = 4096
@@ -117,13 +117,23 @@ def joseph_update(x, P, residual, H, R):
     definite (its Cholesky factor exists). Raises ``numpy.linalg.LinAlgError`` if S is not positive
     definite. Unchecked: the caller passes float64 arrays of the stated shapes.
     """
+    x_post, P_post, S, SI, K, lost, healthy, factored = _joseph(x, P, residual, H, R)
+    if not factored:
+        raise np.linalg.LinAlgError("innovation covariance is not positive definite")
+    return x_post, P_post, S, SI, K, lost, healthy
+
+
+@njit(cache=True)
+def _joseph(x, P, residual, H, R):
+    """:func:`joseph_update` without raising: (x+, P+, S, S^-1, K, lost, healthy,
+    factored), ``factored`` False (and the rest unset) when S is not positive definite."""
     PHT = product(P, H.T)
     S = product(H, PHT) + R
     S = 0.5 * (S + S.T)
     k = S.shape[0]
     L = np.empty((k, k))
     if not _cholesky_into(S, L):
-        raise np.linalg.LinAlgError("innovation covariance is not positive definite")
+        return x, P, S, S, PHT, -1, False, False
     K = _cholesky_solve(L, np.ascontiguousarray(PHT.T)).T
     SI = _cholesky_solve(L, np.eye(k))
     x_post = x + product(K, residual.reshape(-1, 1))[:, 0]
@@ -135,7 +145,7 @@ def joseph_update(x, P, residual, H, R):
     for i in range(x_post.shape[0]):
         if not np.isfinite(x_post[i]):
             finite = False
-    return x_post, P_post, S, SI, K, lost, healthy and finite
+    return x_post, P_post, S, SI, K, lost, healthy and finite, True
 
 
 @njit(cache=True)
@@ -160,3 +170,95 @@ def lost_noise_row(S, R):
         if R[i, i] > 0.0 and R[i, i] <= half_eps * abs(S[i, i]):
             return i
     return -1
+
+
+# ---------------------------------------------------------------------------
+# Linear filter steps (steady-state Kalman, Luenberger) as loops, so that a row of a
+# batch gets exactly the numbers of the single filter, and their batched drivers.
+
+
+@njit(cache=True)
+def linear_predict(x, A, B, u, c, G, y):
+    """A x + B u + c + G y as loops: x (n,), A (n, n), B (n, m), u (m,), c (n,), G (n, k),
+    y (k,) (k = 0: no held reading). Returns (n,)."""
+    n = A.shape[0]
+    out = np.empty(n)
+    for i in range(n):
+        ax = 0.0
+        for j in range(A.shape[1]):
+            ax += A[i, j] * x[j]
+        bu = 0.0
+        for j in range(B.shape[1]):
+            bu += B[i, j] * u[j]
+        gy = 0.0
+        for j in range(G.shape[1]):
+            gy += G[i, j] * y[j]
+        out[i] = ax + bu + c[i] + gy
+    return out
+
+
+@njit(cache=True)
+def linear_correct(x, y, K, C, d):
+    """(x + K (y - C x - d), y - C x - d) as loops: x (n,), y (k,), K (n, k), C (k, n),
+    d (k,)."""
+    k = C.shape[0]
+    res = np.empty(k)
+    for i in range(k):
+        cx = 0.0
+        for j in range(C.shape[1]):
+            cx += C[i, j] * x[j]
+        res[i] = y[i] - cx - d[i]
+    out = np.empty(x.shape[0])
+    for i in range(x.shape[0]):
+        acc = 0.0
+        for j in range(k):
+            acc += K[i, j] * res[j]
+        out[i] = x[i] + acc
+    return out, res
+
+
+@njit(cache=True, parallel=True)
+def linear_predict_batch(X, A, B, U, c, G, Y):
+    """:func:`linear_predict` of every row: X (b, n), U (b, m), Y (b, k); returns (b, n)."""
+    out = np.empty(X.shape)
+    for b in prange(X.shape[0]):
+        out[b] = linear_predict(X[b], A, B, U[b], c, G, Y[b])
+    return out
+
+
+@njit(cache=True, parallel=True)
+def linear_correct_batch(X, Y, K, C, d):
+    """:func:`linear_correct` of every row: X (b, n), Y (b, k); returns (b, n) posteriors."""
+    out = np.empty(X.shape)
+    for b in prange(X.shape[0]):
+        out[b] = linear_correct(X[b], Y[b], K, C, d)[0]
+    return out
+
+
+@njit(cache=True, parallel=True)
+def covariance_predict_batch(F, P, Q):
+    """:func:`covariance_predict` of every copy: F, P (b, n, n), Q (n, n); (b, n, n)."""
+    out = np.empty(P.shape)
+    for b in prange(P.shape[0]):
+        out[b] = covariance_predict(F[b], P[b], Q)
+    return out
+
+
+@njit(cache=True, parallel=True)
+def joseph_update_batch(X, P, residual, H, R):
+    """:func:`joseph_update` of every copy: X (b, n), P (b, n, n), residual (b, k),
+    H (b, k, n), R (k, k). Returns (x+ (b, n), P+ (b, n, n), ok (b,)): ok[b] is False when
+    copy b's update was not clean (S not positive definite, a lost noise row, x+ not
+    finite or P+ not positive definite); its x+, P+ are then meaningless and the caller
+    redoes that copy with the single filter, which raises or repairs as it does alone."""
+    batch = X.shape[0]
+    x_post = np.empty(X.shape)
+    P_post = np.empty(P.shape)
+    ok = np.zeros(batch, dtype=np.bool_)
+    for b in prange(batch):
+        xb, Pb, _, _, _, lost, healthy, factored = _joseph(X[b], P[b], residual[b], H[b], R)
+        if factored:
+            x_post[b] = xb
+            P_post[b] = Pb
+            ok[b] = healthy and lost < 0
+    return x_post, P_post, ok

@@ -28,12 +28,15 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ._checks import Array, as_positive_float
+from ._kalman_kernels import linear_correct, linear_predict
 from ._linalg import gain, joseph
 from .base import Estimator
 from .design import design_matrix, discrete_observer_gain
 from .systems import LinearSystem, discretize
 
 __all__ = ["SteadyStateKalman", "filter_gain_from_prior"]
+
+_NO_READING = np.zeros(0)
 
 
 def filter_gain_from_prior(P: Array, C: Array, R: Array) -> tuple[Array, Array, Array]:
@@ -107,6 +110,7 @@ class SteadyStateKalman(Estimator):
         }
         self._x = np.zeros(self.dim_x)
         self._P = self.P_prior
+        self._no_gain = np.zeros((self.dim_x, 0))  # the predict takes no reading
         self.reset(x0)
 
     @property
@@ -144,12 +148,13 @@ class SteadyStateKalman(Estimator):
     def _update(self, y: Array, rows: Array) -> None:
         s = self.discrete
         K, S, P_post = self.gain_for_rows(rows)
-        self.y_res = y - s.C[rows] @ self._x - s.d[rows]
+        full = rows.size == s.dim_y
+        C, d = (s.C, s.d) if full else (s.C[rows], s.d[rows])
+        self._x, self.y_res = linear_correct(self._x, y, K, C, d)  # compiled loops
         self.S = S
-        self._x = self._x + K @ self.y_res
         self._P = P_post
 
     def _predict(self, u: Array) -> None:
         s = self.discrete
-        self._x = s.A @ self._x + s.B @ u + s.c
+        self._x = linear_predict(self._x, s.A, s.B, u, s.c, self._no_gain, _NO_READING)
         self._P = self.P_prior

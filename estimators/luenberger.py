@@ -32,11 +32,14 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ._checks import Array, as_covariance, as_matrix, as_positive_float
+from ._kalman_kernels import linear_predict
 from .base import Estimator
 from .design import design_matrix, discrete_observer_gain, observer_gain
 from .systems import LinearSystem, zoh
 
 __all__ = ["Luenberger"]
+
+_NO_READING = np.zeros(0)
 
 
 def _weights(system: LinearSystem, Q: ArrayLike | None, R: ArrayLike | None) -> tuple[Array, Array]:
@@ -122,6 +125,7 @@ class Luenberger(Estimator):
         self._y_held: Array | None = None
         self._rows_held: Array | None = None
         self._x = np.zeros(n)
+        self._no_gain = np.zeros((n, 0))  # a predict without a held reading
         self.reset(x0)
 
     @property
@@ -169,8 +173,9 @@ class Luenberger(Estimator):
 
     def _predict(self, u: Array) -> None:
         Phi, Gu, Gy, g = self._maps(self._rows_held)
-        x = Phi @ self._x + Gu @ u + g
-        if self._y_held is not None:
-            x = x + Gy @ self._y_held
-        self._x = x
+        if self._y_held is None:
+            Gy, y = self._no_gain, _NO_READING
+        else:
+            y = self._y_held
+        self._x = linear_predict(self._x, Phi, Gu, u, g, Gy, y)  # compiled loops
         self._y_held = self._rows_held = None

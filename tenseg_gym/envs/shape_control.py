@@ -14,6 +14,7 @@ from ..physics.structure import Structure
 from ..sensing.sensors import Sensor
 from .rendering import StructureRenderer
 from .task import OBSERVATION_BOUND, ControlView, CostWeights, ShapeTask
+from .vector_estimation import VectorEstimation, body_frame_states, check_observation_options
 
 OBSERVATIONS = ("measurement", "state")
 
@@ -140,16 +141,19 @@ class TensegrityShapeEnv(gym.Env):
         self.observation_space = _observation_box(size)
         self._renderer: StructureRenderer | None = None
         self._r = self._v = self._u = None
+        self._key: np.ndarray | None = None  # (1, 2) uint64 Philox key of the episode's noise
+        self._steps = np.zeros(1, dtype=np.int64)  # control steps taken in the episode
         self._ended: tuple[np.ndarray, dict] | None = None  # (obs, info) once terminated
 
     # -------------------------------------------------------------- gym api
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=check_seed(seed))
         self._ended = None
-        r, v = self.task.initial_state(self.np_random)
+        r, v, key = self.task.new_episode(self.np_random)
         self._r, self._v = r[None].copy(), v[None].copy()
         self._u = np.zeros((1, self.task.n_controls))
-        y = self.task.measure(self._r, self._v, [self.np_random])[0]
+        self._key, self._steps = key[None], np.zeros(1, dtype=np.int64)
+        y = self.task.measure(self._r, self._v, self._key, self._steps)[0]
         obs, info = self._observe(y, None, float(self.task.shape_errors(self._r, self._v)[0][0]))
         if self.render_mode == "human":
             self.render()
@@ -166,9 +170,10 @@ class TensegrityShapeEnv(gym.Env):
             return obs.copy(), 0.0, True, False, dict(info)
         task = self.task
         self._u = task.command(action[None], self._u)
-        forces = task.process_forces([self.np_random])
+        forces = task.process_forces(self._key, self._steps)
         status, reward, error = task.transition(self._r, self._v, self._u, action[None], forces)
-        y = task.measure(self._r, self._v, [self.np_random])[0]
+        self._steps += 1
+        y = task.measure(self._r, self._v, self._key, self._steps)[0]
         obs, info = self._observe(y, status[0], float(error[0]))
         if status[0] is not None:
             self._ended = (obs.copy(), dict(info))
@@ -259,12 +264,20 @@ def check_action(action, shape: tuple[int, ...]) -> np.ndarray:
 class TensegrityShapeVectorEnv(VectorEnv):
     """``num_envs`` copies of :class:`TensegrityShapeEnv` stepped in one kernel call.
 
-    Same arguments as the single env plus ``num_envs`` and ``max_episode_steps``.
-    Copy i reset with ``seed`` gets ``seed + i`` and then evolves exactly as a single
-    env reset with that seed (same random streams, same physics code). Gymnasium 1.x
-    next-step autoreset: the step after an episode ends resets that copy, returns its
-    first observation with reward 0 and ignores its action. ``info`` holds arrays
-    (num_envs, ...) with ``_key`` masks, as SyncVectorEnv gives them.
+    Same arguments as the single env made by ``gym.make`` (including ``estimator``,
+    ``include_covariance``, ``estimator_options`` and ``frame`` of
+    :func:`tenseg_gym.envs.make.make_shape_env`) plus ``num_envs`` and
+    ``max_episode_steps``. Copy i reset with ``seed`` gets ``seed + i`` and then evolves
+    exactly as a single env reset with that seed (same random streams, same physics
+    code), bit for bit: observations, rewards, flags and infos. With ``estimator=`` all
+    copies' filters advance in compiled batch calls (``estimators.batch``; the UKF runs
+    one filter per copy) and each copy's estimate equals that of a single env with the
+    :class:`~tenseg_gym.envs.wrappers.EstimatorWrapper`; ``frame="body"`` rotates state
+    observations as :class:`~tenseg_gym.envs.wrappers.BodyFrameObservation` does.
+    Gymnasium 1.x next-step autoreset: the step after an episode ends resets that copy,
+    returns its first observation with reward 0 and ignores its action. ``info`` holds
+    arrays (num_envs, ...) with ``_key`` masks, as SyncVectorEnv gives them (with an
+    estimator also ``estimate`` and ``covariance``).
     """
 
     metadata = {
@@ -281,29 +294,41 @@ class TensegrityShapeVectorEnv(VectorEnv):
         observation: str = "measurement",
         max_episode_steps: int | None = None,
         render_mode: str | None = None,
+        estimator: str | None = None,
+        include_covariance: bool = False,
+        estimator_options: dict | None = None,
+        frame: str = "world",
         **task_options: Any,
     ) -> None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer):
+            raise TypeError(f"num_envs must be a whole number >= 1, got {num_envs!r}")
         if int(num_envs) < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs!r}")
         if observation not in OBSERVATIONS:
             raise ValueError(f"observation must be one of {OBSERVATIONS}, got {observation!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be 'rgb_array' or None, got {render_mode!r}")
-        if task_options.pop("estimator", None) is not None:
-            raise ValueError("the native vector env takes no estimator; wrap single envs")
-        if task_options.pop("frame", "world") != "world":
-            raise ValueError(
-                "the native vector env gives world-frame observations; for frame='body' "
-                "wrap single envs"
-            )
+        check_observation_options(
+            observation, estimator, include_covariance, estimator_options, frame
+        )
         self.num_envs = int(num_envs)
         self.task = ShapeTask(structure, sensor, **task_options)
         self.observation_mode = observation
         self.max_episode_steps = max_episode_steps
         self.render_mode = render_mode
+        self.frame = frame
+        self._view = self.task.control_view() if estimator or frame == "body" else None
+        self.estimation: VectorEstimation | None = None
+        if estimator is not None:
+            self.estimation = VectorEstimation(
+                self._view, self.num_envs, estimator, include_covariance, estimator_options
+            )
         k = self.task.n_controls
         self.single_action_space = spaces.Box(-1.0, 1.0, (k,), dtype=np.float32)
-        size = self.task.dim_y if observation == "measurement" else self.task.dim_x
+        if self.estimation is not None:
+            size = self.estimation.size
+        else:
+            size = self.task.dim_y if observation == "measurement" else self.task.dim_x
         self.single_observation_space = _observation_box(size)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
@@ -313,8 +338,11 @@ class TensegrityShapeVectorEnv(VectorEnv):
         self._v = np.zeros((self.num_envs, n, dim))
         self._u = np.zeros((self.num_envs, k))
         self._y = np.zeros((self.num_envs, self.task.dim_y))
-        self._steps = np.zeros(self.num_envs, dtype=np.int64)
+        self._keys = np.zeros((self.num_envs, 2), dtype=np.uint64)  # Philox key per copy
+        self._steps = np.zeros(self.num_envs, dtype=np.int64)  # control steps per episode
+        self._errors = np.zeros(self.num_envs)  # shape error of the current state, m
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
+        self._all = np.arange(self.num_envs)
         self._rngs: list[np.random.Generator] = []
         self._renderer: StructureRenderer | None = None
 
@@ -329,10 +357,12 @@ class TensegrityShapeVectorEnv(VectorEnv):
                 raise ValueError(f"seed list must have {self.num_envs} entries, got {len(seeds)}")
         if seed is not None or not self._rngs:
             self._rngs = [gym.utils.seeding.np_random(s)[0] for s in seeds]
-        for i in range(self.num_envs):
-            self._reset_copy(i)
+        self._reset_copies(self._all)
+        if self.estimation is not None:
+            self.estimation.reset(self._all)
+            self.estimation.update(self._all, self._y)
         self._autoreset[:] = False
-        return self._observations(), self._infos([None] * self.num_envs)
+        return self._observe(np.array([None] * self.num_envs, dtype=object))
 
     def step(self, actions):
         if not self._rngs:
@@ -340,29 +370,45 @@ class TensegrityShapeVectorEnv(VectorEnv):
         actions = check_action(actions, self.action_space.shape)
         task = self.task
         rewards = np.zeros(self.num_envs)
-        terminated = np.zeros(self.num_envs, dtype=bool)
-        truncated = np.zeros(self.num_envs, dtype=bool)
-        stepping = ~self._autoreset
-        for i in np.flatnonzero(self._autoreset):
-            self._reset_copy(i)
-        idx = np.flatnonzero(stepping)
-        status: list[str | None] = [None] * self.num_envs
-        if idx.size:
+        status = np.array([None] * self.num_envs, dtype=object)
+        starting = np.flatnonzero(self._autoreset)
+        idx = np.flatnonzero(~self._autoreset)
+        if starting.size:
+            self._reset_copies(starting)
+        if idx.size == self.num_envs:  # no autoreset: whole arrays, no gathers
+            self._u = task.command(actions, self._u)
+            forces = task.process_forces(self._keys, self._steps)
+            step_status, rewards, self._errors = task.transition(
+                self._r, self._v, self._u, actions, forces
+            )
+            self._steps += 1
+            self._y = task.measure(self._r, self._v, self._keys, self._steps)
+            status[:] = step_status
+        elif idx.size:
             self._u[idx] = task.command(actions[idx], self._u[idx])
-            rngs = [self._rngs[i] for i in idx]
-            forces = task.process_forces(rngs)
+            forces = task.process_forces(self._keys[idx], self._steps[idx])
             r, v = self._r[idx], self._v[idx]
-            step_status, rewards[idx], _ = task.transition(r, v, self._u[idx], actions[idx], forces)
+            step_status, rewards[idx], self._errors[idx] = task.transition(
+                r, v, self._u[idx], actions[idx], forces
+            )
             self._r[idx], self._v[idx] = r, v
-            self._y[idx] = task.measure(r, v, rngs)
-            for pos, i in enumerate(idx):
-                status[i] = step_status[pos]
-                self._steps[i] += 1
-                terminated[i] = step_status[pos] is not None
-                if self.max_episode_steps is not None and not terminated[i]:
-                    truncated[i] = self._steps[i] >= self.max_episode_steps
+            self._steps[idx] += 1
+            self._y[idx] = task.measure(r, v, self._keys[idx], self._steps[idx])
+            status[idx] = step_status
+        if self.estimation is not None:
+            if starting.size:
+                self.estimation.reset(starting)
+            if idx.size:
+                self.estimation.predict(idx, self._u[idx])
+            self.estimation.update(self._all, self._y)
+        terminated = status != None  # noqa: E711  (elementwise on an object array)
+        truncated = np.zeros(self.num_envs, dtype=bool)
+        if self.max_episode_steps is not None:
+            truncated = ~terminated & (self._steps >= self.max_episode_steps)
+            truncated[starting] = False
         self._autoreset = terminated | truncated
-        return self._observations(), rewards, terminated, truncated, self._infos(status)
+        obs, infos = self._observe(status)
+        return obs, rewards, terminated, truncated, infos
 
     def render(self):
         if self.render_mode != "rgb_array":
@@ -376,33 +422,44 @@ class TensegrityShapeVectorEnv(VectorEnv):
             self._renderer.close()
             self._renderer = None
 
-    def _reset_copy(self, i: int) -> None:
-        rng = self._rngs[i]
-        r, v = self.task.initial_state(rng)
-        self._r[i], self._v[i] = r, v
-        self._u[i] = 0.0
-        self._y[i] = self.task.measure(r[None], v[None], [rng])[0]
-        self._steps[i] = 0
+    def _reset_copies(self, idx: np.ndarray) -> None:
+        """New episodes for copies idx: key and initial state from each copy's np_random,
+        as :meth:`TensegrityShapeEnv.reset` draws them, then the first readings."""
+        for i in idx:
+            r, v, key = self.task.new_episode(self._rngs[i])
+            self._r[i], self._v[i], self._keys[i] = r, v, key
+        self._u[idx] = 0.0
+        self._steps[idx] = 0
+        r, v = self._r[idx], self._v[idx]
+        self._y[idx] = self.task.measure(r, v, self._keys[idx], self._steps[idx])
+        self._errors[idx] = self.task.shape_errors(r, v)[0]
 
-    def _observations(self) -> np.ndarray:
-        if self.observation_mode == "measurement":
-            return self._y.copy()
-        return self.task.states(self._r, self._v)
-
-    def _infos(self, status: list[str | None]) -> dict[str, Any]:
+    def _observe(self, status: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
         model = self.task.model
+        states = self.task.states(self._r, self._v)
         info = {
-            "state": self.task.states(self._r, self._v),
+            "state": states,
             "com": model.com(self._r),
             "node_positions": self._r.copy(),
             "measurement": self._y.copy(),
             "rest_length_change": self._u.copy(),
-            "shape_error": self.task.shape_errors(self._r, self._v)[0],
-            "terminated_by": np.array(status, dtype=object),
+            "shape_error": self._errors.copy(),
+            "terminated_by": status,
         }
+        if self.estimation is not None:
+            obs, info["estimate"], covariance = self.estimation.observe()
+            info["covariance"] = (
+                np.full(self.num_envs, None, dtype=object) if covariance is None else covariance
+            )
+        elif self.observation_mode == "measurement":
+            obs = self._y.copy()
+        else:
+            obs = states.copy()
+        if self.frame == "body":
+            obs = body_frame_states(self._view, obs)
         mask = np.ones(self.num_envs, dtype=bool)
         info.update({f"_{key}": mask.copy() for key in list(info)})
-        return info
+        return obs, info
 
 
 __all__ = [

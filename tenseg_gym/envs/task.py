@@ -21,6 +21,7 @@ from ..physics.library import load_structure
 from ..physics.model import TensegrityModel
 from ..physics.stability import STABILITY_LIMIT, max_stable_step
 from ..physics.structure import Structure
+from ..physics.philox import READINGS, draw_key, scaled_normals_batch
 from ..sensing.rollout import process_forces
 from ..sensing.sensors import CableLengthSensor, NodeDistanceSensor, Sensor, make_sensor
 from ..sensing.system import TensegritySystem
@@ -54,6 +55,7 @@ class CostWeights:
 
 OK, COLLAPSED, DIVERGED = 0, 1, 2
 _STATUS_NAMES = (None, "collapsed", "diverged")
+_ZERO = np.zeros(1)  # the offset of sensor noise (it is added to the values after)
 
 
 @njit(cache=True)
@@ -262,9 +264,20 @@ class ShapeTask:
         self.n_controls = model.n_controls
         self.dim_y = sensor.dim(model)
         self.sensor_std = sensor.std(model)
+        self._sensor_scale = np.ascontiguousarray(
+            np.broadcast_to(self.sensor_std, (self.dim_y,)), dtype=np.float64
+        )
         self.dim_x = self.system.dim_x
 
     # ------------------------------------------------------------- episodes
+    def new_episode(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(r, v, key) of a new episode: the Philox key (2,) uint64 of its noise
+        (:func:`tenseg_gym.physics.philox.draw_key`), then :meth:`initial_state`, both
+        drawn from ``rng`` (the env's ``np_random``), in that order."""
+        key = draw_key(rng)
+        r, v = self.initial_state(rng)
+        return r, v, key
+
     def initial_state(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """(r, v) (n, dim): the equilibrium with Gaussian node displacements and velocities."""
         shape = self.r_eq.shape
@@ -294,10 +307,11 @@ class ShapeTask:
         target = np.clip(action, -1.0, 1.0) * self.max_change
         return u + np.clip(target - u, -self.max_rate_step, self.max_rate_step)
 
-    def process_forces(self, rngs: list[np.random.Generator]) -> np.ndarray:
-        """(B, frame_skip, n, dim) node forces in N, copy b drawing from rngs[b]
-        (:func:`tenseg_gym.rollout.process_forces`)."""
-        return process_forces(self.system, rngs)
+    def process_forces(self, keys: np.ndarray, steps: np.ndarray) -> np.ndarray:
+        """(B, frame_skip, n, dim) node forces in N over control step ``steps[b]`` (B,) of
+        the episode of copy b, whose noise key is ``keys[b]`` ((B, 2) uint64)
+        (:func:`tenseg_gym.sensing.rollout.process_forces`)."""
+        return process_forces(self.system, keys, steps)
 
     def advance(self, r: np.ndarray, v: np.ndarray, u: np.ndarray, forces: np.ndarray) -> None:
         """Step r, v (B, n, dim) in place over one control step.
@@ -334,13 +348,16 @@ class ShapeTask:
         )
         return [_STATUS_NAMES[c] for c in codes], reward, e
 
-    def measure(self, r: np.ndarray, v: np.ndarray, rngs: list[np.random.Generator]) -> np.ndarray:
-        """(B, p) noisy readings of r, v (B, n, dim), copy b drawing from rngs[b]."""
+    def measure(
+        self, r: np.ndarray, v: np.ndarray, keys: np.ndarray, steps: np.ndarray
+    ) -> np.ndarray:
+        """(B, p) noisy readings of r, v (B, n, dim) after control step ``steps[b]`` (0 at
+        reset) of the episode of copy b, whose noise key is ``keys[b]`` ((B, 2) uint64):
+        the sensor's values plus N(0, sensor_std^2) from the counter-based generator."""
         values = self.sensor.value(self.model, r, v)
         noise = np.empty(values.shape)
-        for b, rng in enumerate(rngs):
-            rng.standard_normal(out=noise[b])
-        return values + self.sensor_std * noise
+        scaled_normals_batch(keys, steps, READINGS, _ZERO, self._sensor_scale, noise)
+        return values + noise
 
     # ------------------------------------------------------------------ cost
     def _distances(self, r: np.ndarray) -> np.ndarray:

@@ -15,8 +15,7 @@ from ..sensing.estimation import build_estimator
 from ..sensing.frames import body_frame_state
 from .shape_control import TensegrityShapeEnv
 from .task import OBSERVATION_BOUND
-
-FRAMES = ("world", "body")
+from .vector_estimation import FRAMES
 
 
 class EstimatorWrapper(gym.Wrapper):

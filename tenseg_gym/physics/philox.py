@@ -104,21 +104,46 @@ def fill_normals(k0, k1, step, stream, out):
             out[base + 3] = z3
 
 
+@njit(cache=True, inline="always")
+def _scaled_row(key, step, stream, offset, scale, row):
+    fill_normals(key[0], key[1], step, stream, row)
+    for i in range(row.shape[0]):
+        row[i] = offset[i % offset.shape[0]] + scale[i % scale.shape[0]] * row[i]
+
+
+@njit(cache=True)
+def _scaled_normals_serial(keys, steps, stream, offset, scale, out):
+    for b in range(out.shape[0]):
+        _scaled_row(keys[b], steps[b], stream, offset, scale, out[b])
+
+
 @njit(cache=True, parallel=True)
-def scaled_normals_batch(keys, steps, stream, offset, scale, out):
+def _scaled_normals_parallel(keys, steps, stream, offset, scale, out):
+    for b in prange(out.shape[0]):
+        _scaled_row(keys[b], steps[b], stream, offset, scale, out[b])
+
+
+#: batches from this size draw on all threads (the numbers do not change)
+PARALLEL_DRAWS = 16
+
+
+def scaled_normals_batch(
+    keys: np.ndarray,
+    steps: np.ndarray,
+    stream: int,
+    offset: np.ndarray,
+    scale: np.ndarray,
+    out: np.ndarray,
+) -> None:
     """out[b] = offset + scale * (standard normals of copy b), in place, for every copy.
 
     keys (B, 2) uint64, steps (B,) int64 control-step counters, stream the purpose
-    (:data:`FORCES`, :data:`READINGS`); out (B, m) float64 (contiguous); offset and
+    (:data:`FORCES`, :data:`READINGS`); out (B, m) float64 (C-contiguous); offset and
     scale broadcast against a row: float64 arrays (m,) or (1,). Copy b's numbers depend
-    only on its key, step and stream.
+    only on its key, step and stream (not on B, nor on the thread that drew them).
     """
-    batch, size = out.shape
-    for b in prange(batch):
-        row = out[b]
-        fill_normals(keys[b, 0], keys[b, 1], steps[b], stream, row)
-        for i in range(size):
-            row[i] = offset[i % offset.shape[0]] + scale[i % scale.shape[0]] * row[i]
+    draw = _scaled_normals_parallel if out.shape[0] >= PARALLEL_DRAWS else _scaled_normals_serial
+    draw(keys, np.asarray(steps, dtype=np.int64), int(stream), offset, scale, out)
 
 
 def draw_key(rng: np.random.Generator) -> np.ndarray:

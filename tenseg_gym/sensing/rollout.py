@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..physics.philox import FORCES, draw_key, scaled_normals_batch
 from .system import TensegritySystem
 
 
@@ -27,17 +28,24 @@ class Rollout:
     u: np.ndarray
 
 
-def process_forces(system: TensegritySystem, rngs: list[np.random.Generator]) -> np.ndarray:
+def process_forces(system: TensegritySystem, keys: np.ndarray, steps: np.ndarray) -> np.ndarray:
     """(B, substeps, n, dim) node forces in N for one sample step of B copies: the model's
-    own external forces plus N(0, process_force_std^2) noise, copy b drawing from rngs[b]."""
+    own external forces plus N(0, process_force_std^2) noise.
+
+    Copy b draws from the counter-based generator (:mod:`tenseg_gym.physics.philox`)
+    under its key ``keys[b]`` ((B, 2) uint64) at sample step ``steps[b]`` ((B,) int), in
+    one compiled call for the batch; its forces depend on nothing else.
+    """
     model = system.model
-    shape = (len(rngs), system.substeps, model.n_nodes, model.dim)
+    keys = np.asarray(keys, dtype=np.uint64).reshape(-1, 2)
+    shape = (keys.shape[0], system.substeps, model.n_nodes, model.dim)
     if system.process_force_std == 0:
         return np.broadcast_to(model.external_forces, shape).copy()
-    noise = np.empty(shape)
-    for b, rng in enumerate(rngs):
-        rng.standard_normal(out=noise[b])
-    return model.external_forces + system.process_force_std * noise
+    out = np.empty((shape[0], int(np.prod(shape[1:]))))
+    offset = np.ascontiguousarray(np.broadcast_to(model.external_forces, shape[1:])).ravel()
+    scale = np.array([system.process_force_std])
+    scaled_normals_batch(keys, steps, FORCES, offset, scale, out)
+    return out.reshape(shape)
 
 
 def rollout(
@@ -48,7 +56,8 @@ def rollout(
     rng: np.random.Generator,
     controls: np.ndarray | None = None,
 ) -> Rollout:
-    """Simulate ``n_steps`` sample steps from (r0, v0) (n, dim) with noise from ``rng``.
+    """Simulate ``n_steps`` sample steps from (r0, v0) (n, dim) with noise from ``rng``
+    (the node forces from a key drawn from it, as an env episode draws them).
 
     controls: None (zeros) or (n_steps, dim_u) rest-length changes in m.
     """
@@ -59,8 +68,9 @@ def rollout(
     r = np.ascontiguousarray(model._positions(r0, "r0"))[None].copy()
     v = np.ascontiguousarray(model._positions(v0, "v0"))[None].copy()
     rs, vs = [r[0].copy()], [v[0].copy()]
+    key = draw_key(rng)[None]
     for k in range(n_steps):
-        forces = process_forces(system, [rng])
+        forces = process_forces(system, key, np.array([k]))
         model.step_batch(
             r, v, model.check_control(u[k]), system.physics_dt, substeps=system.substeps,
             forces=forces, integrator=system.integrator,

@@ -40,6 +40,7 @@ from ..physics import kernel
 from ..physics.coordinates import flat_index
 from ..physics.model import TensegrityModel
 from ..physics.stability import check_time_step
+from .batch_kernels import lengths_and_jacobians, sampled_steps_and_jacobians
 from .sensors import NodeDistanceSensor, Sensor
 
 
@@ -310,6 +311,48 @@ class TensegritySystem:
         if self.sensor.constant_jacobian:
             self._H_const = H.copy()
             self._H_const.setflags(write=False)
+        return y, H
+
+    def f_and_F_batch(self, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(f (B, dim_x), F (B, dim_x, dim_x)) of B estimates X (B, dim_x) under controls U
+        (B, dim_u), in one parallel compiled call (``estimators.batch.FusedBatchDynamics``):
+        row b equals :meth:`f_and_F` (X[b], U[b]) bit for bit. Unchecked inputs, as
+        :meth:`f_and_F`; a control that leaves a rest length <= 0, or a non-finite result,
+        raises ValueError naming the copy."""
+        model = self.model
+        X = np.ascontiguousarray(X, dtype=np.float64)
+        U = np.ascontiguousarray(U, dtype=np.float64)
+        x_next, F, bad = sampled_steps_and_jacobians(
+            X, U, self._rv_from_x, self._x_from_rv, self.substeps, self.physics_dt,
+            self.method, model.law, model.rest_length, model.inv_mass, model.external_forces,
+            model.gravity, model.actuated, model.n_nodes, model.dim,
+        )  # fmt: skip
+        for b in np.flatnonzero(bad >= 0):
+            try:
+                model.check_control(U[b])
+            except ValueError as exc:
+                raise ValueError(f"copy {b}: {exc}") from None
+        if not (np.isfinite(x_next).all() and np.isfinite(F).all()):
+            b = int(np.flatnonzero(~np.isfinite(x_next).all(1) | ~np.isfinite(F).all((1, 2)))[0])
+            raise ValueError(f"copy {b}: the step of its estimate gave non-finite values")
+        return x_next, F
+
+    def h_and_H_batch(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(h (B, dim_y), H (B, dim_y, dim_x)) of B estimates X (B, dim_x)
+        (``estimators.batch.FusedBatchMeasurement``): row b equals :meth:`h_and_H` (X[b])
+        bit for bit. Length sensors: one parallel compiled call; others: a loop."""
+        X = np.ascontiguousarray(X, dtype=np.float64)
+        if self._length_maps is None:
+            pairs = [self.h_and_H(x) for x in X]
+            if not pairs:
+                return np.zeros((0, self.dim_y)), np.zeros((0, self.dim_y, self.dim_x))
+            return np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs])
+        y, H, bad = lengths_and_jacobians(X, self._length_maps)
+        for b in np.flatnonzero(bad >= 0):
+            try:
+                self.h_and_H(X[b])
+            except ValueError as exc:
+                raise ValueError(f"copy {b}: {exc}") from None
         return y, H
 
     def f_batch(self, X: np.ndarray, u: np.ndarray) -> np.ndarray:

@@ -315,11 +315,8 @@ def test_bad_arguments():
         gym.make("TensegGym/X-v0", frame="body")
     with pytest.raises(ValueError, match="frame must be one of"):
         gym.make("TensegGym/X-v0", estimator="ekf", frame="sky")
-    with pytest.raises(ValueError, match="native vector env gives world-frame"):
-        gym.make_vec(
-            "TensegGym/X-v0", 2, vectorization_mode="vector_entry_point",
-            observation="state", frame="body",
-        )  # fmt: skip
+    with pytest.raises(ValueError, match="raw readings have no frame"):
+        gym.make_vec("TensegGym/X-v0", 2, vectorization_mode="vector_entry_point", frame="body")
     with pytest.raises(ValueError, match="does not rotate covariances"):
         gym.make("TensegGym/X-v0", estimator="ekf", include_covariance=True, frame="body")
 

@@ -1,0 +1,119 @@
+"""The estimator and the frame of a native vector env: what
+:class:`~tenseg_gym.envs.wrappers.EstimatorWrapper` and
+:class:`~tenseg_gym.envs.wrappers.BodyFrameObservation` do for one env, for all copies
+at once (``estimators.batch``: the copies' filters advance in compiled batch calls)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from estimators import Estimator
+from estimators.batch import BatchFilter, batch_filter
+
+from ..sensing.estimation import build_estimator
+from ..sensing.frames import body_frame_state
+from .task import ControlView
+
+FRAMES = ("world", "body")
+
+
+def check_observation_options(
+    observation: str,
+    estimator: Any,
+    include_covariance: bool,
+    estimator_options: dict | None,
+    frame: str,
+) -> None:
+    """The errors ``make_shape_env`` and the wrappers give for these options, for the
+    vector env (a ValueError or TypeError naming the option)."""
+    if frame not in FRAMES:
+        raise ValueError(f"frame must be one of {FRAMES}, got {frame!r}")
+    if estimator is None:
+        if include_covariance or estimator_options:
+            raise ValueError("include_covariance and estimator_options need an estimator")
+        if frame == "body" and observation != "state":
+            raise ValueError(
+                "frame='body' rotates a state: use observation='state' or an estimator "
+                "(raw readings have no frame)"
+            )
+        return
+    if isinstance(estimator, Estimator):
+        raise TypeError(
+            "the native vector env builds one estimator per copy: pass its name "
+            "(e.g. 'ekf'), not an Estimator instance"
+        )
+    if not isinstance(estimator, str):
+        raise TypeError(f"estimator must be a name or None, got {estimator!r}")
+    if observation != "measurement":
+        raise ValueError("an estimator needs observation='measurement'")
+    if frame == "body" and include_covariance:
+        raise ValueError("frame='body' does not rotate covariances: drop include_covariance")
+
+
+class VectorEstimation:
+    """The estimates of ``num`` copies (``estimator`` by name, built as the single env's
+    wrapper builds it, with ``estimator_options``; ``P0`` there replaces the initial
+    covariance) and the observations made of them.
+
+    Per env step: :meth:`reset` the copies that start an episode, :meth:`predict` the
+    stepped ones with their held rest-length command, :meth:`update` all with their new
+    readings; :meth:`observe` gives (obs (num, size), estimate, covariance).
+    """
+
+    def __init__(
+        self,
+        view: ControlView,
+        num: int,
+        estimator: str,
+        include_covariance: bool = False,
+        estimator_options: dict | None = None,
+    ) -> None:
+        options = dict(estimator_options or {})
+        self.P0 = np.asarray(options.pop("P0", view.initial_covariance), dtype=float)
+        system, x_eq, P0 = view.system, view.x_eq, self.P0
+        self.name = str(estimator)
+        build_estimator(self.name, system, x_eq, P0, **dict(options))  # errors now, named
+
+        def factory() -> Estimator:
+            return build_estimator(self.name, system, x_eq, P0, **dict(options))
+
+        self.filters: BatchFilter = batch_filter(factory, num, x_eq, P0)
+        self.include_covariance = bool(include_covariance)
+        self.has_covariance = self.filters.P_post is not None
+        self.dim_x = system.dim_x
+
+    @property
+    def size(self) -> int:
+        """Length of an observation."""
+        return self.dim_x * (2 if self.include_covariance else 1)
+
+    def reset(self, idx: np.ndarray) -> None:
+        self.filters.reset(idx)
+
+    def predict(self, idx: np.ndarray, U: np.ndarray) -> None:
+        self.filters.predict(idx, U)
+
+    def update(self, idx: np.ndarray, Y: np.ndarray) -> None:
+        self.filters.update(idx, Y)
+
+    def observe(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """(obs (num, size), estimates (num, dim_x), covariances (num, dim_x, dim_x) or
+        None); RuntimeError for a non-finite estimate, as the single wrapper."""
+        x = self.filters.x_post.copy()
+        if not np.isfinite(x).all():
+            b = int(np.flatnonzero(~np.isfinite(x).all(axis=1))[0])
+            raise RuntimeError(f"copy {b}: {self.name} produced a non-finite estimate")
+        P = None if self.filters.P_post is None else self.filters.P_post.copy()
+        obs = x.copy()
+        if self.include_covariance:
+            diag = np.zeros_like(x) if P is None else np.diagonal(P, axis1=1, axis2=2)
+            obs = np.concatenate([obs, diag], axis=1)
+        return obs, x, P
+
+
+def body_frame_states(view: ControlView, X: np.ndarray) -> np.ndarray:
+    """Each row of X (num, dim_x) in the body frame, as ``BodyFrameObservation`` gives one
+    (:func:`tenseg_gym.sensing.frames.body_frame_state`, row by row)."""
+    return np.array([body_frame_state(view.system, x, view.r_eq) for x in X])
