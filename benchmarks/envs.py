@@ -1,63 +1,131 @@
-"""Environment throughput: env steps per second of the single env, of the native vector
-env (one kernel call for all copies) at num_envs = 1 .. 1024, and of Gymnasium's
-SyncVectorEnv over the same env, in one run.
+"""Environment throughput: the native vector env against Gymnasium's SyncVectorEnv of the
+same env, side by side in interleaved rounds, with the kernel-only floor (roofline).
 
-    python benchmarks/envs.py [--env TensegGym/X-v0] [--quick] [--json FILE]
+    python benchmarks/envs.py [--num-envs 256] [--rounds 5] [--quick] [--json FILE]
+                              [--case X-v0 --case Icosahedron-v0 --case X-v0+ekf]
 
-Steps per second count env steps (num_envs per vector step). Random actions from a
-seeded generator; the best of ``--repeats`` timings of about ``--min-time`` s each, after
-one warm-up step (``timing.best_rate``).
-Target: native vector env >= 10x SyncVectorEnv at num_envs = 256.
+For each case (an env ID, optionally ``+estimator``) one round times, in turn, ``steps``
+native vector steps, ``sync_steps`` SyncVectorEnv steps and ``steps`` kernel-only calls
+(``ShapeTask.advance`` of all copies over one control step with forces drawn beforehand:
+the physics alone, the floor of an env step). Actions: uniform in [-1, 1], drawn once
+before timing (one array per step, reused in every round). Every round gives a ratio
+native / SyncVectorEnv; the report gives the median and the range over the rounds, and
+how far the native step is above the floor (goal: within 2x).
+
+Targets (at 256 copies): native >= 20x SyncVectorEnv on X-v0 and Icosahedron-v0, >= 10x
+with the EKF in the loop on X-v0. The machine is shared: ratios from interleaved rounds
+are what to read; absolute rates move with the load.
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
 import os
 import platform
+import statistics
+import time
 
 import gymnasium as gym
 import numpy as np
-from timing import best_rate, repeat_calls
 
 import tenseg_gym  # noqa: F401  (registers the envs)
 from tenseg_gym import outputs
 
-
-def single_env(env_id: str, min_time: float, repeats: int) -> float:
-    env = gym.make(env_id)
-    env.reset(seed=0)
-    rng = np.random.default_rng(0)
-    shape = env.action_space.shape
-
-    def step() -> None:
-        _, _, terminated, truncated, _ = env.step(rng.uniform(-1, 1, shape).astype(np.float32))
-        if terminated or truncated:
-            env.reset()
-
-    return best_rate(repeat_calls(step), min_time, repeats)
+TARGETS = {"X-v0": 20.0, "Icosahedron-v0": 20.0, "X-v0+ekf": 10.0}
 
 
-def vector_env(env_id: str, n: int, mode: str, min_time: float, repeats: int) -> float:
-    envs = gym.make_vec(env_id, num_envs=n, vectorization_mode=mode)
+def _make(case: str, n: int, mode: str):
+    env_id, _, estimator = case.partition("+")
+    kwargs = {"estimator": estimator} if estimator else {}
+    envs = gym.make_vec(f"TensegGym/{env_id}", num_envs=n, vectorization_mode=mode, **kwargs)
     envs.reset(seed=0)
-    rng = np.random.default_rng(0)
-    shape = envs.action_space.shape
+    return envs
+
+
+def _stepper(envs, actions: np.ndarray):
+    state = {"k": 0}
 
     def step() -> None:
-        envs.step(rng.uniform(-1, 1, shape).astype(np.float32))
+        envs.step(actions[state["k"] % len(actions)])
+        state["k"] += 1
 
-    rate = best_rate(repeat_calls(step), min_time, repeats, items_per_step=n)
-    envs.close()
-    return rate
+    return step
+
+
+def _kernel_only(native, n: int):
+    """One control step of the physics alone for all n copies (forces drawn before)."""
+    task = native.unwrapped.task
+    rng = np.random.default_rng(0)
+    r0, v0 = [], []
+    for _ in range(n):
+        r, v = task.initial_state(rng)
+        r0.append(r)
+        v0.append(v)
+    r, v = np.array(r0), np.array(v0)
+    u = np.zeros((n, task.n_controls))
+    keys = np.stack([np.array([i, 7], dtype=np.uint64) for i in range(n)])
+    forces = task.process_forces(keys, np.zeros(n, dtype=np.int64))
+
+    def step() -> None:
+        task.advance(r, v, u, forces)
+
+    return step
+
+
+def _time(fn, number: int) -> float:
+    begin = time.perf_counter()
+    for _ in range(number):
+        fn()
+    return (time.perf_counter() - begin) / number
+
+
+def measure(case: str, n: int, rounds: int, steps: int, sync_steps: int) -> dict:
+    native = _make(case, n, "vector_entry_point")
+    sync = _make(case, n, "sync")
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, (steps,) + native.action_space.shape).astype(np.float32)
+    cases = {
+        "native": (_stepper(native, actions), steps),
+        "sync": (_stepper(sync, actions), sync_steps),
+        "kernel": (_kernel_only(native, n), steps),
+    }
+    for fn, _ in cases.values():  # warm-up (compiles, caches)
+        fn()
+    times: dict[str, list[float]] = {name: [] for name in cases}
+    for _ in range(rounds):
+        for name, (fn, number) in cases.items():
+            times[name].append(_time(fn, number) / n)  # s per env-step
+    native.close()
+    sync.close()
+    ratios = [s / v for s, v in zip(times["sync"], times["native"], strict=True)]
+    floors = [v / k for v, k in zip(times["native"], times["kernel"], strict=True)]
+    return {
+        "case": case,
+        "num_envs": n,
+        "rounds": rounds,
+        "native_rate": [1 / t for t in times["native"]],
+        "sync_rate": [1 / t for t in times["sync"]],
+        "kernel_us": [1e6 * t for t in times["kernel"]],
+        "native_us": [1e6 * t for t in times["native"]],
+        "ratio": ratios,
+        "over_floor": floors,
+    }
+
+
+def _spread(values: list[float], fmt: str) -> str:
+    return (
+        f"{format(statistics.median(values), fmt)} "
+        f"({format(min(values), fmt)}-{format(max(values), fmt)})"
+    )
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--env", default="TensegGym/X-v0")
-    parser.add_argument("--quick", action="store_true", help="fewer sizes, shorter timings")
-    parser.add_argument("--min-time", type=float, default=None, help="s per timing")
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--case", action="append", default=None, help="ID[+estimator]")
+    parser.add_argument("--num-envs", type=int, default=256)
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--quick", action="store_true", help="2 rounds, fewer steps")
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
     try:
@@ -65,36 +133,39 @@ def main() -> None:
             outputs.check_output_file(args.json, "--json")
     except outputs.OutputPathError as exc:
         parser.error(str(exc))
-    sizes = [1, 4, 16, 64, 256] if args.quick else [1, 4, 16, 64, 256, 1024]
-    sync_sizes = [1, 16, 256] if args.quick else [1, 4, 16, 64, 256]
-    min_time = args.min_time or (0.3 if args.quick else 1.0)
-    repeats = 1 if args.quick else args.repeats
-    single = single_env(args.env, min_time, repeats)
-    rows = []
-    for n in sizes:
-        native = vector_env(args.env, n, "vector_entry_point", min_time, repeats)
-        sync = vector_env(args.env, n, "sync", min_time, repeats) if n in sync_sizes else None
-        rows.append({"num_envs": n, "native": native, "sync": sync})
-    print(f"{args.env}: env steps per second (2 cores, {platform.python_version()})")
-    print(f"  single env (gym.make, with its wrappers): {single:,.0f}")
-    print(f"  {'num_envs':>8} {'native vector':>14} {'SyncVectorEnv':>14} {'ratio':>7}")
-    for row in rows:
-        sync = row["sync"]
-        ratio = f"{row['native'] / sync:6.1f}x" if sync else "      -"
-        sync_text = f"{sync:14,.0f}" if sync else f"{'-':>14}"
-        print(f"  {row['num_envs']:>8} {row['native']:14,.0f} {sync_text} {ratio}")
-    at_256 = next(r for r in rows if r["num_envs"] == 256)
-    ratio_256 = at_256["native"] / at_256["sync"]
-    verdict = "met" if ratio_256 >= 10 else "NOT met"
-    print(f"target: native >= 10x SyncVectorEnv at num_envs = 256: {ratio_256:.1f}x, {verdict}")
+    if args.num_envs < 1 or args.rounds < 1:
+        parser.error("--num-envs and --rounds must be >= 1")
+    cases = args.case or list(TARGETS)
+    rounds = 2 if args.quick else args.rounds
+    steps, sync_steps = (5, 1) if args.quick else (20, 3)
+    results = [measure(c, args.num_envs, rounds, steps, sync_steps) for c in cases]
+    stamp = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    print(
+        f"env-steps/s at num_envs = {args.num_envs}, {rounds} interleaved rounds, median "
+        f"(min-max); {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}, "
+        f"{platform.machine()}, Python {platform.python_version()}, {stamp}"
+    )
+    header = f"  {'case':<18} {'native':>22} {'SyncVectorEnv':>20} {'ratio':>18} {'target':>7}"
+    print(header)
+    for res in results:
+        target = TARGETS.get(res["case"])
+        verdict = "" if target is None else (
+            f"{target:.0f}x " + ("met" if statistics.median(res["ratio"]) >= target else "NOT met")
+        )  # fmt: skip
+        print(
+            f"  {res['case']:<18} {_spread(res['native_rate'], ',.0f'):>22} "
+            f"{_spread(res['sync_rate'], ',.0f'):>20} {_spread(res['ratio'], '.1f'):>18} "
+            f"{verdict}"
+        )
+    print("roofline: kernel-only time per env-step (the floor) and the full native step")
+    for res in results:
+        print(
+            f"  {res['case']:<18} kernel {_spread(res['kernel_us'], '.2f')} us, native "
+            f"{_spread(res['native_us'], '.2f')} us: {_spread(res['over_floor'], '.2f')}x "
+            "the floor (goal <= 2x)"
+        )
     if args.json:
-        payload = {
-            "env": args.env,
-            "single": single,
-            "rows": rows,
-            "ratio_at_256": ratio_256,
-            "cpus": os.cpu_count(),
-        }
+        payload = {"date": stamp, "cpus": os.cpu_count(), "results": results}
         outputs.write_json(args.json, payload)
 
 

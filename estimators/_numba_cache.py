@@ -28,6 +28,9 @@ get the same fallback; a method numba no longer has is left alone. Everything el
 
 from __future__ import annotations
 
+import os
+
+
 import functools
 import warnings
 from typing import Any
@@ -35,6 +38,14 @@ from typing import Any
 from numba.core import caching, dispatcher
 
 __all__ = ["NumbaCacheWarning", "install"]
+
+# The parallel kernels (numba prange, OpenMP threading layer) meet at a barrier after
+# every loop; GNU OpenMP's default there is to spin. On a machine shared with other work
+# (more runnable threads than cores) the spinning threads burn the time slices the
+# working ones need: a 3 ms batch step took 18-20 ms here at load 12 on 2 cores. Sleeping
+# waiters cost ~nothing when the machine is quiet. Set before numba starts its threads
+# (at the first parallel call); a value the user set wins.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 _MARK = "_tenseg_cache_guard"
 

@@ -123,8 +123,9 @@ def _scaled_normals_parallel(keys, steps, stream, offset, scale, out):
         _scaled_row(keys[b], steps[b], stream, offset, scale, out[b])
 
 
-#: batches from this size draw on all threads (the numbers do not change)
-PARALLEL_DRAWS = 16
+#: draws of at least this many numbers in all are spread over the threads (the numbers
+#: do not change); smaller ones are not worth a parallel launch
+PARALLEL_DRAWS = 4096
 
 
 def scaled_normals_batch(
@@ -142,7 +143,7 @@ def scaled_normals_batch(
     scale broadcast against a row: float64 arrays (m,) or (1,). Copy b's numbers depend
     only on its key, step and stream (not on B, nor on the thread that drew them).
     """
-    draw = _scaled_normals_parallel if out.shape[0] >= PARALLEL_DRAWS else _scaled_normals_serial
+    draw = _scaled_normals_parallel if out.size >= PARALLEL_DRAWS else _scaled_normals_serial
     draw(keys, np.asarray(steps, dtype=np.int64), int(stream), offset, scale, out)
 
 
