@@ -26,6 +26,7 @@ import yaml
 import tenseg_gym  # noqa: F401  (registers the envs)
 from tenseg_gym import outputs
 
+from .native_vec_env import can_use_native, native_vec_env
 from .run_folder import MONITOR, ObservationNormalizer, clear_run_files, save_run
 
 
@@ -66,6 +67,10 @@ def env_kwargs(observation: str, estimator: str | None, frame: str = "world") ->
     return out
 
 
+#: how the training copies are stepped (see :func:`train`)
+VECTORIZATIONS = ("native", "sync")
+
+
 class TrainingInterrupted(KeyboardInterrupt):
     """Ctrl-C during training, after the partial run was saved to ``folder``."""
 
@@ -87,8 +92,14 @@ def train(
     frame: str | None = None,
     overrides: dict[str, Any] | None = None,
     overwrite: bool = False,
+    vectorization: str = "native",
 ) -> Path:
     """Train and save; returns the output folder.
+
+    ``vectorization``: ``"native"`` (default) steps the copies in the env's native vector
+    env (one compiled call for all, estimators included; :mod:`agents.native_vec_env`)
+    when the ID has one, else falls back to ``"sync"``: one Python env per copy
+    (SB3's ``make_vec_env``). The same seeds give copy i the seed ``seed + i`` either way.
 
     ``overrides``: hyperparameters that replace the YAML's (top-level keys, e.g.
     ``{"policy_kwargs": {...}}``), recorded in config.json like the rest.
@@ -101,8 +112,10 @@ def train(
     import torch
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.env_util import make_vec_env
-    from stable_baselines3.common.vec_env import VecNormalize
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
+    if vectorization not in VECTORIZATIONS:
+        raise ValueError(f"vectorization must be one of {VECTORIZATIONS}, got {vectorization!r}")
     torch.set_num_threads(1)
     hp = load_hyperparameters(algo, env_id, overrides)
     frame = default_frame(observation, estimator) if frame is None else frame
@@ -113,12 +126,18 @@ def train(
     count = int(n_envs or hp.pop("n_envs", 1))
     hp.pop("n_envs", None)
     normalize = bool(hp.pop("normalize", False))
-    venv = make_vec_env(
-        lambda: gym.make(env_id, **kwargs),
-        n_envs=count,
-        seed=seed,
-        monitor_dir=str(out / MONITOR),
-    )
+    if vectorization == "native" and not can_use_native(env_id):
+        vectorization = "sync"
+    if vectorization == "native":
+        venv = VecMonitor(native_vec_env(env_id, count, kwargs), str(out / MONITOR / "native"))
+        venv.seed(seed)
+    else:
+        venv = make_vec_env(
+            lambda: gym.make(env_id, **kwargs),
+            n_envs=count,
+            seed=seed,
+            monitor_dir=str(out / MONITOR),
+        )
     if normalize:
         venv = VecNormalize(venv, norm_obs=True, norm_reward=True, gamma=hp.get("gamma", 0.99))
     algorithm = {"ppo": PPO, "sac": SAC}[algo]
@@ -137,6 +156,7 @@ def train(
         "steps": int(steps),
         "seed": int(seed),
         "n_envs": count,
+        "vectorization": vectorization,
         "normalize": normalize,
         "hyperparameters": hp,
         "versions": {
@@ -183,6 +203,7 @@ def run(args) -> int:
             progress_bar=not args.no_progress,
             frame=frame,
             overwrite=args.overwrite,
+            vectorization=getattr(args, "vectorization", "native"),
         )
     except TrainingInterrupted as stop:
         print(f"tenseg train: {stop}", file=sys.stderr)

@@ -28,10 +28,8 @@ get the same fallback; a method numba no longer has is left alone. Everything el
 
 from __future__ import annotations
 
-import os
-
-
 import functools
+import os
 import warnings
 from typing import Any
 

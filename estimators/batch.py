@@ -346,8 +346,10 @@ def batch_filter(
     kind = type(probe)
     if kind in _BATCHES:
         return _BATCHES[kind](factory, num, x0, P0)
-    if kind is EKF and isinstance(probe.system, FusedBatchDynamics) and isinstance(
-        probe.system, FusedBatchMeasurement
+    if (
+        kind is EKF
+        and isinstance(probe.system, FusedBatchDynamics)
+        and isinstance(probe.system, FusedBatchMeasurement)
     ):
         return BatchEKF(factory, num, x0, P0)
     return EstimatorArray(factory, num, x0, P0)

@@ -156,6 +156,13 @@ def _add_agents(commands) -> None:
     train.add_argument("--out", required=True, help="output folder (must be empty or new)")
     train.add_argument("--overwrite", action="store_true", help="replace an earlier run in --out")
     train.add_argument("--n-envs", type=_positive_int, default=None, help="parallel envs")
+    train.add_argument(
+        "--vectorization",
+        choices=("native", "sync"),
+        default="native",
+        help="native: all copies in the env's native vector env, one compiled call "
+        "(default); sync: one Python env per copy (SB3 DummyVecEnv)",
+    )
     train.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
     evaluate = commands.add_parser("eval", help="evaluate a policy on an env")

@@ -7,7 +7,8 @@ from typing import Any
 import gymnasium as gym
 
 from .shape_control import TensegrityShapeEnv
-from .wrappers import FRAMES, BodyFrameObservation, EstimatorWrapper
+from .vector_estimation import FRAMES
+from .wrappers import BodyFrameObservation, EstimatorWrapper
 
 
 def make_shape_env(

@@ -274,8 +274,11 @@ class TensegrityShapeVectorEnv(VectorEnv):
     one filter per copy) and each copy's estimate equals that of a single env with the
     :class:`~tenseg_gym.envs.wrappers.EstimatorWrapper`; ``frame="body"`` rotates state
     observations as :class:`~tenseg_gym.envs.wrappers.BodyFrameObservation` does.
-    Gymnasium 1.x next-step autoreset: the step after an episode ends resets that copy,
-    returns its first observation with reward 0 and ignores its action. ``info`` holds
+    Gymnasium 1.x next-step autoreset by default: the step after an episode ends resets
+    that copy, returns its first observation with reward 0 and ignores its action;
+    ``autoreset_mode=AutoresetMode.SAME_STEP`` resets it in the step that ended it
+    (its last observation in ``info["final_obs"]``, as Gymnasium's same-step mode, and
+    what stable-baselines3 expects: ``agents.native_vec_env``). ``info`` holds
     arrays (num_envs, ...) with ``_key`` masks, as SyncVectorEnv gives them (with an
     estimator also ``estimate`` and ``covariance``).
     """
@@ -298,8 +301,17 @@ class TensegrityShapeVectorEnv(VectorEnv):
         include_covariance: bool = False,
         estimator_options: dict | None = None,
         frame: str = "world",
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         **task_options: Any,
     ) -> None:
+        try:
+            autoreset_mode = AutoresetMode(autoreset_mode)
+        except ValueError:
+            raise ValueError(
+                f"autoreset_mode must be 'NextStep' or 'SameStep', got {autoreset_mode!r}"
+            ) from None
+        if autoreset_mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
+            raise ValueError(f"autoreset_mode must be NEXT_STEP or SAME_STEP, got {autoreset_mode}")
         if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer):
             raise TypeError(f"num_envs must be a whole number >= 1, got {num_envs!r}")
         if int(num_envs) < 1:
@@ -332,7 +344,11 @@ class TensegrityShapeVectorEnv(VectorEnv):
         self.single_observation_space = _observation_box(size)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
-        self.metadata = {**self.metadata, "render_fps": int(round(1 / self.task.dt))}
+        self.metadata = {
+            **self.metadata,
+            "render_fps": int(round(1 / self.task.dt)),
+            "autoreset_mode": autoreset_mode,
+        }
         n, dim = self.task.model.n_nodes, self.task.model.dim
         self._r = np.zeros((self.num_envs, n, dim))
         self._v = np.zeros((self.num_envs, n, dim))
@@ -406,8 +422,21 @@ class TensegrityShapeVectorEnv(VectorEnv):
         if self.max_episode_steps is not None:
             truncated = ~terminated & (self._steps >= self.max_episode_steps)
             truncated[starting] = False
-        self._autoreset = terminated | truncated
+        done = terminated | truncated
         obs, infos = self._observe(status)
+        if self.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP and done.any():
+            ended = np.flatnonzero(done)  # reset now; the last observation goes to info
+            final_obs = np.full(self.num_envs, None, dtype=object)
+            for i in ended:
+                final_obs[i] = obs[i]
+            self._reset_copies(ended)
+            if self.estimation is not None:
+                self.estimation.reset(ended)
+                self.estimation.update(ended, self._y[ended])
+            obs, infos = self._observe(np.array([None] * self.num_envs, dtype=object))
+            infos["final_obs"], infos["_final_obs"] = final_obs, done.copy()
+            done[:] = False
+        self._autoreset = done
         return obs, rewards, terminated, truncated, infos
 
     def render(self):

@@ -19,9 +19,9 @@ from numba import njit
 from ..physics.equilibrium import find_equilibrium
 from ..physics.library import load_structure
 from ..physics.model import TensegrityModel
+from ..physics.philox import READINGS, draw_key, scaled_normals_batch
 from ..physics.stability import STABILITY_LIMIT, max_stable_step
 from ..physics.structure import Structure
-from ..physics.philox import READINGS, draw_key, scaled_normals_batch
 from ..sensing.rollout import process_forces
 from ..sensing.sensors import CableLengthSensor, NodeDistanceSensor, Sensor, make_sensor
 from ..sensing.system import TensegritySystem

@@ -15,7 +15,6 @@ from ..sensing.estimation import build_estimator
 from ..sensing.frames import body_frame_state
 from .shape_control import TensegrityShapeEnv
 from .task import OBSERVATION_BOUND
-from .vector_estimation import FRAMES
 
 
 class EstimatorWrapper(gym.Wrapper):

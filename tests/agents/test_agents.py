@@ -2,10 +2,12 @@
 
 import json
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
 from agents import LQRPolicy, Policy, SB3Policy, ZeroPolicy, evaluate, make_policy_and_env
+from agents.native_vec_env import native_vec_env
 from tenseg_gym.cli import main
 from tenseg_gym.envs.wrappers import EstimatorWrapper
 from tenseg_gym.sensing.frames import body_frame_state
@@ -130,3 +132,35 @@ def test_hyperparameters_merge_default_env_and_overrides():
     assert wide["policy_kwargs"] == {"net_arch": [8]} and wide["gamma"] == hp["gamma"]
     with pytest.raises(ValueError, match="no ppo hyperparameters"):
         load_hyperparameters("ppo", "TensegGym/Nope-v0")
+
+
+def test_native_vec_env_equals_sb3_dummy_vec_env_of_single_envs():
+    """``tenseg train``'s default: the native vector env seen as an SB3 VecEnv gives what
+    SB3's make_vec_env of single envs gives: observations, rewards, dones, terminal
+    observations and time-limit flags, across episode ends."""
+    from stable_baselines3.common.env_util import make_vec_env
+
+    kwargs = {"estimator": "ekf", "max_episode_steps": 6}
+    native = native_vec_env("TensegGym/X-v0", 3, kwargs)
+    dummy = make_vec_env(
+        lambda: gym.make("TensegGym/X-v0", **kwargs), n_envs=3, seed=9
+    )  # fmt: skip
+    native.seed(9)
+    np.testing.assert_array_equal(native.reset(), dummy.reset())
+    rng = np.random.default_rng(2)
+    ends = 0
+    for _ in range(14):
+        actions = rng.uniform(-1, 1, (3, native.action_space.shape[0])).astype(np.float32)
+        a = native.step(actions)
+        b = dummy.step(actions)
+        np.testing.assert_array_equal(a[0], b[0])
+        np.testing.assert_array_equal(a[1], b[1])
+        np.testing.assert_array_equal(a[2], b[2])
+        for info_a, info_b in zip(a[3], b[3], strict=True):
+            if "terminal_observation" in info_b:
+                ends += 1
+                np.testing.assert_array_equal(
+                    info_a["terminal_observation"], info_b["terminal_observation"]
+                )
+                assert info_a["TimeLimit.truncated"] == info_b["TimeLimit.truncated"]
+    assert ends == 6  # two episode ends per copy
