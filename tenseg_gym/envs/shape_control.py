@@ -77,6 +77,13 @@ class TensegrityShapeEnv(gym.Env):
     and N(0, reset_velocity_scale^2) node velocities; rest lengths at their nominal
     values.
 
+    Randomness: ``reset(seed=s)`` seeds ``np_random``; every reset draws from it the
+    episode's Philox key, then the initial state. The node forces of control step k and
+    the reading after it are normals from the Philox4x64-10 counters (j, k, stream, 0)
+    under that key, drawn in compiled code (:mod:`tenseg_gym.physics.philox`); the same
+    seed gives the same episode bit for bit, and copy i of the native vector env seeded
+    s is this env seeded s + i.
+
     ## Episode End
 
     Terminated when the structure collapses (a member shorter than ``collapse_ratio``
