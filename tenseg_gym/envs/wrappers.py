@@ -16,8 +16,6 @@ from ..sensing.frames import body_frame_state
 from .shape_control import TensegrityShapeEnv
 from .task import OBSERVATION_BOUND
 
-FRAMES = ("world", "body")
-
 
 class EstimatorWrapper(gym.Wrapper):
     """Replace the observation by a state estimate built from the env's measurements.
