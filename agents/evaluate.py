@@ -2,7 +2,8 @@
 
 Policies: ``lqg`` (LQR on the EKF estimate, or on ``--estimator``), ``lqr-state`` (LQR
 on the true state), ``pd`` (PD shape control on the estimate), ``zero``, ``random``,
-or a folder written by ``tenseg train`` (its env settings come from its config.json).
+or a folder written by ``tenseg train`` (its env settings come from its config.json) or by
+RL Zoo's ``rl_zoo3.train`` (from its config.yml and args.yml).
 Episode i is reset with seed ``--seed + i``, so every policy meets the same episodes.
 """
 
@@ -25,6 +26,25 @@ from .train import env_kwargs
 NAMED = ("lqg", "lqr-state", "pd", "zero", "random")
 
 
+def run_settings(config: dict, estimator: str | None = None) -> dict[str, Any]:
+    """gym.make keyword arguments of a run folder's config (its recorded ``env_kwargs``;
+    a folder without them: its observation, estimator and frame), with ``estimator``
+    replacing the run's estimator when given."""
+    if "env_kwargs" in config:
+        settings = dict(config["env_kwargs"])
+        if estimator is not None:
+            settings["estimator"] = estimator
+        checked = env_kwargs(
+            settings.get("observation", "measurement"),
+            settings.get("estimator"),
+            settings.get("frame", "world"),
+        )
+        return {**settings, **checked}
+    return env_kwargs(
+        config["observation"], estimator or config["estimator"], config.get("frame", "world")
+    )
+
+
 def make_policy_and_env(
     env_id: str,
     policy: str,
@@ -34,8 +54,9 @@ def make_policy_and_env(
 ) -> tuple[Policy, gym.Env, dict[str, Any]]:
     """The policy and the env it acts on, and the env's settings.
 
-    ``policy`` is a scripted name (:data:`NAMED`) or a ``tenseg train`` folder, read
-    without running code from it (``trust_pickle`` admits an old folder's pickle).
+    ``policy`` is a scripted name (:data:`NAMED`), a ``tenseg train`` folder or an RL Zoo
+    run folder (``logs/ppo/TensegGym-X-v0_1``), read without running code from it
+    (``trust_pickle`` admits the pickled normalisation of an old or an RL Zoo folder).
     """
     if policy in ("lqg", "pd"):
         settings = env_kwargs("measurement", estimator or "ekf")
@@ -54,9 +75,7 @@ def make_policy_and_env(
         config = read_config(folder)
         if config["env"] != env_id:
             raise ValueError(f"{folder} was trained on {config['env']}, not {env_id}")
-        settings = env_kwargs(
-            config["observation"], estimator or config["estimator"], config.get("frame", "world")
-        )
+        settings = run_settings(config, estimator)
     env = gym.make(env_id, render_mode=render_mode, **settings)
     if policy in ("lqg", "lqr-state"):
         agent: Policy = LQRPolicy.for_env(env)

@@ -5,12 +5,19 @@ Files: ``config.json`` (the run's settings and hyperparameters, JSON),
 ``normalization.json`` (VecNormalize's observation statistics, JSON), ``model.zip``
 (stable-baselines3's archive) and ``monitor/`` (SB3 Monitor CSVs).
 
+RL Zoo's run folders (``logs/ppo/TensegGym-X-v0_1``) are read too: the model
+``TensegGym-X-v0.zip`` and, in the subfolder ``TensegGym-X-v0/``, ``config.yml`` (the
+hyperparameters, with ``env_kwargs``), ``args.yml`` (the command line: algo, env) and,
+when it normalised, ``vecnormalize.pkl``. The two YAML files are read as data (their
+only non-standard tag, Python's OrderedDict, is built as a plain mapping; any other tag
+is refused).
+
 The trust model. Reading a folder never unpickles: the model is rebuilt from
 ``config.json`` and only the *weights* are taken from ``model.zip``
 (``set_parameters``, which reads the ``.pth`` tensors with ``torch.load(...,
 weights_only=True)`` and never the archive's pickled ``data`` entries); the
 normalisation statistics are plain JSON numbers. So a folder from anyone can be
-evaluated safely. Folders of tenseg-gym 0.1 stored the statistics as
+evaluated safely. Folders of tenseg-gym 0.1 and RL Zoo's folders store the statistics as
 ``vecnormalize.pkl`` (a pickle, which runs code when loaded): those load only with
 ``trust_pickle=True`` (``tenseg eval --trust-pickle``), for folders whose origin you trust.
 """
@@ -27,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
 from tenseg_gym import outputs
 
@@ -35,6 +43,12 @@ CONFIG = "config.json"
 NORMALIZATION = "normalization.json"
 LEGACY_PICKLE = "vecnormalize.pkl"
 MONITOR = "monitor"
+#: RL Zoo's files (in the run folder's parameter subfolder)
+ZOO_CONFIG, ZOO_ARGS = "config.yml", "args.yml"
+#: keys of an RL Zoo entry that are not the algorithm's keyword arguments
+ZOO_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "env_kwargs")
+#: RL Zoo keys that change the env or the training in ways a rebuilt model cannot follow
+ZOO_UNSUPPORTED = ("frame_stack", "env_wrapper", "callback", "vec_env_wrapper", "monitor_kwargs")
 #: what ``tenseg train`` writes (``--overwrite`` removes these before a new run)
 RUN_FILES = (MODEL, CONFIG, NORMALIZATION, LEGACY_PICKLE)
 #: SB3 constructor arguments never taken from a folder's config (they write files or
@@ -120,11 +134,51 @@ def save_run(
     outputs.write_json(folder / CONFIG, config, indent=2)
 
 
+class _DataLoader(yaml.SafeLoader):
+    """PyYAML's safe loader plus Python's OrderedDict tag (RL Zoo dumps its settings as
+    OrderedDicts), built as a plain dict from its list of pairs; nothing is called."""
+
+
+def _ordered_dict(loader: yaml.SafeLoader, node: yaml.Node) -> dict:
+    pairs = loader.construct_sequence(node, deep=True)
+    items = pairs[0] if len(pairs) == 1 and isinstance(pairs[0], list) else pairs
+    if not all(isinstance(pair, list) and len(pair) == 2 for pair in items):
+        raise yaml.constructor.ConstructorError(
+            None, None, "an OrderedDict of pairs", node.start_mark
+        )
+    return {key: value for key, value in items}
+
+
+_DataLoader.add_constructor(
+    "tag:yaml.org,2002:python/object/apply:collections.OrderedDict", _ordered_dict
+)
+
+
+def zoo_parameter_folder(folder: str | Path) -> Path | None:
+    """The RL Zoo parameter subfolder of run folder ``folder`` (the one holding
+    config.yml and args.yml), or None when ``folder`` is not an RL Zoo run."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return None
+    found = sorted(
+        sub for sub in folder.iterdir()
+        if sub.is_dir() and (sub / ZOO_CONFIG).is_file() and (sub / ZOO_ARGS).is_file()
+    )  # fmt: skip
+    return found[0] if len(found) == 1 else None
+
+
 def read_config(folder: str | Path) -> dict:
-    """config.json of a run folder (JSON only); RunFolderError naming what is wrong."""
+    """The settings of a run folder (``tenseg train``'s config.json, or an RL Zoo run's
+    config.yml and args.yml), as data only; RunFolderError naming what is wrong."""
     path = Path(folder) / CONFIG
     if not path.is_file():
-        raise RunFolderError(f"{folder}: no {CONFIG} (is this a `tenseg train --out` folder?)")
+        params = zoo_parameter_folder(folder)
+        if params is not None:
+            return _read_zoo_config(Path(folder), params)
+        raise RunFolderError(
+            f"{folder}: no {CONFIG} (is this a `tenseg train --out` folder?) and no RL Zoo "
+            f"parameter folder ({ZOO_CONFIG} and {ZOO_ARGS})"
+        )
     try:
         config = json.loads(path.read_text(encoding="utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
@@ -139,7 +193,64 @@ def read_config(folder: str | Path) -> dict:
         raise RunFolderError(f"{path}: algo must be 'ppo' or 'sac', got {config['algo']!r}")
     if not isinstance(config["hyperparameters"], dict):
         raise RunFolderError(f"{path}: hyperparameters must be a JSON object")
+    if not isinstance(config.get("env_kwargs", {}), dict):
+        raise RunFolderError(f"{path}: env_kwargs must be a JSON object")
     return config
+
+
+def _read_yaml(path: Path) -> dict:
+    try:
+        data = yaml.load(path.read_text(encoding="utf-8"), Loader=_DataLoader)  # noqa: S506
+    except (UnicodeDecodeError, yaml.YAMLError) as exc:
+        text = " ".join(str(exc).split())[:200]
+        raise RunFolderError(f"{path}: not readable as data ({text})") from None
+    if not isinstance(data, dict):
+        raise RunFolderError(f"{path}: must hold a mapping")
+    return data
+
+
+def _read_zoo_config(folder: Path, params: Path) -> dict:
+    """config.json's fields from an RL Zoo run (see the module docstring)."""
+    args = _read_yaml(params / ZOO_ARGS)
+    entry = _read_yaml(params / ZOO_CONFIG)
+    algo, env = args.get("algo"), args.get("env")
+    if algo not in ("ppo", "sac"):
+        raise RunFolderError(f"{params / ZOO_ARGS}: algo must be 'ppo' or 'sac', got {algo!r}")
+    if not isinstance(env, str):
+        raise RunFolderError(f"{params / ZOO_ARGS}: env must be an env ID, got {env!r}")
+    unsupported = [key for key in ZOO_UNSUPPORTED if entry.get(key)]
+    if unsupported:
+        raise RunFolderError(f"{params / ZOO_CONFIG}: {', '.join(unsupported)} not supported")
+    policy = entry.get("policy", "MlpPolicy")
+    for key, value in (
+        ("policy_kwargs", entry.get("policy_kwargs")),
+        ("normalize", entry.get("normalize")),
+    ):
+        if isinstance(value, str):
+            raise RunFolderError(
+                f"{params / ZOO_CONFIG}: {key} is a Python expression ({value!r}); only "
+                "mappings are read (evaluating it would run code)"
+            )
+    kwargs = args.get("env_kwargs") or entry.get("env_kwargs") or {}
+    if not isinstance(kwargs, dict):
+        raise RunFolderError(f"{params / ZOO_CONFIG}: env_kwargs must be a mapping")
+    estimator = kwargs.get("estimator")
+    observation = kwargs.get("observation", "measurement")
+    return {
+        "layout": "rl-zoo",
+        "env": env,
+        "env_kwargs": dict(kwargs),
+        "observation": "estimate" if estimator is not None else observation,
+        "estimator": estimator,
+        "frame": kwargs.get("frame", "world"),
+        "algo": algo,
+        "policy": policy,
+        "seed": args.get("seed"),
+        "normalize": bool(entry.get("normalize", False)),
+        "hyperparameters": {k: v for k, v in entry.items() if k not in ZOO_KEYS},
+        "model_file": f"{params.name}.zip",
+        "normalization_pickle": str(Path(params.name) / LEGACY_PICKLE),
+    }
 
 
 def load_model(folder: str | Path, config: dict, env: Any) -> Any:
@@ -151,16 +262,19 @@ def load_model(folder: str | Path, config: dict, env: Any) -> Any:
     from stable_baselines3 import PPO, SAC  # optional dependency (the rl extra)
 
     folder = Path(folder)
-    path = folder / MODEL
+    path = folder / config.get("model_file", MODEL)
     if not path.is_file():
-        raise RunFolderError(f"{folder}: no {MODEL} (is this a `tenseg train --out` folder?)")
+        raise RunFolderError(f"{folder}: no {path.name} (is this a `tenseg train --out` folder?)")
+    policy = config.get("policy", "MlpPolicy")
+    if not isinstance(policy, str) or "." in policy:
+        raise RunFolderError(f"{folder}: policy must be an SB3 policy name, got {policy!r}")
     algorithm = {"ppo": PPO, "sac": SAC}[config["algo"]]
     accepted = set(inspect.signature(algorithm.__init__).parameters) - _NOT_FROM_CONFIG
     hp = {k: v for k, v in config["hyperparameters"].items() if k in accepted}
     if config["algo"] == "sac":
         hp["buffer_size"] = 1  # evaluation needs no replay buffer
     try:
-        model = algorithm("MlpPolicy", env, device="cpu", verbose=0, **hp)
+        model = algorithm(policy, env, device="cpu", verbose=0, **hp)
     except (TypeError, ValueError, AssertionError) as exc:
         raise RunFolderError(
             f"{folder / CONFIG}: hyperparameters do not build a model ({exc})"
@@ -189,20 +303,23 @@ def load_normalizer(
         except (UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise RunFolderError(f"{path}: not valid JSON ({exc})") from None
         return ObservationNormalizer.from_json(data, str(path))
-    if (folder / LEGACY_PICKLE).is_file():
+    pickled = folder / config.get("normalization_pickle", LEGACY_PICKLE)
+    if pickled.is_file():
         if not trust_pickle:
+            origin = "an RL Zoo run" if config.get("layout") == "rl-zoo" else "tenseg-gym 0.1"
             raise RunFolderError(
-                f"{folder / LEGACY_PICKLE}: this folder stores its normalisation as a pickle "
-                "(tenseg-gym 0.1), and loading a pickle runs any code it contains. Pass "
-                "--trust-pickle (trust_pickle=True) only if you trust where it came from, or "
-                "retrain with this version (normalization.json)."
+                f"{pickled}: this folder stores its normalisation as a pickle ({origin}), "
+                "and loading a pickle runs any code it contains. Pass --trust-pickle "
+                "(trust_pickle=True) only if you trust where it came from, or retrain with "
+                "`tenseg train` (normalization.json)."
             )
-        with open(folder / LEGACY_PICKLE, "rb") as handle:
+        with open(pickled, "rb") as handle:
             normalizer = pickle.load(handle)  # noqa: S301 - explicitly trusted by the user
         normalizer.training = False
         return normalizer
     if config.get("normalize"):
         raise RunFolderError(
-            f"{folder}: config.json says normalize, but {NORMALIZATION} is missing"
+            f"{folder}: its config says normalize, but {NORMALIZATION} (or {pickled.name}) "
+            "is missing"
         )
     return None

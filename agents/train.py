@@ -3,13 +3,18 @@ state or an estimator's estimate.
 
 Writes into ``--out`` (see :mod:`agents.run_folder`): ``model.zip``,
 ``normalization.json`` (observation statistics as JSON, when the hyperparameters
-normalise), ``config.json`` (everything needed to rebuild the run: env, observation,
-estimator, algorithm, seed, steps, hyperparameters, versions, and ``complete``) and
+normalise), ``config.json`` (everything needed to rebuild the run: env, the exact
+``env_kwargs`` given to ``gym.make``, what the policy observes, estimator, frame,
+algorithm, seed, steps, hyperparameters and their file, versions, and ``complete``) and
 ``monitor/*.monitor.csv`` (episode returns and lengths from SB3's Monitor). A folder
 that already holds files is refused unless ``overwrite``; Ctrl-C saves what was
 trained so far (``complete: false``, ``steps_done``) before stopping.
-Hyperparameters: ``agents/hyperparams/{ppo,sac}.yaml``, ``default`` merged with the
-env's entry, as RL Zoo does.
+
+Hyperparameters: ``agents/hyperparams/{ppo,sac}.yaml``, in RL Zoo's own format (one full
+entry per env ID with ``n_envs``, ``n_timesteps``, ``policy``, ``normalize``,
+``env_kwargs`` and the algorithm's keyword arguments), the same file that ``python -m
+rl_zoo3.train ... -conf agents/hyperparams/ppo.yaml`` reads: both train with the same
+settings (the same vectorised env, VecNormalize with the algorithm's gamma, and model).
 """
 
 from __future__ import annotations
@@ -28,25 +33,56 @@ from tenseg_gym import outputs
 
 from .run_folder import MONITOR, ObservationNormalizer, clear_run_files, save_run
 
+ALGORITHMS = ("ppo", "sac")
+#: keys of an RL Zoo entry that are not the algorithm's keyword arguments
+ZOO_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "env_kwargs")
+#: observation settings, as gym.make keyword arguments: what the policy observes
+OBSERVATION_KEYS = ("observation", "estimator", "frame")
 
-def load_hyperparameters(
-    algo: str, env_id: str, overrides: dict[str, Any] | None = None
-) -> dict[str, Any]:
-    """The merged hyperparameters of ``algo`` for ``env_id``: the YAML's ``default``,
-    then the env's entry, then ``overrides`` (top-level keys replace)."""
+
+def hyperparameter_file(algo: str) -> str:
+    """The packaged file of ``algo``'s hyperparameters, relative to the project root."""
+    if algo not in ALGORITHMS:
+        raise ValueError(f"algo must be one of {ALGORITHMS}, got {algo!r}")
+    return f"agents/hyperparams/{algo}.yaml"
+
+
+def load_entry(algo: str, env_id: str) -> dict[str, Any]:
+    """The RL Zoo entry of ``env_id`` in ``algo``'s file, as RL Zoo reads it (no merging:
+    each entry is complete). ValueError for an unknown env or an entry RL Zoo could not
+    train from (no ``n_timesteps`` or ``policy``)."""
+    hyperparameter_file(algo)  # validates algo
     text = (resources.files("agents") / "hyperparams" / f"{algo}.yaml").read_text()
     table = yaml.safe_load(text)
     if env_id not in table:
         raise ValueError(f"no {algo} hyperparameters for {env_id}; known: {sorted(table)}")
-    merged = dict(table.get("default", {}))
-    merged.update(table[env_id] or {})
-    merged.update(overrides or {})
-    return merged
+    entry = dict(table[env_id] or {})
+    missing = [key for key in ("n_timesteps", "policy") if key not in entry]
+    if missing:
+        raise ValueError(f"{algo}.yaml, {env_id}: missing {', '.join(missing)} (RL Zoo needs them)")
+    return entry
+
+
+def load_hyperparameters(
+    algo: str, env_id: str, overrides: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """The algorithm's keyword arguments for ``env_id`` (the entry without RL Zoo's own
+    keys :data:`ZOO_KEYS`), then ``overrides`` (top-level keys replace)."""
+    entry = load_entry(algo, env_id)
+    hp = {key: value for key, value in entry.items() if key not in ZOO_KEYS}
+    hp.update(overrides or {})
+    return hp
 
 
 def default_frame(observation: str, estimator: str | None) -> str:
     """``"body"`` for a state observation (true or estimated), ``"world"`` for readings."""
     return "body" if observation == "state" or estimator is not None else "world"
+
+
+def observed(observation: str, estimator: str | None) -> str:
+    """What the policy sees: ``"measurement"`` (raw readings), ``"state"`` (the true
+    state) or ``"estimate"`` (the estimator's state estimate)."""
+    return "estimate" if estimator is not None else observation
 
 
 def env_kwargs(observation: str, estimator: str | None, frame: str = "world") -> dict[str, Any]:
@@ -66,6 +102,49 @@ def env_kwargs(observation: str, estimator: str | None, frame: str = "world") ->
     return out
 
 
+def observation_settings(
+    entry: dict[str, Any],
+    observation: str | None = None,
+    estimator: str | None = None,
+    frame: str | None = None,
+) -> tuple[str, str | None, str]:
+    """(observation, estimator, frame) of a run: the entry's ``env_kwargs`` when none is
+    given; otherwise the given ones, with ``"measurement"``, no estimator and
+    :func:`default_frame` for the rest."""
+    if observation is None and estimator is None and frame is None:
+        given = entry.get("env_kwargs") or {}
+        unknown = sorted(set(given) - set(OBSERVATION_KEYS))
+        if unknown:
+            raise ValueError(f"env_kwargs: unknown keys {unknown}; known: {OBSERVATION_KEYS}")
+        observation = given.get("observation", "measurement")
+        estimator = given.get("estimator")
+        frame = given.get("frame")
+    observation = observation or "measurement"
+    frame = frame or default_frame(observation, estimator)
+    env_kwargs(observation, estimator, frame)  # validates
+    return observation, estimator, frame
+
+
+def _normalize_settings(value: Any, gamma: float | None) -> dict[str, Any] | None:
+    """VecNormalize keyword arguments of an RL Zoo ``normalize`` entry, as RL Zoo builds
+    them (the algorithm's ``gamma`` replaces VecNormalize's when the entry has one), None
+    for no normalisation."""
+    if value is False or value is None:
+        return None
+    if value is True:
+        settings: dict[str, Any] = {}
+    elif isinstance(value, dict):
+        settings = dict(value)
+    else:
+        raise ValueError(
+            f"normalize must be true, false or a mapping (e.g. {{norm_obs: true}}), got "
+            f"{value!r} (a string would have to be evaluated as Python)"
+        )
+    if gamma is not None:
+        settings["gamma"] = gamma
+    return settings
+
+
 class TrainingInterrupted(KeyboardInterrupt):
     """Ctrl-C during training, after the partial run was saved to ``folder``."""
 
@@ -78,9 +157,9 @@ def train(
     env_id: str,
     out: str | Path,
     algo: str = "ppo",
-    steps: int = 100_000,
+    steps: int | None = None,
     seed: int = 0,
-    observation: str = "measurement",
+    observation: str | None = None,
     estimator: str | None = None,
     n_envs: int | None = None,
     progress_bar: bool = True,
@@ -90,7 +169,11 @@ def train(
 ) -> Path:
     """Train and save; returns the output folder.
 
-    ``overrides``: hyperparameters that replace the YAML's (top-level keys, e.g.
+    Every setting not given comes from the env's entry in
+    ``agents/hyperparams/{algo}.yaml`` (:func:`load_entry`): ``steps`` (``n_timesteps``),
+    ``n_envs``, the observation (``env_kwargs``: used when none of ``observation``,
+    ``estimator``, ``frame`` is given; see :func:`observation_settings`).
+    ``overrides``: hyperparameters that replace the file's (top-level keys, e.g.
     ``{"policy_kwargs": {...}}``), recorded in config.json like the rest.
 
     ``frame``: of a state observation, default :func:`default_frame` (the body frame
@@ -103,42 +186,51 @@ def train(
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import VecNormalize
 
-    torch.set_num_threads(1)
+    entry = load_entry(algo, env_id)
     hp = load_hyperparameters(algo, env_id, overrides)
-    frame = default_frame(observation, estimator) if frame is None else frame
-    kwargs = env_kwargs(observation, estimator, frame)  # both raise before anything is written
+    observation, estimator, frame = observation_settings(entry, observation, estimator, frame)
+    kwargs = env_kwargs(observation, estimator, frame)
+    normalize = _normalize_settings(entry.get("normalize", False), hp.get("gamma"))
+    policy = entry["policy"]
+    if not isinstance(policy, str) or "." in policy:
+        raise ValueError(
+            f"{algo}.yaml, {env_id}: policy must be an SB3 policy name, got {policy!r}"
+        )
+    steps = int(entry["n_timesteps"] if steps is None else steps)
+    count = int(n_envs or entry.get("n_envs", 1))
+    # everything above raises before anything is written
     out = outputs.check_output_folder(out, "--out", empty=not overwrite)
+    torch.set_num_threads(1)
     clear_run_files(out)
     (out / MONITOR).mkdir(parents=True, exist_ok=True)
-    count = int(n_envs or hp.pop("n_envs", 1))
-    hp.pop("n_envs", None)
-    normalize = bool(hp.pop("normalize", False))
     venv = make_vec_env(
-        lambda: gym.make(env_id, **kwargs),
-        n_envs=count,
-        seed=seed,
-        monitor_dir=str(out / MONITOR),
+        env_id, n_envs=count, seed=seed, env_kwargs=kwargs, monitor_dir=str(out / MONITOR)
     )
-    if normalize:
-        venv = VecNormalize(venv, norm_obs=True, norm_reward=True, gamma=hp.get("gamma", 0.99))
+    if normalize is not None:
+        venv = VecNormalize(venv, **normalize)
     algorithm = {"ppo": PPO, "sac": SAC}[algo]
-    model = algorithm("MlpPolicy", venv, seed=seed, device="cpu", verbose=0, **hp)
+    model = algorithm(policy, venv, seed=seed, device="cpu", verbose=0, **hp)
     interrupted = False
     try:
-        model.learn(total_timesteps=int(steps), progress_bar=progress_bar)
+        model.learn(total_timesteps=steps, progress_bar=progress_bar)
     except KeyboardInterrupt:
         interrupted = True  # keep what was trained: saved below, marked incomplete
     config = {
         "env": env_id,
-        "observation": observation,
+        "env_kwargs": kwargs,
+        "observation": observed(observation, estimator),
         "estimator": estimator,
         "frame": frame,
         "algo": algo,
-        "steps": int(steps),
+        "policy": policy,
+        "steps": steps,
         "seed": int(seed),
         "n_envs": count,
-        "normalize": normalize,
+        "normalize": normalize is not None,
+        "normalize_kwargs": normalize,
         "hyperparameters": hp,
+        "hyperparameter_file": hyperparameter_file(algo),
+        "overrides": overrides or {},
         "versions": {
             "python": platform.python_version(),
             "stable_baselines3": stable_baselines3.__version__,
@@ -157,11 +249,24 @@ def train(
     return out
 
 
+def _observation_flags(args) -> tuple[str | None, str | None, str | None]:
+    """(observation, estimator, frame) of ``tenseg train``'s flags; all None when none
+    is given (then the hyperparameter file's env_kwargs apply)."""
+    estimator = args.estimator
+    if estimator is None and args.observation is None and args.frame is None:
+        return None, None, None
+    if estimator == "none":
+        estimator = None
+    return args.observation or "measurement", estimator, args.frame
+
+
 def run(args) -> int:
     """``tenseg train`` entry point."""
-    frame = args.frame or default_frame(args.observation, args.estimator)
+    observation, estimator, frame = _observation_flags(args)
     try:
-        env_kwargs(args.observation, args.estimator, frame)
+        observation, estimator, frame = observation_settings(
+            load_entry(args.algo, args.env), observation, estimator, frame
+        )
     except ValueError as exc:
         print(f"tenseg train: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
@@ -177,8 +282,8 @@ def run(args) -> int:
             algo=args.algo,
             steps=args.steps,
             seed=args.seed,
-            observation=args.observation,
-            estimator=args.estimator,
+            observation=observation,
+            estimator=estimator,
             n_envs=args.n_envs,
             progress_bar=not args.no_progress,
             frame=frame,

@@ -1,9 +1,25 @@
-# PPO hyperparameters per environment, in the manner of RL Zoo. `default` applies to
-# every env; an env entry overrides it. Keys other than n_envs / normalize /
-# policy_kwargs go to stable_baselines3.PPO.
-default:
+# PPO hyperparameters per environment, in RL Zoo's own format: one full entry per env ID
+# (RL Zoo reads only the env's entry), read unchanged by both
+#   python -m rl_zoo3.train --algo ppo --env TensegGym/X-v0 --gym-packages tenseg_gym \
+#       -conf agents/hyperparams/ppo.yaml
+#   tenseg train --env TensegGym/X-v0 --algo ppo
+# n_envs, n_timesteps, policy, normalize and env_kwargs are RL Zoo's keys (env_kwargs go to
+# gym.make: the observation the settings were tuned for, the EKF's estimate in the body
+# frame); every other key goes to stable_baselines3.PPO.
+#
+# The policy is linear (net_arch pi: [], a = W obs + b on the normalised observation, the
+# structure of an LQR gain) with a small initial action noise (log_std_init -2: std e^-2 =
+# 0.14 of the action range); the critic keeps two hidden layers. On X-v0 with the EKF
+# estimate this beat a [64, 64] tanh policy with log_std_init -1 by a wide margin (README,
+# "Agents"; benchmarks/ppo_ablation.py). normalize: VecNormalize on observations and
+# rewards (readings are ~1 m +- mm).
+
+TensegGym/X-v0:
   n_envs: 4
-  normalize: true          # VecNormalize on observations (readings are ~1 m +- mm)
+  n_timesteps: 60000
+  policy: MlpPolicy
+  normalize: true
+  env_kwargs: {observation: measurement, estimator: ekf, frame: body}
   n_steps: 512
   batch_size: 128
   n_epochs: 10
@@ -12,14 +28,52 @@ default:
   learning_rate: 3.0e-4
   ent_coef: 0.0
   clip_range: 0.2
-  # A linear policy (no hidden layer: a = W obs + b on the normalised observation, the
-  # structure of an LQR gain) with a small initial action noise (std e^-2 = 0.14 of
-  # the action range); the critic keeps two hidden layers. On X-v0 with the EKF
-  # estimate this beat a [64, 64] tanh policy with log_std_init -1 by a wide margin
-  # (README, "Agents"; benchmarks/ppo_ablation.py).
   policy_kwargs: {net_arch: {pi: [], vf: [64, 64]}, log_std_init: -2.0}
-TensegGym/X-v0: {}
-TensegGym/XPaper-v0: {}
-TensegGym/Prism-v0: {}
+
+TensegGym/XPaper-v0:
+  n_envs: 4
+  n_timesteps: 60000
+  policy: MlpPolicy
+  normalize: true
+  env_kwargs: {observation: measurement, estimator: ekf, frame: body}
+  n_steps: 512
+  batch_size: 128
+  n_epochs: 10
+  gamma: 0.98
+  gae_lambda: 0.95
+  learning_rate: 3.0e-4
+  ent_coef: 0.0
+  clip_range: 0.2
+  policy_kwargs: {net_arch: {pi: [], vf: [64, 64]}, log_std_init: -2.0}
+
+TensegGym/Prism-v0:
+  n_envs: 4
+  n_timesteps: 60000
+  policy: MlpPolicy
+  normalize: true
+  env_kwargs: {observation: measurement, estimator: ekf, frame: body}
+  n_steps: 512
+  batch_size: 128
+  n_epochs: 10
+  gamma: 0.98
+  gae_lambda: 0.95
+  learning_rate: 3.0e-4
+  ent_coef: 0.0
+  clip_range: 0.2
+  policy_kwargs: {net_arch: {pi: [], vf: [64, 64]}, log_std_init: -2.0}
+
 TensegGym/Icosahedron-v0:
+  n_envs: 4
+  n_timesteps: 60000
+  policy: MlpPolicy
+  normalize: true
+  env_kwargs: {observation: measurement, estimator: ekf, frame: body}
+  n_steps: 512
+  batch_size: 128
+  n_epochs: 10
+  gamma: 0.98
+  gae_lambda: 0.95
+  learning_rate: 3.0e-4
+  ent_coef: 0.0
+  clip_range: 0.2
   policy_kwargs: {net_arch: {pi: [], vf: [128, 128]}, log_std_init: -2.0}
