@@ -24,17 +24,27 @@ It wraps three numba methods (``Dispatcher.enable_caching``, ``Cache.load_overlo
 ``IndexDataCacheFile._load_index``), process-wide, so other numba users in the process
 get the same fallback; a method numba no longer has is left alone. Everything else
 (where the cache lives, what invalidates it) stays numba's.
+
+Compilation is announced: the first time in a process that numba actually compiles a
+kernel of a watched package (a cache miss: a cold or invalidated cache; cache hits are
+silent), one line goes to stderr (:func:`announce_compilation` sets its text and the
+packages; ``estimators`` by default), and on a terminal a status line names the kernel
+being compiled and the time so far, erased when that compilation ends. Numba's own
+event ``numba:compile`` drives it (it fires on cache misses only).
 """
 
 from __future__ import annotations
 
 import functools
+import sys
+import time
 import warnings
 from typing import Any
 
 from numba.core import caching, dispatcher
+from numba.core import event as numba_event
 
-__all__ = ["NumbaCacheWarning", "install"]
+__all__ = ["CompileAnnouncer", "NumbaCacheWarning", "announce_compilation", "install"]
 
 _MARK = "_tenseg_cache_guard"
 
@@ -120,6 +130,71 @@ def _load_index(original: Any) -> Any:
     return _load_index
 
 
+class CompileAnnouncer(numba_event.Listener):
+    """Listener of numba's ``numba:compile`` events (see the module docstring)."""
+
+    def __init__(self) -> None:
+        self.packages: set[str] = {"estimators"}
+        self.message = "compiling numba kernels, first run only (cached on disk afterwards)"
+        self.announced = False
+        self.compiled = 0
+        self._depth = 0
+        self._start = 0.0
+
+    def _watched(self, event: Any) -> str | None:
+        data = event.data if isinstance(event.data, dict) else {}
+        func = getattr(data.get("dispatcher"), "py_func", None)
+        module = getattr(func, "__module__", "") or ""
+        if module.split(".")[0] not in self.packages:
+            return None
+        return f"{module}.{getattr(func, '__qualname__', '?')}"
+
+    def on_start(self, event: Any) -> None:
+        name = self._watched(event)
+        if name is None:
+            return
+        stream = sys.stderr
+        if not self.announced:
+            self.announced = True
+            self._start = time.perf_counter()
+            text = self.message
+            if _warned_uncached:
+                text = text.replace("first run only", "in every run: no writable cache")
+            print(text, file=stream, flush=True)
+        self._depth += 1
+        self.compiled += 1
+        if _is_terminal(stream):
+            elapsed = time.perf_counter() - self._start
+            stream.write(f"\r  compiling {name} ({self.compiled} kernels, {elapsed:.0f} s)\033[K")
+            stream.flush()
+
+    def on_end(self, event: Any) -> None:
+        if self._watched(event) is None:
+            return
+        self._depth = max(0, self._depth - 1)
+        if self._depth == 0 and _is_terminal(sys.stderr):
+            sys.stderr.write("\r\033[K")
+            sys.stderr.flush()
+
+
+def _is_terminal(stream: Any) -> bool:
+    try:
+        return bool(stream.isatty())
+    except (AttributeError, ValueError):
+        return False
+
+
+#: the process's one announcer (registered by :func:`install`)
+ANNOUNCER = CompileAnnouncer()
+
+
+def announce_compilation(message: str, packages: tuple[str, ...]) -> None:
+    """Set the first-compilation line and add ``packages`` (top-level names) to the
+    packages whose kernels are announced."""
+    ANNOUNCER.message = message
+    ANNOUNCER.packages.update(packages)
+
+
 def install() -> None:
     """Install the fallbacks described in the module docstring (idempotent)."""
     _wrap(dispatcher.Dispatcher, "enable_caching", _enable_caching)
@@ -129,6 +204,9 @@ def install() -> None:
     )
     if index_file is not None:
         _wrap(index_file, "_load_index", _load_index)
+    if not getattr(numba_event, _MARK, False):
+        numba_event.register("numba:compile", ANNOUNCER)
+        setattr(numba_event, _MARK, True)
 
 
 install()

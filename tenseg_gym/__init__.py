@@ -10,7 +10,9 @@ in :mod:`.studies`. Layers, lowest first: ``estimators`` (a separate package) <-
 The first import, ``estimators._numba_cache``, makes numba's on-disk cache of the compiled
 kernels safe to depend on before any kernel is defined: with no writable cache location
 they are compiled in every process (one ``estimators.NumbaCacheWarning``), and a damaged
-cache entry is recompiled instead of raising.
+cache entry is recompiled instead of raising. The first compilation in a process (a cold
+cache: a new install or changed sources) is announced on stderr, once, with the kernel
+being compiled on a terminal (``tenseg warmup`` compiles them all up front).
 """
 
 import estimators._numba_cache  # noqa: F401  (before any @njit(cache=True) below)
@@ -29,6 +31,12 @@ from .physics import (
     load_structure,
     simulate,
     structure_from_dict,
+)
+
+estimators._numba_cache.announce_compilation(
+    "tenseg-gym: compiling kernels, first run only, about 20 s (cached on disk afterwards; "
+    "`tenseg warmup` compiles all of them up front, about 60 s)",
+    ("tenseg_gym", "estimators"),
 )
 
 __all__ = [

@@ -1,10 +1,11 @@
-"""The ``tenseg`` command: ``tenseg paper | bench | train | eval``.
+"""The ``tenseg`` command: ``tenseg paper | bench | train | eval | warmup``.
 
-Each sub-command is a thin layer over a library function: ``paper`` and ``bench`` from
-:mod:`tenseg_gym.studies`, ``train`` and ``eval`` from the ``agents`` package (this CLI
-is the one place where ``tenseg_gym`` reaches up to it; stable-baselines3 and torch
-load only when a command needs them). Bad arguments exit with status 2 and a one-line
-message that lists the valid choices.
+Each sub-command is a thin layer over a library function: ``paper``, ``bench`` and
+``warmup`` from :mod:`tenseg_gym.studies`, ``train`` and ``eval`` from the ``agents``
+package (this CLI is the one place where ``tenseg_gym`` reaches up to it;
+stable-baselines3 and torch load only when a command needs them). Bad arguments exit
+with status 2 and a one-line message that lists the valid choices. Every ``--help``
+lists each flag's choices and default, in plain text.
 """
 
 from __future__ import annotations
@@ -20,8 +21,43 @@ from estimators import available_estimators
 from .envs.registration import ENV_IDS
 from .outputs import OutputPathError
 from .sensing.sensors import SENSOR_NAMES
-from .studies import bench, paper
-from .studies.bench.config import REGIMES, SENSOR_CHOICES, STRUCTURES
+from .studies import bench, paper, warmup
+from .studies.bench.config import (
+    BUILTIN_ESTIMATORS,
+    DEFAULTS,
+    QUICK,
+    REGIMES,
+    SENSOR_CHOICES,
+    STRUCTURES,
+)
+
+DESCRIPTION = (
+    "tenseg-gym: tensegrity simulation, state estimators and Gymnasium envs. "
+    "Sub-commands: paper (the paper's Section VI), bench (estimator benchmark), train "
+    "(stable-baselines3 agent), eval (a policy on an env), warmup (compile the kernels "
+    "now). `tenseg COMMAND --help` lists each command's flags, choices and defaults."
+)
+
+
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Plain-text help that ends every flag's line with its default, as
+    ``argparse.ArgumentDefaultsHelpFormatter`` does, but only for a real default (not
+    None or False) and not when the help already says it."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        if (
+            "%(default)" in text
+            or "(default" in text
+            or default is None
+            or default is False
+            or default is argparse.SUPPRESS
+            or not action.option_strings
+        ):
+            return text
+        return f"{text} (default: %(default)s)"
+
 
 #: sub-command -> its ``run(args) -> int``
 COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
@@ -29,6 +65,7 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "bench": bench.run,
     "train": run_train,
     "eval": run_eval,
+    "warmup": warmup.run,
 }
 
 
@@ -75,115 +112,237 @@ def _choice_list(choices: Sequence[str], what: str):
             )
         return items
 
+    parse.choices = tuple(choices)  # type: ignore[attr-defined]  (for help and its test)
     return parse
 
 
+def _command(commands, name: str, summary: str, description: str) -> argparse.ArgumentParser:
+    return commands.add_parser(
+        name, help=summary, description=description, formatter_class=HelpFormatter
+    )
+
+
 def _add_paper(commands) -> None:
-    paper = commands.add_parser("paper", help="reproduce the paper's Section VI (Fig. 2)")
-    paper.add_argument("--out", default="out/paper", help="output folder (default out/paper)")
-    paper.add_argument("--json", default=None, help="JSON file (default OUT/paper.json)")
-    paper.add_argument(
-        "--t-final", type=_positive_float, default=20.0, help="horizon in s (default 20)"
+    paper = _command(
+        commands,
+        "paper",
+        "reproduce the paper's Section VI (Fig. 2)",
+        "Reproduce Section VI of 'State Observer for Tensegrity Structures': the planar X, "
+        "the observer's error norm |e(t)| (Fig. 2) and the eigenvalues of A - L C.",
     )
-    paper.add_argument(
-        "--dt", type=_positive_float, default=0.01, help="output step in s (default 0.01)"
-    )
+    paper.add_argument("--out", default="out/paper", help="output folder")
+    paper.add_argument("--json", default=None, help="JSON file (default: OUT/paper.json)")
+    paper.add_argument("--t-final", type=_positive_float, default=20.0, help="horizon, s")
+    paper.add_argument("--dt", type=_positive_float, default=0.01, help="output step, s")
     paper.add_argument(
         "--basis",
         choices=["canonical", "orth"],
         default="canonical",
-        help="basis N of col(D): canonical (Loewdin, the same on every machine; default) or "
-        "orth (the paper's orth(D), which changes with the BLAS kernel)",
+        help="basis N of col(D): canonical (Loewdin, the same on every machine) or orth "
+        "(the paper's orth(D), which changes with the BLAS kernel)",
     )
 
 
+def _list_help(text: str, choices: Sequence[str], default: str) -> str:
+    return f"{text}, comma-separated, from: {', '.join(choices)} (default: {default})"
+
+
 def _add_bench(commands) -> None:
-    bench = commands.add_parser("bench", help="compare state estimators over scenarios")
-    bench.add_argument("--quick", action="store_true", help="small preset (< 1 min on 2 cores)")
+    default_structures = ", ".join(f"{s}" for s in ("x-paper", "x", "prism"))
+    bench = _command(
+        commands,
+        "bench",
+        "compare state estimators over scenarios",
+        "Monte Carlo benchmark of state estimators on tensegrity structures: per "
+        "scenario (structure, sensor, regime, noise), M seeded runs of T steps, every "
+        "estimator on the same truth. Prints a table that fits 100 columns (--wide: all "
+        "columns); --json and --csv hold every metric.",
+    )
+    bench.add_argument(
+        "--quick",
+        action="store_true",
+        help=f"small preset: {', '.join(QUICK['structures'])} with "
+        f"{', '.join(QUICK['sensors'])}, M = {QUICK['seeds']}, T = {QUICK['steps']} "
+        "(under a minute on 2 cores)",
+    )
     bench.add_argument(
         "--structures",
         type=_choice_list(STRUCTURES, "structure"),
-        help=f"comma-separated, from: {', '.join(STRUCTURES)}",
+        help=_list_help(
+            "structures",
+            STRUCTURES,
+            f"{default_structures}; --quick: {', '.join(QUICK['structures'])}",
+        ),
     )
     bench.add_argument(
         "--sensors",
         type=_choice_list(SENSOR_CHOICES, "sensor"),
-        help="comma-separated, from: "
-        + "; ".join(f"{name} ({SENSOR_NAMES[name]})" for name in SENSOR_CHOICES),
+        help=_list_help(
+            "sensors ("
+            + "; ".join(f"{name}: {SENSOR_NAMES[name]}" for name in SENSOR_CHOICES)
+            + ")",
+            SENSOR_CHOICES,
+            "the sensors of each structure's default scenarios",
+        ),
     )
     bench.add_argument(
         "--regimes",
         type=_choice_list(REGIMES, "regime"),
-        help=f"comma-separated, from: {', '.join(REGIMES)}",
+        help=_list_help("regimes", REGIMES, ", ".join(REGIMES)),
     )
     bench.add_argument(
         "--estimators",
         type=_choice_list(available_estimators(), "estimator"),
-        help=f"comma-separated, from: {', '.join(available_estimators())}",
+        help=_list_help("estimators", available_estimators(), ", ".join(BUILTIN_ESTIMATORS)),
     )
-    bench.add_argument("--seeds", type=_positive_int, help="Monte Carlo runs per cell (M)")
-    bench.add_argument("--steps", type=_positive_int, help="estimator steps per run")
     bench.add_argument(
-        "--noise", type=float, nargs="+", help="measurement noise levels (sensor units)"
+        "--seeds",
+        type=_positive_int,
+        help=f"Monte Carlo runs per cell, M (default: {DEFAULTS['seeds']}; --quick: "
+        f"{QUICK['seeds']})",
+    )
+    bench.add_argument(
+        "--steps",
+        type=_positive_int,
+        help=f"estimator steps per run, T (default: {DEFAULTS['steps']}; --quick: "
+        f"{QUICK['steps']})",
+    )
+    bench.add_argument(
+        "--noise",
+        type=float,
+        nargs="+",
+        help="measurement noise std levels, m (default: "
+        + " ".join(f"{v:g}" for v in DEFAULTS["noise"])
+        + ")",
     )
     bench.add_argument(
         "--jobs",
         type=_positive_int,
         default=None,
-        help="worker processes (default: the CPU count, at most 8; results do not depend on it)",
+        help="worker processes; results do not depend on it (default: the CPU count, at most 8)",
     )
-    bench.add_argument("--json", default=None, help="write results as JSON")
-    bench.add_argument("--csv", default=None, help="write results as CSV")
-    bench.add_argument("--plot", default=None, help="write plots to this folder")
+    bench.add_argument(
+        "--wide", action="store_true", help="print every column (needs ~170 columns)"
+    )
+    bench.add_argument("--json", default=None, help="write every metric as JSON to this file")
+    bench.add_argument("--csv", default=None, help="write every metric as CSV to this file")
+    bench.add_argument("--plot", default=None, help="write PNG plots to this folder")
 
 
 def _add_agents(commands) -> None:
     env_ids = list(ENV_IDS)
     estimators = available_estimators()
-    train = commands.add_parser("train", help="train a stable-baselines3 agent")
-    train.add_argument("--env", required=True, choices=env_ids)
-    train.add_argument("--estimator", choices=estimators, default=None)
-    train.add_argument("--observation", choices=["measurement", "state"], default="measurement")
+    train = _command(
+        commands,
+        "train",
+        "train a stable-baselines3 agent",
+        "Train PPO or SAC on a tenseg-gym env. Settings not given on the command line come "
+        "from the env's entry in agents/hyperparams/ALGO.yaml (RL Zoo's format, the file "
+        "`python -m rl_zoo3.train -conf` reads): n_timesteps, n_envs, env_kwargs (the "
+        "observation: the EKF's estimate in the body frame) and the algorithm's "
+        "arguments. Writes model.zip, config.json, normalization.json and monitor logs.",
+    )
+    train.add_argument("--env", required=True, choices=env_ids, help="environment ID")
+    train.add_argument(
+        "--algo", choices=["ppo", "sac"], default="ppo", help="stable-baselines3 algorithm"
+    )
+    train.add_argument(
+        "--estimator",
+        choices=[*estimators, "none"],
+        default=None,
+        help="observe this estimator's state estimate; none: no estimator (default: the "
+        "hyperparameter file's env_kwargs, ekf)",
+    )
+    train.add_argument(
+        "--observation",
+        choices=["measurement", "state"],
+        default=None,
+        help="what the env gives: measurement (sensor readings, or the estimate under "
+        "--estimator) or state (the true state) (default: the file's env_kwargs when no "
+        "observation flag is given, else measurement)",
+    )
     train.add_argument(
         "--frame",
         choices=["world", "body"],
         default=None,
-        help="frame of a state observation (default: body for a state or an estimate)",
+        help="frame of a state observation or estimate (default: the file's env_kwargs, "
+        "else body for a state or an estimate and world for readings)",
     )
-    train.add_argument("--algo", choices=["ppo", "sac"], default="ppo")
-    train.add_argument("--steps", type=_positive_int, default=100_000)
-    train.add_argument("--seed", type=_nonnegative_int, default=0)
+    train.add_argument(
+        "--steps",
+        type=_positive_int,
+        default=None,
+        help="environment steps to train (default: the file's n_timesteps)",
+    )
+    train.add_argument("--seed", type=_nonnegative_int, default=0, help="random seed")
     train.add_argument("--out", required=True, help="output folder (must be empty or new)")
     train.add_argument("--overwrite", action="store_true", help="replace an earlier run in --out")
-    train.add_argument("--n-envs", type=_positive_int, default=None, help="parallel envs")
+    train.add_argument(
+        "--n-envs",
+        type=_positive_int,
+        default=None,
+        help="parallel envs (default: the file's n_envs)",
+    )
     train.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
-    evaluate = commands.add_parser("eval", help="evaluate a policy on an env")
-    evaluate.add_argument("--env", required=True, choices=env_ids)
-    evaluate.add_argument(
-        "--policy", required=True, help="lqg | lqr-state | pd | zero | random | a trained-model DIR"
+    evaluate = _command(
+        commands,
+        "eval",
+        "evaluate a policy on an env",
+        "Mean and spread of the return and the final shape error of a policy over "
+        "seeded episodes. POLICY: a scripted controller or a run folder of `tenseg "
+        "train` or of RL Zoo (logs/ppo/TensegGym-X-v0_1), read without running code "
+        "from it.",
     )
-    evaluate.add_argument("--estimator", choices=estimators, default=None)
-    evaluate.add_argument("--episodes", type=_positive_int, default=10)
+    evaluate.add_argument("--env", required=True, choices=env_ids, help="environment ID")
+    evaluate.add_argument(
+        "--policy",
+        required=True,
+        help="lqg (LQR on the EKF estimate) | lqr-state | pd | zero | random | a "
+        "`tenseg train --out` folder | an RL Zoo run folder",
+    )
+    evaluate.add_argument(
+        "--estimator",
+        choices=estimators,
+        default=None,
+        help="estimator to observe through (default: the policy's own: ekf for lqg and "
+        "pd, the run's for a trained model, none otherwise)",
+    )
+    evaluate.add_argument("--episodes", type=_positive_int, default=10, help="episodes")
     evaluate.add_argument(
         "--seed", type=_nonnegative_int, default=1000, help="episode i resets with seed + i"
     )
     evaluate.add_argument(
         "--trust-pickle",
         action="store_true",
-        help="also read an old run folder's vecnormalize.pkl (a pickle runs code: only for "
-        "folders whose origin you trust)",
+        help="also read a pickled vecnormalize.pkl (an RL Zoo run, or a tenseg-gym 0.1 "
+        "folder); a pickle runs code: only for folders whose origin you trust",
     )
-    evaluate.add_argument("--json", default=None)
+    evaluate.add_argument("--json", default=None, help="write the results as JSON to this file")
     evaluate.add_argument("--video", default=None, help="record videos into this folder")
 
 
+def _add_warmup(commands) -> None:
+    command = _command(
+        commands,
+        "warmup",
+        "compile the numba kernels now (first run only)",
+        "Compile every numba kernel the envs, estimators and bench use, and cache them on "
+        "disk, so that no later command pays the compilation (about "
+        f"{warmup.ABOUT_SECONDS} s on 2 cores, once per install).",
+    )
+    command.add_argument("--quiet", action="store_true", help="no progress output")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="tenseg", description=__doc__.splitlines()[0])
-    commands = parser.add_subparsers(dest="command", required=True)
+    parser = argparse.ArgumentParser(
+        prog="tenseg", description=DESCRIPTION, formatter_class=HelpFormatter
+    )
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _add_paper(commands)
     _add_bench(commands)
     _add_agents(commands)
+    _add_warmup(commands)
     return parser
 
 
