@@ -96,7 +96,7 @@ def probe() -> dict:
             "closed_loop": [[v.real, v.imag] for v in study.closed_loop_eigenvalues],
             "error_norm": study.error_norm.tolist(),
         },
-        "bench": {row["estimator"]: [row["rmse"], row["rmse_position"]] for row in rows},
+        "bench": {row["estimator"]: [row["rmse"], row["rmse_position_mm"]] for row in rows},
         "models": models,
     }
 

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from rich.console import Console
 
-from tenseg_gym.cli import main
+from tenseg_gym.cli import build_parser, main
 from tenseg_gym.studies.bench import Cell, Task, aggregate, render_table, run_task
 from tenseg_gym.studies.bench import config as bench_config
 from tenseg_gym.studies.bench.report import efficiency_text
@@ -27,10 +27,10 @@ REQUIRED = (
     "regime",
     "estimator",
     "rmse",
-    "rmse_position",
+    "rmse_position_mm",
     "rmse_shape",
     "rmse_bound",
-    "rmse_position_bound",
+    "rmse_position_bound_mm",
     "rmse_shape_bound",
     "efficiency",
     "efficiency_position",
@@ -110,8 +110,8 @@ def test_quick_preset_reports_the_bound_and_every_efficiency(quick):
             continue
         by_cell.setdefault((row["structure"], row["sensor"], row["regime"]), []).append(row)
         assert row["unobservable_dim"] == 0  # delta12 and all-distances see the pose
-        for metric in ("", "_position", "_shape"):
-            bound, error = row[f"rmse{metric}_bound"], row[f"rmse{metric}"]
+        for metric, unit in (("", ""), ("_position", "_mm"), ("_shape", "")):
+            bound, error = row[f"rmse{metric}_bound{unit}"], row[f"rmse{metric}{unit}"]
             assert bound is not None and bound > 0, (row["estimator"], metric)
             assert row[f"efficiency{metric}"] == pytest.approx(bound / error, rel=1e-12)
         assert row["efficiency_se"] > 0
@@ -123,7 +123,7 @@ def test_quick_preset_reports_the_bound_and_every_efficiency(quick):
     # the CSV carries the same numbers
     assert len(quick["csv"]) == len(rows)
     for line, row in zip(quick["csv"], rows, strict=True):
-        for key in ("rmse_bound", "rmse_position_bound", "efficiency"):
+        for key in ("rmse_bound", "rmse_position_bound_mm", "efficiency"):
             value = row[key]
             assert line[key] == ("" if value is None else str(value)), key
 
@@ -131,8 +131,8 @@ def test_quick_preset_reports_the_bound_and_every_efficiency(quick):
 def test_table_has_one_efficiency_column_filled_for_every_row(quick):
     table = render_table(quick["rows"], quick["config"])
     headers = [str(column.header) for column in table.columns]
-    assert headers.count("eff") == 1
-    cells = list(table.columns[headers.index("eff")].cells)
+    assert headers.count("eff\nratio") == 1
+    cells = list(table.columns[headers.index("eff\nratio")].cells)
     assert len(cells) == len(quick["rows"])
     assert all(cell != "-" for cell in cells)
 
@@ -150,7 +150,7 @@ def test_orientation_unobservable_bench_rows_have_no_finite_world_bound(tmp_path
     for row in rows:
         assert row["unobservable_dim"] >= 1
         assert row["rmse_bound"] is None and row["efficiency"] is None
-        assert row["rmse_position_bound"] is None and row["efficiency_position"] is None
+        assert row["rmse_position_bound_mm"] is None and row["efficiency_position"] is None
         assert row["rmse_shape_bound"] > 0 and row["efficiency_shape"] > 0
         assert efficiency_text(row).startswith(f"{row['efficiency_shape']:.2f}* ±")
     console = Console(width=250, record=True)
@@ -294,3 +294,90 @@ def test_ctrl_c_keeps_the_finished_runs(tmp_path, quick):
     assert data["config"]["complete"] is False
     assert 0 < data["config"]["finished_runs"] < 240
     assert data["rows"] and all(1 <= row["runs"] <= 10 for row in data["rows"])
+
+
+def _worst_case_rows(config: bench_config.BenchConfig, template: dict) -> list[dict]:
+    """Rows for every cell and estimator of ``config`` with the widest values a run gives:
+    a diverged-size RMSE, a far-off ANEES, a 5-digit time, a shape-only efficiency, and
+    errors (long notes)."""
+    rows = []
+    for i, cell in enumerate(config.cells()):
+        for j, name in enumerate(config.estimators):
+            row = dict(template, structure=cell.structure, sensor=cell.sensor,
+                       regime=cell.regime, noise_m=cell.noise, estimator=name)  # fmt: skip
+            row.update(rmse_position_mm=12345.678, anees=7.88e6, us_per_step=64490.0,
+                       anees_band=[7.6912, 17.345], anees_inside_fraction=0.8947,
+                       anees_inside=False, diverged_fraction=1.0)  # fmt: skip
+            if j == 1:
+                row.update(efficiency=None, efficiency_se=None, efficiency_shape=1.2345,
+                           efficiency_shape_se=0.123)  # fmt: skip
+            if (i + j) % 7 == 0:
+                row["error"] = "3 runs failed: " + "a long reason that goes on " * 4
+            rows.append(row)
+    return rows
+
+
+@pytest.mark.parametrize("flags", [[], ["--quick"]])
+def test_table_fits_100_columns_without_cutting_a_number(quick, flags):
+    args = build_parser().parse_args(["bench", *flags])
+    config = bench_config.resolve_config(args)
+    rows = _worst_case_rows(config, quick["rows"][1])
+    data = {**quick["config"], **config.to_json(), "elapsed_s": 75.1}
+    console = Console(width=100, record=True)
+    console.print(render_table(rows, data))
+    text = console.export_text()
+    assert "…" not in text  # rich's mark of a cut cell
+    assert max(len(line) for line in text.splitlines()) <= 100
+    for number in ("12345.68", "8e+06", "64490", "7.69-17.3", "0.89 low", "1.23* ±0.12", "1.00"):
+        assert number in text, number
+    words = text.split()
+    for structure, sensor in config.scenarios:
+        assert structure in words and sensor in words, (structure, sensor)
+    assert f"tenseg bench ({config.preset})" in text
+    # the real quick run too, as printed
+    console = Console(width=100, record=True)
+    console.print(render_table(quick["rows"], quick["config"]))
+    assert "…" not in console.export_text()
+
+
+def test_table_units_match_the_json_and_csv_fields(quick):
+    table = render_table(quick["rows"], quick["config"])
+    headers = [str(column.header) for column in table.columns]
+    assert "RMSE pos\nmm" in headers
+    row, line = quick["rows"][0], quick["csv"][0]
+    assert float(line["rmse_position_mm"]) == pytest.approx(row["rmse_position_mm"])
+    cells = list(table.columns[headers.index("RMSE pos\nmm")].cells)
+    assert cells[0] == f"{row['rmse_position_mm']:.2f}"
+    assert "rmse_position" not in row and "noise" not in row and row["noise_m"] == 0.005
+    assert quick["config"]["noise_m"] == [0.005]
+    for column in table.columns:  # every header names a unit, or is a label
+        header = str(column.header)
+        assert column.justify == "left" or "\n" in header, header
+    wide = render_table(quick["rows"], quick["config"], wide=True)
+    assert len(wide.columns) > len(table.columns)
+
+
+def test_in_band_column_is_the_fraction_the_flag_is_computed_from(quick):
+    table = render_table(quick["rows"], quick["config"])
+    headers = [str(column.header) for column in table.columns]
+    cells = list(table.columns[headers.index("in band\nfrac")].cells)
+    for row, cell in zip(quick["rows"], cells, strict=True):
+        if row["anees_inside"] is None:
+            assert cell == "-"
+            continue
+        shown = float(cell.split()[0])
+        assert shown == pytest.approx(row["anees_inside_fraction"], abs=0.005)
+        assert cell.endswith("low") == (not row["anees_inside"])
+        # the flag's rule, applied to the printed fraction, agrees with the flag (the
+        # fraction is a multiple of 1/(T+1): never within 0.005 of the 0.9 threshold)
+        assert (shown >= bench_config.ANEES_INSIDE_RULE) == row["anees_inside"]
+
+
+@pytest.mark.parametrize(
+    "flags, preset",
+    [([], "default"), (["--quick"], "quick"), (["--seeds", "2"], "custom"),
+     (["--quick", "--estimators", "ekf"], "quick, modified")],
+)  # fmt: skip
+def test_title_says_default_only_when_nothing_was_changed(flags, preset):
+    config = bench_config.resolve_config(build_parser().parse_args(["bench", *flags]))
+    assert config.preset == preset

@@ -77,11 +77,12 @@ def run(args: argparse.Namespace) -> int:
     data["config"]["command"] = command_line(args)
     data["config"]["cpus"] = os.cpu_count()
     complete = data["config"]["complete"]
+    wide = bool(getattr(args, "wide", False))
     console = Console()
     if not console.is_terminal:
-        console = Console(width=200)
+        console = Console(width=200 if wide else 100)
     if data["rows"]:
-        console.print(render_table(data["rows"], data["config"]))
+        console.print(render_table(data["rows"], data["config"], wide=wide))
     if not complete:
         print(
             f"tenseg bench: interrupted: {data['config']['finished_runs']} runs had finished; "

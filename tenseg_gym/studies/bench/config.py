@@ -69,7 +69,7 @@ x[k|k] (after the update with y_k; for luenberger, its estimate at t_k):
   units: m and m/s);
 * ``rmse_tail`` -- the same over the second half of the run only (k >= T/2): the
   error after the start-up transient;
-* ``rmse_position`` -- m, RMS distance between estimated and true node positions
+* ``rmse_position_mm`` -- mm, RMS distance between estimated and true node positions
   relative to the centre of mass: sqrt(mean over runs, steps and nodes of
   ||r_hat_i - r_i||^2), both through ``model.position_map``;
 * ``rmse_shape`` -- the error of the rigid-motion-invariant shape
@@ -77,7 +77,7 @@ x[k|k] (after the update with y_k; for luenberger, its estimate at t_k):
   m/s): sqrt(mean over runs, steps and node pairs of (d_hat - d)^2 + (d_dot_hat -
   d_dot)^2), mixed units like ``rmse``. In ``linear`` the shape is linearised at the
   linearisation point, as the plant is: ds/dx(x_ref) (x_hat - x);
-* ``rmse_bound``, ``rmse_position_bound``, ``rmse_shape_bound`` -- the posterior
+* ``rmse_bound``, ``rmse_position_bound_mm``, ``rmse_shape_bound`` -- the posterior
   Cramér-Rao bound (``estimators.pcrb``) of the same three quantities, same units:
   sqrt(mean over the same runs and steps of trace B_k), with B_k the covariance-form
   PCRB after the reading y_k along each run's own truth (the plant's Jacobians at the
@@ -111,7 +111,7 @@ x[k|k] (after the update with y_k; for luenberger, its estimate at t_k):
 * ``diverged_fraction`` -- fraction of runs that diverged: a non-finite estimate, an
   exception inside the estimator, or an error norm ||x_hat_k - x_k|| above
   ``DIVERGE_FACTOR`` x (sqrt(trace P0) + max_k ||x_k - x_ref||), i.e. far worse than
-  not estimating at all. Diverged runs are excluded from rmse, rmse_position, anees
+  not estimating at all. Diverged runs are excluded from rmse, rmse_position_mm, anees
   and nis (null when every run diverged);
 * ``us_per_step`` -- microseconds of wall time in the estimator's ``update`` +
   ``predict`` only (``time.perf_counter``), mean per step.
@@ -173,19 +173,24 @@ QUICK = {
     "steps": 60,
     "noise": [0.005],
 }
+#: the selection flags: a preset is reported by name only when none of them is given
+SELECTION_FLAGS = ("structures", "sensors", "regimes", "estimators", "seeds", "steps", "noise")
 
+#: a row's fields (JSON and CSV; the table shows the same units): a field with a unit
+#: names it (``_m``, ``_mm``, ``us_``); ``rmse``, ``rmse_tail``, ``rmse_shape`` and their
+#: bounds mix m and m/s (state x = [z, z_dot]); fractions are in [0, 1]
 ROW_FIELDS = (
     "structure",
     "sensor",
     "regime",
-    "noise",
+    "noise_m",
     "estimator",
     "rmse",
-    "rmse_position",
+    "rmse_position_mm",
     "rmse_tail",
     "rmse_shape",
     "rmse_bound",
-    "rmse_position_bound",
+    "rmse_position_bound_mm",
     "rmse_shape_bound",
     "efficiency",
     "efficiency_position",
@@ -251,6 +256,7 @@ class BenchConfig:
     steps: int
     noise: list[float]
     jobs: int = 1
+    #: "default" / "quick" (unchanged), "quick, modified" or "custom" (see preset_name)
     preset: str = "default"
 
     def cells(self) -> list[Cell]:
@@ -263,6 +269,7 @@ class BenchConfig:
 
     def to_json(self) -> dict:
         data = asdict(self)
+        data["noise_m"] = data.pop("noise")
         data["scenarios"] = [list(pair) for pair in self.scenarios]
         cells = self.cells()
         data["budget"] = {
@@ -320,8 +327,17 @@ def resolve_config(args: argparse.Namespace) -> BenchConfig:
         steps=int(args.steps or preset["steps"]),
         noise=[float(v) for v in noise],
         jobs=int(getattr(args, "jobs", None) or default_jobs()),
-        preset="quick" if getattr(args, "quick", False) else "default",
+        preset=preset_name(args),
     )
+
+
+def preset_name(args: argparse.Namespace) -> str:
+    """``"default"`` or ``"quick"`` when that preset ran unchanged; ``"quick, modified"``
+    or ``"custom"`` when a selection flag changed it."""
+    quick = getattr(args, "quick", False)
+    if any(getattr(args, flag, None) for flag in SELECTION_FLAGS):
+        return "quick, modified" if quick else "custom"
+    return "quick" if quick else "default"
 
 
 def command_line(args: argparse.Namespace) -> str:

@@ -9,10 +9,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from rich import box
+from rich.markup import escape
 from rich.table import Table
+from rich.text import Text
 
 from ... import outputs
-from .config import ROW_FIELDS
+from .config import ANEES_INSIDE_RULE, ROW_FIELDS, SAMPLE_TIME
 
 
 def _fmt(value: Any, spec: str = ".3g") -> str:
@@ -21,14 +24,15 @@ def _fmt(value: Any, spec: str = ".3g") -> str:
     return format(value, spec)
 
 
-def _note(error: str | None) -> str:
-    """A short table note for a row's error (the JSON keeps the full text)."""
+def _note(error: str | None, limit: int = 48) -> str:
+    """A table note for a row's error, at most ``limit`` characters (the JSON keeps the
+    full text)."""
     if not error:
         return ""
     prefix = error.split(":")[0] + ": " if error[0].isdigit() else ""
     if "Riccati" in error or "detectable" in error:
         return prefix + "no stabilising Riccati gain (undetectable)"
-    return error if len(error) <= 48 else error[:45] + "..."
+    return error if len(error) <= limit else error[: limit - 3] + "..."
 
 
 def efficiency_text(row: dict) -> str:
@@ -43,68 +47,153 @@ def efficiency_text(row: dict) -> str:
     return "-"
 
 
-def render_table(rows: Sequence[dict], config: dict):
-    """A rich Table of the rows."""
+#: the table's columns: (key, header with unit, justify, wide only); numeric columns
+#: (right-justified) never wrap, so rich narrows the label columns instead
+COLUMNS: tuple[tuple[str, str, str, bool], ...] = (
+    ("scenario", "structure\nsensor", "left", False),
+    ("regime", "regime", "left", False),
+    ("noise", "noise\nm", "right", True),  # else in the title (one level) or shown (more)
+    ("estimator", "estimator", "left", False),
+    ("rmse", "RMSE x\nm, m/s", "right", True),
+    ("position", "RMSE pos\nmm", "right", False),
+    ("tail", "RMSE tail\nm, m/s", "right", True),
+    ("efficiency", "eff\nratio", "right", False),
+    ("anees", "ANEES\nratio", "right", False),
+    ("band", "95% band\nratio", "right", False),
+    ("inside", "in band\nfrac", "right", False),
+    ("nis", "NIS/p\nratio", "right", True),
+    ("diverged", "div\nfrac", "right", False),
+    ("slack", "slack\nfrac", "right", True),
+    ("us", "time\nµs/step", "right", False),
+    ("note", "note", "left", True),
+)
+
+
+def _compact(value: float | None) -> str:
+    """A ratio in at most 5 characters: 3 significant digits below 1000, else 8e+06."""
+    if value is None:
+        return "-"
+    return format(value, ".3g") if abs(value) < 999.5 else format(value, ".0e")
+
+
+LEGEND = (
+    "RMSE pos: node positions relative to the centre of mass, mm. eff: PCRB / RMSE of "
+    "the state x (1 = at the bound) ± its Monte Carlo standard error; * = of the shape "
+    "(node-pair distances and rates), where the orientation is unobservable. ANEES: mean "
+    "over steps of the runs' average NEES (consistent: about dim x); 95% band: of one "
+    "step's ANEES (chi-square, dim x, M runs); in band: fraction of steps whose ANEES "
+    "lies in that band (a consistent filter: ~0.95; 'low' marks < {rule:g}). div: "
+    "fraction of runs that diverged. us/step: estimator update + predict, µs, compiled "
+    "kernels warmed first. --json/--csv hold every metric."
+)
+WIDE_LEGEND = (
+    " RMSE x, RMSE tail (second half of the run): minimal state x = [z, z_dot], m and m/s. "
+    "NIS/p: mean NIS over its degrees of freedom (consistent: 1). slack: fraction of "
+    "steps with a slack cable."
+)
+
+
+def _band_text(band: Sequence[float] | None) -> str:
+    return "-" if band is None else f"{_compact(band[0])}-{_compact(band[1])}"
+
+
+def _inside_text(row: dict) -> str:
+    """The in-band fraction of the steps, marked 'low' when it misses the rule."""
+    fraction = row.get("anees_inside_fraction")
+    if fraction is None:
+        return "-"
+    return f"{fraction:.2f}" + ("" if row.get("anees_inside") else " low")
+
+
+def table_title(config: dict) -> str:
+    """The table's title: the preset (named only when it ran unchanged), M, T, cells,
+    the noise level when there is one, and the elapsed time."""
     budget = config["budget"]
-    title = (
-        f"tenseg bench ({config['preset']}): M = {config['seeds']} seeds, T = {config['steps']} "
-        f"steps, {budget['cells']} cells, {config.get('elapsed_s', '?')} s"
-    )
-    caption = (
-        "eff = PCRB / RMSE of x (1: at the limit) ± its Monte Carlo standard error; * = of "
-        "the shape (pair distances and rates), where the orientation is unobservable and the "
-        "bound of x infinite"
-    )
-    table = Table(title=title, caption=caption, show_lines=False)
-    for name, justify in [
-        ("structure", "left"),
-        ("sensor", "left"),
-        ("regime", "left"),
-        ("noise", "right"),
-        ("estimator", "left"),
-        ("RMSE x", "right"),
-        ("RMSE pos mm", "right"),
-        ("RMSE tail", "right"),
-        ("eff", "right"),
-        ("ANEES", "right"),
-        ("band", "right"),
-        ("in", "center"),
-        ("NIS/p", "right"),
-        ("div", "right"),
-        ("slack", "right"),
-        ("us/step", "right"),
-        ("note", "left"),
-    ]:
-        table.add_column(name, justify=justify)
+    noise = config.get("noise_m") or []
+    parts = [
+        f"tenseg bench ({config['preset']})",
+        f"M = {config['seeds']} runs",
+        f"T = {config['steps']} steps",
+        f"{budget['cells']} cells",
+    ]
+    if len(noise) == 1:
+        parts.append(f"noise {noise[0]:g} m")
+    parts.append(f"{config.get('elapsed_s', '?')} s")
+    return ", ".join(parts)
+
+
+def _cells(row: dict, note: str) -> dict[str, str]:
+    nis = row["nis"] / row["nis_dof"] if row["nis"] is not None and row["nis_dof"] else None
+    return {
+        "scenario": f"{row['structure']} {row['sensor']}",
+        "regime": row["regime"],
+        "noise": _fmt(row["noise_m"], "g"),
+        "estimator": row["estimator"],
+        "rmse": _fmt(row["rmse"], ".4f"),
+        "position": _fmt(row["rmse_position_mm"], ".2f"),
+        "tail": _fmt(row["rmse_tail"], ".4f"),
+        "efficiency": efficiency_text(row),
+        "anees": _compact(row["anees"]),
+        "band": _band_text(row["anees_band"]),
+        "inside": _inside_text(row),
+        "nis": _compact(nis),
+        "diverged": _fmt(row["diverged_fraction"], ".2f"),
+        "slack": _fmt(row["slack_fraction"], ".2f"),
+        "us": _fmt(row["us_per_step"], ".0f"),
+        "note": note,
+    }
+
+
+def render_table(rows: Sequence[dict], config: dict, wide: bool = False) -> Table:
+    """A rich Table of the rows: by default the columns that fit a 100-column terminal
+    (numbers never wrap or get cut; long notes become numbered footnotes), with a legend
+    below; ``wide``: every column. Units are in the headers and are those of the JSON
+    and CSV fields."""
+    several_noises = len(config.get("noise_m") or []) > 1
+    columns = [
+        (key, header, justify)
+        for key, header, justify, wide_only in COLUMNS
+        if wide or not wide_only or (key == "noise" and several_noises)
+    ]
+    cells = []
+    notes: list[str] = []
     previous = None
     for row in rows:
-        scenario = (row["structure"], row["sensor"], row["regime"], row["noise"])
-        if previous is not None and scenario[:2] != previous[:2]:
-            table.add_section()
-        previous = scenario
-        band = row["anees_band"]
-        inside = row["anees_inside"]
-        nis = row["nis"] / row["nis_dof"] if row["nis"] is not None and row["nis_dof"] else None
-        pos = row["rmse_position"] * 1e3 if row["rmse_position"] is not None else None
-        table.add_row(
-            row["structure"],
-            row["sensor"],
-            row["regime"],
-            _fmt(row["noise"], "g"),
-            row["estimator"],
-            _fmt(row["rmse"], ".4f"),
-            _fmt(pos, ".2f"),
-            _fmt(row["rmse_tail"], ".4f"),
-            efficiency_text(row),
-            _fmt(row["anees"], ".3g"),
-            "-" if band is None else f"{band[0]:.2f}-{band[1]:.2f}",
-            "-" if inside is None else ("yes" if inside else "no"),
-            _fmt(nis, ".3g"),
-            _fmt(row["diverged_fraction"], ".2f"),
-            _fmt(row["slack_fraction"], ".2f"),
-            _fmt(row["us_per_step"], ".0f"),
-            _note(row["error"]),
+        note = _note(row["error"])
+        values = _cells(row, escape(note))
+        if note and not wide:
+            notes.append(_note(row["error"], limit=160))
+            values["estimator"] += f" [{len(notes)}]"
+        section = (row["structure"], row["sensor"])
+        cells.append((section != previous and previous is not None, values))
+        if section == previous:
+            values["scenario"] = ""  # named once per section
+        previous = section
+    caption = LEGEND.format(rule=ANEES_INSIDE_RULE) + (WIDE_LEGEND if wide else "")
+    caption += "".join(f"  [{i}] {text.rstrip('.')}." for i, text in enumerate(notes, start=1))
+    table = Table(
+        title=table_title(config),
+        caption=Text(caption),
+        caption_justify="left",
+        box=box.SIMPLE_HEAD,
+        show_edge=False,
+        pad_edge=False,
+        collapse_padding=True,
+    )
+    for key, header, justify in columns:
+        # exact widths: a number's full text, a label's longest word (labels wrap at spaces)
+        texts = [values[key] for _, values in cells]
+        if justify == "right" or key == "note":  # (notes: only in --wide)
+            width = max(len(text) for text in [*texts, *header.split("\n")])
+        else:
+            width = max(len(word) for text in [*texts, header] for word in text.split())
+        table.add_column(
+            header, justify=justify, no_wrap=justify == "right", overflow="fold", width=width
         )
+    for new_section, values in cells:
+        if new_section:
+            table.add_section()
+        table.add_row(*(values[key] for key, _, _ in columns))
     return table
 
 
@@ -144,6 +233,20 @@ def _rms_band(runs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return rms, low, high
 
 
+def scenario_title(cell: Any) -> str:
+    """A plot title that says what each number is, e.g. "x, sensor cable-lengths,
+    regime large, noise 0.005 m, dt 0.02 s"."""
+    return (
+        f"{cell.structure}, sensor {cell.sensor}, regime {cell.regime}, noise {cell.noise:g} m, "
+        f"dt {SAMPLE_TIME[cell.structure]:g} s"
+    )
+
+
+def _scenario_key(row: dict, several_noises: bool) -> str:
+    key = f"{row['structure']}\n{row['sensor']}\n{row['regime']}"
+    return key + (f"\n{row['noise_m']:g} m" if several_noises else "")
+
+
 def write_plots(folder: Path, data: dict) -> list[Path]:
     """One PNG per scenario and rmse.png.
 
@@ -165,8 +268,8 @@ def write_plots(folder: Path, data: dict) -> list[Path]:
         fig = Figure(figsize=(10.5, 3.8))
         axes = fig.subplots(1, 2)
         for ax, kind, ylabel in (
-            (axes[0], "state", "state error norm (x units)"),
-            (axes[1], "shape", "shape error per pair (m, m/s)"),
+            (axes[0], "state", "state error ||x_hat - x||, m and m/s"),
+            (axes[1], "shape", "shape error per node pair, m and m/s"),
         ):
             steps = 0
             for name, runs in curves[kind].items():
@@ -189,17 +292,16 @@ def write_plots(folder: Path, data: dict) -> list[Path]:
             ax.set_ylabel(ylabel)
             ax.grid(alpha=0.3)
             ax.legend(fontsize=7)
-        fig.suptitle(label.replace("_", "  ") + "  (lines: RMS over runs; band: 10-90%)")
+        fig.suptitle(scenario_title(curves["cell"]) + "  (lines: RMS over runs; band: 10-90%)")
         fig.tight_layout()
         path = folder / f"error_{label}.png"
         _save_figure(fig, path)
         written.append(path)
     rows = data["rows"]
+    several = len(data["config"]["noise_m"]) > 1
     scenarios = []
     for row in rows:
-        key = f"{row['structure']}\n{row['sensor']}\n{row['regime']}"
-        if len(data["config"]["noise"]) > 1:
-            key += f"\n{row['noise']:g}"
+        key = _scenario_key(row, several)
         if key not in scenarios:
             scenarios.append(key)
     fig = Figure(figsize=(max(6.0, 0.55 * len(scenarios) * len(estimators) / 2), 4.2))
@@ -209,23 +311,17 @@ def write_plots(folder: Path, data: dict) -> list[Path]:
     for j, name in enumerate(estimators):
         xs, hs = [], []
         for row in rows:
-            if row["estimator"] != name or row["rmse_position"] is None:
+            if row["estimator"] != name or row["rmse_position_mm"] is None:
                 continue
-            key = f"{row['structure']}\n{row['sensor']}\n{row['regime']}"
-            if len(data["config"]["noise"]) > 1:
-                key += f"\n{row['noise']:g}"
-            xs.append(index[key] + (j - (len(estimators) - 1) / 2) * width)
-            hs.append(row["rmse_position"] * 1e3)
+            xs.append(index[_scenario_key(row, several)] + (j - (len(estimators) - 1) / 2) * width)
+            hs.append(row["rmse_position_mm"])
         ax.bar(xs, hs, width=width, color=colours[name], label=name)
     bounds: dict[str, float] = {}
     # the bound over the most runs (a row's bound covers that estimator's non-diverged runs)
     for row in sorted(rows, key=lambda r: r["diverged_fraction"] or 0.0):
-        if row["rmse_position_bound"] is None:
+        if row["rmse_position_bound_mm"] is None:
             continue
-        key = f"{row['structure']}\n{row['sensor']}\n{row['regime']}"
-        if len(data["config"]["noise"]) > 1:
-            key += f"\n{row['noise']:g}"
-        bounds.setdefault(key, row["rmse_position_bound"] * 1e3)
+        bounds.setdefault(_scenario_key(row, several), row["rmse_position_bound_mm"])
     for key, value in bounds.items():
         ax.hlines(value, index[key] - 0.45, index[key] + 0.45, color="black", linewidth=1.5)
     if bounds:
@@ -233,9 +329,11 @@ def write_plots(folder: Path, data: dict) -> list[Path]:
     ax.set_xticks(range(len(scenarios)), scenarios, fontsize=6)
     ax.set_yscale("log")
     ax.set_ylabel("node position RMSE, mm")
+    noise = ", ".join(f"{v:g}" for v in data["config"]["noise_m"])
     ax.set_title(
-        "Estimator comparison (missing bar: not designable or all runs diverged; no black "
-        "bar: bound infinite)",
+        f"Node position RMSE, M = {data['config']['seeds']} runs of {data['config']['steps']} "
+        f"steps, noise {noise} m\n(missing bar: not designable or all runs diverged; no "
+        "black bar: bound infinite)",
         fontsize=9,
     )
     ax.grid(alpha=0.3, axis="y")

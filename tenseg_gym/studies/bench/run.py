@@ -242,6 +242,12 @@ def _run_estimator(est, setup: _Setup, x: np.ndarray, y: np.ndarray) -> RunResul
     nis = np.full(T1, np.nan)
     has_cov = est.P_post is not None
     u = np.zeros(est.dim_u)
+    try:  # one untimed step first: us_per_step never includes compiling or loading kernels
+        est.update(y[0])
+        est.predict(u)
+    except Exception:  # noqa: BLE001 - the timed loop below meets the same failure
+        pass
+    est.reset(setup.x_ref, setup.P0)
     seconds, timed, failed = 0.0, 0, False
     for k in range(T1):
         try:
@@ -390,8 +396,26 @@ def _clean(value: Any) -> Any:
     return value if math.isfinite(value) else None
 
 
+#: internal field (SI) -> (row field, factor): the row's units, named in its fields
+_ROW_UNITS = {
+    "noise": ("noise_m", 1.0),
+    "rmse_position": ("rmse_position_mm", 1e3),
+    "rmse_position_bound": ("rmse_position_bound_mm", 1e3),
+}
+
+
 def aggregate(cell: Cell, estimator: str, results: Sequence[TaskResult]) -> dict:
-    """The row of ``estimator`` in ``cell`` from its M task results (see module docstring)."""
+    """The row of ``estimator`` in ``cell`` from its M task results (see module
+    docstring), its fields :data:`ROW_FIELDS` in the units they name."""
+    metrics = _aggregate_si(cell, estimator, results)
+    for internal, (field_name, factor) in _ROW_UNITS.items():
+        value = metrics.pop(internal, None)
+        metrics[field_name] = None if value is None else value * factor
+    return {key: metrics.get(key) for key in ROW_FIELDS}
+
+
+def _aggregate_si(cell: Cell, estimator: str, results: Sequence[TaskResult]) -> dict:
+    """:func:`aggregate`'s metrics, with positions in m under their internal names."""
     row: dict[str, Any] = {key: None for key in ROW_FIELDS}
     row.update(
         structure=cell.structure,
@@ -536,13 +560,23 @@ def _bound_curve(values: list[np.ndarray]) -> np.ndarray | None:
     return curve if np.isfinite(curve).all() else None
 
 
+def compile_kernels(cells: Sequence[Cell], estimators: Sequence[str]) -> None:
+    """Compile (or load from numba's cache) every kernel the cells' estimators use, in
+    this process, before any timing and before the worker processes start (they inherit
+    them): a 2-step run of the small X structure per (sensor, regime) of the cells (the
+    kernels depend on argument types only, not on the structure's size)."""
+    pairs = sorted({(cell.sensor, cell.regime) for cell in cells})
+    for sensor, regime in pairs:
+        run_task(Task(0, Cell("x", sensor, regime, 0.005, 2), 0, tuple(estimators)))
+
+
 def run_bench(config: BenchConfig, progress: bool = True) -> dict:
     """Run the benchmark; returns ``{"config": ..., "rows": [...], "curves": ...}``.
 
     ``config["complete"]`` is False when Ctrl-C stopped the run: the rows then cover
     the runs that had finished (``runs`` per row; cells with none are left out).
 
-    ``curves[label]`` (for plots; not written to JSON) holds ``dt`` (s), ``state`` and
+    ``curves[label]`` (for plots; not written to JSON) holds ``cell``, ``dt`` (s), ``state`` and
     ``shape``: estimator -> (M, T+1) error norms of x and RMS shape errors per node
     pair, and ``bound_state``, ``bound_shape``: (T+1,) the matching PCRB (root of the
     mean over runs), None when infinite (orientation unobservable) or not computed.
@@ -553,6 +587,7 @@ def run_bench(config: BenchConfig, progress: bool = True) -> dict:
         for i, cell in enumerate(cells)
         for seed in range(config.seeds)
     ]
+    compile_kernels(cells, config.estimators)
     start = time.perf_counter()
     results, complete = _execute(tasks, config.jobs, progress)
     elapsed = time.perf_counter() - start
@@ -574,6 +609,7 @@ def run_bench(config: BenchConfig, progress: bool = True) -> dict:
         bounds = [r.bound for r in group]
         bounded = bool(bounds) and all(b is not None for b in bounds)
         curves[cell.label()] = {
+            "cell": cell,
             "dt": SAMPLE_TIME[cell.structure],
             "state": state,
             "shape": shape,
