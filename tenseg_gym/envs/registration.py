@@ -2,6 +2,10 @@
 
 Entry points are strings, so registering imports nothing heavy: the env module (and
 the estimators it may use) loads on the first ``gym.make``.
+
+No ID has a ``reward_threshold``: the return of a good policy depends on the env's
+arguments (noise levels, reset spread, episode length), so no single level means
+"solved" (see the env's docstring, "Rewards"); the LQG baseline is the reference.
 """
 
 from __future__ import annotations

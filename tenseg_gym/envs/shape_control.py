@@ -13,7 +13,7 @@ from gymnasium.vector.utils import batch_space
 from ..physics.structure import Structure
 from ..sensing.sensors import Sensor
 from .rendering import StructureRenderer
-from .task import OBSERVATION_BOUND, ControlView, CostWeights, ShapeTask
+from .task import OBSERVATION_BOUND, REWARD_TERMS, ControlView, CostWeights, ShapeTask
 
 OBSERVATIONS = ("measurement", "state")
 
@@ -68,6 +68,15 @@ class TensegrityShapeEnv(gym.Env):
     make the cost blind to rigid motion, which internal actuation cannot steer. A 1 cm
     RMS shape error costs 1 per step. A step whose physics diverges costs 100 more
     (and the state is put back to the last finite one before the episode ends).
+    Every step's ``info`` holds the four parts, which sum to the reward (as in
+    Gymnasium's MuJoCo envs): ``reward_shape`` (-1e4 e^2), ``reward_rate``
+    (-1e2 e_rate^2), ``reward_effort`` (-0.1 mean(a^2)) and ``reward_divergence``
+    (-100 or 0).
+
+    No ``reward_threshold`` is registered: the return of a good controller depends on the
+    arguments (sensor and process noise, reset spread, episode length), so no one level
+    means "solved"; compare with the model-based baseline instead (``tenseg eval
+    --policy lqg``, LQR on the EKF's estimate).
 
     ## Starting State
 
@@ -89,7 +98,9 @@ class TensegrityShapeEnv(gym.Env):
 
     ``info``: ``state`` (true x), ``com`` (centre of mass, m), ``node_positions`` (n, dim),
     ``measurement`` (the noisy reading), ``rest_length_change`` (the held command, m),
-    ``shape_error`` (e, m), ``terminated_by`` (None, "collapsed" or "diverged"). For
+    ``shape_error`` (e, m), ``terminated_by`` (None, "collapsed" or "diverged") and, after
+    a step, the reward's parts (see Rewards). ``env.unwrapped.dt`` is the control period
+    in s (``dt``: time per step, ``frame_skip`` physics substeps). For
     estimators and controllers the env offers typed accessors instead: the observation
     itself (in measurement mode, the reading), ``rest_length_change`` (property) and
     ``control_view()`` (model, equilibrium, action scale, initial covariance, cost).
@@ -163,13 +174,16 @@ class TensegrityShapeEnv(gym.Env):
             # the episode is over: it stays over (same observation, no reward) until reset
             gym.logger.warn("step() called after the episode terminated: call reset()")
             obs, info = self._ended
-            return obs.copy(), 0.0, True, False, dict(info)
+            return obs.copy(), 0.0, True, False, {**info, **dict.fromkeys(REWARD_TERMS, 0.0)}
         task = self.task
         self._u = task.command(action[None], self._u)
         forces = task.process_forces([self.np_random])
-        status, reward, error = task.transition(self._r, self._v, self._u, action[None], forces)
+        status, reward, error, terms = task.transition(
+            self._r, self._v, self._u, action[None], forces
+        )
         y = task.measure(self._r, self._v, [self.np_random])[0]
         obs, info = self._observe(y, status[0], float(error[0]))
+        info.update({name: float(value[0]) for name, value in terms.items()})
         if status[0] is not None:
             self._ended = (obs.copy(), dict(info))
         if self.render_mode == "human":
@@ -199,6 +213,12 @@ class TensegrityShapeEnv(gym.Env):
         return state
 
     # ------------------------------------------------------- public accessors
+    @property
+    def dt(self) -> float:
+        """s, the control period: time between two steps (``frame_skip`` physics
+        substeps), as Gymnasium's MuJoCo envs define ``dt``."""
+        return self.task.dt
+
     def control_view(self) -> ControlView:
         """What a controller or estimator may know of this env (:class:`ControlView`:
         the sampled system, equilibrium, action scale, initial covariance, cost)."""
@@ -264,7 +284,9 @@ class TensegrityShapeVectorEnv(VectorEnv):
     env reset with that seed (same random streams, same physics code). Gymnasium 1.x
     next-step autoreset: the step after an episode ends resets that copy, returns its
     first observation with reward 0 and ignores its action. ``info`` holds arrays
-    (num_envs, ...) with ``_key`` masks, as SyncVectorEnv gives them.
+    (num_envs, ...) with ``_key`` masks, as SyncVectorEnv gives them; after a step also
+    the reward's parts (``reward_shape`` ... ``reward_divergence``, 0 for a copy that
+    was reset), which sum to the rewards. ``dt``: the control period, s.
     """
 
     metadata = {
@@ -340,6 +362,7 @@ class TensegrityShapeVectorEnv(VectorEnv):
         actions = check_action(actions, self.action_space.shape)
         task = self.task
         rewards = np.zeros(self.num_envs)
+        terms = {name: np.zeros(self.num_envs) for name in REWARD_TERMS}
         terminated = np.zeros(self.num_envs, dtype=bool)
         truncated = np.zeros(self.num_envs, dtype=bool)
         stepping = ~self._autoreset
@@ -352,7 +375,11 @@ class TensegrityShapeVectorEnv(VectorEnv):
             rngs = [self._rngs[i] for i in idx]
             forces = task.process_forces(rngs)
             r, v = self._r[idx], self._v[idx]
-            step_status, rewards[idx], _ = task.transition(r, v, self._u[idx], actions[idx], forces)
+            step_status, rewards[idx], _, step_terms = task.transition(
+                r, v, self._u[idx], actions[idx], forces
+            )
+            for name, values in step_terms.items():
+                terms[name][idx] = values
             self._r[idx], self._v[idx] = r, v
             self._y[idx] = task.measure(r, v, rngs)
             for pos, i in enumerate(idx):
@@ -362,7 +389,12 @@ class TensegrityShapeVectorEnv(VectorEnv):
                 if self.max_episode_steps is not None and not terminated[i]:
                     truncated[i] = self._steps[i] >= self.max_episode_steps
         self._autoreset = terminated | truncated
-        return self._observations(), rewards, terminated, truncated, self._infos(status)
+        return self._observations(), rewards, terminated, truncated, self._infos(status, terms)
+
+    @property
+    def dt(self) -> float:
+        """s, the control period of every copy (see :attr:`TensegrityShapeEnv.dt`)."""
+        return self.task.dt
 
     def render(self):
         if self.render_mode != "rgb_array":
@@ -389,7 +421,9 @@ class TensegrityShapeVectorEnv(VectorEnv):
             return self._y.copy()
         return self.task.states(self._r, self._v)
 
-    def _infos(self, status: list[str | None]) -> dict[str, Any]:
+    def _infos(
+        self, status: list[str | None], terms: dict[str, np.ndarray] | None = None
+    ) -> dict[str, Any]:
         model = self.task.model
         info = {
             "state": self.task.states(self._r, self._v),
@@ -399,6 +433,7 @@ class TensegrityShapeVectorEnv(VectorEnv):
             "rest_length_change": self._u.copy(),
             "shape_error": self.task.shape_errors(self._r, self._v)[0],
             "terminated_by": np.array(status, dtype=object),
+            **(terms or {}),  # step only: the reward's parts (0 for a copy just reset)
         }
         mask = np.ones(self.num_envs, dtype=bool)
         info.update({f"_{key}": mask.copy() for key in list(info)})

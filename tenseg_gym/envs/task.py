@@ -52,6 +52,10 @@ class CostWeights:
     divergence: float = 100.0
 
 
+#: the reward's parts, in ``info`` of every step (each <= 0; they sum to the reward):
+#: shape error, distance rates, effort (action), divergence penalty
+REWARD_TERMS = ("reward_shape", "reward_rate", "reward_effort", "reward_divergence")
+
 OK, COLLAPSED, DIVERGED = 0, 1, 2
 _STATUS_NAMES = (None, "collapsed", "diverged")
 
@@ -317,7 +321,8 @@ class ShapeTask:
 
         A copy whose physics diverged is put back to its state before the step, so that
         nothing non-finite ever leaves the task. Returns (status list, reward (B,),
-        e_rms (B,) m).
+        e_rms (B,) m, reward terms): the terms are :data:`REWARD_TERMS` -> (B,), each
+        minus one weighted part of the cost, and reward is exactly their sum.
         """
         r_before, v_before = r.copy(), v.copy()
         self.advance(r, v, u, forces)
@@ -329,10 +334,14 @@ class ShapeTask:
             e, e_rate, _ = self.evaluate(r, v)
         w = self.cost
         effort = np.mean(np.clip(action, -1.0, 1.0) ** 2, axis=-1)
-        reward = -(
-            w.shape * e**2 + w.rate * e_rate**2 + w.effort * effort + w.divergence * diverged
-        )
-        return [_STATUS_NAMES[c] for c in codes], reward, e
+        terms = {
+            "reward_shape": -(w.shape * e**2),
+            "reward_rate": -(w.rate * e_rate**2),
+            "reward_effort": -(w.effort * effort),
+            "reward_divergence": -(w.divergence * diverged),
+        }
+        reward = sum(terms.values())  # = -(cost), summed in the order of the terms
+        return [_STATUS_NAMES[c] for c in codes], reward, e, terms
 
     def measure(self, r: np.ndarray, v: np.ndarray, rngs: list[np.random.Generator]) -> np.ndarray:
         """(B, p) noisy readings of r, v (B, n, dim), copy b drawing from rngs[b]."""

@@ -410,3 +410,61 @@ def _estimator_wrapper(env):
     while not isinstance(env, EstimatorWrapper):
         env = env.env
     return env
+
+
+REWARD_PARTS = ("reward_shape", "reward_rate", "reward_effort", "reward_divergence")
+
+
+def test_reward_parts_in_info_sum_to_the_reward_and_match_the_cost():
+    env = gym.make("TensegGym/X-v0", estimator="ekf", frame="body")
+    env.reset(seed=4)
+    task = env.unwrapped.task
+    rng = np.random.default_rng(1)
+    for _ in range(30):
+        action = rng.uniform(-1.5, 1.5, 4).astype(np.float32)  # some clipped
+        _, reward, _, _, info = env.step(action)
+        parts = [info[name] for name in REWARD_PARTS]
+        assert sum(parts) == reward  # exactly: the reward is computed as their sum
+        assert all(part <= 0 for part in parts)
+        # each part, recomputed from its definition (CostWeights) and the state
+        e, e_rate = (float(v[0]) for v in task.shape_errors(
+            info["node_positions"][None], _velocities(env)[None]))  # fmt: skip
+        assert info["reward_shape"] == pytest.approx(-task.cost.shape * e**2, rel=1e-12)
+        assert info["reward_rate"] == pytest.approx(-task.cost.rate * e_rate**2, rel=1e-12)
+        effort = np.mean(np.clip(action, -1, 1).astype(float) ** 2)
+        assert info["reward_effort"] == pytest.approx(-task.cost.effort * effort, rel=1e-6)
+        assert info["reward_divergence"] == 0.0
+    # a diverging step: the penalty is its own part
+    env = gym.make("TensegGym/X-v0", max_speed=1e-3)
+    env.reset(seed=0)
+    _, reward, terminated, _, info = env.step(np.zeros(4, dtype=np.float32))
+    assert terminated and info["reward_divergence"] == -100.0
+    assert sum(info[name] for name in REWARD_PARTS) == reward
+
+
+def _velocities(env) -> np.ndarray:
+    return env.unwrapped._v[0]
+
+
+def test_vector_env_infos_carry_the_reward_parts():
+    envs = gym.make_vec("TensegGym/Prism-v0", num_envs=3, vectorization_mode="vector_entry_point",
+                        max_episode_steps=5)  # fmt: skip
+    envs.reset(seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(12):  # through an autoreset (reward 0, parts 0)
+        actions = rng.uniform(-1, 1, envs.action_space.shape).astype(np.float32)
+        _, rewards, _, _, info = envs.step(actions)
+        total = sum(info[name] for name in REWARD_PARTS)
+        np.testing.assert_array_equal(total, rewards)
+        assert all(info[f"_{name}"].all() for name in REWARD_PARTS)
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_dt_is_the_control_period(env_id):
+    env = gym.make(env_id)
+    assert env.unwrapped.dt == 0.02
+    assert gym.make(env_id, dt=0.05, frame_skip=25).unwrapped.dt == 0.05
+    assert env.metadata["render_fps"] == 50
+    envs = gym.make_vec(env_id, num_envs=2, vectorization_mode="vector_entry_point")
+    assert envs.unwrapped.dt == 0.02
+    assert gym.spec(env_id).reward_threshold is None  # none is meaningful: see the docstring
