@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import textwrap
 from collections.abc import Callable, Sequence
 
 from agents.evaluate import run as run_eval
@@ -118,7 +119,10 @@ def _choice_list(choices: Sequence[str], what: str):
 
 def _command(commands, name: str, summary: str, description: str) -> argparse.ArgumentParser:
     return commands.add_parser(
-        name, help=summary, description=description, formatter_class=HelpFormatter
+        name,
+        help=summary,
+        description=textwrap.fill(description, 88),
+        formatter_class=HelpFormatter,
     )
 
 
@@ -222,7 +226,7 @@ def _add_bench(commands) -> None:
         help="worker processes; results do not depend on it (default: the CPU count, at most 8)",
     )
     bench.add_argument(
-        "--wide", action="store_true", help="print every column (needs ~170 columns)"
+        "--wide", action="store_true", help="print every column (about 150 characters wide)"
     )
     bench.add_argument("--json", default=None, help="write every metric as JSON to this file")
     bench.add_argument("--csv", default=None, help="write every metric as CSV to this file")
@@ -336,7 +340,7 @@ def _add_warmup(commands) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="tenseg", description=DESCRIPTION, formatter_class=HelpFormatter
+        prog="tenseg", description=textwrap.fill(DESCRIPTION, 88), formatter_class=HelpFormatter
     )
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _add_paper(commands)

@@ -118,7 +118,7 @@ def test_train_rejects_a_body_frame_for_raw_readings(capsys, tmp_path):
     assert not (tmp_path / "never").exists()
 
 
-def test_hyperparameters_merge_default_env_and_overrides():
+def test_hyperparameters_of_an_env_entry_and_overrides():
     from agents.train import load_hyperparameters
 
     hp = load_hyperparameters("ppo", "TensegGym/X-v0")

@@ -128,3 +128,25 @@ def test_rl_zoo_files_that_would_run_code_are_refused(tmp_path, text, message):
     with pytest.raises(RunFolderError, match=message):
         read_config(run)
     assert not marker.exists()
+
+
+def test_train_flags_override_the_files_observation(tmp_path, capsys):
+    """No observation flag: the file's env_kwargs (the EKF's estimate, body frame); any
+    flag: that choice, the rest from the defaults; config.json records what was used."""
+    from agents.train import observation_settings
+
+    entry = load_entry("ppo", ENV_ID)
+    assert observation_settings(entry) == ("measurement", "ekf", "body")
+    assert observation_settings(entry, observation="state") == ("state", None, "body")
+    assert observation_settings(entry, observation="measurement") == ("measurement", None, "world")
+    assert observation_settings(entry, estimator="ukf") == ("measurement", "ukf", "body")
+    out = tmp_path / "run"
+    args = ["train", "--env", ENV_ID, "--estimator", "kalman", "--steps", "64", "--n-envs", "1",
+            "--out", str(out), "--no-progress"]  # fmt: skip
+    assert main(args) == 0
+    config = json.loads((out / "config.json").read_text())
+    assert config["observation"] == "estimate" and config["estimator"] == "kalman"
+    assert config["env_kwargs"] == {"observation": "measurement", "estimator": "kalman",
+                                    "frame": "body"}  # fmt: skip
+    assert config["frame"] == "body" and config["steps"] == 64 and config["n_envs"] == 1
+    assert config["hyperparameter_file"] == "agents/hyperparams/ppo.yaml"

@@ -128,13 +128,16 @@ def test_train_refuses_a_used_folder_unless_overwrite(run, tmp_path, capsys):
     (folder / "monitor").mkdir()
     (folder / "monitor" / "old.monitor.csv").write_text("old")
     args = ["train", "--env", "TensegGym/X-v0", "--steps", "256", "--out", str(folder),
-            "--n-envs", "1", "--no-progress"]  # fmt: skip
+            "--n-envs", "1", "--no-progress", "--estimator", "none"]  # fmt: skip
     assert main(args) == 2
     assert "not empty" in capsys.readouterr().err
     assert read_config(folder) == read_config(run)  # untouched
     assert main([*args, "--overwrite"]) == 0
     assert not (folder / "monitor" / "old.monitor.csv").exists()
-    assert read_config(folder)["observation"] == "measurement"
+    replaced = read_config(folder)  # the new run's settings (raw readings), not the old
+    assert read_config(run)["estimator"] == "ekf" and read_config(run)["observation"] == "estimate"
+    assert replaced["observation"] == "measurement" and replaced["estimator"] is None
+    assert replaced["env_kwargs"] == {"observation": "measurement"}
 
 
 def test_eval_seed_must_be_non_negative(capsys):
