@@ -114,7 +114,9 @@ x[k|k] (after the update with y_k; for luenberger, its estimate at t_k):
   not estimating at all. Diverged runs are excluded from rmse, rmse_position_mm, anees
   and nis (null when every run diverged);
 * ``us_per_step`` -- microseconds of wall time in the estimator's ``update`` +
-  ``predict`` only (``time.perf_counter``), mean per step.
+  ``predict`` only (``time.perf_counter``), mean per step; never compile time: the
+  kernels are compiled (or loaded from numba's cache) before the runs start
+  (``run.compile_kernels``), and every run begins with one untimed step.
 
 Seeds and parallelism: run m of a cell draws everything from
 ``np.random.default_rng([m, crc32(cell key)])``; the key names the structure, sensor,
