@@ -3,6 +3,7 @@ process with one warning, a damaged entry is recompiled (``estimators._numba_cac
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import pickle
@@ -151,3 +152,63 @@ def test_install_is_idempotent():
     _numba_cache.install()
     assert numba.core.dispatcher.Dispatcher.enable_caching is before
     assert getattr(before, "_tenseg_cache_guard", False)
+
+
+COMPILE_PROBE = textwrap.dedent(
+    """
+    import numpy as np
+    from tenseg_gym.envs.task import evaluate_batch
+    r = np.zeros((1, 2, 2)); r[0, 1, 0] = 1.0
+    pair = np.array([0]); one = np.array([1])
+    evaluate_batch(r, np.zeros_like(r), pair, one, np.ones(1), pair, one, np.ones(1), 0.3,
+                   50.0, 1e3)
+    print("ok")
+    """
+)
+
+
+def test_first_compilation_is_announced_once_and_a_warm_cache_is_silent(tmp_path):
+    env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
+    env.update(NUMBA_CACHE_DIR=str(tmp_path / "cache"), PYTHONPATH=str(ROOT))
+    runs = [
+        subprocess.run(
+            [sys.executable, "-c", COMPILE_PROBE],
+            env=env,
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+        )  # fmt: skip
+        for _ in range(2)
+    ]
+    for done in runs:
+        assert done.returncode == 0 and done.stdout.strip() == "ok", done.stderr[-2000:]
+    cold, warm = runs[0].stderr, runs[1].stderr
+    assert cold.count("compiling kernels, first run only, about") == 1, cold
+    assert "tenseg warmup" in cold
+    assert "compiling" not in warm  # loaded from the cache: nothing to announce
+
+
+class _Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_a_terminal_sees_which_kernel_compiles_and_the_line_is_erased(monkeypatch):
+    from numba import njit
+    from numba.core import event as numba_event
+
+    announcer = _numba_cache.CompileAnnouncer()
+    announcer.packages = {"tests"}
+    announcer.message = "compiling, first run only"
+    stream = _Terminal()
+    monkeypatch.setattr(sys, "stderr", stream)
+    numba_event.register("numba:compile", announcer)
+    try:
+        njit(lambda x: x + 1)(1)
+        njit(lambda x: x * 2.0)(1.0)
+    finally:
+        numba_event.unregister("numba:compile", announcer)
+    text = stream.getvalue()
+    assert text.count("compiling, first run only\n") == 1
+    assert text.count("\r  compiling tests.test_numba_cache.") == 2 and announcer.compiled == 2
+    assert text.endswith("\r\033[K")  # the status line is gone when compiling ends
