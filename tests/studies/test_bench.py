@@ -381,3 +381,10 @@ def test_in_band_column_is_the_fraction_the_flag_is_computed_from(quick):
 def test_title_says_default_only_when_nothing_was_changed(flags, preset):
     config = bench_config.resolve_config(build_parser().parse_args(["bench", *flags]))
     assert config.preset == preset
+
+
+def test_plot_titles_say_what_the_numbers_are():
+    from tenseg_gym.studies.bench.report import scenario_title
+
+    title = scenario_title(Cell("x", "delta12", "large", 0.005, 200))
+    assert title == "x, sensor delta12, regime large, noise 0.005 m, dt 0.02 s"
