@@ -56,6 +56,12 @@ RUN_FILES = (MODEL, CONFIG, NORMALIZATION, LEGACY_PICKLE)
 _NOT_FROM_CONFIG = {"tensorboard_log", "verbose", "device", "seed", "_init_setup_model", "env"}
 
 
+def observed(observation: str, estimator: str | None) -> str:
+    """What the policy of a run sees (config.json's ``observation``): ``"measurement"``
+    (raw readings), ``"state"`` (the true state) or ``"estimate"`` (the estimator's)."""
+    return "estimate" if estimator is not None else observation
+
+
 class RunFolderError(ValueError):
     """A run folder that cannot be read; the message names the file and what is wrong."""
 
@@ -240,7 +246,7 @@ def _read_zoo_config(folder: Path, params: Path) -> dict:
         "layout": "rl-zoo",
         "env": env,
         "env_kwargs": dict(kwargs),
-        "observation": "estimate" if estimator is not None else observation,
+        "observation": observed(observation, estimator),
         "estimator": estimator,
         "frame": kwargs.get("frame", "world"),
         "algo": algo,

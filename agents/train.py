@@ -31,11 +31,16 @@ import yaml
 import tenseg_gym  # noqa: F401  (registers the envs)
 from tenseg_gym import outputs
 
-from .run_folder import MONITOR, ObservationNormalizer, clear_run_files, save_run
+from .run_folder import (
+    MONITOR,
+    ZOO_KEYS,
+    ObservationNormalizer,
+    clear_run_files,
+    observed,
+    save_run,
+)
 
 ALGORITHMS = ("ppo", "sac")
-#: keys of an RL Zoo entry that are not the algorithm's keyword arguments
-ZOO_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "env_kwargs")
 #: observation settings, as gym.make keyword arguments: what the policy observes
 OBSERVATION_KEYS = ("observation", "estimator", "frame")
 
@@ -77,12 +82,6 @@ def load_hyperparameters(
 def default_frame(observation: str, estimator: str | None) -> str:
     """``"body"`` for a state observation (true or estimated), ``"world"`` for readings."""
     return "body" if observation == "state" or estimator is not None else "world"
-
-
-def observed(observation: str, estimator: str | None) -> str:
-    """What the policy sees: ``"measurement"`` (raw readings), ``"state"`` (the true
-    state) or ``"estimate"`` (the estimator's state estimate)."""
-    return "estimate" if estimator is not None else observation
 
 
 def env_kwargs(observation: str, estimator: str | None, frame: str = "world") -> dict[str, Any]:

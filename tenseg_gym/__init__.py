@@ -34,8 +34,8 @@ from .physics import (
 )
 
 estimators._numba_cache.announce_compilation(
-    "tenseg-gym: compiling kernels, first run only, about 20 s (cached on disk afterwards; "
-    "`tenseg warmup` compiles all of them up front, about 60 s)",
+    "tenseg-gym: compiling kernels, first run only, about 30 s (cached on disk afterwards; "
+    "`tenseg warmup` compiles all of them up front)",
     ("tenseg_gym", "estimators"),
 )
 

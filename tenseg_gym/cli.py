@@ -333,7 +333,7 @@ def _add_warmup(commands) -> None:
         "compile the numba kernels now (first run only)",
         "Compile every numba kernel the envs, estimators and bench use, and cache them on "
         "disk, so that no later command pays the compilation (about "
-        f"{warmup.ABOUT_SECONDS} s on 2 cores, once per install).",
+        f"{warmup.ABOUT_SECONDS} s of CPU time, once per install).",
     )
     command.add_argument("--quiet", action="store_true", help="no progress output")
 

@@ -2,7 +2,8 @@
 
 The kernels are ``@njit(cache=True)``: compiled on first use and cached on disk (see
 ``estimators._numba_cache``). A first use on a new install therefore costs seconds of
-compilation per group of kernels (the first ``gym.make(..., estimator="ekf")``: ~20 s).
+compilation (the first ``gym.make(..., estimator="ekf")`` and a step: 31 s of CPU time,
+nearly all of them).
 :func:`compile_kernels` runs each group once on tiny inputs (every kernel is compiled per
 argument *types*, which do not depend on the structure's size), with a progress bar:
 the physics (every integrator), the sampled system and its sensors, every built-in
@@ -29,8 +30,9 @@ from ..physics.simulate import INTEGRATORS
 from .bench.config import BUILTIN_ESTIMATORS, Cell, Task
 from .bench.run import run_task
 
-#: s, a cold `tenseg warmup` on 2 shared cores (measured; quoted by --help and the notice)
-ABOUT_SECONDS = 60
+#: s, a cold `tenseg warmup` (measured: 32-35 s of CPU time; more wall time on a busy
+#: machine); quoted by --help and the notice
+ABOUT_SECONDS = 35
 
 
 def _physics() -> None:
