@@ -13,7 +13,7 @@ from gymnasium.vector.utils import batch_space
 from ..physics.structure import Structure
 from ..sensing.sensors import Sensor
 from .rendering import StructureRenderer
-from .task import OBSERVATION_BOUND, ControlView, CostWeights, ShapeTask
+from .task import OBSERVATION_BOUND, REWARD_TERMS, ControlView, CostWeights, ShapeTask
 from .vector_estimation import VectorEstimation, body_frame_states, check_observation_options
 
 OBSERVATIONS = ("measurement", "state")
@@ -69,6 +69,15 @@ class TensegrityShapeEnv(gym.Env):
     make the cost blind to rigid motion, which internal actuation cannot steer. A 1 cm
     RMS shape error costs 1 per step. A step whose physics diverges costs 100 more
     (and the state is put back to the last finite one before the episode ends).
+    Every step's ``info`` holds the four parts, which sum to the reward (as in
+    Gymnasium's MuJoCo envs): ``reward_shape`` (-1e4 e^2), ``reward_rate``
+    (-1e2 e_rate^2), ``reward_effort`` (-0.1 mean(a^2)) and ``reward_divergence``
+    (-100 or 0).
+
+    No ``reward_threshold`` is registered: the return of a good controller depends on the
+    arguments (sensor and process noise, reset spread, episode length), so no one level
+    means "solved"; compare with the model-based baseline instead (``tenseg eval
+    --policy lqg``, LQR on the EKF's estimate).
 
     ## Starting State
 
@@ -97,7 +106,9 @@ class TensegrityShapeEnv(gym.Env):
 
     ``info``: ``state`` (true x), ``com`` (centre of mass, m), ``node_positions`` (n, dim),
     ``measurement`` (the noisy reading), ``rest_length_change`` (the held command, m),
-    ``shape_error`` (e, m), ``terminated_by`` (None, "collapsed" or "diverged"). For
+    ``shape_error`` (e, m), ``terminated_by`` (None, "collapsed" or "diverged") and, after
+    a step, the reward's parts (see Rewards). ``env.unwrapped.dt`` is the control period
+    in s (``dt``: time per step, ``frame_skip`` physics substeps). For
     estimators and controllers the env offers typed accessors instead: the observation
     itself (in measurement mode, the reading), ``rest_length_change`` (property) and
     ``control_view()`` (model, equilibrium, action scale, initial covariance, cost).
@@ -174,14 +185,17 @@ class TensegrityShapeEnv(gym.Env):
             # the episode is over: it stays over (same observation, no reward) until reset
             gym.logger.warn("step() called after the episode terminated: call reset()")
             obs, info = self._ended
-            return obs.copy(), 0.0, True, False, dict(info)
+            return obs.copy(), 0.0, True, False, {**info, **dict.fromkeys(REWARD_TERMS, 0.0)}
         task = self.task
         self._u = task.command(action[None], self._u)
         forces = task.process_forces(self._key, self._steps)
-        status, reward, error = task.transition(self._r, self._v, self._u, action[None], forces)
+        status, reward, error, terms = task.transition(
+            self._r, self._v, self._u, action[None], forces
+        )
         self._steps += 1
         y = task.measure(self._r, self._v, self._key, self._steps)[0]
         obs, info = self._observe(y, status[0], float(error[0]))
+        info.update({name: float(value[0]) for name, value in terms.items()})
         if status[0] is not None:
             self._ended = (obs.copy(), dict(info))
         if self.render_mode == "human":
@@ -211,6 +225,12 @@ class TensegrityShapeEnv(gym.Env):
         return state
 
     # ------------------------------------------------------- public accessors
+    @property
+    def dt(self) -> float:
+        """s, the control period: time between two steps (``frame_skip`` physics
+        substeps), as Gymnasium's MuJoCo envs define ``dt``."""
+        return self.task.dt
+
     def control_view(self) -> ControlView:
         """What a controller or estimator may know of this env (:class:`ControlView`:
         the sampled system, equilibrium, action scale, initial covariance, cost)."""
@@ -287,7 +307,9 @@ class TensegrityShapeVectorEnv(VectorEnv):
     (its last observation in ``info["final_obs"]``, as Gymnasium's same-step mode, and
     what stable-baselines3 expects: ``agents.native_vec_env``). ``info`` holds
     arrays (num_envs, ...) with ``_key`` masks, as SyncVectorEnv gives them (with an
-    estimator also ``estimate`` and ``covariance``).
+    estimator also ``estimate`` and ``covariance``; after a step also the reward's parts,
+    ``reward_shape`` ... ``reward_divergence``, 0 for a copy that was reset, which sum
+    to the rewards). ``dt``: the control period, s.
     """
 
     metadata = {
@@ -393,6 +415,7 @@ class TensegrityShapeVectorEnv(VectorEnv):
         actions = check_action(actions, self.action_space.shape)
         task = self.task
         rewards = np.zeros(self.num_envs)
+        terms = {name: np.zeros(self.num_envs) for name in REWARD_TERMS}
         status = np.array([None] * self.num_envs, dtype=object)
         starting = np.flatnonzero(self._autoreset)
         idx = np.flatnonzero(~self._autoreset)
@@ -401,7 +424,7 @@ class TensegrityShapeVectorEnv(VectorEnv):
         if idx.size == self.num_envs:  # no autoreset: whole arrays, no gathers
             self._u = task.command(actions, self._u)
             forces = task.process_forces(self._keys, self._steps)
-            step_status, rewards, self._errors = task.transition(
+            step_status, rewards, self._errors, terms = task.transition(
                 self._r, self._v, self._u, actions, forces
             )
             self._steps += 1
@@ -411,9 +434,11 @@ class TensegrityShapeVectorEnv(VectorEnv):
             self._u[idx] = task.command(actions[idx], self._u[idx])
             forces = task.process_forces(self._keys[idx], self._steps[idx])
             r, v = self._r[idx], self._v[idx]
-            step_status, rewards[idx], self._errors[idx] = task.transition(
+            step_status, rewards[idx], self._errors[idx], step_terms = task.transition(
                 r, v, self._u[idx], actions[idx], forces
             )
+            for name, values in step_terms.items():
+                terms[name][idx] = values
             self._r[idx], self._v[idx] = r, v
             self._steps[idx] += 1
             self._y[idx] = task.measure(r, v, self._keys[idx], self._steps[idx])
@@ -430,7 +455,7 @@ class TensegrityShapeVectorEnv(VectorEnv):
             truncated = ~terminated & (self._steps >= self.max_episode_steps)
             truncated[starting] = False
         done = terminated | truncated
-        obs, infos = self._observe(status)
+        obs, infos = self._observe(status, terms)
         if self.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP and done.any():
             ended = np.flatnonzero(done)  # reset now; the last observation goes to info
             final_obs = np.full(self.num_envs, None, dtype=object)
@@ -440,11 +465,16 @@ class TensegrityShapeVectorEnv(VectorEnv):
             if self.estimation is not None:
                 self.estimation.reset(ended)
                 self.estimation.update(ended, self._y[ended])
-            obs, infos = self._observe(np.array([None] * self.num_envs, dtype=object))
+            obs, infos = self._observe(np.array([None] * self.num_envs, dtype=object), terms)
             infos["final_obs"], infos["_final_obs"] = final_obs, done.copy()
             done[:] = False
         self._autoreset = done
         return obs, rewards, terminated, truncated, infos
+
+    @property
+    def dt(self) -> float:
+        """s, the control period of every copy (see :attr:`TensegrityShapeEnv.dt`)."""
+        return self.task.dt
 
     def render(self):
         if self.render_mode != "rgb_array":
@@ -470,7 +500,9 @@ class TensegrityShapeVectorEnv(VectorEnv):
         self._y[idx] = self.task.measure(r, v, self._keys[idx], self._steps[idx])
         self._errors[idx] = self.task.shape_errors(r, v)[0]
 
-    def _observe(self, status: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+    def _observe(
+        self, status: np.ndarray, terms: dict[str, np.ndarray] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         model = self.task.model
         states = self.task.states(self._r, self._v)
         info = {
@@ -481,6 +513,7 @@ class TensegrityShapeVectorEnv(VectorEnv):
             "rest_length_change": self._u.copy(),
             "shape_error": self._errors.copy(),
             "terminated_by": status,
+            **(terms or {}),  # step only: the reward's parts (0 for a copy just reset)
         }
         if self.estimation is not None:
             obs, info["estimate"], covariance = self.estimation.observe()
