@@ -1,8 +1,8 @@
 """tenseg-gym: tensegrity structures in node-distance coordinates, for estimation and RL.
 
 Public API: :class:`Structure`, :class:`Member`, :func:`load_structure`,
-:class:`TensegrityModel`, :func:`simulate`, :class:`Trajectory`, :func:`find_equilibrium`
-(from :mod:`.physics`); sensors and :class:`~.sensing.TensegritySystem` live in
+:class:`TensegrityModel`, :class:`Ground`, :func:`simulate`, :class:`Trajectory`,
+:func:`find_equilibrium` (from :mod:`.physics`); sensors and :class:`~.sensing.TensegritySystem` live in
 :mod:`.sensing`, the environments in :mod:`.envs`, the paper's study and the benchmark
 in :mod:`.studies`. Layers, lowest first: ``estimators`` (a separate package) <-
 ``physics`` <- ``sensing`` <- ``envs`` <- ``studies`` <- ``cli``; nothing imports upward.
@@ -18,6 +18,7 @@ import estimators._numba_cache  # noqa: F401  (before any @njit(cache=True) belo
 from ._moved import install_moved_module_aliases
 from .envs.registration import ENV_IDS, register_envs
 from .physics import (
+    Ground,
     Linearization,
     Member,
     Structure,
@@ -33,6 +34,7 @@ from .physics import (
 
 __all__ = [
     "ENV_IDS",
+    "Ground",
     "Linearization",
     "Member",
     "Structure",

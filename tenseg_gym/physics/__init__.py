@@ -2,6 +2,7 @@
 coordinates, the compiled kernel, the model and its linearisation, simulation and
 equilibria. Knows nothing of sensors, estimators or environments."""
 
+from .contact import Ground
 from .equilibrium import find_equilibrium
 from .library import library_names, load_structure, structure_from_dict
 from .model import Linearization, TensegrityModel
@@ -9,6 +10,7 @@ from .simulate import Trajectory, simulate
 from .structure import Member, Structure, StructureError
 
 __all__ = [
+    "Ground",
     "Linearization",
     "Member",
     "Structure",

@@ -22,6 +22,26 @@ call, and per copy in the batched steppers). Node arguments: ``inv_mass`` (n,) 1
 ``external`` (n, dim) N (held over a step), ``gravity`` (dim,) m/s^2. ``method`` is
 :data:`RK4` or :data:`SYMPLECTIC_EULER`; ``work`` is an (8, n, dim) scratch array.
 
+Ground contact (:class:`ContactLaw`, built by :class:`tenseg_gym.physics.contact.Ground`):
+a plane normal to the last axis (z in 3-D, y in 2-D) at ``height``; node i is a sphere of
+radius R_i. With penetration p = height + R_i - r_i[up] > 0 and its rate p' = -v_i[up]:
+
+    N = max(0, p (k + c p'))                 (Hunt-Crossley, linear spring: never pulls)
+    T = -k_t (r_t - a_t) - d_t v_t           (tangential anchor spring-damper, trial)
+    F_t = T if |T| <= mu N, else mu N T / |T|,   mu = mu_s when stuck, mu_k when slipping
+
+r_t, v_t the tangential components, a_t the node's anchor. **Contact state**, one
+(n, dim + 1) float array per system (``cstate``; (B, n, dim + 1) for the batched
+steppers), updated in place at the end of every step (held fixed inside a step, so a
+step is a smooth map of (r, v) between switches): columns 0..dim-2 the tangential anchor
+a_t (m; the normal column dim-1 is unused), column dim the stuck flag (1.0 stuck, 0.0
+slipping or free). End-of-step update per node, with T and N at the new state and the
+old anchor: out of contact -> a_t = r_t, slipping; stuck and |T| > mu_s N -> slipping;
+slipping and |T| <= mu_k N -> stuck; a slipping node's anchor is then dragged to
+a_t = r_t + (mu_k N T/|T| + d_t v_t) / k_t, so that its trial force is exactly mu_k N.
+A stuck node is held by its spring: no creep. A model without ground passes a law with
+``active=False`` (and any cstate of that shape): every contact branch is skipped.
+
 RK4 is written once, as stages of the second-order system x' = y, y' = a(x, y)
 (:func:`_stage_point`, :func:`_rk4_combine`): the plain step applies it to (r, v) and
 the tangent step to (r, v) and to their tangents with the same helpers and the same
@@ -56,6 +76,32 @@ class MemberLaw(NamedTuple):
     damping: np.ndarray
     one_sided: np.ndarray
     axial: bool
+
+
+class ContactLaw(NamedTuple):
+    """The ground contact parameters of the kernel (see the module docstring).
+
+    ``active``: False for a model without ground (nothing else is read); ``height`` m
+    (plane at r[up] = height, up = the last axis); ``radius`` (n,) m node sphere radii;
+    ``stiffness`` k N/m; ``damping`` c N s/m^2 (Hunt-Crossley); ``static_friction`` mu_s,
+    ``kinetic_friction`` mu_k; ``tangential_stiffness`` k_t N/m;
+    ``tangential_damping`` d_t N s/m.
+    """
+
+    active: bool
+    height: float
+    radius: np.ndarray
+    stiffness: float
+    damping: float
+    static_friction: float
+    kinetic_friction: float
+    tangential_stiffness: float
+    tangential_damping: float
+
+
+def no_contact(n: int) -> ContactLaw:
+    """The inactive :class:`ContactLaw` of a model without ground, for n nodes."""
+    return ContactLaw(False, 0.0, np.zeros(n), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 # ---------------------------------------------------------------------------
@@ -154,6 +200,200 @@ def node_forces(r, v, law, rest, out):
             out[i, 2] -= fz
 
 
+# ---------------------------------------------------------------------------
+# The contact law (module docstring); one implementation, used by every stepper
+
+
+@njit(cache=True, inline="always")
+def _normal_force(r, v, contact, i, up):
+    """(p, p', N) of node i: penetration m, its rate m/s, normal force N (>= 0)."""
+    p = contact.height + contact.radius[i] - r[i, up]
+    if p <= 0.0:
+        return p, 0.0, 0.0
+    rate = -v[i, up]
+    normal = p * (contact.stiffness + contact.damping * rate)
+    return p, rate, normal if normal > 0.0 else 0.0
+
+
+@njit(cache=True, inline="always")
+def _trial_force(r, v, contact, cstate, i):
+    """The tangential trial force T = -k_t (r_t - a_t) - d_t v_t of node i: (tx, ty) N
+    (ty = 0 in 2-D)."""
+    up = r.shape[1] - 1
+    kt, dt_ = contact.tangential_stiffness, contact.tangential_damping
+    tx = -kt * (r[i, 0] - cstate[i, 0]) - dt_ * v[i, 0]
+    ty = 0.0
+    if up == 2:
+        ty = -kt * (r[i, 1] - cstate[i, 1]) - dt_ * v[i, 1]
+    return tx, ty
+
+
+@njit(cache=True, inline="always")
+def add_contact_forces(r, v, contact, cstate, out):
+    """Add the ground's node forces (n, dim) N at (r, v) with contact state ``cstate``
+    (n, dim + 1) into ``out``."""
+    n, dim = r.shape
+    up = dim - 1
+    for i in range(n):
+        p, rate, normal = _normal_force(r, v, contact, i, up)
+        if normal <= 0.0:
+            continue
+        out[i, up] += normal
+        stuck = cstate[i, dim] > 0.5
+        mu = contact.static_friction if stuck else contact.kinetic_friction
+        cap = mu * normal
+        tx, ty = _trial_force(r, v, contact, cstate, i)
+        size = np.sqrt(tx * tx + ty * ty)
+        if size > cap:
+            scale = cap / size
+            tx *= scale
+            ty *= scale
+        out[i, 0] += tx
+        if up == 2:
+            out[i, 1] += ty
+
+
+@njit(cache=True)
+def contact_forces(
+    r: np.ndarray, v: np.ndarray, contact: ContactLaw, cstate: np.ndarray
+) -> np.ndarray:
+    """(n, dim) ground forces on the nodes in N (normal along the last axis)."""
+    out = np.zeros(r.shape)
+    if contact.active:
+        add_contact_forces(r, v, contact, cstate, out)
+    return out
+
+
+@njit(cache=True)
+def contact_state_at(r: np.ndarray, contact: ContactLaw, cstate: np.ndarray) -> None:
+    """The fresh contact state of positions r (n, dim) into cstate (n, dim + 1): every
+    anchor at its node, the touching nodes (penetration > 0) stuck, the others free."""
+    n, dim = r.shape
+    up = dim - 1
+    for i in range(n):
+        for a in range(dim + 1):
+            cstate[i, a] = 0.0
+        for a in range(up):
+            cstate[i, a] = r[i, a]
+        if contact.height + contact.radius[i] - r[i, up] > 0.0:
+            cstate[i, dim] = 1.0
+
+
+@njit(cache=True)
+def update_contact_state(
+    r: np.ndarray, v: np.ndarray, contact: ContactLaw, cstate: np.ndarray
+) -> None:
+    """The end-of-step update of the anchors and stuck flags (module docstring), in place."""
+    n, dim = r.shape
+    up = dim - 1
+    for i in range(n):
+        p, rate, normal = _normal_force(r, v, contact, i, up)
+        if p <= 0.0:
+            for a in range(up):
+                cstate[i, a] = r[i, a]
+            cstate[i, dim] = 0.0
+            continue
+        tx, ty = _trial_force(r, v, contact, cstate, i)
+        size = np.sqrt(tx * tx + ty * ty)
+        stuck = cstate[i, dim] > 0.5
+        if stuck:
+            stuck = size <= contact.static_friction * normal
+        else:
+            stuck = size <= contact.kinetic_friction * normal
+        if stuck:
+            cstate[i, dim] = 1.0
+            continue
+        cstate[i, dim] = 0.0
+        kt, dt_ = contact.tangential_stiffness, contact.tangential_damping
+        scale = contact.kinetic_friction * normal / size
+        cstate[i, 0] = r[i, 0] + (scale * tx + dt_ * v[i, 0]) / kt
+        if up == 2:
+            cstate[i, 1] = r[i, 1] + (scale * ty + dt_ * v[i, 1]) / kt
+
+
+@njit(cache=True)
+def _contact_tangent_forcing(r, v, dr, dv, contact, cstate, ta, inv_mass, out):
+    """Add the contact part of da/dr dr + da/dv dv + da/d anchor ta to out (n*dim, c):
+    the exact derivative of :func:`add_contact_forces` / m with the flags held."""
+    n, dim = r.shape
+    up = dim - 1
+    cols = dr.shape[1]
+    kt, dt_ = contact.tangential_stiffness, contact.tangential_damping
+    for i in range(n):
+        p, rate, normal = _normal_force(r, v, contact, i, up)
+        if normal <= 0.0:
+            continue
+        w = inv_mass[i]
+        stuck = cstate[i, dim] > 0.5
+        mu = contact.static_friction if stuck else contact.kinetic_friction
+        cap = mu * normal
+        tx, ty = _trial_force(r, v, contact, cstate, i)
+        size = np.sqrt(tx * tx + ty * ty)
+        row = i * dim
+        dn_dp = contact.stiffness + contact.damping * rate
+        dn_drate = contact.damping * p
+        for c in range(cols):
+            d_normal = -dn_dp * dr[row + up, c] - dn_drate * dv[row + up, c]
+            out[row + up, c] += w * d_normal
+            dtx = -kt * (dr[row, c] - ta[row, c]) - dt_ * dv[row, c]
+            dty = 0.0
+            if up == 2:
+                dty = -kt * (dr[row + 1, c] - ta[row + 1, c]) - dt_ * dv[row + 1, c]
+            if size > cap:
+                ux, uy = tx / size, ty / size
+                along = ux * dtx + uy * dty
+                ratio = cap / size
+                dtx = mu * d_normal * ux + ratio * (dtx - ux * along)
+                dty = mu * d_normal * uy + ratio * (dty - uy * along)
+            out[row, c] += w * dtx
+            if up == 2:
+                out[row + 1, c] += w * dty
+
+
+@njit(cache=True)
+def _update_contact_tangents(r, v, tr, tv, contact, cstate, ta):
+    """Anchor tangents ta (n*dim, c) through :func:`update_contact_state`; call it just
+    before that update (it reads the old anchors and flags)."""
+    n, dim = r.shape
+    up = dim - 1
+    cols = tr.shape[1]
+    kt, dt_ = contact.tangential_stiffness, contact.tangential_damping
+    mu_s, mu_k = contact.static_friction, contact.kinetic_friction
+    for i in range(n):
+        row = i * dim
+        p, rate, normal = _normal_force(r, v, contact, i, up)
+        if p <= 0.0:
+            for a in range(up):
+                for c in range(cols):
+                    ta[row + a, c] = tr[row + a, c]
+            continue
+        tx, ty = _trial_force(r, v, contact, cstate, i)
+        size = np.sqrt(tx * tx + ty * ty)
+        stuck = cstate[i, dim] > 0.5
+        stuck = size <= (mu_s if stuck else mu_k) * normal
+        if stuck:
+            continue  # the anchor stays: so does its tangent
+        clipped = normal > 0.0
+        dn_dp = contact.stiffness + contact.damping * rate
+        dn_drate = contact.damping * p
+        ux, uy = tx / size, ty / size
+        for c in range(cols):
+            d_normal = 0.0
+            if clipped:
+                d_normal = -dn_dp * tr[row + up, c] - dn_drate * tv[row + up, c]
+            dtx = -kt * (tr[row, c] - ta[row, c]) - dt_ * tv[row, c]
+            dty = 0.0
+            if up == 2:
+                dty = -kt * (tr[row + 1, c] - ta[row + 1, c]) - dt_ * tv[row + 1, c]
+            along = ux * dtx + uy * dty
+            ratio = mu_k * normal / size
+            fx = mu_k * d_normal * ux + ratio * (dtx - ux * along)
+            fy = mu_k * d_normal * uy + ratio * (dty - uy * along)
+            ta[row, c] = tr[row, c] + (fx + dt_ * tv[row, c]) / kt
+            if up == 2:
+                ta[row + 1, c] = tr[row + 1, c] + (fy + dt_ * tv[row + 1, c]) / kt
+
+
 @njit(cache=True, inline="always")
 def accelerations(
     r: np.ndarray,
@@ -163,14 +403,19 @@ def accelerations(
     inv_mass: np.ndarray,
     external: np.ndarray,
     gravity: np.ndarray,
+    contact: ContactLaw,
+    cstate: np.ndarray,
     out: np.ndarray,
 ) -> None:
-    """Node accelerations (n, dim) in m/s^2 into ``out``: H^-1 (D^T f + external) + gravity.
+    """Node accelerations (n, dim) in m/s^2 into ``out``:
+    H^-1 (D^T f + external + ground) + gravity.
 
     r (n, dim) m, v (n, dim) m/s, rest (m,) m, inv_mass (n,) 1/kg, external (n, dim) N,
-    gravity (dim,) m/s^2.
+    gravity (dim,) m/s^2, contact state cstate (n, dim + 1) (module docstring).
     """
     node_forces(r, v, law, rest, out)
+    if contact.active:
+        add_contact_forces(r, v, contact, cstate, out)
     n, dim = r.shape
     for i in range(n):
         for a in range(dim):
@@ -290,11 +535,13 @@ def _euler_update(x, y, dt, acc):
 
 
 @njit(cache=True, inline="always")
-def _rk4_stage(r, v, h, dr, dv, law, rest, inv_mass, external, gravity, r_out, v_out, acc):
+def _rk4_stage(
+    r, v, h, dr, dv, law, rest, inv_mass, external, gravity, contact, cstate, r_out, v_out, acc
+):
     """One RK4 stage of the state: (r_out, v_out) = (r + h dr, v + h dv) and its
     accelerations into ``acc`` (all (n, dim))."""
     _stage_point(r, v, h, dr, dv, r_out, v_out)
-    accelerations(r_out, v_out, law, rest, inv_mass, external, gravity, acc)
+    accelerations(r_out, v_out, law, rest, inv_mass, external, gravity, contact, cstate, acc)
 
 
 @njit(cache=True)
@@ -308,27 +555,33 @@ def step(
     inv_mass: np.ndarray,
     external: np.ndarray,
     gravity: np.ndarray,
+    contact: ContactLaw,
+    cstate: np.ndarray,
     work: np.ndarray,
 ) -> None:
     """Advance (r, v) (n, dim) in place by one step of ``dt`` s with ``method``.
 
-    ``work`` is an (8, n, dim) scratch array. Rest lengths rest (m,) m and external
-    forces (n, dim) N are held constant over the step. Four force evaluations per RK4
-    step, one per symplectic Euler step.
+    ``work`` is an (8, n, dim) scratch array. Rest lengths rest (m,) m, external forces
+    (n, dim) N and the contact state cstate (n, dim + 1) are held constant over the step;
+    then cstate is updated in place (:func:`update_contact_state`). Four force
+    evaluations per RK4 step, one per symplectic Euler step.
     """
     if method == SYMPLECTIC_EULER:
         acc = work[0]
-        accelerations(r, v, law, rest, inv_mass, external, gravity, acc)
+        accelerations(r, v, law, rest, inv_mass, external, gravity, contact, cstate, acc)
         _euler_update(r, v, dt, acc)
-        return
-    k1, k2, k3, k4 = work[0], work[1], work[2], work[3]
-    rt, vt, v2, v3 = work[4], work[5], work[6], work[7]
-    half = 0.5 * dt
-    accelerations(r, v, law, rest, inv_mass, external, gravity, k1)
-    _rk4_stage(r, v, half, v, k1, law, rest, inv_mass, external, gravity, rt, v2, k2)
-    _rk4_stage(r, v, half, v2, k2, law, rest, inv_mass, external, gravity, rt, v3, k3)
-    _rk4_stage(r, v, dt, v3, k3, law, rest, inv_mass, external, gravity, rt, vt, k4)
-    _rk4_combine(r, v, dt, v2, v3, vt, k1, k2, k3, k4)
+    else:
+        k1, k2, k3, k4 = work[0], work[1], work[2], work[3]
+        rt, vt, v2, v3 = work[4], work[5], work[6], work[7]
+        half = 0.5 * dt
+        g, c, s = gravity, contact, cstate
+        accelerations(r, v, law, rest, inv_mass, external, g, c, s, k1)
+        _rk4_stage(r, v, half, v, k1, law, rest, inv_mass, external, g, c, s, rt, v2, k2)
+        _rk4_stage(r, v, half, v2, k2, law, rest, inv_mass, external, g, c, s, rt, v3, k3)
+        _rk4_stage(r, v, dt, v3, k3, law, rest, inv_mass, external, g, c, s, rt, vt, k4)
+        _rk4_combine(r, v, dt, v2, v3, vt, k1, k2, k3, k4)
+    if contact.active:
+        update_contact_state(r, v, contact, cstate)
 
 
 @njit(cache=True)
@@ -343,6 +596,8 @@ def integrate(
     inv_mass: np.ndarray,
     external: np.ndarray,
     gravity: np.ndarray,
+    contact: ContactLaw,
+    cstate: np.ndarray,
     actuated: np.ndarray,
     controls: np.ndarray,
     record_every: int,
@@ -352,7 +607,8 @@ def integrate(
     rest0 (m,) m are the rest lengths at u = 0; controls (rows, k) are rest-length changes
     (m) of the ``actuated`` members (k,) int64; step s uses row min(s, rows - 1), so one
     row means a constant control. States are recorded at step 0 and every
-    ``record_every`` steps: r_hist, v_hist (n_steps // record_every + 1, n, dim).
+    ``record_every`` steps: r_hist, v_hist (n_steps // record_every + 1, n, dim). The
+    contact state cstate (n, dim + 1) is advanced in place (it ends as the last step's).
     """
     n, dim = r0.shape
     n_rec = n_steps // record_every + 1
@@ -372,7 +628,7 @@ def integrate(
             for c in range(actuated.shape[0]):
                 rest[actuated[c]] = rest0[actuated[c]] + controls[row, c]
             last_row = row
-        step(r, v, dt, method, law, rest, inv_mass, external, gravity, work)
+        step(r, v, dt, method, law, rest, inv_mass, external, gravity, contact, cstate, work)
         if (s + 1) % record_every == 0:
             idx = (s + 1) // record_every
             r_hist[idx] = r
@@ -392,18 +648,24 @@ def step_batch(
     inv_mass: np.ndarray,
     external: np.ndarray,
     gravity: np.ndarray,
+    contact: ContactLaw,
+    cstate: np.ndarray,
 ) -> None:
     """Advance B systems in place by ``n_substeps`` steps of ``dt`` s each.
 
     r, v (B, n, dim); rest (B, m) per-copy rest lengths in m; external (B, n_substeps,
-    n, dim) node forces in N held over each substep (process noise, pushes). Callers go
-    through :meth:`TensegrityModel.step_batch`, which builds ``rest`` from controls.
+    n, dim) node forces in N held over each substep (process noise, pushes); cstate
+    (B, n, dim + 1) per-copy contact states, updated in place. Callers go through
+    :meth:`TensegrityModel.step_batch`, which builds ``rest`` from controls.
     """
     batch, n, dim = r.shape
     work = np.empty((8, n, dim))
     for b in range(batch):
         for s in range(n_substeps):
-            step(r[b], v[b], dt, method, law, rest[b], inv_mass, external[b, s], gravity, work)
+            step(
+                r[b], v[b], dt, method, law, rest[b], inv_mass, external[b, s], gravity,
+                contact, cstate[b], work,
+            )  # fmt: skip
 
 
 @njit(cache=True, parallel=True)
@@ -418,6 +680,8 @@ def step_batch_parallel(
     inv_mass: np.ndarray,
     external: np.ndarray,
     gravity: np.ndarray,
+    contact: ContactLaw,
+    cstate: np.ndarray,
 ) -> None:
     """:func:`step_batch` with the copies spread over threads (numba prange).
 
@@ -428,7 +692,10 @@ def step_batch_parallel(
     for b in prange(batch):
         work = np.empty((8, n, dim))
         for s in range(n_substeps):
-            step(r[b], v[b], dt, method, law, rest[b], inv_mass, external[b, s], gravity, work)
+            step(
+                r[b], v[b], dt, method, law, rest[b], inv_mass, external[b, s], gravity,
+                contact, cstate[b], work,
+            )  # fmt: skip
 
 
 # ---------------------------------------------------------------------------
@@ -448,11 +715,14 @@ def step_n(
     inv_mass: np.ndarray,
     external: np.ndarray,
     gravity: np.ndarray,
+    contact: ContactLaw,
+    cstate: np.ndarray,
     work: np.ndarray,
 ) -> None:
-    """``n_steps`` calls of :func:`step` in place (constant rest lengths and forces)."""
+    """``n_steps`` calls of :func:`step` in place (constant rest lengths and forces; the
+    contact state cstate (n, dim + 1) advances with them)."""
     for _ in range(n_steps):
-        step(r, v, dt, method, law, rest, inv_mass, external, gravity, work)
+        step(r, v, dt, method, law, rest, inv_mass, external, gravity, contact, cstate, work)
 
 
 @njit(cache=True)
@@ -526,6 +796,9 @@ def step_tangent_n(
     inv_mass: np.ndarray,
     external: np.ndarray,
     gravity: np.ndarray,
+    contact: ContactLaw,
+    cstate: np.ndarray,
+    ta: np.ndarray,
     actuated: np.ndarray,
     work: np.ndarray,
 ) -> None:
@@ -536,6 +809,11 @@ def step_tangent_n(
     k = len(actuated) columns the controls u, whose da/du forcing is added. This is the
     exact derivative of the discrete RK4 (or symplectic Euler) map (RK4 on the
     variational equation), with the member Jacobians applied member by member.
+
+    With ground, ``ta`` (n*dim, c) carries the tangents of the contact anchors (rows of
+    the tangential axes; zeros when the anchors at the start are held data) and is
+    updated with cstate at each step end; the stuck/slip flags and the contact set are
+    held within a step, so the tangents are exact away from the switching surfaces.
 
     The state stages are computed once and serve both the tangents and the state update,
     with the arithmetic of :func:`step` (same bits): per RK4 step, four force and four
@@ -561,30 +839,45 @@ def step_tangent_n(
     k1, k2, k3, k4 = work[0], work[1], work[2], work[3]
     rt, vt, v2, v3 = work[4], work[5], work[6], work[7]
     half = 0.5 * dt
+    g, cl, cs = gravity, contact, cstate
+    on = contact.active
     for _ in range(n_steps):
         if method == SYMPLECTIC_EULER:
             _tangent_forcing(r, v, tr, tv, n_param, law, rest, inv_mass, actuated, scratch, t1)
+            if on:
+                _contact_tangent_forcing(r, v, tr, tv, cl, cs, ta, inv_mass, t1)
             _euler_update(tr, tv, dt, t1)
-            accelerations(r, v, law, rest, inv_mass, external, gravity, k1)
+            accelerations(r, v, law, rest, inv_mass, external, g, cl, cs, k1)
             _euler_update(r, v, dt, k1)
-            continue
-        # stage 1 at (r, v); tangents (tr, tv)
-        accelerations(r, v, law, rest, inv_mass, external, gravity, k1)
-        _tangent_forcing(r, v, tr, tv, n_param, law, rest, inv_mass, actuated, scratch, t1)
-        # stage 2 at (r + h/2 v, v + h/2 k1); tangents (tr + h/2 tv, tv + h/2 t1)
-        _rk4_stage(r, v, half, v, k1, law, rest, inv_mass, external, gravity, rt, v2, k2)
-        _stage_point(tr, tv, half, tv, t1, dr, dv2)
-        _tangent_forcing(rt, v2, dr, dv2, n_param, law, rest, inv_mass, actuated, scratch, t2)
-        # stage 3 at (r + h/2 v2, v + h/2 k2); tangents (tr + h/2 dv2, tv + h/2 t2)
-        _rk4_stage(r, v, half, v2, k2, law, rest, inv_mass, external, gravity, rt, v3, k3)
-        _stage_point(tr, tv, half, dv2, t2, dr, dv3)
-        _tangent_forcing(rt, v3, dr, dv3, n_param, law, rest, inv_mass, actuated, scratch, t3)
-        # stage 4 at (r + h v3, v + h k3); tangents (tr + h dv3, tv + h t3)
-        _rk4_stage(r, v, dt, v3, k3, law, rest, inv_mass, external, gravity, rt, vt, k4)
-        _stage_point(tr, tv, dt, dv3, t3, dr, dv4)
-        _tangent_forcing(rt, vt, dr, dv4, n_param, law, rest, inv_mass, actuated, scratch, t4)
-        _rk4_combine(tr, tv, dt, dv2, dv3, dv4, t1, t2, t3, t4)
-        _rk4_combine(r, v, dt, v2, v3, vt, k1, k2, k3, k4)
+        else:
+            # stage 1 at (r, v); tangents (tr, tv)
+            accelerations(r, v, law, rest, inv_mass, external, g, cl, cs, k1)
+            _tangent_forcing(r, v, tr, tv, n_param, law, rest, inv_mass, actuated, scratch, t1)
+            if on:
+                _contact_tangent_forcing(r, v, tr, tv, cl, cs, ta, inv_mass, t1)
+            # stage 2 at (r + h/2 v, v + h/2 k1); tangents (tr + h/2 tv, tv + h/2 t1)
+            _rk4_stage(r, v, half, v, k1, law, rest, inv_mass, external, g, cl, cs, rt, v2, k2)
+            _stage_point(tr, tv, half, tv, t1, dr, dv2)
+            _tangent_forcing(rt, v2, dr, dv2, n_param, law, rest, inv_mass, actuated, scratch, t2)
+            if on:
+                _contact_tangent_forcing(rt, v2, dr, dv2, cl, cs, ta, inv_mass, t2)
+            # stage 3 at (r + h/2 v2, v + h/2 k2); tangents (tr + h/2 dv2, tv + h/2 t2)
+            _rk4_stage(r, v, half, v2, k2, law, rest, inv_mass, external, g, cl, cs, rt, v3, k3)
+            _stage_point(tr, tv, half, dv2, t2, dr, dv3)
+            _tangent_forcing(rt, v3, dr, dv3, n_param, law, rest, inv_mass, actuated, scratch, t3)
+            if on:
+                _contact_tangent_forcing(rt, v3, dr, dv3, cl, cs, ta, inv_mass, t3)
+            # stage 4 at (r + h v3, v + h k3); tangents (tr + h dv3, tv + h t3)
+            _rk4_stage(r, v, dt, v3, k3, law, rest, inv_mass, external, g, cl, cs, rt, vt, k4)
+            _stage_point(tr, tv, dt, dv3, t3, dr, dv4)
+            _tangent_forcing(rt, vt, dr, dv4, n_param, law, rest, inv_mass, actuated, scratch, t4)
+            if on:
+                _contact_tangent_forcing(rt, vt, dr, dv4, cl, cs, ta, inv_mass, t4)
+            _rk4_combine(tr, tv, dt, dv2, dv3, dv4, t1, t2, t3, t4)
+            _rk4_combine(r, v, dt, v2, v3, vt, k1, k2, k3, k4)
+        if on:
+            _update_contact_tangents(r, v, tr, tv, cl, cs, ta)
+            update_contact_state(r, v, cl, cs)
 
 
 # ---------------------------------------------------------------------------
@@ -607,6 +900,9 @@ def sampled_step_jacobian(
     inv_mass: np.ndarray,
     external: np.ndarray,
     gravity: np.ndarray,
+    contact: ContactLaw,
+    cstate: np.ndarray,
+    anchors_follow: bool,
     actuated: np.ndarray,
     work: np.ndarray,
     x_next: np.ndarray,
@@ -618,8 +914,12 @@ def sampled_step_jacobian(
     x (d,), u (k,) m; the state maps: rv_from_x (2 n*dim, d) takes x to the stacked
     node-major flat [r (m); v (m/s)] (and seeds the tangents d r / d x, d v / d x),
     x_from_rv (d, 2 n*dim) takes [r; v] back to x; rest (m,) m are the rest lengths at
-    u = 0. Writes x_next (d,) and F (d, d) and returns -1; returns the index c of the
-    first control that leaves its member a rest length <= 0 (writing nothing) instead.
+    u = 0. The contact state cstate (n, dim + 1) is the start's and is not changed (the
+    steps run on a copy): held data that F does not differentiate, or with
+    ``anchors_follow`` a function of x (:func:`contact_state_at`: anchors at the nodes'
+    start positions, touching nodes stuck), differentiated with them. Writes x_next (d,)
+    and F (d, d) and returns -1; returns the index c of the first control that leaves
+    its member a rest length <= 0 (writing nothing) instead.
     """
     n, dim = work.shape[1], work.shape[2]
     size = n * dim
@@ -644,9 +944,18 @@ def sampled_step_jacobian(
     tr = tangents[:size]
     tv = tangents[size:]
     no_controls = np.empty(0, dtype=actuated.dtype)  # tangents of x only: no du columns
+    local_state = cstate.copy()
+    ta = np.zeros((size, d)) if contact.active else np.zeros((0, d))
+    if contact.active and anchors_follow:
+        contact_state_at(r, contact, local_state)
+        up = dim - 1
+        for i in range(n):
+            for a in range(up):
+                for c in range(d):
+                    ta[i * dim + a, c] = tr[i * dim + a, c]
     step_tangent_n(
         r, v, tr, tv, n_steps, d, dt, method, law, held, inv_mass, external, gravity,
-        no_controls, work,
+        contact, local_state, ta, no_controls, work,
     )  # fmt: skip
     F[:, :] = np.dot(x_from_rv, tangents)
     x_next[:] = np.dot(x_from_rv, state.reshape(2 * size))

@@ -26,6 +26,7 @@ from typing import Literal
 import numpy as np
 
 from . import kernel
+from .contact import Ground
 from .coordinates import (
     Basis,
     Ordering,
@@ -74,8 +75,15 @@ class TensegrityModel:
             or ``"vector"`` (the paper's eq. 4: the whole relative velocity is damped,
             which also damps rigid rotation, so angular momentum decays). Default: the
             structure's ``defaults["damping"]``, else ``"axial"``.
-        gravity: None (off), a float g in m/s^2 along -y (2-D) / -z (3-D), or a (dim,) vector.
+        gravity: None (off); a scalar g >= 0, the magnitude in m/s^2 of gravity pulling
+            along -z (3-D) / -y (2-D), so 9.81 pulls down; or a (dim,) vector in m/s^2,
+            e.g. (0, 0, -9.81). A negative scalar is refused (it would pull up).
         external_forces: None or (n, dim) constant node forces in N.
+        ground: None (free space) or a :class:`~tenseg_gym.physics.contact.Ground`: the
+            plane r[up] = height under the nodes, each a sphere of radius
+            ``structure.node_radius[i]``. With ground the motion depends on the absolute
+            pose and on the contact state (anchors, stuck flags), see
+            :meth:`initial_contact_state`.
         basis: ``"canonical"`` (default, Loewdin, reproducible) or ``"orth"`` (the paper's
             ``orth(D)``, BLAS-dependent); see the module docstring. Results that depend on
             the basis: anything in z coordinates (x, P, an error curve from e(0) given in
@@ -96,6 +104,7 @@ class TensegrityModel:
         gravity: float | np.ndarray | None = None,
         external_forces: np.ndarray | None = None,
         basis: Basis = "canonical",
+        ground: Ground | None = None,
     ) -> None:
         if not isinstance(structure, Structure):
             raise TypeError(f"structure must be a Structure, got {type(structure).__name__}")
@@ -137,6 +146,16 @@ class TensegrityModel:
         self.inv_mass = 1.0 / self.masses
         self.gravity = _gravity_vector(gravity, dim)
         self.external_forces = _external(external_forces, n, dim)
+        if ground is not None and not isinstance(ground, Ground):
+            raise TypeError(f"ground must be a Ground or None, got {type(ground).__name__}")
+        self.ground = ground
+        #: the kernel's contact parameters (inactive without ground)
+        self.contact = kernel.no_contact(n) if ground is None else ground.law(structure.node_radius)
+        self._options = dict(
+            pairs=pairs, ordering=ordering, damping=damping, gravity=gravity,
+            external_forces=external_forces, basis=basis,
+        )  # fmt: skip
+        self._idle_states: dict[int, np.ndarray] = {}
 
         # node-distance coordinates and minimal coordinates
         member_pairs = np.stack([self.pi, self.pj], axis=1)
@@ -281,6 +300,7 @@ class TensegrityModel:
         forces: np.ndarray | None = None,
         integrator: Literal["rk4", "symplectic-euler"] = "rk4",
         parallel: bool = False,
+        contact_state: np.ndarray | None = None,
     ) -> None:
         """Advance B copies in place by ``substeps`` compiled steps of ``dt`` s each.
 
@@ -296,6 +316,10 @@ class TensegrityModel:
             integrator: ``"rk4"`` or ``"symplectic-euler"``.
             parallel: spread the copies over threads (``kernel.step_batch_parallel``);
                 the numbers are the same either way.
+            contact_state: (B, n, dim + 1) contact states (:meth:`initial_contact_state`),
+                C-contiguous float64, advanced in place; with ground and None, each copy
+                starts from ``initial_contact_state`` of its r (and the result is lost).
+                Ignored without ground.
         """
         batch = r.shape[0]
         if r.shape != (batch, self.n_nodes, self.dim) or v.shape != r.shape:
@@ -314,10 +338,85 @@ class TensegrityModel:
         elif forces.shape != shape:
             raise ValueError(f"forces must have shape {shape}, got {forces.shape}")
         rest = self.batch_rest_lengths(u, batch)
+        cstate = self._batch_contact_state(r, contact_state)
         stepper = kernel.step_batch_parallel if parallel else kernel.step_batch
         stepper(
-            r, v, substeps, float(dt), method, self.law, rest, self.inv_mass, forces, self.gravity
-        )
+            r, v, substeps, float(dt), method, self.law, rest, self.inv_mass, forces, self.gravity,
+            self.contact, cstate,
+        )  # fmt: skip
+
+    def _batch_contact_state(self, r: np.ndarray, contact_state: np.ndarray | None) -> np.ndarray:
+        """The (B, n, dim + 1) contact state array the batched kernel gets."""
+        batch = r.shape[0]
+        shape = (batch, self.n_nodes, self.dim + 1)
+        if self.ground is None:  # never read: one zero array per batch size
+            idle = self._idle_states.get(batch)
+            if idle is None:
+                idle = self._idle_states[batch] = np.zeros(shape)
+            return idle
+        if contact_state is None:
+            return np.stack([self.initial_contact_state(rb) for rb in r])
+        if (
+            contact_state.shape != shape
+            or contact_state.dtype != np.float64
+            or not contact_state.flags.c_contiguous
+        ):
+            raise ValueError(
+                f"contact_state must be a C-contiguous float64 array of shape {shape}, got "
+                f"{contact_state.dtype} {contact_state.shape}"
+            )
+        return contact_state
+
+    # ---------------------------------------------------------------- ground
+    def with_ground(self, ground: Ground | None) -> TensegrityModel:
+        """A model like this one (same options) on ``ground``."""
+        return TensegrityModel(self.structure, ground=ground, **self._options)
+
+    def initial_contact_state(self, r: np.ndarray) -> np.ndarray:
+        """(n, dim + 1) contact state at node positions r (n, dim): every anchor at its
+        node's tangential position, nodes in contact stuck (flag 1.0), the others free.
+
+        Without ground: zeros (the kernel does not read it).
+        """
+        r = np.ascontiguousarray(self._positions(r, "r"))
+        state = np.zeros((self.n_nodes, self.dim + 1))
+        if self.ground is not None:
+            kernel.contact_state_at(r, self.contact, state)
+        return state
+
+    def penetration(self, r: np.ndarray) -> np.ndarray:
+        """(n,) depth in m of each node sphere below the ground plane (<= 0: no contact;
+        -inf without ground)."""
+        r = self._positions(r, "r")
+        if self.ground is None:
+            return np.full(self.n_nodes, -np.inf)
+        return self.ground.height + self.structure.node_radius - r[:, -1]
+
+    def in_contact(self, r: np.ndarray) -> np.ndarray:
+        """(n,) bool: which node spheres touch the ground (penetration > 0)."""
+        return self.penetration(r) > 0.0
+
+    def contact_forces(
+        self, r: np.ndarray, v: np.ndarray | None = None, contact_state: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(normal (n,) N, tangential (n, dim - 1) N): the ground's force on each node at
+        (r, v) (v default 0) with ``contact_state`` (default :meth:`initial_contact_state`)."""
+        r = np.ascontiguousarray(self._positions(r, "r"))
+        v = np.zeros_like(r) if v is None else np.ascontiguousarray(self._positions(v, "v"))
+        state = self._contact_state(r, contact_state)
+        forces = kernel.contact_forces(r, v, self.contact, state)
+        return forces[:, -1].copy(), forces[:, :-1].copy()
+
+    def _contact_state(self, r: np.ndarray, contact_state: np.ndarray | None) -> np.ndarray:
+        if contact_state is None:
+            return self.initial_contact_state(r)
+        state = np.ascontiguousarray(contact_state, dtype=float)
+        if state.shape != (self.n_nodes, self.dim + 1) or not np.all(np.isfinite(state)):
+            raise ValueError(
+                f"contact_state must be finite with shape ({self.n_nodes}, {self.dim + 1}) "
+                f"(anchors, stuck flag), got {state.shape}"
+            )
+        return state
 
     def member_vectors(self, r: np.ndarray) -> np.ndarray:
         """(m, dim) member vectors delta_ij = r_j - r_i."""
@@ -335,11 +434,17 @@ class TensegrityModel:
         )
 
     def accelerations(
-        self, r: np.ndarray, v: np.ndarray | None = None, u: np.ndarray | None = None
+        self,
+        r: np.ndarray,
+        v: np.ndarray | None = None,
+        u: np.ndarray | None = None,
+        contact_state: np.ndarray | None = None,
     ) -> np.ndarray:
-        """Node accelerations (n, dim) in m/s^2 (eq. 2 with gravity and external forces)."""
+        """Node accelerations (n, dim) in m/s^2 (eq. 2 with gravity, external forces and
+        the ground, whose state defaults to :meth:`initial_contact_state` of r)."""
         r = np.ascontiguousarray(self._positions(r, "r"))
         v = np.zeros_like(r) if v is None else np.ascontiguousarray(self._positions(v, "v"))
+        state = self._contact_state(r, contact_state)
         out = np.empty_like(r)
         kernel.accelerations(
             r,
@@ -349,6 +454,8 @@ class TensegrityModel:
             self.inv_mass,
             self.external_forces,
             self.gravity,
+            self.contact,
+            state,
             out,
         )
         return out
@@ -364,7 +471,10 @@ class TensegrityModel:
         return np.concatenate([z_dot, z_ddot])
 
     def com_acceleration(self) -> np.ndarray:
-        """(dim,) centre-of-mass acceleration: sum of external forces / M + g."""
+        """(dim,) centre-of-mass acceleration: sum of external forces / M + g (free space:
+        without the ground's reaction)."""
+        if self.ground is not None:
+            raise ValueError("com_acceleration is the free-space one; with ground it depends on r")
         return self.external_forces.sum(axis=0) / self.masses.sum() + self.gravity
 
     def linearize(
@@ -399,14 +509,36 @@ class TensegrityModel:
         return np.einsum("zka,kab->zkb", force_map, blocks).reshape(self.n_z, -1)
 
     # ------------------------------------------------------------ invariants
-    def energy(self, r: np.ndarray, v: np.ndarray, u: np.ndarray | None = None) -> float:
-        """Kinetic plus elastic energy in J (slack cables store none)."""
+    def energy(
+        self,
+        r: np.ndarray,
+        v: np.ndarray,
+        u: np.ndarray | None = None,
+        contact_state: np.ndarray | None = None,
+    ) -> float:
+        """Total mechanical energy in J: kinetic + elastic (slack cables store none) +
+        gravitational (-sum m_i g . r_i, zero at the origin) + the ground's springs
+        (0.5 k p^2 per penetrating node, 0.5 k_t |r_t - a_t|^2 per node in contact, with
+        the anchors of ``contact_state``, default :meth:`initial_contact_state`: none).
+
+        Damping, contact damping and slip only remove energy, so along a motion this
+        never rises beyond the integrator's error.
+        """
         r, v = self._positions(r, "r"), self._positions(v, "v")
         length = np.linalg.norm(self.member_vectors(r), axis=1)
         stretch = length - self.rest_lengths(u)
         stretch = np.where(self.one_sided & (stretch < 0), 0.0, stretch)
         kinetic = 0.5 * np.sum(self.masses[:, None] * v**2)
-        return float(kinetic + 0.5 * np.sum(self.stiffness * stretch**2))
+        total = kinetic + 0.5 * np.sum(self.stiffness * stretch**2)
+        total -= float(np.sum(self.masses * (r @ self.gravity)))
+        if self.ground is not None:
+            state = self._contact_state(r, contact_state)
+            depth = self.penetration(r)
+            touching = depth > 0
+            total += 0.5 * self.ground.stiffness * np.sum(depth[touching] ** 2)
+            slide = r[touching, :-1] - state[touching, :-2]
+            total += 0.5 * self.ground.tangential_stiffness * np.sum(slide**2)
+        return float(total)
 
     def linear_momentum(self, v: np.ndarray) -> np.ndarray:
         """(dim,) total linear momentum in kg m/s."""
@@ -451,9 +583,18 @@ def centre_of_mass(r: np.ndarray, masses: np.ndarray) -> np.ndarray:
 def _gravity_vector(gravity: float | np.ndarray | None, dim: int) -> np.ndarray:
     if gravity is None:
         return np.zeros(dim)
-    if np.isscalar(gravity):
+    if isinstance(gravity, bool):
+        raise TypeError("gravity must be None, a magnitude in m/s^2 or a vector, got a bool")
+    if np.ndim(gravity) == 0:
+        value = float(gravity)
+        if value < 0:
+            axis = "(0, 0, -9.81)" if dim == 3 else "(0, -9.81)"
+            raise ValueError(
+                f"gravity={value:g}: a scalar is a magnitude pulling along -{'zy'[3 - dim]}; "
+                f"write gravity={-value:g} or gravity={axis.replace('9.81', f'{-value:g}')}"
+            )
         out = np.zeros(dim)
-        out[-1] = -float(gravity)
+        out[-1] = -value
     else:
         out = np.asarray(gravity, dtype=float)
         if out.shape != (dim,):

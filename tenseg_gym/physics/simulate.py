@@ -14,6 +14,7 @@ from typing import Literal
 import numpy as np
 
 from . import kernel
+from .contact import Ground
 from .model import TensegrityModel
 from .stability import check_time_step
 
@@ -26,11 +27,15 @@ DIVERGENCE_SCALE = 1.0e3
 
 @dataclass(frozen=True)
 class Trajectory:
-    """A simulated motion: ``t`` (T,) s, ``r`` (T, n, dim) m, ``v`` (T, n, dim) m/s."""
+    """A simulated motion: ``t`` (T,) s, ``r`` (T, n, dim) m, ``v`` (T, n, dim) m/s;
+    with ground, ``contact_state`` (n, dim + 1) is the contact state at the end (to
+    continue the motion), and ``contact_states`` (T, n, dim + 1) the recorded ones."""
 
     t: np.ndarray
     r: np.ndarray
     v: np.ndarray
+    contact_state: np.ndarray | None = None
+    contact_states: np.ndarray | None = None
 
     def states(self, model: TensegrityModel) -> np.ndarray:
         """(T, 2 n_z) minimal states x = [z, z_dot] along the trajectory."""
@@ -52,6 +57,8 @@ def simulate(
     rtol: float = 1e-9,
     atol: float = 1e-12,
     form: Form = "node-position",
+    ground: Ground | None = None,
+    contact_state: np.ndarray | None = None,
 ) -> Trajectory:
     """Simulate from node positions r0 (n, dim) and velocities v0 (n, dim) (None = rest).
 
@@ -66,7 +73,16 @@ def simulate(
         form: ``"node-position"`` integrates eq. 2 in the compiled kernel (fast);
             ``"node-distance"`` integrates x = [z, z_dot] by eq. 14 (NumPy, for checking)
             and moves the centre of mass by M r_C'' = sum F_ext + M g.
+        ground: simulate on this ground (``model.with_ground(ground)``); default the
+            model's own (None: free space). Needs a fixed-step integrator and the
+            node-position form (the contact state changes once per step).
+        contact_state: (n, dim + 1) contact state at the start (default
+            ``model.initial_contact_state(r0)``: anchors where the nodes are).
     """
+    if ground is not None:
+        if model.ground is not None and model.ground != ground:
+            raise ValueError("simulate: the model already has a different ground")
+        model = model.with_ground(ground)
     if integrator not in INTEGRATORS:
         raise ValueError(f"integrator must be one of {INTEGRATORS}, got {integrator!r}")
     if not (_is_real(dt) and np.isfinite(dt) and dt > 0):
@@ -83,6 +99,11 @@ def simulate(
     table = _control_table(model, controls, n_steps, dt)
     t = np.arange(n_steps // record_every + 1) * dt * record_every
 
+    if model.ground is not None and (integrator == "adaptive" or form != "node-position"):
+        raise ValueError(
+            "simulate: ground contact needs integrator 'rk4' or 'symplectic-euler' and "
+            f"form='node-position' (got {integrator!r}, {form!r})"
+        )
     if form == "node-distance":
         r, v = _node_distance(model, r0, v0, t, n_steps, dt, integrator, table, record_every)
         return Trajectory(t=t, r=r, v=v)
@@ -94,12 +115,33 @@ def simulate(
         r, v = _adaptive(model, r0, v0, t, table, dt, rtol, atol)
         return Trajectory(t=t, r=r, v=v)
     method = kernel.METHODS[integrator]
-    r, v = kernel.integrate(
-        r0, v0, n_steps, float(dt), method, model.law, model.rest_length, model.inv_mass,
-        model.external_forces, model.gravity, model.actuated, table, record_every,
-    )  # fmt: skip
+    cstate = model._contact_state(r0, contact_state).copy()
+    if model.ground is None:
+        r, v = kernel.integrate(
+            r0, v0, n_steps, float(dt), method, model.law, model.rest_length, model.inv_mass,
+            model.external_forces, model.gravity, model.contact, cstate, model.actuated,
+            table, record_every,
+        )  # fmt: skip
+        _check_bounded(model, t, r, v)
+        return Trajectory(t=t, r=r, v=v)
+    # with ground, record the contact state too: integrate chunk by chunk
+    r, v, states = [r0.copy()], [v0.copy()], [cstate.copy()]
+    ri, vi = r0.copy(), v0.copy()
+    for chunk in range(n_steps // record_every):
+        rows = table[min(chunk * record_every, table.shape[0] - 1) :]
+        rows = rows[:record_every] if table.shape[0] > 1 else rows
+        rh, vh = kernel.integrate(
+            ri, vi, record_every, float(dt), method, model.law, model.rest_length,
+            model.inv_mass, model.external_forces, model.gravity, model.contact, cstate,
+            model.actuated, np.ascontiguousarray(rows), record_every,
+        )  # fmt: skip
+        ri, vi = rh[-1], vh[-1]
+        r.append(ri)
+        v.append(vi)
+        states.append(cstate.copy())
+    r, v = np.array(r), np.array(v)
     _check_bounded(model, t, r, v)
-    return Trajectory(t=t, r=r, v=v)
+    return Trajectory(t=t, r=r, v=v, contact_state=cstate, contact_states=np.array(states))
 
 
 def _is_real(value) -> bool:

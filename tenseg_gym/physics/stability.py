@@ -11,8 +11,11 @@ with K the stiffness (axial k plus the geometric |T| / L of a member) and C the 
 Both bounds come from Gershgorin's theorem on the symmetrically scaled
 H^-1/2 K H^-1/2 (member by member: a member of stiffness c between nodes i and j adds
 c / m_i to row i's diagonal and c / sqrt(m_i m_j) off it), so they cost O(members) and
-never underestimate. Stability limits of h |lambda|: RK4 2.78 (where its stability
-region crosses the negative real axis; 2.83 on the imaginary axis), symplectic Euler 2
+never underestimate. With ground, each node also carries its contact springs (normal k,
+tangential k_t: max(k, k_t) / m_i on its diagonal) and dampers (d_t, and the
+Hunt-Crossley c p at a penetration p of up to PENETRATION_BOUND_LOADS times the whole
+weight on one node), as if every node were touching. Stability limits of h |lambda|:
+RK4 2.78 (where its stability region crosses the negative real axis; 2.83 on the imaginary axis), symplectic Euler 2
 (undamped oscillator: h omega < 2).
 """
 
@@ -24,6 +27,8 @@ from .model import TensegrityModel
 
 #: h |lambda| at the edge of each integrator's stability region (see the module docstring)
 STABILITY_LIMIT = {"rk4": 2.78, "symplectic-euler": 2.0}
+#: the contact damping c p is bounded at p = this many times (total weight / k)
+PENETRATION_BOUND_LOADS = 4.0
 
 
 def _gershgorin(model: TensegrityModel, per_member: np.ndarray) -> float:
@@ -46,6 +51,14 @@ def fastest_rate(model: TensegrityModel, r: np.ndarray | None = None) -> float:
     geometric = np.abs(tension) / np.where(length > 0, length, np.inf)
     omega2 = _gershgorin(model, model.stiffness + geometric)
     zeta = 0.5 * _gershgorin(model, model.damping_coefficient)  # gamma u u^T or gamma I
+    ground = model.ground
+    if ground is not None:
+        weight = model.masses.sum() * float(np.linalg.norm(model.gravity))
+        depth = PENETRATION_BOUND_LOADS * weight / ground.stiffness
+        spring = max(ground.stiffness, ground.tangential_stiffness)
+        damper = max(ground.damping * depth, ground.tangential_damping)
+        omega2 = max(omega2, 0.0) + spring / model.masses.min()
+        zeta += 0.5 * damper / model.masses.min()
     return float(zeta + np.sqrt(zeta**2 + omega2))
 
 

@@ -14,6 +14,17 @@ State: x = [z, z_dot] (2 n_z,) in the model's minimal coordinates; if the sensor
 the centre of mass (motion capture) or ``include_com=True``, x = [z, z_dot, r_C, v_C]
 (2 n_z + 2 dim,).
 
+Ground contact: when the model has a ground, the motion depends on the absolute pose,
+so x always carries the centre of mass (``include_com`` is forced on), and on the
+contact state (anchors and stuck flags, see :mod:`tenseg_gym.physics.contact`), which
+is not part of x. f stays a pure function of (x, u): by default
+(``contact_state = None``) each call starts from the *fresh* contact state of x's own
+positions (every anchor at its node, the touching nodes stuck), and F differentiates
+that choice too (the anchors move with x); or the owner sets ``system.contact_state``
+to a held (n, dim + 1) array (e.g. the contact state of the trajectory it advanced
+along), which f reads and never changes, and F treats as data. Over one sample the
+anchors then evolve inside f as the kernel's stick-slip law says.
+
 Process noise: random node forces, independent N(0, process_force_std^2) per node and
 axis, held over each physics substep (that is how the environments inject it). Q is
 that noise mapped through the linearised substep dynamics at the reference
@@ -37,6 +48,7 @@ from numba import njit
 from estimators import LinearSystem, zoh
 
 from ..physics import kernel
+from ..physics.contact import Ground
 from ..physics.coordinates import flat_index
 from ..physics.model import TensegrityModel
 from ..physics.stability import check_time_step
@@ -79,6 +91,11 @@ class TensegritySystem:
         reference: (n, dim) node positions of the linearisation point of Q and of
             :meth:`continuous_linearization` (default the structure's nodes; the envs pass
             their equilibrium).
+        ground: run the model on this ground (``model.with_ground``); default the
+            model's own. With ground, x includes the centre of mass (module docstring).
+
+    Attribute ``contact_state``: None (default: fresh contact state of each x) or a held
+    (n, dim + 1) contact state that f, F and f_batch start from (module docstring).
 
     f, F and G share a one-entry cache: the arrays they return are read-only.
     """
@@ -94,7 +111,19 @@ class TensegritySystem:
         include_com: bool | None = None,
         q_floor: float = 1e-12,
         reference: np.ndarray | None = None,
+        ground: Ground | None = None,
     ) -> None:
+        if ground is not None:
+            if model.ground is not None and model.ground != ground:
+                raise ValueError("TensegritySystem: the model already has a different ground")
+            model = model.with_ground(ground)
+        if model.ground is not None:
+            if include_com is False:
+                raise ValueError(
+                    "with ground the dynamics depend on the absolute pose: include_com must "
+                    "be on (or None)"
+                )
+            include_com = True
         if not (_is_real(dt) and np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
         if not (isinstance(substeps, int | np.integer) and substeps >= 1):
@@ -156,6 +185,7 @@ class TensegritySystem:
         self._v_from_tangent = np.ascontiguousarray(self._seed_tangent[size:])
         self._H_const: np.ndarray | None = None  # H of a sensor with a constant Jacobian
         self._cache_key: bytes | None = None
+        self.contact_state: np.ndarray | None = None
         self._cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.R = self.sensor.R(model)
         #: (dim_y,) largest plausible |reading| (``estimators.BoundedMeasurement``)
@@ -274,6 +304,7 @@ class TensegritySystem:
         bad = kernel.sampled_step_jacobian(
             x, u, self._rv_from_x, self._x_from_rv, self.substeps, self.physics_dt, self.method,
             model.law, model.rest_length, model.inv_mass, model.external_forces, model.gravity,
+            model.contact, self._held_contact_state(), self.contact_state is None,
             model.actuated, self._work, x_next, F,
         )  # fmt: skip
         if bad >= 0:  # a rest length <= 0: the model's check names the member
@@ -317,9 +348,17 @@ class TensegritySystem:
         u = self.model.check_control(u if u is not None else np.zeros(self.dim_u))
         r, v = self._batch_positions(X)
         r, v = np.ascontiguousarray(r), np.ascontiguousarray(v)
+        held = None
+        if self.model.ground is not None and self.contact_state is not None:
+            held = np.ascontiguousarray(
+                np.broadcast_to(
+                    self._held_contact_state(), r.shape[:1] + self._held_contact_state().shape
+                )
+            )
         self.model.step_batch(
-            r, v, u, self.physics_dt, substeps=self.substeps, integrator=self.integrator
-        )
+            r, v, u, self.physics_dt, substeps=self.substeps, integrator=self.integrator,
+            contact_state=held,
+        )  # fmt: skip
         return self.states(r, v)
 
     def h_batch(self, X: np.ndarray) -> np.ndarray:
@@ -377,26 +416,38 @@ class TensegritySystem:
         x = self._check_x(x)
         u = self.model.check_control(u if u is not None else np.zeros(self.dim_u))
         key = x.tobytes() + u.tobytes()
+        if self.contact_state is not None:
+            key += self._held_contact_state().tobytes()
         if self._cache_key == key and (self._cache[1] is not None or not tangents):
             return self._cache
         model = self.model
         r, v = self.positions(x)
         r, v = np.ascontiguousarray(r), np.ascontiguousarray(v)
         rest = model.rest_lengths(u)
+        if self.contact_state is None:
+            cstate = model.initial_contact_state(r)
+        else:
+            cstate = self._held_contact_state().copy()
         if tangents:
             tr = self._r_from_tangent.copy()  # step_tangent_n works in place
             tv = self._v_from_tangent.copy()
+            ta = np.zeros_like(tr)
+            if model.ground is not None and self.contact_state is None:
+                # fresh anchors sit at the nodes: they move with x (module docstring)
+                tangential = np.arange(tr.shape[0]) % model.dim != model.dim - 1
+                ta[tangential] = tr[tangential]
             kernel.step_tangent_n(
                 r, v, tr, tv, self.substeps, self.dim_x, self.physics_dt, self.method,
                 model.law, rest, model.inv_mass, model.external_forces, model.gravity,
-                model.actuated, self._work,
+                model.contact, cstate, ta, model.actuated, self._work,
             )  # fmt: skip
             jac = self._x_from_r @ tr + self._x_from_v @ tv
             F, G = jac[:, : self.dim_x], jac[:, self.dim_x :]
         else:
             kernel.step_n(
                 r, v, self.substeps, self.physics_dt, self.method, model.law, rest,
-                model.inv_mass, model.external_forces, model.gravity, self._work,
+                model.inv_mass, model.external_forces, model.gravity, model.contact, cstate,
+                self._work,
             )  # fmt: skip
             F = G = None
         result = (self.states(r[None], v[None])[0], F, G)
@@ -405,6 +456,13 @@ class TensegritySystem:
                 array.setflags(write=False)
         self._cache_key, self._cache = key, result
         return result
+
+    def _held_contact_state(self) -> np.ndarray:
+        """The held contact state (validated), or a zero one when f uses fresh states."""
+        model = self.model
+        if self.contact_state is None:
+            return np.zeros((model.n_nodes, model.dim + 1))
+        return model._contact_state(np.zeros((model.n_nodes, model.dim)), self.contact_state)
 
     def _noise_input_continuous(self) -> np.ndarray:
         """d x_dot / d F_node (dim_x, n*dim): node forces enter through H^-1."""

@@ -21,27 +21,36 @@ def test_member_law_is_the_models_arrays():
 
 
 @pytest.mark.parametrize("integrator", INTEGRATORS)
-@pytest.mark.parametrize("name", ["x", "icosahedron"])
+@pytest.mark.parametrize("name", ["x", "icosahedron", "icosahedron-on-ground"])
 def test_tangent_step_advances_the_state_like_step(name, integrator, rng):
-    s = tg.load_structure(name)
-    model = tg.TensegrityModel(s)
+    on_ground = name.endswith("-on-ground")
+    s = tg.load_structure(name.removesuffix("-on-ground"))
+    ground = tg.Ground(height=-0.49) if on_ground else None
+    model = tg.TensegrityModel(s, gravity=9.81 if on_ground else None, ground=ground)
     r0, v0 = perturbed_state(s, rng, 0.02)
     r0, v0 = np.ascontiguousarray(r0), np.ascontiguousarray(v0)
+    if on_ground:
+        assert model.in_contact(r0).any()
     rest = model.rest_lengths(0.01 * rng.standard_normal(model.n_controls))
     method, dt, steps = INTEGRATORS[integrator], 1e-3, 7
     work = np.empty((8, model.n_nodes, model.dim))
-    nodes = (model.inv_mass, model.external_forces, model.gravity)
+    nodes = (model.inv_mass, model.external_forces, model.gravity, model.contact)
     r, v = r0.copy(), v0.copy()
-    kernel.step_n(r, v, steps, dt, method, model.law, rest, *nodes, work)
+    state = model.initial_contact_state(r0)
+    kernel.step_n(r, v, steps, dt, method, model.law, rest, *nodes, state, work)
     rt, vt = r0.copy(), v0.copy()
     size = model.n_nodes * model.dim
     tr = rng.standard_normal((size, 5))
     tv = rng.standard_normal((size, 5))
+    state_t = model.initial_contact_state(r0)
+    ta = np.zeros((size, 5))
     kernel.step_tangent_n(
-        rt, vt, tr, tv, steps, 5, dt, method, model.law, rest, *nodes, np.empty(0, np.int64), work
-    )
+        rt, vt, tr, tv, steps, 5, dt, method, model.law, rest, *nodes, state_t, ta,
+        np.empty(0, np.int64), work,
+    )  # fmt: skip
     np.testing.assert_array_equal(rt, r)
     np.testing.assert_array_equal(vt, v)
+    np.testing.assert_array_equal(state_t, state)
 
 
 @pytest.mark.parametrize("integrator", INTEGRATORS)
