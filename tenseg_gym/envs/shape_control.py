@@ -100,7 +100,11 @@ class TensegrityShapeEnv(gym.Env):
     ``tenseg_gym.sensing.SENSOR_NAMES``: "delta12", "all-distances", "cable-lengths",
     "node-positions", or None for the default),
     ``observation``, ``dt`` (0.02 s), ``frame_skip`` (10), ``integrator`` ("rk4"),
-    ``damping`` (None: the structure's default), ``gravity`` (0 m/s^2),
+    ``damping`` (None: the structure's default), ``gravity`` (0 m/s^2; a scalar is the
+    magnitude pulling along -z / -y, a vector is taken as given; without ground the
+    structure falls and the reward, a shape error, is blind to the fall), ``ground``
+    (None, or a ``tenseg_gym.Ground``: the structure starts resting on its lowest face,
+    the state includes the centre of mass),
     ``process_noise`` (0.05 N node-force std per substep), ``measurement_noise`` (sensor
     units; default 0.002 for a sensor given by name or None, a Sensor instance's own
     noise otherwise), ``reset_noise_scale`` (0.02 m),
@@ -140,6 +144,7 @@ class TensegrityShapeEnv(gym.Env):
         self.observation_space = _observation_box(size)
         self._renderer: StructureRenderer | None = None
         self._r = self._v = self._u = None
+        self._contact: np.ndarray | None = None
         self._ended: tuple[np.ndarray, dict] | None = None  # (obs, info) once terminated
 
     # -------------------------------------------------------------- gym api
@@ -148,6 +153,7 @@ class TensegrityShapeEnv(gym.Env):
         self._ended = None
         r, v = self.task.initial_state(self.np_random)
         self._r, self._v = r[None].copy(), v[None].copy()
+        self._contact = self.task.initial_contact_state(self._r)
         self._u = np.zeros((1, self.task.n_controls))
         y = self.task.measure(self._r, self._v, [self.np_random])[0]
         obs, info = self._observe(y, None, float(self.task.shape_errors(self._r, self._v)[0][0]))
@@ -167,7 +173,9 @@ class TensegrityShapeEnv(gym.Env):
         task = self.task
         self._u = task.command(action[None], self._u)
         forces = task.process_forces([self.np_random])
-        status, reward, error = task.transition(self._r, self._v, self._u, action[None], forces)
+        status, reward, error = task.transition(
+            self._r, self._v, self._u, action[None], forces, self._contact
+        )
         y = task.measure(self._r, self._v, [self.np_random])[0]
         obs, info = self._observe(y, status[0], float(error[0]))
         if status[0] is not None:
@@ -311,6 +319,7 @@ class TensegrityShapeVectorEnv(VectorEnv):
         n, dim = self.task.model.n_nodes, self.task.model.dim
         self._r = np.zeros((self.num_envs, n, dim))
         self._v = np.zeros((self.num_envs, n, dim))
+        self._contact = np.zeros((self.num_envs, n, dim + 1))
         self._u = np.zeros((self.num_envs, k))
         self._y = np.zeros((self.num_envs, self.task.dim_y))
         self._steps = np.zeros(self.num_envs, dtype=np.int64)
@@ -351,9 +360,11 @@ class TensegrityShapeVectorEnv(VectorEnv):
             self._u[idx] = task.command(actions[idx], self._u[idx])
             rngs = [self._rngs[i] for i in idx]
             forces = task.process_forces(rngs)
-            r, v = self._r[idx], self._v[idx]
-            step_status, rewards[idx], _ = task.transition(r, v, self._u[idx], actions[idx], forces)
-            self._r[idx], self._v[idx] = r, v
+            r, v, contact = self._r[idx], self._v[idx], self._contact[idx]
+            step_status, rewards[idx], _ = task.transition(
+                r, v, self._u[idx], actions[idx], forces, contact
+            )
+            self._r[idx], self._v[idx], self._contact[idx] = r, v, contact
             self._y[idx] = task.measure(r, v, rngs)
             for pos, i in enumerate(idx):
                 status[i] = step_status[pos]
@@ -380,6 +391,7 @@ class TensegrityShapeVectorEnv(VectorEnv):
         rng = self._rngs[i]
         r, v = self.task.initial_state(rng)
         self._r[i], self._v[i] = r, v
+        self._contact[i] = self.task.model.initial_contact_state(r)
         self._u[i] = 0.0
         self._y[i] = self.task.measure(r[None], v[None], [rng])[0]
         self._steps[i] = 0

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from ..physics.contact import Ground
 from ..physics.equilibrium import find_equilibrium
 from ..physics.library import load_structure
 from ..physics.model import TensegrityModel
@@ -169,7 +170,8 @@ class ShapeTask:
         frame_skip: int = 10,
         integrator: str = "rk4",
         damping: str | None = None,
-        gravity: float = 0.0,
+        gravity: float | np.ndarray | None = 0.0,
+        ground: Ground | None = None,
         process_noise: float = 0.05,
         measurement_noise: float | None = None,
         reset_noise_scale: float = 0.02,
@@ -218,7 +220,13 @@ class ShapeTask:
         if measurement_noise is not None:
             sensor = _with_noise(sensor, measurement_noise)
         self.structure = structure
-        self.model = TensegrityModel(structure, damping=damping, gravity=gravity or None)
+        no_gravity = gravity is None or (np.ndim(gravity) == 0 and gravity == 0)
+        self.model = TensegrityModel(
+            structure, damping=damping, gravity=None if no_gravity else gravity, ground=ground
+        )
+        #: free fall (gravity, no ground): the status checks use motion relative to the
+        #: centre of mass, so the fall itself never ends an episode
+        self.falls = self.model.ground is None and bool(np.any(self.model.gravity))
         if integrator in STABILITY_LIMIT and dt / frame_skip > max_stable_step(
             self.model, integrator
         ):
@@ -266,11 +274,19 @@ class ShapeTask:
 
     # ------------------------------------------------------------- episodes
     def initial_state(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """(r, v) (n, dim): the equilibrium with Gaussian node displacements and velocities."""
+        """(r, v) (n, dim): the equilibrium with Gaussian node displacements and velocities
+        (with ground, lifted so that no node starts deeper than at equilibrium)."""
         shape = self.r_eq.shape
         r = self.r_eq + self.reset_noise_scale * rng.standard_normal(shape)
         v = self.reset_velocity_scale * rng.standard_normal(shape)
+        if self.model.ground is not None:
+            extra = self.model.penetration(r) - np.maximum(self.model.penetration(self.r_eq), 0)
+            r[:, -1] += max(0.0, float(extra.max()))
         return r, v
+
+    def initial_contact_state(self, r: np.ndarray) -> np.ndarray:
+        """(B, n, dim + 1) contact states of B configurations r (B, n, dim)."""
+        return np.stack([self.model.initial_contact_state(rb) for rb in r])
 
     def initial_covariance(self) -> np.ndarray:
         """(dim_x, dim_x) covariance of the initial state about x_eq (for estimators)."""
@@ -299,18 +315,33 @@ class ShapeTask:
         (:func:`tenseg_gym.rollout.process_forces`)."""
         return process_forces(self.system, rngs)
 
-    def advance(self, r: np.ndarray, v: np.ndarray, u: np.ndarray, forces: np.ndarray) -> None:
+    def advance(
+        self,
+        r: np.ndarray,
+        v: np.ndarray,
+        u: np.ndarray,
+        forces: np.ndarray,
+        contact_state: np.ndarray | None = None,
+    ) -> None:
         """Step r, v (B, n, dim) in place over one control step.
 
-        u (B, k) rest-length changes in m; forces (B, frame_skip, n, dim) node forces in N.
+        u (B, k) rest-length changes in m; forces (B, frame_skip, n, dim) node forces in N;
+        contact_state (B, n, dim + 1), advanced in place (needed with ground).
         """
         self.model.step_batch(
             r, v, u, self.system.physics_dt, substeps=self.frame_skip, forces=forces,
             integrator=self.system.integrator, parallel=r.shape[0] >= PARALLEL_BATCH,
+            contact_state=contact_state,
         )  # fmt: skip
 
     def transition(
-        self, r: np.ndarray, v: np.ndarray, u: np.ndarray, action: np.ndarray, forces: np.ndarray
+        self,
+        r: np.ndarray,
+        v: np.ndarray,
+        u: np.ndarray,
+        action: np.ndarray,
+        forces: np.ndarray,
+        contact_state: np.ndarray | None = None,
     ) -> tuple[list[str | None], np.ndarray, np.ndarray]:
         """One control step of B copies in place: :meth:`advance`, then status, reward and
         shape error from one :func:`evaluate_batch` pass.
@@ -320,11 +351,14 @@ class ShapeTask:
         e_rms (B,) m).
         """
         r_before, v_before = r.copy(), v.copy()
-        self.advance(r, v, u, forces)
+        c_before = None if contact_state is None else contact_state.copy()
+        self.advance(r, v, u, forces, contact_state)
         e, e_rate, codes = self.evaluate(r, v)
         diverged = codes == DIVERGED
         for b in np.flatnonzero(diverged):
             r[b], v[b] = r_before[b], v_before[b]
+            if contact_state is not None:
+                contact_state[b] = c_before[b]
         if diverged.any():
             e, e_rate, _ = self.evaluate(r, v)
         w = self.cost
@@ -348,6 +382,9 @@ class ShapeTask:
 
     def evaluate(self, r: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(e (B,) m, e_rate (B,) m/s, status codes (B,)) of r, v (B, n, dim)."""
+        if self.falls:  # judge the motion in the falling frame of the centre of mass
+            r = r - self.model.com(r)[:, None, :]
+            v = v - self.model.com(v)[:, None, :]
         return evaluate_batch(
             r, v, self.pair_i, self.pair_j, self.distance_eq, self.model.pi, self.model.pj,
             self.member_length_eq, self.collapse_ratio, self.max_speed, POSITION_LIMIT,
