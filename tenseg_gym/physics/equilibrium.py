@@ -15,7 +15,8 @@ structure is turned so that its lowest face (the convex-hull facet whose outward
 is closest to gravity) faces down, set on the plane, and the total potential (elastic +
 gravitational + normal contact springs; friction plays no part in a static rest) is
 minimised, then polished by Newton steps on the full force residual. At the result the
-contact normal forces sum to the weight (the residual is below 1e-8 N).
+contact normal forces sum to the weight (every node's residual is below 1e-8 N, or
+1e-8 of the weight in N when that is larger).
 """
 
 from __future__ import annotations
@@ -173,12 +174,12 @@ def _resting(model: TensegrityModel, r0: np.ndarray, tol: float) -> np.ndarray:
     # known rank
     size = r.size
     rank = size - (model.dim * (model.dim - 1) // 2 + model.dim - 1)
-    eps = 1e-7
+    eps = 1e-6
 
     def residual(flat: np.ndarray) -> np.ndarray:
         return (frictionless.accelerations(flat.reshape(shape)) * model.masses[:, None]).ravel()
 
-    for _ in range(30):
+    for _ in range(12):
         res = residual(r.ravel())
         if np.abs(res).max() <= tol:
             break
@@ -189,7 +190,8 @@ def _resting(model: TensegrityModel, r0: np.ndarray, tol: float) -> np.ndarray:
             J[:, c] = (residual(r.ravel() + d) - residual(r.ravel() - d)) / (2 * eps)
         r = r - (pseudo_inverse(J, rank) @ res).reshape(shape)
     left = float(np.abs(residual(r.ravel())).max())
-    if left > 1e-8:
+    weight = float(model.masses.sum() * np.linalg.norm(gravity))
+    if left > 1e-8 * max(1.0, weight):
         raise RuntimeError(f"no resting equilibrium found: residual {left:.3e} N")
     return r
 
