@@ -31,6 +31,17 @@ and ``mujoco.rollout`` (the stepping loop in C, single thread, in chunks); the f
 used for the ratio. Every timing is the best of 3 runs of >= 0.5 s (after a warm-up, so
 numba's JIT/cache load is not timed); ``simulate`` records only the first and last state.
 
+4. The contact scene: SUPERball (``superball``: 12 nodes of 1.75 kg, 31 mm spheres, 24
+   cables) under gravity on a ``Ground`` plane, resting (the ``find_equilibrium``
+   resting state) and rolling (that state with the rigid velocity of rolling at 1 m/s
+   over the ground), against MuJoCo on the same scene: one free-joint body per node with
+   a sphere geom of the node radius, a plane, the same tendons, gravity, contacts on
+   (spheres touch only the plane), RK4 at the same step. Timed in interleaved rounds
+   (tenseg, MuJoCo, tenseg, ...; the ratio of each round; median and spread reported).
+   Agreement check: after 2 s at rest, the centre-of-mass height and the sum of the
+   contact normal forces of both (MuJoCo's soft contacts and ours differ in law, so
+   this is qualitative: heights within a few mm, both sums at the weight).
+
 Run from the repository root::
 
     python benchmarks/physics.py               # full run (about a minute)
@@ -202,6 +213,166 @@ def rollout_runner(mj_model: Any, data: Any, roller: Any) -> Callable[[int], Non
             done += chunk
 
     return run
+
+
+# ---------------------------------------------------------------- contact scene
+CONTACT_STRUCTURE = "superball"
+CONTACT_ROUNDS = 5
+CONTACT_CHECK_TIME = 2.0  # s
+ROLL_SPEED = 1.0  # m/s of the centre of mass in the rolling scene
+
+
+def contact_scene(structure: tg.Structure) -> tuple[tg.TensegrityModel, dict[str, tuple]]:
+    """The model on the ground and the (r0, v0) of the resting and rolling scenes."""
+    model = tg.TensegrityModel(structure, pairs="members", gravity=9.81, ground=tg.Ground())
+    r_rest = tg.find_equilibrium(model)
+    com = model.com(r_rest)
+    height = com[2] - model.ground.height
+    spin = np.array([0.0, ROLL_SPEED / height, 0.0])  # rolling along +x
+    v_roll = np.array([ROLL_SPEED, 0.0, 0.0]) + np.cross(spin, r_rest - com)
+    return model, {"resting": (r_rest, np.zeros_like(r_rest)), "rolling": (r_rest, v_roll)}
+
+
+def build_contact_mjcf(model: tg.TensegrityModel) -> str:
+    """MJCF of the contact scene: free-joint node bodies with sphere geoms, a plane."""
+    structure, ground = model.structure, model.ground
+    friction = ground.kinetic_friction
+    lines = [
+        f'<mujoco model="{structure.name}-on-ground">',
+        '  <option integrator="RK4" timestep="0.001" gravity="0 0 -9.81"/>',
+        '  <default><joint damping="0" armature="0" stiffness="0"/></default>',
+        "  <worldbody>",
+        f'    <geom name="ground" type="plane" size="50 50 0.1" pos="0 0 {ground.height!r}"'
+        f' contype="2" conaffinity="1" friction="{friction!r} 0.005 0.0001"/>',
+    ]
+    for k, (position, mass) in enumerate(zip(structure.nodes, structure.masses, strict=True)):
+        radius = float(structure.node_radius[k])
+        inertia = 0.4 * float(mass) * radius**2
+        lines.append(f'    <body name="node{k}" pos="{_vec(position)}">')
+        lines.append(
+            f'      <inertial pos="0 0 0" mass="{float(mass)!r}"'
+            f' diaginertia="{inertia!r} {inertia!r} {inertia!r}"/>'
+        )
+        lines.append("      <freejoint/>")
+        lines.append(
+            f'      <geom type="sphere" size="{radius!r}" contype="1" conaffinity="2"'
+            f' friction="{friction!r} 0.005 0.0001"/>'
+        )
+        lines.append(f'      <site name="site{k}" size="0.001"/>')
+        lines.append("    </body>")
+    lines += ["  </worldbody>", "  <tendon>"]
+    for k, member in enumerate(structure.members):
+        rho = float(member.rest_length)
+        spring = f"0 {rho!r}" if member.one_sided else repr(rho)
+        lines.append(
+            f'    <spatial name="member{k}" stiffness="{float(member.stiffness)!r}"'
+            f' damping="{float(member.damping)!r}" springlength="{spring}">'
+            f'<site site="site{member.i}"/><site site="site{member.j}"/></spatial>'
+        )
+    lines += ["  </tendon>", "</mujoco>"]
+    return "\n".join(lines)
+
+
+def _mujoco_contact_data(mj_model: Any, r0: np.ndarray, v0: np.ndarray) -> Any:
+    data = mujoco.MjData(mj_model)
+    n = r0.shape[0]
+    qpos = data.qpos.reshape(n, 7)
+    qpos[:, :3] = r0
+    qpos[:, 3:] = (1.0, 0.0, 0.0, 0.0)
+    qvel = data.qvel.reshape(n, 6)
+    qvel[:, :3] = v0  # free joint: linear velocity in the world frame first
+    qvel[:, 3:] = 0.0
+    mujoco.mj_forward(mj_model, data)
+    return data
+
+
+def _mujoco_normal_sum(mj_model: Any, data: Any) -> float:
+    force = np.zeros(6)
+    total = 0.0
+    for c in range(data.ncon):
+        mujoco.mj_contactForce(mj_model, data, c, force)
+        total += force[0]  # the normal component, in the contact frame
+    return total
+
+
+def contact_benchmark(min_seconds: float, rounds: int) -> dict[str, Any]:
+    """Steps/s of both on the resting and rolling scenes in interleaved rounds, and the
+    resting-state agreement check."""
+    structure = tg.load_structure(CONTACT_STRUCTURE)
+    model, scenes = contact_scene(structure)
+    mj_model = mujoco.MjModel.from_xml_string(build_contact_mjcf(model))
+    result: dict[str, Any] = {"structure": structure.name, "rounds": rounds, "scenes": {}}
+    for name, (r0, v0) in scenes.items():
+
+        def tenseg_run(n: int, r0=r0, v0=v0) -> None:
+            tg.simulate(model, r0, v0, n * DT, DT, integrator="rk4", record_every=n)
+
+        data = _mujoco_contact_data(mj_model, r0, v0)
+        mj_run = mj_step_runner(mj_model, data)
+        tenseg_rates, mj_rates = [], []
+        for _ in range(rounds):
+            tenseg_rates.append(best_rate(tenseg_run, min_seconds, 1, **STEPS))
+            mujoco.mj_resetData(mj_model, data)
+            data = _mujoco_contact_data(mj_model, r0, v0)
+            mj_run = mj_step_runner(mj_model, data)
+            mj_rates.append(best_rate(mj_run, min_seconds, 1, **STEPS))
+        ratios = np.array(tenseg_rates) / np.array(mj_rates)
+        result["scenes"][name] = {
+            "tenseg_steps_per_s": tenseg_rates,
+            "mujoco_steps_per_s": mj_rates,
+            "ratios": ratios.tolist(),
+            "ratio_median": float(np.median(ratios)),
+            "ratio_min": float(ratios.min()),
+            "ratio_max": float(ratios.max()),
+            "meets_target": bool(np.median(ratios) >= TARGET_RATIO),
+        }
+    # agreement at rest
+    r0, v0 = scenes["resting"]
+    steps = int(round(CONTACT_CHECK_TIME / DT))
+    traj = tg.simulate(model, r0, v0, CONTACT_CHECK_TIME, DT, record_every=steps)
+    normal, _ = model.contact_forces(traj.r[-1], traj.v[-1], traj.contact_state)
+    data = _mujoco_contact_data(mj_model, r0, v0)
+    for _ in range(steps):
+        mujoco.mj_step(mj_model, data)
+    r_mj = data.xpos[1:].copy()
+    weight = float(model.masses.sum() * 9.81)
+    result["agreement"] = {
+        "weight_N": weight,
+        "tenseg_normal_sum_N": float(normal.sum()),
+        "mujoco_normal_sum_N": _mujoco_normal_sum(mj_model, data),
+        "tenseg_com_height_m": float(model.com(traj.r[-1])[2]),
+        "mujoco_com_height_m": float(model.com(r_mj)[2]),
+        "tenseg_contacts": int(model.in_contact(traj.r[-1]).sum()),
+        "mujoco_contacts": int(data.ncon),
+    }
+    return result
+
+
+def print_contact(result: dict[str, Any]) -> None:
+    print(
+        f"\nContact scene: {result['structure']} on a plane, gravity, RK4 dt = {DT:g} s, "
+        f"{result['rounds']} interleaved rounds"
+    )
+    header = (
+        f"{'scene':<9} {'tenseg steps/s':>15} {'MuJoCo steps/s':>15} {'ratio (min-max)':>22}  >=10x"
+    )
+    print(header)
+    print("-" * len(header))
+    for name, res in result["scenes"].items():
+        spread = f"{res['ratio_median']:.1f}x ({res['ratio_min']:.1f}-{res['ratio_max']:.1f})"
+        print(
+            f"{name:<9} {np.median(res['tenseg_steps_per_s']):>15.0f} "
+            f"{np.median(res['mujoco_steps_per_s']):>15.0f} {spread:>22}  "
+            f"{'yes' if res['meets_target'] else 'NO'}"
+        )
+    a = result["agreement"]
+    print(
+        f"after {CONTACT_CHECK_TIME:g} s at rest: normal force sum tenseg "
+        f"{a['tenseg_normal_sum_N']:.2f} N, "
+        f"MuJoCo {a['mujoco_normal_sum_N']:.2f} N (weight {a['weight_N']:.2f} N); COM height "
+        f"tenseg {a['tenseg_com_height_m']:.4f} m, MuJoCo {a['mujoco_com_height_m']:.4f} m; "
+        f"contacts {a['tenseg_contacts']} / {a['mujoco_contacts']}"
+    )
 
 
 # ----------------------------------------------------------------------- benchmarks
@@ -388,6 +559,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--min-time", type=float, help="seconds per timing run (default 0.5)")
     parser.add_argument("--repeats", type=int, help="timing runs, best taken (default 3)")
+    parser.add_argument(
+        "--contact-only", action="store_true", help="only the contact scene (section 4)"
+    )
     args = parser.parse_args(argv)
     try:
         if args.json:
@@ -428,6 +602,14 @@ def main(argv: list[str] | None = None) -> int:
         "speed": {},
         "correctness": {},
     }
+    if mujoco is not None:
+        rounds = 2 if args.quick else CONTACT_ROUNDS
+        report["contact"] = contact_benchmark(min_seconds, rounds)
+        print_contact(report["contact"])
+    if args.contact_only:
+        if args.json:
+            outputs.write_json(args.json, report, indent=2)
+        return 0
     joints_of = {}
     for name in STRUCTURES:
         structure = tg.load_structure(name)

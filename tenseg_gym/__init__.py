@@ -2,10 +2,11 @@
 
 Public API: :class:`Structure`, :class:`Member`, :func:`load_structure`,
 :class:`TensegrityModel`, :class:`Ground`, :func:`simulate`, :class:`Trajectory`,
-:func:`find_equilibrium` (from :mod:`.physics`); sensors and :class:`~.sensing.TensegritySystem` live in
-:mod:`.sensing`, the environments in :mod:`.envs`, the paper's study and the benchmark
-in :mod:`.studies`. Layers, lowest first: ``estimators`` (a separate package) <-
-``physics`` <- ``sensing`` <- ``envs`` <- ``studies`` <- ``cli``; nothing imports upward.
+:func:`find_equilibrium` (from :mod:`.physics`); sensors and
+:class:`~.sensing.TensegritySystem` live in :mod:`.sensing`, the environments in
+:mod:`.envs`, the paper's study and the benchmark in :mod:`.studies`. Layers, lowest
+first: ``estimators`` (a separate package) <- ``physics`` <- ``sensing`` <- ``envs`` <-
+``studies`` <- ``cli``; nothing imports upward.
 
 The first import, ``estimators._numba_cache``, makes numba's on-disk cache of the compiled
 kernels safe to depend on before any kernel is defined: with no writable cache location

@@ -25,7 +25,6 @@ import dataclasses
 
 import numpy as np
 from scipy.optimize import minimize
-from scipy.spatial import ConvexHull
 
 from .coordinates import pseudo_inverse
 from .model import TensegrityModel
@@ -109,6 +108,8 @@ def _lowest_face_down(model: TensegrityModel, r0: np.ndarray) -> np.ndarray:
     """r0 turned about its centre of mass so that the convex-hull facet whose outward
     normal is closest to gravity faces straight down, then set on the plane (its nodes'
     spheres just touching)."""
+    from scipy.spatial import ConvexHull  # only resting equilibria need it (slow to import)
+
     dim = model.dim
     down = np.zeros(dim)
     down[-1] = -1.0

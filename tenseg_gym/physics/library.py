@@ -31,8 +31,10 @@ a group, a builder field) is an error naming the file, the line and the key, as 
 value of the wrong type (``dim`` the integer 2 or 3, ``masses`` a mapping, numbers where
 numbers go, ...); every error is a :class:`StructureError` that starts with the file.
 
-Library names: ``x-paper``, ``x``, ``prism``, ``icosahedron`` (YAML files shipped in
-``tenseg_gym/physics/structures``) and ``tower-K`` for K >= 1 stacked prism modules.
+Library names: ``x-paper``, ``x``, ``prism``, ``icosahedron``, the robots ``superball``
+(NASA's SUPERball, figures of NTRT's model) and ``prism-robot`` (a 3-bar robot of
+realistic size) (YAML files shipped in ``tenseg_gym/physics/structures``) and ``tower-K``
+for K >= 1 stacked prism modules.
 """
 
 from __future__ import annotations

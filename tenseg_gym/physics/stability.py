@@ -15,8 +15,8 @@ never underestimate. With ground, each node also carries its contact springs (no
 tangential k_t: max(k, k_t) / m_i on its diagonal) and dampers (d_t, and the
 Hunt-Crossley c p at a penetration p of up to PENETRATION_BOUND_LOADS times the whole
 weight on one node), as if every node were touching. Stability limits of h |lambda|:
-RK4 2.78 (where its stability region crosses the negative real axis; 2.83 on the imaginary axis), symplectic Euler 2
-(undamped oscillator: h omega < 2).
+RK4 2.78 (where its stability region crosses the negative real axis; 2.83 on the
+imaginary axis), symplectic Euler 2 (undamped oscillator: h omega < 2).
 """
 
 from __future__ import annotations

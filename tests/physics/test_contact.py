@@ -78,7 +78,7 @@ def test_shape_envs_work_under_gravity_and_their_reward_is_blind_to_the_fall(env
         env.reset(seed=3)
         com0 = None
         total = []
-        for k in range(40):
+        for _ in range(40):
             _, reward, terminated, truncated, info = env.step(np.zeros(env.action_space.shape))
             com0 = info["com"] if com0 is None else com0
             total.append(reward)
@@ -213,7 +213,10 @@ def test_drop_settles_on_the_ground_with_the_weight_and_never_gains_energy(super
     r0 = s.nodes - s.nodes.min(axis=0) * [0, 0, 1] + [0, 0, s.node_radius[0] + 0.2]
     traj = tg.simulate(model, r0, None, 4.0, 1e-3, record_every=10)
     energies = np.array(
-        [model.energy(r, v, None, c) for r, v, c in zip(traj.r, traj.v, traj.contact_states)]
+        [
+            model.energy(r, v, None, c)
+            for r, v, c in zip(traj.r, traj.v, traj.contact_states, strict=True)
+        ]
     )
     assert np.diff(energies).max() < ENERGY_TOLERANCE
     assert energies[-1] < energies[0] - 0.9 * model.masses.sum() * G * 0.2  # it fell
@@ -254,7 +257,7 @@ def test_step_batch_with_ground_matches_simulate_and_parallel_bit_for_bit(superb
         for _ in range(30):
             model.step_batch(rb, vb, None, 1e-3, substeps=10, parallel=parallel, contact_state=cb)
         out.append((rb, vb, cb))
-    for a, b in zip(out[0], out[1]):
+    for a, b in zip(out[0], out[1], strict=True):
         np.testing.assert_array_equal(a, b)
     traj = tg.simulate(model, r[1], None, 0.3, 1e-3, record_every=300)
     np.testing.assert_array_equal(traj.r[-1], out[0][0][1])

@@ -10,12 +10,21 @@ import pytest
 import tenseg_gym as tg
 from tenseg_gym.physics.form_finding import structure_residual
 
-PRESTRESSED = ["x", "prism", "icosahedron", "tower-1", "tower-4", "tower-10"]
+PRESTRESSED = [
+    "x",
+    "prism",
+    "icosahedron",
+    "superball",
+    "prism-robot",
+    "tower-1",
+    "tower-4",
+    "tower-10",
+]
 
 
 def test_library_lists_the_shipped_structures():
     names = tg.library_names()
-    for name in ["x-paper", "x", "prism", "icosahedron", "tower-K"]:
+    for name in ["x-paper", "x", "prism", "icosahedron", "superball", "prism-robot", "tower-K"]:
         assert name in names
 
 
@@ -316,3 +325,25 @@ def test_error_bad_node_radius(tmp_path):
     ):
         s = tg.load_structure(write(tmp_path, GOOD))
         dataclasses.replace(s, node_radius=[0.1, 0.2])
+
+
+def test_robot_structures_carry_their_documented_figures():
+    ball = tg.load_structure("superball")
+    model = tg.TensegrityModel(ball)
+    lengths = np.linalg.norm(ball.nodes[model.pj] - ball.nodes[model.pi], axis=1)
+    bars = ~model.one_sided
+    # NTRT's SUPERball: 1.684 m rods of 3.5 kg, 24 actuated cables of 613 N/m at 245.2 N
+    np.testing.assert_allclose(lengths[bars], 1.684, rtol=1e-4)
+    assert ball.masses.sum() == pytest.approx(6 * 3.5)
+    assert model.n_controls == 24 and np.all(model.one_sided[model.actuated])
+    np.testing.assert_allclose(model.stiffness[model.one_sided], 613.0)
+    tension = model.stiffness * (lengths - model.rest_length)
+    np.testing.assert_allclose(tension[model.one_sided], 245.2, rtol=1e-3)
+    np.testing.assert_allclose(ball.node_radius, 0.031)
+    assert structure_residual(ball) <= 1e-9 * 245.2
+    prism = tg.load_structure("prism-robot")
+    model = tg.TensegrityModel(prism)
+    lengths = np.linalg.norm(prism.nodes[model.pj] - prism.nodes[model.pi], axis=1)
+    np.testing.assert_allclose(lengths[~model.one_sided], 0.36, rtol=1e-9)
+    assert model.n_controls == int(model.one_sided.sum()) == 9  # every cable actuated
+    assert structure_residual(prism) <= 1e-9
