@@ -80,7 +80,6 @@ class Ground:
     def law(self, radius: np.ndarray) -> ContactLaw:
         """The kernel's :class:`ContactLaw` for node radii ``radius`` (n,) m."""
         return ContactLaw(
-            True,
             self.height,
             np.ascontiguousarray(radius, dtype=float),
             self.stiffness,

@@ -39,8 +39,10 @@ slipping or free). End-of-step update per node, with T and N at the new state an
 old anchor: out of contact -> a_t = r_t, slipping; stuck and |T| > mu_s N -> slipping;
 slipping and |T| <= mu_k N -> stuck; a slipping node's anchor is then dragged to
 a_t = r_t + (mu_k N T/|T| + d_t v_t) / k_t, so that its trial force is exactly mu_k N.
-A stuck node is held by its spring: no creep. A model without ground passes a law with
-``active=False`` (and any cstate of that shape): every contact branch is skipped.
+A stuck node is held by its spring: no creep. A model without ground passes
+``contact=None`` (and any cstate array): numba compiles that specialisation with every
+contact branch removed (``contact is None`` is decided by the argument's type), so the
+free structure runs the same code it ran before contact existed.
 
 RK4 is written once, as stages of the second-order system x' = y, y' = a(x, y)
 (:func:`_stage_point`, :func:`_rk4_combine`): the plain step applies it to (r, v) and
@@ -81,14 +83,13 @@ class MemberLaw(NamedTuple):
 class ContactLaw(NamedTuple):
     """The ground contact parameters of the kernel (see the module docstring).
 
-    ``active``: False for a model without ground (nothing else is read); ``height`` m
-    (plane at r[up] = height, up = the last axis); ``radius`` (n,) m node sphere radii;
+    (A model without ground passes None instead.) ``height`` m (plane at
+    r[up] = height, up = the last axis); ``radius`` (n,) m node sphere radii;
     ``stiffness`` k N/m; ``damping`` c N s/m^2 (Hunt-Crossley); ``static_friction`` mu_s,
     ``kinetic_friction`` mu_k; ``tangential_stiffness`` k_t N/m;
     ``tangential_damping`` d_t N s/m.
     """
 
-    active: bool
     height: float
     radius: np.ndarray
     stiffness: float
@@ -97,11 +98,6 @@ class ContactLaw(NamedTuple):
     kinetic_friction: float
     tangential_stiffness: float
     tangential_damping: float
-
-
-def no_contact(n: int) -> ContactLaw:
-    """The inactive :class:`ContactLaw` of a model without ground, for n nodes."""
-    return ContactLaw(False, 0.0, np.zeros(n), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 # ---------------------------------------------------------------------------
@@ -228,7 +224,7 @@ def _trial_force(r, v, contact, cstate, i):
     return tx, ty
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def add_contact_forces(r, v, contact, cstate, out):
     """Add the ground's node forces (n, dim) N at (r, v) with contact state ``cstate``
     (n, dim + 1) into ``out``."""
@@ -259,7 +255,7 @@ def contact_forces(
 ) -> np.ndarray:
     """(n, dim) ground forces on the nodes in N (normal along the last axis)."""
     out = np.zeros(r.shape)
-    if contact.active:
+    if contact is not None:
         add_contact_forces(r, v, contact, cstate, out)
     return out
 
@@ -403,7 +399,7 @@ def accelerations(
     inv_mass: np.ndarray,
     external: np.ndarray,
     gravity: np.ndarray,
-    contact: ContactLaw,
+    contact: ContactLaw | None,
     cstate: np.ndarray,
     out: np.ndarray,
 ) -> None:
@@ -414,7 +410,7 @@ def accelerations(
     gravity (dim,) m/s^2, contact state cstate (n, dim + 1) (module docstring).
     """
     node_forces(r, v, law, rest, out)
-    if contact.active:
+    if contact is not None:
         add_contact_forces(r, v, contact, cstate, out)
     n, dim = r.shape
     for i in range(n):
@@ -555,7 +551,7 @@ def step(
     inv_mass: np.ndarray,
     external: np.ndarray,
     gravity: np.ndarray,
-    contact: ContactLaw,
+    contact: ContactLaw | None,
     cstate: np.ndarray,
     work: np.ndarray,
 ) -> None:
@@ -580,7 +576,7 @@ def step(
         _rk4_stage(r, v, half, v2, k2, law, rest, inv_mass, external, g, c, s, rt, v3, k3)
         _rk4_stage(r, v, dt, v3, k3, law, rest, inv_mass, external, g, c, s, rt, vt, k4)
         _rk4_combine(r, v, dt, v2, v3, vt, k1, k2, k3, k4)
-    if contact.active:
+    if contact is not None:
         update_contact_state(r, v, contact, cstate)
 
 
@@ -596,7 +592,7 @@ def integrate(
     inv_mass: np.ndarray,
     external: np.ndarray,
     gravity: np.ndarray,
-    contact: ContactLaw,
+    contact: ContactLaw | None,
     cstate: np.ndarray,
     actuated: np.ndarray,
     controls: np.ndarray,
@@ -648,7 +644,7 @@ def step_batch(
     inv_mass: np.ndarray,
     external: np.ndarray,
     gravity: np.ndarray,
-    contact: ContactLaw,
+    contact: ContactLaw | None,
     cstate: np.ndarray,
 ) -> None:
     """Advance B systems in place by ``n_substeps`` steps of ``dt`` s each.
@@ -680,7 +676,7 @@ def step_batch_parallel(
     inv_mass: np.ndarray,
     external: np.ndarray,
     gravity: np.ndarray,
-    contact: ContactLaw,
+    contact: ContactLaw | None,
     cstate: np.ndarray,
 ) -> None:
     """:func:`step_batch` with the copies spread over threads (numba prange).
@@ -715,7 +711,7 @@ def step_n(
     inv_mass: np.ndarray,
     external: np.ndarray,
     gravity: np.ndarray,
-    contact: ContactLaw,
+    contact: ContactLaw | None,
     cstate: np.ndarray,
     work: np.ndarray,
 ) -> None:
@@ -796,7 +792,7 @@ def step_tangent_n(
     inv_mass: np.ndarray,
     external: np.ndarray,
     gravity: np.ndarray,
-    contact: ContactLaw,
+    contact: ContactLaw | None,
     cstate: np.ndarray,
     ta: np.ndarray,
     actuated: np.ndarray,
@@ -840,11 +836,10 @@ def step_tangent_n(
     rt, vt, v2, v3 = work[4], work[5], work[6], work[7]
     half = 0.5 * dt
     g, cl, cs = gravity, contact, cstate
-    on = contact.active
     for _ in range(n_steps):
         if method == SYMPLECTIC_EULER:
             _tangent_forcing(r, v, tr, tv, n_param, law, rest, inv_mass, actuated, scratch, t1)
-            if on:
+            if contact is not None:
                 _contact_tangent_forcing(r, v, tr, tv, cl, cs, ta, inv_mass, t1)
             _euler_update(tr, tv, dt, t1)
             accelerations(r, v, law, rest, inv_mass, external, g, cl, cs, k1)
@@ -853,29 +848,29 @@ def step_tangent_n(
             # stage 1 at (r, v); tangents (tr, tv)
             accelerations(r, v, law, rest, inv_mass, external, g, cl, cs, k1)
             _tangent_forcing(r, v, tr, tv, n_param, law, rest, inv_mass, actuated, scratch, t1)
-            if on:
+            if contact is not None:
                 _contact_tangent_forcing(r, v, tr, tv, cl, cs, ta, inv_mass, t1)
             # stage 2 at (r + h/2 v, v + h/2 k1); tangents (tr + h/2 tv, tv + h/2 t1)
             _rk4_stage(r, v, half, v, k1, law, rest, inv_mass, external, g, cl, cs, rt, v2, k2)
             _stage_point(tr, tv, half, tv, t1, dr, dv2)
             _tangent_forcing(rt, v2, dr, dv2, n_param, law, rest, inv_mass, actuated, scratch, t2)
-            if on:
+            if contact is not None:
                 _contact_tangent_forcing(rt, v2, dr, dv2, cl, cs, ta, inv_mass, t2)
             # stage 3 at (r + h/2 v2, v + h/2 k2); tangents (tr + h/2 dv2, tv + h/2 t2)
             _rk4_stage(r, v, half, v2, k2, law, rest, inv_mass, external, g, cl, cs, rt, v3, k3)
             _stage_point(tr, tv, half, dv2, t2, dr, dv3)
             _tangent_forcing(rt, v3, dr, dv3, n_param, law, rest, inv_mass, actuated, scratch, t3)
-            if on:
+            if contact is not None:
                 _contact_tangent_forcing(rt, v3, dr, dv3, cl, cs, ta, inv_mass, t3)
             # stage 4 at (r + h v3, v + h k3); tangents (tr + h dv3, tv + h t3)
             _rk4_stage(r, v, dt, v3, k3, law, rest, inv_mass, external, g, cl, cs, rt, vt, k4)
             _stage_point(tr, tv, dt, dv3, t3, dr, dv4)
             _tangent_forcing(rt, vt, dr, dv4, n_param, law, rest, inv_mass, actuated, scratch, t4)
-            if on:
+            if contact is not None:
                 _contact_tangent_forcing(rt, vt, dr, dv4, cl, cs, ta, inv_mass, t4)
             _rk4_combine(tr, tv, dt, dv2, dv3, dv4, t1, t2, t3, t4)
             _rk4_combine(r, v, dt, v2, v3, vt, k1, k2, k3, k4)
-        if on:
+        if contact is not None:
             _update_contact_tangents(r, v, tr, tv, cl, cs, ta)
             update_contact_state(r, v, cl, cs)
 
@@ -900,7 +895,7 @@ def sampled_step_jacobian(
     inv_mass: np.ndarray,
     external: np.ndarray,
     gravity: np.ndarray,
-    contact: ContactLaw,
+    contact: ContactLaw | None,
     cstate: np.ndarray,
     anchors_follow: bool,
     actuated: np.ndarray,
@@ -945,14 +940,15 @@ def sampled_step_jacobian(
     tv = tangents[size:]
     no_controls = np.empty(0, dtype=actuated.dtype)  # tangents of x only: no du columns
     local_state = cstate.copy()
-    ta = np.zeros((size, d)) if contact.active else np.zeros((0, d))
-    if contact.active and anchors_follow:
-        contact_state_at(r, contact, local_state)
-        up = dim - 1
-        for i in range(n):
-            for a in range(up):
-                for c in range(d):
-                    ta[i * dim + a, c] = tr[i * dim + a, c]
+    ta = np.zeros((size, d))
+    if contact is not None:
+        if anchors_follow:
+            contact_state_at(r, contact, local_state)
+            up = dim - 1
+            for i in range(n):
+                for a in range(up):
+                    for c in range(d):
+                        ta[i * dim + a, c] = tr[i * dim + a, c]
     step_tangent_n(
         r, v, tr, tv, n_steps, d, dt, method, law, held, inv_mass, external, gravity,
         contact, local_state, ta, no_controls, work,

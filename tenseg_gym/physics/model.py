@@ -149,8 +149,8 @@ class TensegrityModel:
         if ground is not None and not isinstance(ground, Ground):
             raise TypeError(f"ground must be a Ground or None, got {type(ground).__name__}")
         self.ground = ground
-        #: the kernel's contact parameters (inactive without ground)
-        self.contact = kernel.no_contact(n) if ground is None else ground.law(structure.node_radius)
+        #: the kernel's contact parameters (None without ground: see the kernel docstring)
+        self.contact = None if ground is None else ground.law(structure.node_radius)
         self._options = dict(
             pairs=pairs, ordering=ordering, damping=damping, gravity=gravity,
             external_forces=external_forces, basis=basis,

@@ -327,3 +327,18 @@ def test_vector_env_with_ground_equals_single_envs():
             o, rw, *_ = env.step(action[i])
             np.testing.assert_array_equal(o, obs[i])
             assert rw == reward[i]
+
+
+def test_planar_structure_rests_on_the_line_y_equals_height():
+    model = tg.TensegrityModel(tg.load_structure("x"), gravity=G, ground=tg.Ground(height=-1.0))
+    r = tg.find_equilibrium(model)
+    normal, tangential = model.contact_forces(r)
+    assert tangential.shape == (4, 1)
+    assert model.in_contact(r).sum() == 2  # an edge of the square
+    assert normal.sum() == pytest.approx(model.masses.sum() * G, rel=1e-9)
+    traj = tg.simulate(model, r + [0.0, 0.1], None, 2.0, 1e-3, record_every=100)
+    energies = [
+        model.energy(a, b, None, c)
+        for a, b, c in zip(traj.r, traj.v, traj.contact_states, strict=True)
+    ]
+    assert np.diff(energies).max() < ENERGY_TOLERANCE
