@@ -37,7 +37,8 @@ numba's JIT/cache load is not timed); ``simulate`` records only the first and la
    over the ground), against MuJoCo on the same scene: one free-joint body per node with
    a sphere geom of the node radius, a plane, the same tendons, gravity, contacts on
    (spheres touch only the plane), RK4 at the same step. Timed in interleaved rounds
-   (tenseg, MuJoCo, tenseg, ...; the ratio of each round; median and spread reported).
+   (tenseg, MuJoCo mj_step, MuJoCo rollout, tenseg, ...; each round's ratio is against
+   the faster MuJoCo way; median and spread reported).
    Agreement check: after 2 s at rest, the centre-of-mass height and the sum of the
    contact normal forces of both (MuJoCo's soft contacts and ours differ in law, so
    this is qualitative: heights within a few mm, both sums at the weight).
@@ -307,18 +308,24 @@ def contact_benchmark(min_seconds: float, rounds: int) -> dict[str, Any]:
         def tenseg_run(n: int, r0=r0, v0=v0) -> None:
             tg.simulate(model, r0, v0, n * DT, DT, integrator="rk4", record_every=n)
 
-        data = _mujoco_contact_data(mj_model, r0, v0)
-        mj_run = mj_step_runner(mj_model, data)
-        tenseg_rates, mj_rates = [], []
-        for _ in range(rounds):
-            tenseg_rates.append(best_rate(tenseg_run, min_seconds, 1, **STEPS))
-            mujoco.mj_resetData(mj_model, data)
-            data = _mujoco_contact_data(mj_model, r0, v0)
-            mj_run = mj_step_runner(mj_model, data)
-            mj_rates.append(best_rate(mj_run, min_seconds, 1, **STEPS))
+        tenseg_rates, step_rates, rollout_rates = [], [], []
+        with mj_rollout.Rollout(nthread=0) as roller:
+            for _ in range(rounds):
+                tenseg_rates.append(best_rate(tenseg_run, min_seconds, 1, **STEPS))
+                data = _mujoco_contact_data(mj_model, r0, v0)
+                step_rates.append(
+                    best_rate(mj_step_runner(mj_model, data), min_seconds, 1, **STEPS)
+                )
+                data = _mujoco_contact_data(mj_model, r0, v0)
+                run = rollout_runner(mj_model, data, roller)
+                rollout_rates.append(best_rate(run, min_seconds, 1, **STEPS))
+        # per round, the faster of MuJoCo's two ways of stepping
+        mj_rates = np.maximum(step_rates, rollout_rates).tolist()
         ratios = np.array(tenseg_rates) / np.array(mj_rates)
         result["scenes"][name] = {
             "tenseg_steps_per_s": tenseg_rates,
+            "mujoco_mj_step_steps_per_s": step_rates,
+            "mujoco_rollout_steps_per_s": rollout_rates,
             "mujoco_steps_per_s": mj_rates,
             "ratios": ratios.tolist(),
             "ratio_median": float(np.median(ratios)),
