@@ -15,8 +15,7 @@ structure is turned so that its lowest face (the convex-hull facet whose outward
 is closest to gravity) faces down, set on the plane, and the total potential (elastic +
 gravitational + normal contact springs; friction plays no part in a static rest) is
 minimised, then polished by Newton steps on the full force residual. At the result the
-contact normal forces sum to the weight (every node's residual is below 1e-8 N, or
-1e-8 of the weight in N when that is larger).
+contact normal forces sum to the weight (every node's residual is below 1e-8 N).
 """
 
 from __future__ import annotations
@@ -155,7 +154,7 @@ def _resting(model: TensegrityModel, r0: np.ndarray, tol: float) -> np.ndarray:
     frictionless = model.with_ground(
         dataclasses.replace(model.ground, static_friction=0.0, kinetic_friction=0.0)
     )
-    r = _lowest_face_down(model, r0)
+    r = start = _lowest_face_down(model, r0)
     shape = r.shape
     zero = np.zeros(shape)
     scale = (
@@ -170,11 +169,11 @@ def _resting(model: TensegrityModel, r0: np.ndarray, tol: float) -> np.ndarray:
 
     result = minimize(energy, r.ravel(), jac=True, method="BFGS", options={"gtol": 1e-13})
     r = result.x.reshape(shape)
-    # Newton on the static force residual; free directions (sliding and turning on the
-    # plane: dim (dim - 1) / 2 + dim - 1 of them) make the stiffness singular by that
-    # known rank
+    # Newton on the static force residual; the free directions (sliding along the
+    # plane, dim - 1 of them, and in 3-D turning about its normal) make the stiffness
+    # singular by that known rank
     size = r.size
-    rank = size - (model.dim * (model.dim - 1) // 2 + model.dim - 1)
+    rank = size - (2 * model.dim - 3)
     eps = 1e-6
 
     def residual(flat: np.ndarray) -> np.ndarray:
@@ -190,11 +189,32 @@ def _resting(model: TensegrityModel, r0: np.ndarray, tol: float) -> np.ndarray:
             d[c] = eps
             J[:, c] = (residual(r.ravel() + d) - residual(r.ravel() - d)) / (2 * eps)
         r = r - (pseudo_inverse(J, rank) @ res).reshape(shape)
+    r = _pin_free_motion(model, r, start)
     left = float(np.abs(residual(r.ravel())).max())
-    weight = float(model.masses.sum() * np.linalg.norm(gravity))
-    if left > 1e-8 * max(1.0, weight):
+    if left > 1e-8:
         raise RuntimeError(f"no resting equilibrium found: residual {left:.3e} N")
     return r
+
+
+def _pin_free_motion(model: TensegrityModel, r: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """r slid along the plane (and in 3-D turned about its normal through the centre of
+    mass) to best match ``start``: the motions a frictionless rest leaves free, which
+    the minimiser's path (and so the BLAS kernel) would otherwise decide."""
+    dim = model.dim
+    com, com_start = model.com(r), model.com(start)
+    out = r - com
+    if dim == 3:
+        a, b = out[:, :2], (start - com_start)[:, :2]
+        m = model.masses
+        angle = np.arctan2(
+            np.sum(m * (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])),
+            np.sum(m * (a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1])),
+        )
+        c, s = np.cos(angle), np.sin(angle)
+        out[:, :2] = a @ np.array([[c, s], [-s, c]])
+    out += com
+    out[:, :-1] += com_start[:-1] - com[:-1]
+    return out
 
 
 def _is_stable(model: TensegrityModel, r: np.ndarray) -> bool:

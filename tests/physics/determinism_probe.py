@@ -5,7 +5,8 @@ Run as ``python -m tests.physics.determinism_probe`` from the repository root
 every OpenBLAS kernel the CPU supports and compares): the paper study (eigenvalues and
 error curve), one ``linear`` bench cell (RMSE of every estimator), and for every library
 structure, both ``pairs`` and both orderings, the z -> r -> z round-trip error and the
-finite-difference error of the analytic Jacobian A.
+finite-difference error of the analytic Jacobian A; the resting equilibria of the robots
+on the ground.
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ from tenseg_gym.studies.bench import BenchConfig, run_bench
 from tenseg_gym.studies.paper import run_paper_study
 
 STRUCTURES = ["x-paper", "x", "prism", "icosahedron", "tower-2"]
+#: robots whose resting equilibrium on the ground is compared
+RESTING = ["superball", "prism-robot"]
 
 
 def openblas_core() -> str | None:
@@ -89,8 +92,13 @@ def probe() -> dict:
             "N_sum": float(model.N.sum()),
             "N_weighted": float(np.sum(model.N * np.random.default_rng(1).random(model.N.shape))),
         }
+    resting = {}
+    for name in RESTING:
+        model = tg.TensegrityModel(tg.load_structure(name), gravity=9.81, ground=tg.Ground())
+        resting[name] = tg.find_equilibrium(model).ravel().tolist()
     return {
         "core": openblas_core(),
+        "resting": resting,
         "paper": {
             "open_loop": [[v.real, v.imag] for v in study.open_loop_eigenvalues],
             "closed_loop": [[v.real, v.imag] for v in study.closed_loop_eigenvalues],

@@ -110,3 +110,12 @@ def test_round_trip_and_jacobians_hold_under_every_kernel(probes):
                 np.testing.assert_allclose(
                     values[key], reference[case][key], rtol=RTOL, err_msg=f"{kernel} {case}"
                 )
+
+
+def test_resting_equilibrium_on_the_ground_is_the_same_under_every_kernel(probes):
+    """find_equilibrium with ground pins the free slide and yaw: the same pose (to 1e-9 m)
+    whatever BLAS kernel the minimiser ran on."""
+    reference = probes["default"]["resting"]
+    for kernel, probe in probes.items():
+        for name, r in probe["resting"].items():
+            np.testing.assert_allclose(r, reference[name], atol=1e-9, err_msg=f"{kernel} {name}")
