@@ -23,7 +23,8 @@ positions (every anchor at its node, the touching nodes stuck), and F differenti
 that choice too (the anchors move with x); or the owner sets ``system.contact_state``
 to a held (n, dim + 1) array (e.g. the contact state of the trajectory it advanced
 along), which f reads and never changes, and F treats as data. Over one sample the
-anchors then evolve inside f as the kernel's stick-slip law says.
+anchors then evolve inside f as the kernel's stick-slip law says. Q (below) is built
+from the members' linearisation only: the ground's springs are not in it.
 
 Process noise: random node forces, independent N(0, process_force_std^2) per node and
 axis, held over each physics substep (that is how the environments inject it). Q is
