@@ -119,7 +119,11 @@ class TensegrityShapeEnv(gym.Env):
     ``tenseg_gym.sensing.SENSOR_NAMES``: "delta12", "all-distances", "cable-lengths",
     "node-positions", or None for the default),
     ``observation``, ``dt`` (0.02 s), ``frame_skip`` (10), ``integrator`` ("rk4"),
-    ``damping`` (None: the structure's default), ``gravity`` (0 m/s^2),
+    ``damping`` (None: the structure's default), ``gravity`` (0 m/s^2; a scalar is the
+    magnitude pulling along -z / -y, a vector is taken as given; without ground the
+    structure falls and the reward, a shape error, is blind to the fall), ``ground``
+    (None, or a ``tenseg_gym.Ground``: the structure starts resting on its lowest face,
+    the state includes the centre of mass),
     ``process_noise`` (0.05 N node-force std per substep), ``measurement_noise`` (sensor
     units; default 0.002 for a sensor given by name or None, a Sensor instance's own
     noise otherwise), ``reset_noise_scale`` (0.02 m),
@@ -161,6 +165,7 @@ class TensegrityShapeEnv(gym.Env):
         self._r = self._v = self._u = None
         self._key: np.ndarray | None = None  # (1, 2) uint64 Philox key of the episode's noise
         self._steps = np.zeros(1, dtype=np.int64)  # control steps taken in the episode
+        self._contact: np.ndarray | None = None  # (1, n, dim + 1) ground contact state
         self._ended: tuple[np.ndarray, dict] | None = None  # (obs, info) once terminated
 
     # -------------------------------------------------------------- gym api
@@ -169,6 +174,7 @@ class TensegrityShapeEnv(gym.Env):
         self._ended = None
         r, v, key = self.task.new_episode(self.np_random)
         self._r, self._v = r[None].copy(), v[None].copy()
+        self._contact = self.task.initial_contact_state(self._r)
         self._u = np.zeros((1, self.task.n_controls))
         self._key, self._steps = key[None], np.zeros(1, dtype=np.int64)
         y = self.task.measure(self._r, self._v, self._key, self._steps)[0]
@@ -190,7 +196,7 @@ class TensegrityShapeEnv(gym.Env):
         self._u = task.command(action[None], self._u)
         forces = task.process_forces(self._key, self._steps)
         status, reward, error, terms = task.transition(
-            self._r, self._v, self._u, action[None], forces
+            self._r, self._v, self._u, action[None], forces, self._contact
         )
         self._steps += 1
         y = task.measure(self._r, self._v, self._key, self._steps)[0]
@@ -381,6 +387,7 @@ class TensegrityShapeVectorEnv(VectorEnv):
         n, dim = self.task.model.n_nodes, self.task.model.dim
         self._r = np.zeros((self.num_envs, n, dim))
         self._v = np.zeros((self.num_envs, n, dim))
+        self._contact = np.zeros((self.num_envs, n, dim + 1))
         self._u = np.zeros((self.num_envs, k))
         self._y = np.zeros((self.num_envs, self.task.dim_y))
         self._keys = np.zeros((self.num_envs, 2), dtype=np.uint64)  # Philox key per copy
@@ -425,7 +432,7 @@ class TensegrityShapeVectorEnv(VectorEnv):
             self._u = task.command(actions, self._u)
             forces = task.process_forces(self._keys, self._steps)
             step_status, rewards, self._errors, terms = task.transition(
-                self._r, self._v, self._u, actions, forces
+                self._r, self._v, self._u, actions, forces, self._contact
             )
             self._steps += 1
             self._y = task.measure(self._r, self._v, self._keys, self._steps)
@@ -433,13 +440,13 @@ class TensegrityShapeVectorEnv(VectorEnv):
         elif idx.size:
             self._u[idx] = task.command(actions[idx], self._u[idx])
             forces = task.process_forces(self._keys[idx], self._steps[idx])
-            r, v = self._r[idx], self._v[idx]
+            r, v, contact = self._r[idx], self._v[idx], self._contact[idx]
             step_status, rewards[idx], self._errors[idx], step_terms = task.transition(
-                r, v, self._u[idx], actions[idx], forces
+                r, v, self._u[idx], actions[idx], forces, contact
             )
             for name, values in step_terms.items():
                 terms[name][idx] = values
-            self._r[idx], self._v[idx] = r, v
+            self._r[idx], self._v[idx], self._contact[idx] = r, v, contact
             self._steps[idx] += 1
             self._y[idx] = task.measure(r, v, self._keys[idx], self._steps[idx])
             status[idx] = step_status
@@ -494,6 +501,7 @@ class TensegrityShapeVectorEnv(VectorEnv):
         for i in idx:
             r, v, key = self.task.new_episode(self._rngs[i])
             self._r[i], self._v[i], self._keys[i] = r, v, key
+            self._contact[i] = self.task.model.initial_contact_state(r)
         self._u[idx] = 0.0
         self._steps[idx] = 0
         r, v = self._r[idx], self._v[idx]

@@ -17,11 +17,12 @@ from ..physics.kernel import lengths_and_jacobian, sampled_step_jacobian
 @njit(cache=True, parallel=True)
 def sampled_steps_and_jacobians(
     X, U, rv_from_x, x_from_rv, n_steps, dt, method, law, rest, inv_mass, external, gravity,
-    actuated, n, dim,
+    contact, cstate, anchors_follow, actuated, n, dim,
 ):  # fmt: skip
     """(x_next (B, d), F (B, d, d), bad (B,)) of X (B, d), U (B, k): row b as
     ``sampled_step_jacobian`` (bad[b] its return value: -1, or the first control that
-    leaves a rest length <= 0)."""
+    leaves a rest length <= 0). ``cstate`` (n, dim + 1), the held contact state, is
+    shared and only read (each step runs on a copy)."""
     batch, d = X.shape
     x_next = np.empty((batch, d))
     F = np.empty((batch, d, d))
@@ -30,7 +31,7 @@ def sampled_steps_and_jacobians(
         work = np.empty((8, n, dim))
         bad[b] = sampled_step_jacobian(
             X[b], U[b], rv_from_x, x_from_rv, n_steps, dt, method, law, rest, inv_mass,
-            external, gravity, actuated, work, x_next[b], F[b],
+            external, gravity, contact, cstate, anchors_follow, actuated, work, x_next[b], F[b],
         )  # fmt: skip
     return x_next, F, bad
 
