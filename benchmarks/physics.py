@@ -14,9 +14,9 @@ What it measures
 3. Cost per step of ``simulate`` over tower-K (pairs="members"), with a straight-line
    fit cost = a + b * members and its R^2.
 
-The MuJoCo model: one body per node carrying the node mass (explicit ``<inertial>`` with
-a negligible rotational inertia; no geom, so nothing to collide or to place) and a
-site at its origin; one ``<spatial>`` tendon per
+The MuJoCo model (:func:`tenseg_gym.physics.export.to_mjcf`): one body per node carrying
+the node mass (explicit ``<inertial>`` with a negligible rotational inertia; no geom, so
+nothing to collide or to place) and a site at its origin; one ``<spatial>`` tendon per
 member between the two sites with ``stiffness``, ``damping`` and ``springlength`` = rest
 length (one-sided cables use the dead-band form ``springlength="0 rho"``: no spring
 force while 0 <= L <= rho). The nodes move on slide joints (x, y, z; x, y in 2-D: exactly
@@ -52,6 +52,7 @@ from timing import best_rate
 
 import tenseg_gym as tg
 from tenseg_gym import outputs
+from tenseg_gym.physics.export import to_mjcf
 
 try:
     import mujoco
@@ -89,57 +90,10 @@ def tenseg_runner(model: tg.TensegrityModel, r0: np.ndarray) -> Callable[[int], 
 
 
 # --------------------------------------------------------------------------- MuJoCo
-def _vec(x: np.ndarray) -> str:
-    return " ".join(repr(float(a)) for a in x)
-
-
 def build_mjcf(structure: tg.Structure, joint: str = "slide") -> str:
-    """MJCF of ``structure`` as point masses joined by spatial-tendon springs.
-
-    joint: ``"slide"`` (one slide joint per axis: exactly a point mass, any dim) or
-    ``"free"`` (3-D only: a free joint; the rotation is inert since the tendon sites sit at
-    the body origins and carry no moment).
-    """
-    if joint not in ("slide", "free"):
-        raise ValueError(f"joint must be 'slide' or 'free', got {joint!r}")
-    if joint == "free" and structure.dim != 3:
-        raise ValueError("a free joint would let a 2-D structure leave its plane; use 'slide'")
-    lines = [
-        f'<mujoco model="{structure.name}">',
-        '  <option integrator="RK4" timestep="0.001" gravity="0 0 0">',
-        '    <flag contact="disable" constraint="disable" frictionloss="disable"'
-        ' limit="disable" equality="disable" actuation="disable" sensor="disable"'
-        ' gravity="disable"/>',
-        "  </option>",
-        '  <default><joint damping="0" armature="0" stiffness="0"/></default>',
-        "  <worldbody>",
-    ]
-    axes = ("1 0 0", "0 1 0", "0 0 1")[: structure.dim]
-    for k, (position, mass) in enumerate(zip(structure.nodes, structure.masses, strict=True)):
-        pos = np.zeros(3)
-        pos[: structure.dim] = position
-        lines.append(f'    <body name="node{k}" pos="{_vec(pos)}">')
-        lines.append(
-            f'      <inertial pos="0 0 0" mass="{float(mass)!r}" diaginertia="1e-9 1e-9 1e-9"/>'
-        )
-        if joint == "free":
-            lines.append("      <freejoint/>")
-        else:
-            for a, axis in enumerate(axes):
-                lines.append(f'      <joint name="node{k}_{"xyz"[a]}" type="slide" axis="{axis}"/>')
-        lines.append(f'      <site name="site{k}" size="0.001"/>')
-        lines.append("    </body>")
-    lines += ["  </worldbody>", "  <tendon>"]
-    for k, member in enumerate(structure.members):
-        rho = float(member.rest_length)
-        spring = f"0 {rho!r}" if member.one_sided else repr(rho)
-        lines.append(
-            f'    <spatial name="member{k}" stiffness="{float(member.stiffness)!r}"'
-            f' damping="{float(member.damping)!r}" springlength="{spring}">'
-            f'<site site="site{member.i}"/><site site="site{member.j}"/></spatial>'
-        )
-    lines += ["  </tendon>", "</mujoco>"]
-    return "\n".join(lines)
+    """MJCF of ``structure`` as point masses joined by spatial-tendon springs, RK4 at DT
+    (the library's :func:`tenseg_gym.physics.export.to_mjcf`, no ground, no gravity)."""
+    return to_mjcf(structure, joint=joint, timestep=DT, integrator="RK4")
 
 
 def mujoco_model(structure: tg.Structure, joint: str) -> Any:

@@ -1,4 +1,4 @@
-"""The ``tenseg`` command: ``tenseg paper | bench | train | eval``.
+"""The ``tenseg`` command: ``tenseg paper | bench | train | eval | export``.
 
 Each sub-command is a thin layer over a library function: ``paper`` and ``bench`` from
 :mod:`tenseg_gym.studies`, ``train`` and ``eval`` from the ``agents`` package (this CLI
@@ -18,10 +18,37 @@ from agents.train import run as run_train
 from estimators import available_estimators
 
 from .envs.registration import ENV_IDS
-from .outputs import OutputPathError
+from .outputs import OutputPathError, check_output_file, write_text
+from .physics import StructureError, library_names, load_structure
+from .physics.export import to_mjcf, to_ntrt_yaml, to_yaml
 from .sensing.sensors import SENSOR_NAMES
 from .studies import bench, paper
 from .studies.bench.config import REGIMES, SENSOR_CHOICES, STRUCTURES
+
+#: ``tenseg export --format`` -> the writer
+EXPORTERS = {"mjcf": to_mjcf, "ntrt": to_ntrt_yaml, "yaml": to_yaml}
+
+
+def run_export(args: argparse.Namespace) -> int:
+    """``tenseg export``: the output path is checked first, then the file written atomically."""
+    try:
+        out = check_output_file(args.out, "-o/--out")
+    except OutputPathError as exc:
+        print(f"tenseg export: error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        structure = load_structure(args.structure, scale=args.scale)
+        text = EXPORTERS[args.format](structure)
+    except StructureError as exc:
+        print(f"tenseg export: error: {exc}", file=sys.stderr)
+        return 2
+    write_text(out, text)
+    print(
+        f"wrote {out} ({args.format}: {structure.name}, {structure.n_nodes} nodes, "
+        f"{structure.n_members} members)"
+    )
+    return 0
+
 
 #: sub-command -> its ``run(args) -> int``
 COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
@@ -29,6 +56,7 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "bench": bench.run,
     "train": run_train,
     "eval": run_eval,
+    "export": run_export,
 }
 
 
@@ -178,12 +206,35 @@ def _add_agents(commands) -> None:
     evaluate.add_argument("--video", default=None, help="record videos into this folder")
 
 
+def _add_export(commands) -> None:
+    export = commands.add_parser(
+        "export",
+        help="write a structure as MuJoCo MJCF, an NTRT structure file or this project's YAML",
+    )
+    export.add_argument(
+        "structure",
+        help=f"a library name ({', '.join(library_names())}) or a structure file "
+        "(this project's YAML or an NTRT file, detected)",
+    )
+    export.add_argument(
+        "--format", required=True, choices=sorted(EXPORTERS), help="output format (required)"
+    )
+    export.add_argument("-o", "--out", required=True, help="output file (written atomically)")
+    export.add_argument(
+        "--scale",
+        type=_positive_float,
+        default=1.0,
+        help="NTRT input files only: metres per file length unit (default 1)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="tenseg", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", required=True)
     _add_paper(commands)
     _add_bench(commands)
     _add_agents(commands)
+    _add_export(commands)
     return parser
 
 

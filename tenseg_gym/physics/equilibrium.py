@@ -31,7 +31,9 @@ def find_equilibrium(model: TensegrityModel, r0: np.ndarray | None = None, tol: 
     if force_residual(model, r0) <= tol and _is_stable(model, r0):
         return r0
     shape = r0.shape
-    energy0 = model.energy(r0, np.zeros(shape))
+    # the energy is scaled by its start value; an unstressed start (0 J, e.g. cables at
+    # their rest length) is scaled by 1 J instead of dividing by zero
+    energy0 = model.energy(r0, np.zeros(shape)) or 1.0
 
     def energy(flat: np.ndarray) -> tuple[float, np.ndarray]:
         r = flat.reshape(shape)

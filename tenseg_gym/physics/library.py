@@ -1,4 +1,4 @@
-"""Structure files (YAML, close to NTRT's) and the built-in structure library.
+"""Structure files (this project's YAML, or NASA NTRT's read unchanged) and the built-in library.
 
 File format (all lengths in m, masses in kg, stiffness in N/m, damping in N s/m)::
 
@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from . import ntrt
 from .form_finding import self_stress
 from .structure import MEMBER_KINDS, Member, Structure, StructureError
 
@@ -62,7 +63,10 @@ _TOP_KEYS = {
     "prestress",
     "defaults",
 }
-_BUILDER_KEYS = {"kind", "stiffness", "damping", "rest_length", "actuated"}
+_BUILDER_KEYS = {"kind", "stiffness", "damping", "rest_length", "actuated", "max_tension",
+                 "max_speed"}  # fmt: skip
+#: builder fields that may also be a list with one value per pair of the group
+_PER_PAIR = ("stiffness", "damping", "rest_length", "max_tension", "max_speed")
 _TOWER = re.compile(r"^tower-(\d+)$")
 _MERGE_TAG = "tag:yaml.org,2002:merge"
 
@@ -141,8 +145,41 @@ def library_names() -> list[str]:
     return [*names, "tower-K"]
 
 
-def load_structure(name_or_path: str | Path) -> Structure:
-    """Load a library structure by name (see :func:`library_names`) or a YAML file by path."""
+def _read_ntrt_file(path: Path) -> Any:
+    """One NTRT file parsed as yaml-cpp reads it (:func:`ntrt.yaml_cpp_text`), keys unique."""
+    if not path.is_file():
+        raise StructureError(f"{path}: no such structure file")
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise StructureError(f"{path}: cannot read the file: {exc.strerror}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        return _load_yaml(raw, str(path))  # its error names the byte
+    return _load_yaml(ntrt.yaml_cpp_text(text).encode("utf-8"), str(path))
+
+
+def load_structure(
+    name_or_path: str | Path,
+    format: str | None = None,  # noqa: A002 (the word users know)
+    scale: float = 1.0,
+    rod_stiffness: float | None = None,
+    rod_damping: float | None = None,
+) -> Structure:
+    """Load a library structure by name (see :func:`library_names`) or a file by path.
+
+    format: ``None`` (detect), ``"tenseg"`` (this project's YAML) or ``"ntrt"`` (a NASA
+        NTRT structure file, read unchanged: :mod:`tenseg_gym.physics.ntrt`). A file is
+        NTRT's when its top-level keys are all NTRT's (nodes, pair_groups, builders,
+        substructures, bond_groups) and it has no ``dim``.
+    scale, rod_stiffness, rod_damping: NTRT files only (see :func:`ntrt.load_ntrt`):
+        metres per file length unit, and the stiffness (N/m) and damping (N s/m) of the
+        bars that model NTRT's rigid rods.
+    """
+    if format not in (None, "tenseg", "ntrt"):
+        raise StructureError(f"format must be None, 'tenseg' or 'ntrt', got {format!r}")
+    ntrt_options = {"scale": scale, "rod_stiffness": rod_stiffness, "rod_damping": rod_damping}
     text = str(name_or_path)
     match = _TOWER.match(text)
     if match:
@@ -155,13 +192,24 @@ def load_structure(name_or_path: str | Path) -> Structure:
         data = _load_yaml(library_file.read_bytes(), f"{text}.yaml")
         return structure_from_dict(data, source=text)
     path = Path(text)
-    if path.suffix in (".yaml", ".yml") or path.exists():
+    if path.suffix in (".yaml", ".yml") or path.exists() or format == "ntrt":
         if not path.is_file():
             raise StructureError(f"{path}: no such structure file")
         try:
             raw = path.read_bytes()
         except OSError as exc:
             raise StructureError(f"{path}: cannot read the file: {exc.strerror}") from None
+        if format is None:
+            try:
+                format = "ntrt" if ntrt.looks_like_ntrt(_read_ntrt_file(path)) else "tenseg"
+            except StructureError:
+                format = "tenseg"  # not readable as NTRT: the project reader says why
+        if format == "ntrt":
+            return ntrt.load_ntrt(path, _read_ntrt_file, **ntrt_options)
+        if (scale, rod_stiffness, rod_damping) != (1.0, None, None):
+            raise StructureError(
+                f"{path}: scale, rod_stiffness and rod_damping apply to NTRT files only"
+            )
         return structure_from_dict(_load_yaml(raw, str(path)), source=str(path))
     raise StructureError(
         f"unknown structure {text!r}: use a YAML file path or one of {library_names()}"
@@ -234,7 +282,13 @@ def _parse(data: Any, source: str) -> Structure:
         builder = _builder(group, builders[group], with_rest_length=prestress is None)
         if not isinstance(pair_list, list):
             raise StructureError(f"group '{group}': expected a list of [node, node] pairs")
-        for pair in pair_list:
+        for key in _PER_PAIR:
+            if isinstance(builder.get(key), list) and len(builder[key]) != len(pair_list):
+                raise StructureError(
+                    f"builders '{group}': {key} lists {len(builder[key])} values for "
+                    f"{len(pair_list)} pairs"
+                )
+        for position, pair in enumerate(pair_list):
             if not isinstance(pair, list | tuple) or len(pair) != 2:
                 raise StructureError(f"group '{group}': pair {pair!r} is not [node, node]")
             ends = [_name(end, f"group '{group}': pair {pair!r}: node") for end in pair]
@@ -244,7 +298,10 @@ def _parse(data: Any, source: str) -> Structure:
                         f"group '{group}': pair {list(pair)} names unknown node '{end}'"
                     )
             pairs.append((index[ends[0]], index[ends[1]]))
-            params.append(builder)
+            params.append(
+                {k: (v[position] if k in _PER_PAIR and isinstance(v, list) else v)
+                 for k, v in builder.items()}
+            )  # fmt: skip
             group_names.append(group)
     extra = set(builders) - set(groups)
     if extra:
@@ -263,6 +320,8 @@ def _parse(data: Any, source: str) -> Structure:
             damping=p["damping"],
             actuated=p["actuated"],
             group=g,
+            max_tension=p["max_tension"],
+            max_speed=p["max_speed"],
         )
         for (i, j), p, rho, g in zip(pairs, params, rest, group_names, strict=True)
     )
@@ -320,6 +379,15 @@ def _number(value: Any, what: str) -> float:
     return float(value)
 
 
+def _numbers(value: Any, what: str) -> float | list[float]:
+    """A number, or a list of numbers (one per pair of the group); inf only as a default."""
+    if isinstance(value, float) and value == math.inf:
+        return value
+    if isinstance(value, list):
+        return [_number(v, f"{what}[{k}]") for k, v in enumerate(value)]
+    return _number(value, what)
+
+
 def _builder(group: str, spec: Any, with_rest_length: bool) -> dict:
     where = f"builders '{group}'"
     if not isinstance(spec, dict):
@@ -334,16 +402,18 @@ def _builder(group: str, spec: Any, with_rest_length: bool) -> dict:
         raise StructureError(f"{where}: missing field 'stiffness'")
     out = {
         "kind": kind,
-        "stiffness": _number(spec["stiffness"], f"{where}: stiffness"),
-        "damping": _number(spec.get("damping", 0.0), f"{where}: damping"),
+        "stiffness": _numbers(spec["stiffness"], f"{where}: stiffness"),
+        "damping": _numbers(spec.get("damping", 0.0), f"{where}: damping"),
         "actuated": spec.get("actuated", False),
+        "max_tension": _numbers(spec.get("max_tension", math.inf), f"{where}: max_tension"),
+        "max_speed": _numbers(spec.get("max_speed", math.inf), f"{where}: max_speed"),
     }
     if not isinstance(out["actuated"], bool):
         raise StructureError(f"{where}: actuated must be true or false, got {out['actuated']!r}")
     if with_rest_length:
         if "rest_length" not in spec:
             raise StructureError(f"{where}: missing field 'rest_length' (or give 'prestress')")
-        out["rest_length"] = _number(spec["rest_length"], f"{where}: rest_length")
+        out["rest_length"] = _numbers(spec["rest_length"], f"{where}: rest_length")
     elif "rest_length" in spec:
         raise StructureError(f"{where}: rest_length is set by 'prestress'; remove one of them")
     return out

@@ -35,6 +35,11 @@ class Member:
         damping: damping coefficient gamma, N s/m, >= 0.
         actuated: whether the rest length is a control input.
         group: the name of the group the member came from (informative only).
+        max_tension: actuator limit, N, > 0 (default inf: none). NTRT's ``max_tension``:
+            the motor lengthens the rest length rather than pull harder. Kept as data for
+            controllers and exports; the dynamics do not apply it.
+        max_speed: actuator limit on the rest-length rate, m/s, > 0 (default inf: none).
+            NTRT's ``target_velocity``. Kept as data like ``max_tension``.
     """
 
     i: int
@@ -45,6 +50,8 @@ class Member:
     damping: float = 0.0
     actuated: bool = False
     group: str = ""
+    max_tension: float = math.inf
+    max_speed: float = math.inf
 
     @property
     def one_sided(self) -> bool:
@@ -248,6 +255,12 @@ def _validate_member(
         if (strict and value <= minimum) or (not strict and value < minimum):
             rule = "> 0" if strict else ">= 0"
             raise StructureError(f"{where}: {label}: {attr} must be {rule}, got {value}")
+    for attr, unit in (("max_tension", "N"), ("max_speed", "m/s")):
+        value = getattr(member, attr)
+        if not isinstance(value, int | float | np.floating | np.integer) or isinstance(value, bool):
+            raise StructureError(f"{where}: {label}: {attr} must be a number, got {value!r}")
+        if not value > 0:  # inf (no limit) is allowed, NaN is not
+            raise StructureError(f"{where}: {label}: {attr} must be > 0 {unit}, got {value}")
     if not isinstance(member.actuated, bool | np.bool_):
         raise StructureError(f"{where}: {label}: actuated must be true/false")
     if np.linalg.norm(nodes[member.j] - nodes[member.i]) <= 1e-12:
