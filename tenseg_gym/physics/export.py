@@ -20,7 +20,8 @@
   become tgBasicActuatorInfo with ``pretension`` = k (L - rest length) at the reference
   geometry, ``max_tension`` / ``target_velocity`` from the member limits (``.inf`` for
   none). z-up is turned back to NTRT's y-up, lengths in m (read it back with
-  ``scale=1``). NTRT has no bar stiffness or bar rest length (its rods are rigid) and every NTRT cable is an actuator:
+  ``scale=1``). NTRT has no bar stiffness or bar rest length (its rods are rigid) and
+  every NTRT cable is an actuator:
   reading the file back gives the same nodes, masses, radii and cables, bars on the same
   pairs at their geometric length with the reader's stiffness rule (or ``rod_stiffness``
   / ``rod_damping``), and every cable actuated. Node names are made NTRT-safe ('.', '/'

@@ -35,9 +35,9 @@ in m; masses in kg from densities in kg per file-unit cubed, as NTRT computes th
   density * pi r^2 * length is lumped half at each end. Box (tgBoxInfo): approximated like
   a rod, mass density * length * 2 width * 2 height (NTRT's half-extents).
 - Rigid bodies that share a node (NTRT compounds them into one body, e.g. a tetrahedral
-  vertebra: four rods from one centre) are kept rigid by stiff bars between all their
-  nodes (group ``rigid``); a cable between two nodes of one rigid body does nothing in
-  NTRT and is dropped.
+  vertebra: four rods from one centre) are kept rigid by stiff bars (group ``rigid``)
+  between a frame of four of their nodes and from every other node to that frame; a
+  cable between two nodes of one rigid body does nothing in NTRT and is dropped.
 - Sphere (tgSphereInfo, on a node): its mass density * 4/3 pi r^3 goes to the node and r
   becomes the node's contact radius (``Structure.node_radius``).
 - Cables (tgBasicActuatorInfo, tgBasicContactCableInfo, tgKinematicActuatorInfo,
@@ -627,6 +627,35 @@ def load_ntrt(
     return _assemble(top, reader.builders, where, scale, rod_stiffness, rod_damping, name)
 
 
+def _bracing(r: np.ndarray, nodes: list[int]) -> list[tuple[int, int]]:
+    """Bars that make the nodes of one rigid body rigid: all pairs of a frame of up to 4
+    nodes spanning the body (the first node, the farthest from it, the farthest from that
+    line, the farthest from that plane), then every other node to the 4 frame nodes (3
+    determine it; 4 keep it stiff when 3 are nearly collinear with it). 4N - 10 bars for
+    N >= 4 nodes instead of N (N - 1) / 2. A body whose nodes are all collinear (or, with
+    more than 3 nodes, coplanar) keeps its out-of-line (out-of-plane) flex, as any bar
+    frame of such points does."""
+    if len(nodes) < 2:
+        return []
+    p = r[nodes]
+    frame = [0]
+    frame.append(int(np.argmax(np.linalg.norm(p - p[0], axis=1))))
+    axis = _unit(p[frame[1]] - p[0])
+    off_line = (p - p[0]) - np.outer((p - p[0]) @ axis, axis)
+    size = max(float(np.linalg.norm(p[frame[1]] - p[0])), 1e-300)
+    if len(nodes) > 2 and np.linalg.norm(off_line, axis=1).max() > 1e-9 * size:
+        frame.append(int(np.argmax(np.linalg.norm(off_line, axis=1))))
+        normal = _unit(np.cross(p[frame[1]] - p[0], p[frame[2]] - p[0]))
+        height = np.abs((p - p[0]) @ normal)
+        if len(nodes) > 3 and height.max() > 1e-9 * size:
+            frame.append(int(np.argmax(height)))
+    pairs = {(min(a, b), max(a, b)) for a in frame for b in frame if a != b}
+    for k in range(len(nodes)):
+        if k not in frame:
+            pairs.update((min(k, f), max(k, f)) for f in frame)
+    return [(nodes[a], nodes[b]) for a, b in sorted(pairs)]
+
+
 def _match(builders: list[_Builder], tags: frozenset[str], owner: frozenset[str], rigid: bool):
     for builder in reversed(builders):
         if builder.rigid == rigid and (builder.tags - owner) <= tags:
@@ -767,9 +796,8 @@ def _assemble(top, builders, where, scale, rod_stiffness, rod_damping, name) -> 
         if has_rigid[k]:
             compounds.setdefault(find(k), []).append(k)
     for nodes in compounds.values():
-        for a in range(len(nodes)):
-            for b in range(a + 1, len(nodes)):
-                bar(nodes[a], nodes[b], "rigid")
+        for a, b in _bracing(r, nodes):
+            bar(a, b, "rigid")
     cable_members: dict[str, list[Member]] = {}
     for i, j, pair, builder in members_cables:
         p = builder.params
