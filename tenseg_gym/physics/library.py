@@ -22,6 +22,10 @@ File format (all lengths in m, masses in kg, stiffness in N/m, damping in N s/m)
       force_density: 20.0       # ... gets this tension per unit length (N/m)
     defaults: {damping: axial}  # optional TensegrityModel options
 
+A builder may also give ``max_tension`` (N) and ``max_speed`` (m/s), actuator limits kept
+on each Member (default none), and any of stiffness, damping, rest_length, max_tension,
+max_speed as a list with one value per pair of its group.
+
 Without ``prestress`` every builder gives ``rest_length``; with it none does, and the
 rest lengths are found from the geometry so that the given node positions are an
 equilibrium (cables in tension, bars in compression).
@@ -31,8 +35,10 @@ a group, a builder field) is an error naming the file, the line and the key, as 
 value of the wrong type (``dim`` the integer 2 or 3, ``masses`` a mapping, numbers where
 numbers go, ...); every error is a :class:`StructureError` that starts with the file.
 
-Library names: ``x-paper``, ``x``, ``prism``, ``icosahedron`` (YAML files shipped in
-``tenseg_gym/physics/structures``) and ``tower-K`` for K >= 1 stacked prism modules.
+NASA NTRT's own structure files are read unchanged by :mod:`.ntrt` (detected, or
+``format="ntrt"``). Library names: ``x-paper``, ``x``, ``prism``, ``icosahedron`` (YAML
+files shipped in ``tenseg_gym/physics/structures``) and ``tower-K`` for K >= 1 stacked
+prism modules.
 """
 
 from __future__ import annotations
@@ -181,6 +187,14 @@ def load_structure(
         raise StructureError(f"format must be None, 'tenseg' or 'ntrt', got {format!r}")
     ntrt_options = {"scale": scale, "rod_stiffness": rod_stiffness, "rod_damping": rod_damping}
     text = str(name_or_path)
+    library_file = resources.files("tenseg_gym.physics") / "structures" / f"{text}.yaml"
+    if (_TOWER.match(text) or library_file.is_file()) and (
+        format == "ntrt" or (scale, rod_stiffness, rod_damping) != (1.0, None, None)
+    ):
+        raise StructureError(
+            f"{text!r} is a library structure: format='ntrt', scale, rod_stiffness and "
+            "rod_damping apply to NTRT files only"
+        )
     match = _TOWER.match(text)
     if match:
         modules = int(match.group(1))

@@ -239,6 +239,8 @@ def test_format_detection_and_choice():
         tg.load_structure(path, format="tenseg")
     with pytest.raises(tg.StructureError, match="format"):
         tg.load_structure(path, format="mjcf")
+    with pytest.raises(tg.StructureError, match="library structure"):
+        tg.load_structure("prism", scale=0.5)
     with pytest.raises(tg.StructureError, match="NTRT files only"):
         tg.load_structure(Path(tg.physics.__file__).parent / "structures" / "prism.yaml", scale=0.5)
 
