@@ -44,7 +44,7 @@ def test_mjcf_in_mujoco_follows_simulate(name):
     moved = np.abs(ours - r0).max()
     assert moved > 1e-3  # the check is not trivial: the nodes move
     # the same RK4 on the same forces: agreement to round-off over 0.3 s
-    assert np.abs(theirs - ours).max() < 1e-6 * max(1.0, moved)
+    assert np.abs(theirs - ours).max() < 1e-10
 
 
 def test_mjcf_ground_plane_and_node_spheres():

@@ -46,9 +46,11 @@ REFUSED = {
     "src/dev/ultra-spine/SpineKinematicsTest/TwoSegSpine.yaml": "no such file",
 }
 
-#: files that load but that find_equilibrium does not settle to its fixed 1e-8 N residual:
-#: large stiff structures (forces up to ~1e5 N, round-off ~1e-8 N) or with unstressed
-#: cables (mechanisms: the minimiser drifts along them). Open; not run here (minutes each).
+#: files that load but are not settled here. find_equilibrium's fixed 1e-8 N residual is
+#: near round-off for these large stiff structures (forces up to ~1e5 N), and unstressed
+#: cables leave mechanisms the minimiser drifts along. Measured (gravity off): MountainGoat
+#: settles (9.6e-9 N, 254 s: too slow and too close to the limit for a test); BigPuppy and
+#: the ultra-spine TetrahedralSpine end with RuntimeError; Centipede (428 nodes) not run.
 SETTLE_OPEN = {
     "resources/YamlStructures/BigPuppy.yaml",
     "resources/YamlStructures/Centipede.yaml",
