@@ -42,6 +42,8 @@ import numpy as np
 import yaml
 from scipy.optimize import linprog
 
+from .model import TensegrityModel
+from .stability import max_stable_step
 from .structure import Structure, StructureError
 
 #: radius (m) written for every NTRT rod: it only sets the density for the rod's mass
@@ -56,7 +58,7 @@ def _vec(x: Sequence[float]) -> str:
 def to_mjcf(
     structure: Structure,
     joint: str = "slide",
-    timestep: float = 1e-3,
+    timestep: float | None = None,
     integrator: str = "RK4",
     ground: dict | None = None,
     gravity: float = 0.0,
@@ -65,7 +67,9 @@ def to_mjcf(
 
     joint: ``"slide"`` (one slide joint per axis) or ``"free"`` (3-D only; the rotation is
         inert since the sites sit at the body origins and carry no moment).
-    timestep: s; integrator: MuJoCo's (``"RK4"``, ``"Euler"``, ``"implicitfast"``, ...).
+    timestep: s; default 1e-3 s, or half the largest stable RK4 step of ``simulate`` for
+        the structure (:func:`.stability.max_stable_step`, axial damping) when that is
+        smaller (stiff NTRT rods). integrator: MuJoCo's (``"RK4"``, ``"Euler"``, ...).
     ground: None (no ground) or ``{"friction": mu or (slide, spin, roll), "height": z}``.
     gravity: m/s^2 along -z (0: off).
     """
@@ -73,7 +77,10 @@ def to_mjcf(
         raise ValueError(f"joint must be 'slide' or 'free', got {joint!r}")
     if joint == "free" and structure.dim != 3:
         raise ValueError("a free joint would let a 2-D structure leave its plane; use 'slide'")
-    if not (timestep > 0 and math.isfinite(timestep)):
+    if timestep is None:
+        model = TensegrityModel(structure, pairs="members", damping="axial")
+        timestep = min(1e-3, 0.5 * max_stable_step(model, "rk4"))
+    if not (isinstance(timestep, int | float) and timestep > 0 and math.isfinite(timestep)):
         raise ValueError(f"timestep must be a finite number > 0 s, got {timestep!r}")
     if not math.isfinite(gravity):
         raise ValueError(f"gravity must be finite, got {gravity!r}")

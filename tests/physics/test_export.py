@@ -67,6 +67,20 @@ def test_mjcf_ground_plane_and_node_spheres():
     assert no_ground.ngeom == 0
 
 
+def test_mjcf_default_step_is_stable_for_stiff_rods():
+    mujoco = pytest.importorskip("mujoco")
+    cube = tg.load_structure(PRISM_3, rod_stiffness=1e7)  # about 4500 rad/s: < 1 ms
+    mj = mujoco.MjModel.from_xml_string(to_mjcf(cube))
+    assert mj.opt.timestep < 1e-3
+    prism = mujoco.MjModel.from_xml_string(to_mjcf(tg.load_structure("prism")))
+    assert prism.opt.timestep == pytest.approx(1e-3)
+    data = mujoco.MjData(mj)
+    data.qpos[:] = 0.01
+    for _ in range(2000):
+        mujoco.mj_step(mj, data)
+    assert np.all(np.isfinite(data.qpos)) and np.abs(data.qpos).max() < 10
+
+
 def test_mjcf_refuses_bad_options():
     prism = tg.load_structure("prism")
     with pytest.raises(ValueError, match="joint"):
