@@ -151,14 +151,19 @@ def library_names() -> list[str]:
     return [*names, "tower-K"]
 
 
-def _read_ntrt_file(path: Path) -> Any:
-    """One NTRT file parsed as yaml-cpp reads it (:func:`ntrt.yaml_cpp_text`), keys unique."""
+def _read_bytes(path: Path) -> bytes:
+    """The bytes of structure file ``path``; a missing or unreadable file is a StructureError."""
     if not path.is_file():
         raise StructureError(f"{path}: no such structure file")
     try:
-        raw = path.read_bytes()
+        return path.read_bytes()
     except OSError as exc:
         raise StructureError(f"{path}: cannot read the file: {exc.strerror}") from None
+
+
+def _read_ntrt_file(path: Path) -> Any:
+    """One NTRT file parsed as yaml-cpp reads it (:func:`ntrt.yaml_cpp_text`), keys unique."""
+    raw = _read_bytes(path)
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError:
@@ -201,18 +206,12 @@ def load_structure(
         if modules < 1:
             raise StructureError(f"tower-K needs K >= 1, got {text!r}")
         return structure_from_dict(tower_spec(modules), source=text)
-    library_file = resources.files("tenseg_gym.physics") / "structures" / f"{text}.yaml"
     if library_file.is_file():
         data = _load_yaml(library_file.read_bytes(), f"{text}.yaml")
         return structure_from_dict(data, source=text)
     path = Path(text)
     if path.suffix in (".yaml", ".yml") or path.exists() or format == "ntrt":
-        if not path.is_file():
-            raise StructureError(f"{path}: no such structure file")
-        try:
-            raw = path.read_bytes()
-        except OSError as exc:
-            raise StructureError(f"{path}: cannot read the file: {exc.strerror}") from None
+        raw = _read_bytes(path)
         if format is None:
             try:
                 format = "ntrt" if ntrt.looks_like_ntrt(_read_ntrt_file(path)) else "tenseg"
