@@ -14,9 +14,9 @@ What it measures
 3. Cost per step of ``simulate`` over tower-K (pairs="members"), with a straight-line
    fit cost = a + b * members and its R^2.
 
-The MuJoCo model: one body per node carrying the node mass (explicit ``<inertial>`` with
-a negligible rotational inertia; no geom, so nothing to collide or to place) and a
-site at its origin; one ``<spatial>`` tendon per
+The MuJoCo model (:func:`tenseg_gym.physics.export.to_mjcf`): one body per node carrying
+the node mass (explicit ``<inertial>`` with a negligible rotational inertia; no geom, so
+nothing to collide or to place) and a site at its origin; one ``<spatial>`` tendon per
 member between the two sites with ``stiffness``, ``damping`` and ``springlength`` = rest
 length (one-sided cables use the dead-band form ``springlength="0 rho"``: no spring
 force while 0 <= L <= rho). The nodes move on slide joints (x, y, z; x, y in 2-D: exactly
@@ -64,6 +64,7 @@ from timing import best_rate
 
 import tenseg_gym as tg
 from tenseg_gym import outputs
+from tenseg_gym.physics.export import to_mjcf
 
 try:
     import mujoco
@@ -101,57 +102,10 @@ def tenseg_runner(model: tg.TensegrityModel, r0: np.ndarray) -> Callable[[int], 
 
 
 # --------------------------------------------------------------------------- MuJoCo
-def _vec(x: np.ndarray) -> str:
-    return " ".join(repr(float(a)) for a in x)
-
-
 def build_mjcf(structure: tg.Structure, joint: str = "slide") -> str:
-    """MJCF of ``structure`` as point masses joined by spatial-tendon springs.
-
-    joint: ``"slide"`` (one slide joint per axis: exactly a point mass, any dim) or
-    ``"free"`` (3-D only: a free joint; the rotation is inert since the tendon sites sit at
-    the body origins and carry no moment).
-    """
-    if joint not in ("slide", "free"):
-        raise ValueError(f"joint must be 'slide' or 'free', got {joint!r}")
-    if joint == "free" and structure.dim != 3:
-        raise ValueError("a free joint would let a 2-D structure leave its plane; use 'slide'")
-    lines = [
-        f'<mujoco model="{structure.name}">',
-        '  <option integrator="RK4" timestep="0.001" gravity="0 0 0">',
-        '    <flag contact="disable" constraint="disable" frictionloss="disable"'
-        ' limit="disable" equality="disable" actuation="disable" sensor="disable"'
-        ' gravity="disable"/>',
-        "  </option>",
-        '  <default><joint damping="0" armature="0" stiffness="0"/></default>',
-        "  <worldbody>",
-    ]
-    axes = ("1 0 0", "0 1 0", "0 0 1")[: structure.dim]
-    for k, (position, mass) in enumerate(zip(structure.nodes, structure.masses, strict=True)):
-        pos = np.zeros(3)
-        pos[: structure.dim] = position
-        lines.append(f'    <body name="node{k}" pos="{_vec(pos)}">')
-        lines.append(
-            f'      <inertial pos="0 0 0" mass="{float(mass)!r}" diaginertia="1e-9 1e-9 1e-9"/>'
-        )
-        if joint == "free":
-            lines.append("      <freejoint/>")
-        else:
-            for a, axis in enumerate(axes):
-                lines.append(f'      <joint name="node{k}_{"xyz"[a]}" type="slide" axis="{axis}"/>')
-        lines.append(f'      <site name="site{k}" size="0.001"/>')
-        lines.append("    </body>")
-    lines += ["  </worldbody>", "  <tendon>"]
-    for k, member in enumerate(structure.members):
-        rho = float(member.rest_length)
-        spring = f"0 {rho!r}" if member.one_sided else repr(rho)
-        lines.append(
-            f'    <spatial name="member{k}" stiffness="{float(member.stiffness)!r}"'
-            f' damping="{float(member.damping)!r}" springlength="{spring}">'
-            f'<site site="site{member.i}"/><site site="site{member.j}"/></spatial>'
-        )
-    lines += ["  </tendon>", "</mujoco>"]
-    return "\n".join(lines)
+    """MJCF of ``structure`` as point masses joined by spatial-tendon springs, RK4 at DT
+    (the library's :func:`tenseg_gym.physics.export.to_mjcf`, no ground, no gravity)."""
+    return to_mjcf(structure, joint=joint, timestep=DT, integrator="RK4")
 
 
 def mujoco_model(structure: tg.Structure, joint: str) -> Any:
@@ -235,43 +189,18 @@ def contact_scene(structure: tg.Structure) -> tuple[tg.TensegrityModel, dict[str
 
 
 def build_contact_mjcf(model: tg.TensegrityModel) -> str:
-    """MJCF of the contact scene: free-joint node bodies with sphere geoms, a plane."""
-    structure, ground = model.structure, model.ground
-    friction = ground.kinetic_friction
-    lines = [
-        f'<mujoco model="{structure.name}-on-ground">',
-        '  <option integrator="RK4" timestep="0.001" gravity="0 0 -9.81"/>',
-        '  <default><joint damping="0" armature="0" stiffness="0"/></default>',
-        "  <worldbody>",
-        f'    <geom name="ground" type="plane" size="50 50 0.1" pos="0 0 {ground.height!r}"'
-        f' contype="2" conaffinity="1" friction="{friction!r} 0.005 0.0001"/>',
-    ]
-    for k, (position, mass) in enumerate(zip(structure.nodes, structure.masses, strict=True)):
-        radius = float(structure.node_radius[k])
-        inertia = 0.4 * float(mass) * radius**2
-        lines.append(f'    <body name="node{k}" pos="{_vec(position)}">')
-        lines.append(
-            f'      <inertial pos="0 0 0" mass="{float(mass)!r}"'
-            f' diaginertia="{inertia!r} {inertia!r} {inertia!r}"/>'
-        )
-        lines.append("      <freejoint/>")
-        lines.append(
-            f'      <geom type="sphere" size="{radius!r}" contype="1" conaffinity="2"'
-            f' friction="{friction!r} 0.005 0.0001"/>'
-        )
-        lines.append(f'      <site name="site{k}" size="0.001"/>')
-        lines.append("    </body>")
-    lines += ["  </worldbody>", "  <tendon>"]
-    for k, member in enumerate(structure.members):
-        rho = float(member.rest_length)
-        spring = f"0 {rho!r}" if member.one_sided else repr(rho)
-        lines.append(
-            f'    <spatial name="member{k}" stiffness="{float(member.stiffness)!r}"'
-            f' damping="{float(member.damping)!r}" springlength="{spring}">'
-            f'<site site="site{member.i}"/><site site="site{member.j}"/></spatial>'
-        )
-    lines += ["  </tendon>", "</mujoco>"]
-    return "\n".join(lines)
+    """MJCF of the contact scene (:func:`tenseg_gym.physics.export.to_mjcf` with a ground
+    plane): free-joint node bodies with sphere end caps that touch the plane, not each
+    other; MuJoCo's friction is the ground's kinetic coefficient."""
+    ground = model.ground
+    return to_mjcf(
+        model.structure,
+        joint="free",
+        timestep=0.001,
+        integrator="RK4",
+        ground={"friction": ground.kinetic_friction, "height": ground.height},
+        gravity=float(-model.gravity[2]),
+    )
 
 
 def _mujoco_contact_data(mj_model: Any, r0: np.ndarray, v0: np.ndarray) -> Any:

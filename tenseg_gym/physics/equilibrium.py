@@ -61,7 +61,9 @@ def find_equilibrium(model: TensegrityModel, r0: np.ndarray | None = None, tol: 
         return r0
     shape = r0.shape
     elastic = _shape_model(model)
-    energy0 = elastic.energy(r0, np.zeros(shape))
+    # the energy is scaled by its start value; an unstressed start (0 J, e.g. cables at
+    # their rest length) is scaled by 1 J instead of dividing by zero
+    energy0 = elastic.energy(r0, np.zeros(shape)) or 1.0
 
     def energy(flat: np.ndarray) -> tuple[float, np.ndarray]:
         r = flat.reshape(shape)
