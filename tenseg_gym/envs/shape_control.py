@@ -114,6 +114,8 @@ class TensegrityShapeEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+    #: the task this env steps (a subclass may step another, e.g. a locomotion task)
+    task_class = ShapeTask
 
     def __init__(
         self,
@@ -130,16 +132,17 @@ class TensegrityShapeEnv(gym.Env):
                 f"render_mode must be one of {self.metadata['render_modes']} or None, "
                 f"got {render_mode!r}"
             )
-        self.task = ShapeTask(structure, sensor, **task_options)
+        self.task = self.task_class(structure, sensor, **task_options)
         self.observation_mode = observation
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": int(round(1 / self.task.dt))}
         k = self.task.n_controls
         self.action_space = spaces.Box(-1.0, 1.0, (k,), dtype=np.float32)
         size = self.task.dim_y if observation == "measurement" else self.task.dim_x
-        self.observation_space = _observation_box(size)
+        self.observation_space = _observation_box(size + self.task.n_features)
         self._renderer: StructureRenderer | None = None
         self._r = self._v = self._u = None
+        self._features = np.zeros((1, self.task.n_features))
         self._ended: tuple[np.ndarray, dict] | None = None  # (obs, info) once terminated
 
     # -------------------------------------------------------------- gym api
@@ -149,6 +152,7 @@ class TensegrityShapeEnv(gym.Env):
         r, v = self.task.initial_state(self.np_random)
         self._r, self._v = r[None].copy(), v[None].copy()
         self._u = np.zeros((1, self.task.n_controls))
+        self._features = self.task.episode_features(self.np_random)[None]
         y = self.task.measure(self._r, self._v, [self.np_random])[0]
         obs, info = self._observe(y, None, float(self.task.shape_errors(self._r, self._v)[0][0]))
         if self.render_mode == "human":
@@ -167,7 +171,9 @@ class TensegrityShapeEnv(gym.Env):
         task = self.task
         self._u = task.command(action[None], self._u)
         forces = task.process_forces([self.np_random])
-        status, reward, error = task.transition(self._r, self._v, self._u, action[None], forces)
+        status, reward, error = task.transition(
+            self._r, self._v, self._u, action[None], forces, self._features
+        )
         y = task.measure(self._r, self._v, [self.np_random])[0]
         obs, info = self._observe(y, status[0], float(error[0]))
         if status[0] is not None:
@@ -205,6 +211,12 @@ class TensegrityShapeEnv(gym.Env):
         return self.task.control_view()
 
     @property
+    def task_features(self) -> np.ndarray:
+        """(c,) the episode's task entries that end every observation (none for shape
+        regulation; the goal direction for locomotion)."""
+        return self._features[0].copy()
+
+    @property
     def rest_length_change(self) -> np.ndarray:
         """(k,) m, the rest-length command held over the last step (zeros after reset);
         what an estimator predicts with. Also ``info["rest_length_change"]``."""
@@ -225,7 +237,8 @@ class TensegrityShapeEnv(gym.Env):
             "terminated_by": status,
         }
         obs = y if self.observation_mode == "measurement" else x
-        return np.asarray(obs, dtype=np.float64).copy(), info
+        obs = np.concatenate([np.asarray(obs, dtype=np.float64), self._features[0]])
+        return obs, info
 
 
 def _observation_box(size: int) -> spaces.Box:
@@ -272,6 +285,8 @@ class TensegrityShapeVectorEnv(VectorEnv):
         "render_fps": 50,
         "autoreset_mode": AutoresetMode.NEXT_STEP,
     }
+    #: the task the copies step (as for the single env)
+    task_class = ShapeTask
 
     def __init__(
         self,
@@ -297,14 +312,14 @@ class TensegrityShapeVectorEnv(VectorEnv):
                 "wrap single envs"
             )
         self.num_envs = int(num_envs)
-        self.task = ShapeTask(structure, sensor, **task_options)
+        self.task = self.task_class(structure, sensor, **task_options)
         self.observation_mode = observation
         self.max_episode_steps = max_episode_steps
         self.render_mode = render_mode
         k = self.task.n_controls
         self.single_action_space = spaces.Box(-1.0, 1.0, (k,), dtype=np.float32)
         size = self.task.dim_y if observation == "measurement" else self.task.dim_x
-        self.single_observation_space = _observation_box(size)
+        self.single_observation_space = _observation_box(size + self.task.n_features)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.metadata = {**self.metadata, "render_fps": int(round(1 / self.task.dt))}
@@ -313,6 +328,7 @@ class TensegrityShapeVectorEnv(VectorEnv):
         self._v = np.zeros((self.num_envs, n, dim))
         self._u = np.zeros((self.num_envs, k))
         self._y = np.zeros((self.num_envs, self.task.dim_y))
+        self._features = np.zeros((self.num_envs, self.task.n_features))
         self._steps = np.zeros(self.num_envs, dtype=np.int64)
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
         self._rngs: list[np.random.Generator] = []
@@ -352,7 +368,9 @@ class TensegrityShapeVectorEnv(VectorEnv):
             rngs = [self._rngs[i] for i in idx]
             forces = task.process_forces(rngs)
             r, v = self._r[idx], self._v[idx]
-            step_status, rewards[idx], _ = task.transition(r, v, self._u[idx], actions[idx], forces)
+            step_status, rewards[idx], _ = task.transition(
+                r, v, self._u[idx], actions[idx], forces, self._features[idx]
+            )
             self._r[idx], self._v[idx] = r, v
             self._y[idx] = task.measure(r, v, rngs)
             for pos, i in enumerate(idx):
@@ -381,13 +399,16 @@ class TensegrityShapeVectorEnv(VectorEnv):
         r, v = self.task.initial_state(rng)
         self._r[i], self._v[i] = r, v
         self._u[i] = 0.0
+        self._features[i] = self.task.episode_features(rng)
         self._y[i] = self.task.measure(r[None], v[None], [rng])[0]
         self._steps[i] = 0
 
     def _observations(self) -> np.ndarray:
         if self.observation_mode == "measurement":
-            return self._y.copy()
-        return self.task.states(self._r, self._v)
+            head = self._y.copy()
+        else:
+            head = self.task.states(self._r, self._v)
+        return np.concatenate([head, self._features], axis=1)
 
     def _infos(self, status: list[str | None]) -> dict[str, Any]:
         model = self.task.model

@@ -272,6 +272,20 @@ class ShapeTask:
         v = self.reset_velocity_scale * rng.standard_normal(shape)
         return r, v
 
+    #: number of task entries at the end of every observation (see :meth:`episode_features`)
+    n_features = 0
+
+    def episode_features(self, rng: np.random.Generator) -> np.ndarray:
+        """(n_features,) the task entries of a new episode (drawn from ``rng`` when the
+        task samples them), appended to every observation of the episode. Shape
+        regulation has none and draws nothing."""
+        return np.zeros(0)
+
+    def rotate_features(self, features: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+        """``features`` (n_features,) seen from a frame rotated by ``rotation`` (dim, dim):
+        how ``frame="body"`` turns them (nothing to turn here)."""
+        return features
+
     def initial_covariance(self) -> np.ndarray:
         """(dim_x, dim_x) covariance of the initial state about x_eq (for estimators)."""
         return self.system.state_covariance(self.reset_noise_scale, self.reset_velocity_scale)
@@ -310,10 +324,17 @@ class ShapeTask:
         )  # fmt: skip
 
     def transition(
-        self, r: np.ndarray, v: np.ndarray, u: np.ndarray, action: np.ndarray, forces: np.ndarray
+        self,
+        r: np.ndarray,
+        v: np.ndarray,
+        u: np.ndarray,
+        action: np.ndarray,
+        forces: np.ndarray,
+        features: np.ndarray | None = None,
     ) -> tuple[list[str | None], np.ndarray, np.ndarray]:
         """One control step of B copies in place: :meth:`advance`, then status, reward and
-        shape error from one :func:`evaluate_batch` pass.
+        shape error from one :func:`evaluate_batch` pass. ``features`` (B, n_features):
+        the copies' task entries (unused by shape regulation).
 
         A copy whose physics diverged is put back to its state before the step, so that
         nothing non-finite ever leaves the task. Returns (status list, reward (B,),

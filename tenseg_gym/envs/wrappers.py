@@ -12,7 +12,7 @@ from gymnasium import spaces
 from estimators import Estimator
 
 from ..sensing.estimation import build_estimator
-from ..sensing.frames import body_frame_state
+from ..sensing.frames import body_frame_rotation, body_frame_state
 from .shape_control import TensegrityShapeEnv
 from .task import OBSERVATION_BOUND
 
@@ -43,7 +43,8 @@ class EstimatorWrapper(gym.Wrapper):
     is right, so its covariance can be honest.
 
     Observation: ``Box(-1e6, 1e6, (dim_x,) or (2 dim_x,), float64)``, the posterior
-    estimate x[k|k] (and diag P[k|k]). ``info`` adds ``estimate`` and ``covariance``.
+    estimate x[k|k] (and diag P[k|k]), followed by the env's task entries (a locomotion
+    env's goal direction) unchanged. ``info`` adds ``estimate`` and ``covariance``.
 
     Named estimators are built by :func:`tenseg_gym.sensing.build_estimator`.
     """
@@ -78,24 +79,29 @@ class EstimatorWrapper(gym.Wrapper):
                 str(estimator), self.system, self.x_eq, self.P0, **options
             )
         self.include_covariance = bool(include_covariance)
-        size = self.system.dim_x * (2 if self.include_covariance else 1)
+        self.n_features = base.task.n_features
+        size = self.system.dim_x * (2 if self.include_covariance else 1) + self.n_features
         bound = OBSERVATION_BOUND
         self.observation_space = spaces.Box(-bound, bound, (size,), dtype=np.float64)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        measurement, info = self.env.reset(seed=seed, options=options)
+        observation, info = self.env.reset(seed=seed, options=options)
         self.estimator.reset(self.x_eq, self.P0)
-        self.estimator.update(measurement)
-        return self._observe(info)
+        self.estimator.update(self._reading(observation))
+        return self._observe(observation, info)
 
     def step(self, action):
-        measurement, reward, terminated, truncated, info = self.env.step(action)
+        observation, reward, terminated, truncated, info = self.env.step(action)
         self.estimator.predict(self.base.rest_length_change)
-        self.estimator.update(measurement)
-        obs, info = self._observe(info)
+        self.estimator.update(self._reading(observation))
+        obs, info = self._observe(observation, info)
         return obs, reward, terminated, truncated, info
 
-    def _observe(self, info: dict) -> tuple[np.ndarray, dict]:
+    def _reading(self, observation: np.ndarray) -> np.ndarray:
+        """The sensor reading: the observation without its task entries."""
+        return observation[: observation.shape[0] - self.n_features]
+
+    def _observe(self, observation: np.ndarray, info: dict) -> tuple[np.ndarray, dict]:
         x = np.array(self.estimator.x_post, dtype=np.float64)
         P = self.estimator.P_post
         info = dict(info)
@@ -106,7 +112,8 @@ class EstimatorWrapper(gym.Wrapper):
         if self.include_covariance:
             diag = np.zeros_like(x) if P is None else np.diag(P).copy()
             x = np.concatenate([x, diag])
-        return x, info
+        features = observation[observation.shape[0] - self.n_features :]
+        return np.concatenate([x, features]), info
 
 
 class BodyFrameObservation(gym.ObservationWrapper):
@@ -114,7 +121,8 @@ class BodyFrameObservation(gym.ObservationWrapper):
     estimate) in the body frame: rotated about the centre of mass so that its node
     positions best match the equilibrium (:func:`tenseg_gym.frames.body_frame_state`).
 
-    The observation space is unchanged ((dim_x,) float64). A rigid rotation of the
+    The observation space is unchanged ((dim_x + c,) float64, c the task entries, which are
+    turned into the same frame: a locomotion env's goal direction). A rigid rotation of the
     structure then no longer changes the observation, as it does not change the cost.
     ``info`` is left as is (``state``, ``estimate`` stay in the world frame).
     """
@@ -136,14 +144,22 @@ class BodyFrameObservation(gym.ObservationWrapper):
             raise ValueError("frame='body' does not rotate covariances: drop include_covariance")
         view = base.control_view()
         self.system, self.r_eq = view.system, view.r_eq
-        if env.observation_space.shape != (self.system.dim_x,):
+        self.task = base.task
+        expected = (self.system.dim_x + self.task.n_features,)
+        if env.observation_space.shape != expected:
             raise ValueError(
-                f"expected a state observation of shape ({self.system.dim_x},), "
+                f"expected a state observation of shape {expected}, "
                 f"got {env.observation_space.shape}"
             )
 
     def observation(self, observation: np.ndarray) -> np.ndarray:
-        return body_frame_state(self.system, observation, self.r_eq)
+        dim_x = self.system.dim_x
+        x = observation[:dim_x]
+        if not self.task.n_features:
+            return body_frame_state(self.system, x, self.r_eq)
+        rotation = body_frame_rotation(self.system, x, self.r_eq)
+        features = self.task.rotate_features(observation[dim_x:], rotation)
+        return np.concatenate([body_frame_state(self.system, x, self.r_eq), features])
 
 
 def _wrapper_chain(env: gym.Env):

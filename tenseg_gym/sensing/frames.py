@@ -30,6 +30,15 @@ def best_rotation(positions: np.ndarray, reference: np.ndarray, masses: np.ndarr
     return vt.T @ fix @ u.T
 
 
+def body_frame_rotation(
+    system: TensegritySystem, x: np.ndarray, reference: np.ndarray
+) -> np.ndarray:
+    """(dim, dim) the rotation :func:`body_frame_state` applies to x (dim_x,): the
+    :func:`best_rotation` of its node positions onto ``reference`` (n, dim), m."""
+    r, _ = system.positions(x)
+    return best_rotation(r, reference, system.model.masses)
+
+
 def body_frame_state(system: TensegritySystem, x: np.ndarray, reference: np.ndarray) -> np.ndarray:
     """x (dim_x,) rotated about the centre of mass into the frame of ``reference``.
 
