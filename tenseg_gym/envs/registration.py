@@ -15,6 +15,12 @@ ENV_IDS = {
     "TensegGym/Icosahedron-v0": "icosahedron",
 }
 MAX_EPISODE_STEPS = 250
+#: the locomotion IDs -> their structures (robots on the ground; 10 s episodes)
+ROLL_ENV_IDS = {
+    "TensegGym/IcosahedronRoll-v0": "superball",
+    "TensegGym/PrismRoll-v0": "prism-robot",
+}
+ROLL_EPISODE_STEPS = 500
 
 
 def register_envs() -> None:
@@ -27,5 +33,15 @@ def register_envs() -> None:
             entry_point="tenseg_gym.envs.make:make_shape_env",
             vector_entry_point="tenseg_gym.envs.shape_control:TensegrityShapeVectorEnv",
             max_episode_steps=MAX_EPISODE_STEPS,
+            kwargs={"structure": structure},
+        )
+    for env_id, structure in ROLL_ENV_IDS.items():
+        if env_id in gym.registry:
+            continue
+        gym.register(
+            id=env_id,
+            entry_point="tenseg_gym.envs.make:make_roll_env",
+            vector_entry_point="tenseg_gym.envs.locomotion:TensegrityRollVectorEnv",
+            max_episode_steps=ROLL_EPISODE_STEPS,
             kwargs={"structure": structure},
         )

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from ..physics.contact import Ground
 from ..physics.equilibrium import find_equilibrium
 from ..physics.library import load_structure
 from ..physics.model import TensegrityModel
@@ -53,7 +54,8 @@ class CostWeights:
 
 
 OK, COLLAPSED, DIVERGED = 0, 1, 2
-_STATUS_NAMES = (None, "collapsed", "diverged")
+#: status code -> the name in info["terminated_by"]
+STATUS_NAMES = (None, "collapsed", "diverged")
 
 
 @njit(cache=True)
@@ -134,6 +136,7 @@ class ControlView:
     dt, substeps, sensor, noise, the maps between x and node positions); ``x_eq``
     (dim_x,) the equilibrium state; ``r_eq`` (n, dim) its node positions, m;
     ``max_change`` (k,) m, the rest-length change that action 1 asks for;
+    ``max_rate_step`` (k,) m, the most the command moves towards it in one step;
     ``initial_covariance`` (dim_x, dim_x), the covariance of the reset state about
     x_eq; ``state_cost`` (dim_x, dim_x) and ``control_cost`` (k, k, for u in m), the
     reward's quadratic cost linearised at equilibrium.
@@ -143,9 +146,19 @@ class ControlView:
     x_eq: np.ndarray
     r_eq: np.ndarray
     max_change: np.ndarray
+    max_rate_step: np.ndarray
     initial_covariance: np.ndarray
     state_cost: np.ndarray
     control_cost: np.ndarray
+
+
+def rate_limited_command(
+    action: np.ndarray, u: np.ndarray, max_change: np.ndarray, max_rate_step: np.ndarray
+) -> np.ndarray:
+    """The env's command rule: rest-length changes (..., k) m moved from u (..., k) m
+    towards clip(action, -1, 1) * max_change (k,) m by at most max_rate_step (k,) m."""
+    target = np.clip(action, -1.0, 1.0) * max_change
+    return u + np.clip(target - u, -max_rate_step, max_rate_step)
 
 
 def default_sensor(structure: Structure) -> Sensor:
@@ -169,7 +182,8 @@ class ShapeTask:
         frame_skip: int = 10,
         integrator: str = "rk4",
         damping: str | None = None,
-        gravity: float = 0.0,
+        gravity: float | np.ndarray | None = 0.0,
+        ground: Ground | None = None,
         process_noise: float = 0.05,
         measurement_noise: float | None = None,
         reset_noise_scale: float = 0.02,
@@ -218,7 +232,13 @@ class ShapeTask:
         if measurement_noise is not None:
             sensor = _with_noise(sensor, measurement_noise)
         self.structure = structure
-        self.model = TensegrityModel(structure, damping=damping, gravity=gravity or None)
+        no_gravity = gravity is None or (np.ndim(gravity) == 0 and gravity == 0)
+        self.model = TensegrityModel(
+            structure, damping=damping, gravity=None if no_gravity else gravity, ground=ground
+        )
+        #: free fall (gravity, no ground): the status checks use motion relative to the
+        #: centre of mass, so the fall itself never ends an episode
+        self.falls = self.model.ground is None and bool(np.any(self.model.gravity))
         if integrator in STABILITY_LIMIT and dt / frame_skip > max_stable_step(
             self.model, integrator
         ):
@@ -266,10 +286,14 @@ class ShapeTask:
 
     # ------------------------------------------------------------- episodes
     def initial_state(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """(r, v) (n, dim): the equilibrium with Gaussian node displacements and velocities."""
+        """(r, v) (n, dim): the equilibrium with Gaussian node displacements and velocities
+        (with ground, lifted so that no node starts deeper than at equilibrium)."""
         shape = self.r_eq.shape
         r = self.r_eq + self.reset_noise_scale * rng.standard_normal(shape)
         v = self.reset_velocity_scale * rng.standard_normal(shape)
+        if self.model.ground is not None:
+            extra = self.model.penetration(r) - np.maximum(self.model.penetration(self.r_eq), 0)
+            r[:, -1] += max(0.0, float(extra.max()))
         return r, v
 
     #: number of task entries at the end of every observation (see :meth:`episode_features`)
@@ -286,6 +310,10 @@ class ShapeTask:
         how ``frame="body"`` turns them (nothing to turn here)."""
         return features
 
+    def initial_contact_state(self, r: np.ndarray) -> np.ndarray:
+        """(B, n, dim + 1) contact states of B configurations r (B, n, dim)."""
+        return np.stack([self.model.initial_contact_state(rb) for rb in r])
+
     def initial_covariance(self) -> np.ndarray:
         """(dim_x, dim_x) covariance of the initial state about x_eq (for estimators)."""
         return self.system.state_covariance(self.reset_noise_scale, self.reset_velocity_scale)
@@ -298,29 +326,38 @@ class ShapeTask:
             x_eq=self.x_eq.copy(),
             r_eq=self.r_eq.copy(),
             max_change=self.max_change.copy(),
+            max_rate_step=self.max_rate_step.copy(),
             initial_covariance=self.initial_covariance(),
             state_cost=state_cost,
             control_cost=control_cost,
         )
 
     def command(self, action: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """New rest-length changes (B, k) m: towards action * max_change, rate-limited."""
-        target = np.clip(action, -1.0, 1.0) * self.max_change
-        return u + np.clip(target - u, -self.max_rate_step, self.max_rate_step)
+        """New rest-length changes (B, k) m: :func:`rate_limited_command`."""
+        return rate_limited_command(action, u, self.max_change, self.max_rate_step)
 
     def process_forces(self, rngs: list[np.random.Generator]) -> np.ndarray:
         """(B, frame_skip, n, dim) node forces in N, copy b drawing from rngs[b]
         (:func:`tenseg_gym.rollout.process_forces`)."""
         return process_forces(self.system, rngs)
 
-    def advance(self, r: np.ndarray, v: np.ndarray, u: np.ndarray, forces: np.ndarray) -> None:
+    def advance(
+        self,
+        r: np.ndarray,
+        v: np.ndarray,
+        u: np.ndarray,
+        forces: np.ndarray,
+        contact_state: np.ndarray | None = None,
+    ) -> None:
         """Step r, v (B, n, dim) in place over one control step.
 
-        u (B, k) rest-length changes in m; forces (B, frame_skip, n, dim) node forces in N.
+        u (B, k) rest-length changes in m; forces (B, frame_skip, n, dim) node forces in N;
+        contact_state (B, n, dim + 1), advanced in place (needed with ground).
         """
         self.model.step_batch(
             r, v, u, self.system.physics_dt, substeps=self.frame_skip, forces=forces,
             integrator=self.system.integrator, parallel=r.shape[0] >= PARALLEL_BATCH,
+            contact_state=contact_state,
         )  # fmt: skip
 
     def transition(
@@ -330,30 +367,52 @@ class ShapeTask:
         u: np.ndarray,
         action: np.ndarray,
         forces: np.ndarray,
+        contact_state: np.ndarray | None = None,
         features: np.ndarray | None = None,
+        u_before: np.ndarray | None = None,
     ) -> tuple[list[str | None], np.ndarray, np.ndarray]:
         """One control step of B copies in place: :meth:`advance`, then status, reward and
         shape error from one :func:`evaluate_batch` pass. ``features`` (B, n_features):
-        the copies' task entries (unused by shape regulation).
+        the copies' task entries and ``u_before`` (B, k) m the rest-length
+        changes before this step's command (both unused by shape regulation).
 
         A copy whose physics diverged is put back to its state before the step, so that
         nothing non-finite ever leaves the task. Returns (status list, reward (B,),
         e_rms (B,) m).
         """
+        codes, e, e_rate = self.advance_checked(r, v, u, forces, contact_state)
+        w = self.cost
+        effort = np.mean(np.clip(action, -1.0, 1.0) ** 2, axis=-1)
+        diverged = codes == DIVERGED
+        reward = -(
+            w.shape * e**2 + w.rate * e_rate**2 + w.effort * effort + w.divergence * diverged
+        )
+        return [STATUS_NAMES[c] for c in codes], reward, e
+
+    def advance_checked(
+        self,
+        r: np.ndarray,
+        v: np.ndarray,
+        u: np.ndarray,
+        forces: np.ndarray,
+        contact_state: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`advance` B copies in place, then judge them in one :func:`evaluate_batch`
+        pass: (status codes (B,), e_rms (B,) m, e_rate_rms (B,) m/s). A copy whose physics
+        diverged is put back to its state before the step (contact state included), so
+        that nothing non-finite ever leaves the task."""
         r_before, v_before = r.copy(), v.copy()
-        self.advance(r, v, u, forces)
+        c_before = None if contact_state is None else contact_state.copy()
+        self.advance(r, v, u, forces, contact_state)
         e, e_rate, codes = self.evaluate(r, v)
         diverged = codes == DIVERGED
         for b in np.flatnonzero(diverged):
             r[b], v[b] = r_before[b], v_before[b]
+            if contact_state is not None:
+                contact_state[b] = c_before[b]
         if diverged.any():
             e, e_rate, _ = self.evaluate(r, v)
-        w = self.cost
-        effort = np.mean(np.clip(action, -1.0, 1.0) ** 2, axis=-1)
-        reward = -(
-            w.shape * e**2 + w.rate * e_rate**2 + w.effort * effort + w.divergence * diverged
-        )
-        return [_STATUS_NAMES[c] for c in codes], reward, e
+        return codes, e, e_rate
 
     def measure(self, r: np.ndarray, v: np.ndarray, rngs: list[np.random.Generator]) -> np.ndarray:
         """(B, p) noisy readings of r, v (B, n, dim), copy b drawing from rngs[b]."""
@@ -369,6 +428,9 @@ class ShapeTask:
 
     def evaluate(self, r: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(e (B,) m, e_rate (B,) m/s, status codes (B,)) of r, v (B, n, dim)."""
+        if self.falls:  # judge the motion in the falling frame of the centre of mass
+            r = r - self.model.com(r)[:, None, :]
+            v = v - self.model.com(v)[:, None, :]
         return evaluate_batch(
             r, v, self.pair_i, self.pair_j, self.distance_eq, self.model.pi, self.model.pj,
             self.member_length_eq, self.collapse_ratio, self.max_speed, POSITION_LIMIT,

@@ -134,13 +134,13 @@ class BodyFrameObservation(gym.ObservationWrapper):
             raise TypeError(
                 f"BodyFrameObservation needs a tensegrity env, got {type(base).__name__}"
             )
-        estimating = any(isinstance(e, EstimatorWrapper) for e in _wrapper_chain(env))
+        estimating = any(isinstance(e, EstimatorWrapper) for e in wrapper_chain(env))
         if not estimating and base.observation_mode != "state":
             raise ValueError(
                 "frame='body' rotates a state: use observation='state' or an estimator "
                 "(raw readings have no frame)"
             )
-        if any(getattr(e, "include_covariance", False) for e in _wrapper_chain(env)):
+        if any(getattr(e, "include_covariance", False) for e in wrapper_chain(env)):
             raise ValueError("frame='body' does not rotate covariances: drop include_covariance")
         view = base.control_view()
         self.system, self.r_eq = view.system, view.r_eq
@@ -162,7 +162,7 @@ class BodyFrameObservation(gym.ObservationWrapper):
         return np.concatenate([body_frame_state(self.system, x, self.r_eq), features])
 
 
-def _wrapper_chain(env: gym.Env):
+def wrapper_chain(env: gym.Env):
     """The wrappers of ``env``, outermost first."""
     while isinstance(env, gym.Wrapper):
         yield env
@@ -172,7 +172,7 @@ def _wrapper_chain(env: gym.Env):
 def estimates_state(env: gym.Env) -> bool:
     """True when ``env``'s observation starts with a state: an :class:`EstimatorWrapper`
     in its chain, or a base env with ``observation="state"``."""
-    if any(isinstance(e, EstimatorWrapper) for e in _wrapper_chain(env)):
+    if any(isinstance(e, EstimatorWrapper) for e in wrapper_chain(env)):
         return True
     return (
         isinstance(env.unwrapped, TensegrityShapeEnv) and env.unwrapped.observation_mode == "state"
