@@ -18,11 +18,12 @@ import numpy as np
 import tenseg_gym  # noqa: F401  (registers the envs)
 from tenseg_gym import outputs
 
+from .gait import RollGait
 from .policies import LQRPolicy, PDShapePolicy, Policy, RandomPolicy, SB3Policy, ZeroPolicy
 from .run_folder import read_config
 from .train import env_kwargs
 
-NAMED = ("lqg", "lqr-state", "pd", "zero", "random")
+NAMED = ("lqg", "lqr-state", "pd", "zero", "random", "roll")
 
 
 def make_policy_and_env(
@@ -45,6 +46,8 @@ def make_policy_and_env(
         settings = env_kwargs("state", None)
     elif policy in ("zero", "random"):
         settings = env_kwargs("measurement", estimator)
+    elif policy == "roll":  # the gait plans from a world-frame state: true, or estimated
+        settings = env_kwargs("state" if estimator is None else "measurement", estimator)
     else:
         folder = Path(policy)
         if not folder.is_dir():
@@ -62,6 +65,8 @@ def make_policy_and_env(
         agent: Policy = LQRPolicy.for_env(env)
     elif policy == "pd":
         agent = PDShapePolicy.for_env(env)
+    elif policy == "roll":
+        agent = RollGait(env)
     elif policy == "zero":
         agent = ZeroPolicy.for_env(env)
     elif policy == "random":
@@ -78,10 +83,13 @@ def make_policy_and_env(
 
 
 def evaluate(env: gym.Env, policy: Policy, episodes: int = 10, seed: int = 1000) -> dict:
-    """Run ``episodes`` episodes; returns mean/std of return and final shape error."""
-    returns, finals, lengths = [], [], []
+    """Run ``episodes`` episodes; returns mean/std of return and final shape error, and on
+    a locomotion env the mean speed of the centre of mass along the goal (m/s: its
+    displacement along the goal over the episode's duration)."""
+    returns, finals, lengths, speeds = [], [], [], []
     for episode in range(episodes):
         obs, info = env.reset(seed=seed + episode)
+        start = info["com"].copy()
         policy.reset()
         total, done, steps = 0.0, False, 0
         while not done:
@@ -92,7 +100,18 @@ def evaluate(env: gym.Env, policy: Policy, episodes: int = 10, seed: int = 1000)
         returns.append(total)
         finals.append(float(info["shape_error"]))
         lengths.append(steps)
+        if "goal_direction" in info:
+            duration = steps * env.unwrapped.task.dt
+            speeds.append(float((info["com"] - start) @ info["goal_direction"]) / duration)
+    speed = {}
+    if speeds:
+        speed = {
+            "forward_speed_mean": float(np.mean(speeds)),
+            "forward_speed_std": float(np.std(speeds)),
+            "forward_speeds": speeds,
+        }
     return {
+        **speed,
         "episodes": episodes,
         "return_mean": float(np.mean(returns)),
         "return_std": float(np.std(returns)),
@@ -128,6 +147,11 @@ def run(args) -> int:
         f"{args.env} {args.policy}: return {mean:.2f} +- {std:.2f} over {args.episodes} "
         f"episodes; final shape error {error:.2f} +- {spread:.2f} mm"
     )
+    if "forward_speed_mean" in result:
+        print(
+            f"forward speed along the goal {result['forward_speed_mean']:.3f} +- "
+            f"{result['forward_speed_std']:.3f} m/s"
+        )
     if args.json:
         outputs.write_json(args.json, result, indent=2)
     return 0

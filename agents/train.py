@@ -25,6 +25,7 @@ import yaml
 
 import tenseg_gym  # noqa: F401  (registers the envs)
 from tenseg_gym import outputs
+from tenseg_gym.envs.registration import ROLL_ENV_IDS
 
 from .run_folder import MONITOR, ObservationNormalizer, clear_run_files, save_run
 
@@ -44,8 +45,12 @@ def load_hyperparameters(
     return merged
 
 
-def default_frame(observation: str, estimator: str | None) -> str:
-    """``"body"`` for a state observation (true or estimated), ``"world"`` for readings."""
+def default_frame(observation: str, estimator: str | None, env_id: str | None = None) -> str:
+    """``"body"`` for a state observation (true or estimated), ``"world"`` for readings
+    and for the locomotion envs (on the ground, which way is down matters: the body frame
+    would hide it)."""
+    if env_id in ROLL_ENV_IDS:
+        return "world"
     return "body" if observation == "state" or estimator is not None else "world"
 
 
@@ -105,7 +110,7 @@ def train(
 
     torch.set_num_threads(1)
     hp = load_hyperparameters(algo, env_id, overrides)
-    frame = default_frame(observation, estimator) if frame is None else frame
+    frame = default_frame(observation, estimator, env_id) if frame is None else frame
     kwargs = env_kwargs(observation, estimator, frame)  # both raise before anything is written
     out = outputs.check_output_folder(out, "--out", empty=not overwrite)
     clear_run_files(out)
@@ -159,7 +164,7 @@ def train(
 
 def run(args) -> int:
     """``tenseg train`` entry point."""
-    frame = args.frame or default_frame(args.observation, args.estimator)
+    frame = args.frame or default_frame(args.observation, args.estimator, args.env)
     try:
         env_kwargs(args.observation, args.estimator, frame)
     except ValueError as exc:

@@ -23,3 +23,12 @@ TensegGym/XPaper-v0: {}
 TensegGym/Prism-v0: {}
 TensegGym/Icosahedron-v0:
   policy_kwargs: {net_arch: {pi: [], vf: [128, 128]}, log_std_init: -2.0}
+# The locomotion envs: rolling needs a non-linear policy (which cables to pull depends on
+# the face the robot rests on and on the goal), so both networks have two hidden layers.
+TensegGym/IcosahedronRoll-v0: &roll
+  n_envs: 8
+  n_steps: 256
+  batch_size: 256
+  gamma: 0.99
+  policy_kwargs: {net_arch: {pi: [128, 128], vf: [128, 128]}, log_std_init: -1.0}
+TensegGym/PrismRoll-v0: *roll

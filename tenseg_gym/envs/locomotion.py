@@ -11,6 +11,7 @@ import numpy as np
 from ..physics.contact import Ground
 from ..physics.structure import Structure
 from ..sensing.sensors import Sensor
+from .rendering import StructureRenderer
 from .shape_control import TensegrityShapeEnv, TensegrityShapeVectorEnv
 from .task import DIVERGED, STATUS_NAMES, ShapeTask
 
@@ -55,6 +56,7 @@ class RollTask(ShapeTask):
         reset_noise_scale: float = 0.005,
         reset_velocity_scale: float = 0.01,
         process_noise: float = 0.5,
+        collapse_ratio: float = 0.1,
         **options: Any,
     ) -> None:
         if cost is not None and not isinstance(cost, RollWeights):
@@ -69,6 +71,7 @@ class RollTask(ShapeTask):
             reset_noise_scale=reset_noise_scale,
             reset_velocity_scale=reset_velocity_scale,
             process_noise=process_noise,
+            collapse_ratio=collapse_ratio,
             **options,
         )
         if self.model.dim != 3:
@@ -82,14 +85,6 @@ class RollTask(ShapeTask):
         self._actuated_j = model.pj[model.actuated]
 
     # ------------------------------------------------------------- episodes
-    def initial_state(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """(r, v) (n, dim): the resting equilibrium with N(0, reset_noise_scale^2) node
-        displacements, lifted so that no node starts deeper in the ground than at rest,
-        and N(0, reset_velocity_scale^2) velocities."""
-        r, v = super().initial_state(rng)
-        r[:, -1] += max(0.0, float(np.max(self.r_eq[:, -1] - r[:, -1])))
-        return r, v
-
     def episode_features(self, rng: np.random.Generator) -> np.ndarray:
         """(3,) the unit goal direction (x, y, 0) in the world frame: ``goal_direction``
         when fixed, else at an angle drawn uniformly from [0, 2 pi) (one draw)."""
@@ -279,6 +274,20 @@ class TensegrityRollEnv(TensegrityShapeEnv):
 
     task_class = RollTask
 
+    def render(self):
+        if self.render_mode is None:
+            return super().render()
+        if self._renderer is None:
+            self._renderer = StructureRenderer(self.task.model, self.task.r_eq, follow=True)
+        r = self._r[0] if self._r is not None else self.task.r_eq
+        frame = self._renderer.draw(
+            r, goal=self._features[0], contact=self.task.model.in_contact(r)
+        )
+        if self.render_mode == "human":
+            self._renderer.show()
+            return None
+        return frame
+
     def _observe(self, y: np.ndarray, status: str | None, shape_error: float):
         obs, info = super()._observe(y, status, shape_error)
         task = self.task
@@ -311,6 +320,17 @@ class TensegrityRollVectorEnv(TensegrityShapeVectorEnv):
     :class:`~tenseg_gym.envs.shape_control.TensegrityShapeVectorEnv`)."""
 
     task_class = RollTask
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        if self._renderer is None:
+            self._renderer = StructureRenderer(self.task.model, self.task.r_eq, follow=True)
+        model = self.task.model
+        return tuple(
+            self._renderer.draw(r, goal=g, contact=model.in_contact(r))
+            for r, g in zip(self._r, self._features, strict=True)
+        )
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
         self.task.last_step = None
