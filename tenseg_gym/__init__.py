@@ -16,7 +16,7 @@ cache entry is recompiled instead of raising.
 import estimators._numba_cache  # noqa: F401  (before any @njit(cache=True) below)
 
 from ._moved import install_moved_module_aliases
-from .envs.registration import ENV_IDS, register_envs
+from .envs.registration import ENV_IDS, ROLL_ENV_IDS, register_envs
 from .physics import (
     Ground,
     Linearization,
@@ -34,6 +34,7 @@ from .physics import (
 
 __all__ = [
     "ENV_IDS",
+    "ROLL_ENV_IDS",
     "Ground",
     "Linearization",
     "Member",

@@ -17,7 +17,7 @@ from agents.evaluate import run as run_eval
 from agents.train import run as run_train
 from estimators import available_estimators
 
-from .envs.registration import ENV_IDS
+from .envs.registration import ENV_IDS, ROLL_ENV_IDS
 from .outputs import OutputPathError
 from .sensing.sensors import SENSOR_NAMES
 from .studies import bench, paper
@@ -138,7 +138,7 @@ def _add_bench(commands) -> None:
 
 
 def _add_agents(commands) -> None:
-    env_ids = list(ENV_IDS)
+    env_ids = [*ENV_IDS, *ROLL_ENV_IDS]
     estimators = available_estimators()
     train = commands.add_parser("train", help="train a stable-baselines3 agent")
     train.add_argument("--env", required=True, choices=env_ids)
