@@ -1,7 +1,8 @@
 """Gymnasium environments (IDs registered by :mod:`.registration` on ``import
 tenseg_gym``): ``TensegGym/XPaper-v0``, ``TensegGym/X-v0``, ``TensegGym/Prism-v0``,
 ``TensegGym/Icosahedron-v0`` (shape regulation, free floating) and the locomotion IDs
-``TensegGym/IcosahedronRoll-v0``, ``TensegGym/PrismRoll-v0`` (rolling on the ground); also reachable as ``gym.make("tenseg_gym:TensegGym/X-v0")``.
+``TensegGym/IcosahedronRoll-v0``, ``TensegGym/PrismRoll-v0`` (rolling on the ground);
+also reachable as ``gym.make("tenseg_gym:TensegGym/X-v0")``.
 Each has a native vector env: ``gym.make_vec(ID, num_envs,
 vectorization_mode="vector_entry_point")``.
 
