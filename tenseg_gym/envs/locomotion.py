@@ -24,13 +24,14 @@ class RollWeights:
     direction (horizontal). a: the clipped action in [-1, 1]. P_act (W): the actuators'
     mechanical power, sum over actuated cables of tension (N) times |d rest / dt| (m/s)
     over the step. The energy term is made dimensionless by the weight M g (N) times
-    ``reference_speed`` (m/s): at P_act = M g v_ref it costs ``energy``. A step whose
+    ``reference_speed`` (m/s): at P_act = M g v_ref it costs ``energy``. (Random actions
+    cost about 0.4 per step in energy; the scripted gait, rolling at 0.3 m/s, about 0.04.) A step whose
     physics diverges costs ``divergence`` more (and ends the episode).
     """
 
     forward: float = 1.0
     effort: float = 0.01
-    energy: float = 0.01
+    energy: float = 0.002
     reference_speed: float = 0.1
     divergence: float = 10.0
 
@@ -226,7 +227,7 @@ class TensegrityRollEnv(TensegrityShapeEnv):
 
     ## Rewards
 
-    ``r = v_goal - 0.01 mean(a^2) - 0.01 P / (M g 0.1 m/s)`` per step (weights:
+    ``r = v_goal - 0.01 mean(a^2) - 0.002 P / (M g 0.1 m/s)`` per step (weights:
     ``cost``, a :class:`RollWeights`): ``v_goal`` the centre of mass's mean velocity over
     the step along the goal, m/s; ``a`` the clipped action; ``P`` the actuators'
     mechanical power (cable tension times rest-length rate, W) over the robot's weight
