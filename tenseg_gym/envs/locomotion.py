@@ -24,8 +24,7 @@ class RollWeights:
     direction (horizontal). a: the clipped action in [-1, 1]. P_act (W): the actuators'
     mechanical power, sum over actuated cables of tension (N) times |d rest / dt| (m/s)
     over the step. The energy term is made dimensionless by the weight M g (N) times
-    ``reference_speed`` (m/s): at P_act = M g v_ref it costs ``energy``. (Random actions
-    cost about 0.4 per step in energy; the scripted gait, rolling at 0.3 m/s, about 0.04.) A step whose
+    ``reference_speed`` (m/s): at P_act = M g v_ref it costs ``energy``. A step whose
     physics diverges costs ``divergence`` more (and ends the episode).
     """
 
