@@ -30,6 +30,7 @@ import yaml
 
 import tenseg_gym  # noqa: F401  (registers the envs)
 from tenseg_gym import outputs
+from tenseg_gym.envs.registration import ROLL_ENV_IDS
 
 from .native_vec_env import can_use_native, native_vec_env
 from .run_folder import (
@@ -80,8 +81,12 @@ def load_hyperparameters(
     return hp
 
 
-def default_frame(observation: str, estimator: str | None) -> str:
-    """``"body"`` for a state observation (true or estimated), ``"world"`` for readings."""
+def default_frame(observation: str, estimator: str | None, env_id: str | None = None) -> str:
+    """``"body"`` for a state observation (true or estimated), ``"world"`` for readings
+    and for the locomotion envs (on the ground, which way is down matters: the body frame
+    would hide it)."""
+    if env_id in ROLL_ENV_IDS:
+        return "world"
     return "body" if observation == "state" or estimator is not None else "world"
 
 
@@ -111,10 +116,11 @@ def observation_settings(
     observation: str | None = None,
     estimator: str | None = None,
     frame: str | None = None,
+    env_id: str | None = None,
 ) -> tuple[str, str | None, str]:
     """(observation, estimator, frame) of a run: the entry's ``env_kwargs`` when none is
     given; otherwise the given ones, with ``"measurement"``, no estimator and
-    :func:`default_frame` for the rest."""
+    :func:`default_frame` (of ``env_id``) for the rest."""
     if observation is None and estimator is None and frame is None:
         given = entry.get("env_kwargs") or {}
         unknown = sorted(set(given) - set(OBSERVATION_KEYS))
@@ -124,7 +130,7 @@ def observation_settings(
         estimator = given.get("estimator")
         frame = given.get("frame")
     observation = observation or "measurement"
-    frame = frame or default_frame(observation, estimator)
+    frame = frame or default_frame(observation, estimator, env_id)
     env_kwargs(observation, estimator, frame)  # validates
     return observation, estimator, frame
 
@@ -200,7 +206,9 @@ def train(
         raise ValueError(f"vectorization must be one of {VECTORIZATIONS}, got {vectorization!r}")
     entry = load_entry(algo, env_id)
     hp = load_hyperparameters(algo, env_id, overrides)
-    observation, estimator, frame = observation_settings(entry, observation, estimator, frame)
+    observation, estimator, frame = observation_settings(
+        entry, observation, estimator, frame, env_id=env_id
+    )
     kwargs = env_kwargs(observation, estimator, frame)
     normalize = _normalize_settings(entry.get("normalize", False), hp.get("gamma"))
     policy = entry["policy"]
@@ -284,7 +292,7 @@ def run(args) -> int:
     observation, estimator, frame = _observation_flags(args)
     try:
         observation, estimator, frame = observation_settings(
-            load_entry(args.algo, args.env), observation, estimator, frame
+            load_entry(args.algo, args.env), observation, estimator, frame, env_id=args.env
         )
     except ValueError as exc:
         print(f"tenseg train: {exc}", file=sys.stderr)

@@ -19,7 +19,7 @@ being compiled on a terminal (``tenseg warmup`` compiles them all up front).
 import estimators._numba_cache  # noqa: F401  (before any @njit(cache=True) below)
 
 from ._moved import install_moved_module_aliases
-from .envs.registration import ENV_IDS, register_envs
+from .envs.registration import ENV_IDS, ROLL_ENV_IDS, register_envs
 from .physics import (
     Ground,
     Linearization,
@@ -43,6 +43,7 @@ estimators._numba_cache.announce_compilation(
 
 __all__ = [
     "ENV_IDS",
+    "ROLL_ENV_IDS",
     "Ground",
     "Linearization",
     "Member",

@@ -19,7 +19,7 @@ from agents.evaluate import run as run_eval
 from agents.train import run as run_train
 from estimators import available_estimators
 
-from .envs.registration import ENV_IDS
+from .envs.registration import ENV_IDS, ROLL_ENV_IDS
 from .outputs import OutputPathError, check_output_file, write_text
 from .physics import StructureError, library_names, load_structure
 from .physics.export import to_mjcf, to_ntrt_yaml, to_yaml
@@ -277,7 +277,7 @@ def _add_bench(commands) -> None:
 
 
 def _add_agents(commands) -> None:
-    env_ids = list(ENV_IDS)
+    env_ids = [*ENV_IDS, *ROLL_ENV_IDS]
     estimators = available_estimators()
     train = _command(
         commands,

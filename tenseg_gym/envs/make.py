@@ -6,6 +6,7 @@ from typing import Any
 
 import gymnasium as gym
 
+from .locomotion import TensegrityRollEnv
 from .shape_control import TensegrityShapeEnv
 from .vector_estimation import FRAMES
 from .wrappers import BodyFrameObservation, EstimatorWrapper
@@ -22,9 +23,36 @@ def make_shape_env(
     :class:`~tenseg_gym.envs.wrappers.EstimatorWrapper` when ``estimator`` is given, then in a
     :class:`~tenseg_gym.envs.wrappers.BodyFrameObservation` when ``frame="body"`` (a state
     observation, true or estimated, in the equilibrium-aligned frame)."""
+    return _wrapped(
+        TensegrityShapeEnv, estimator, include_covariance, estimator_options, frame, kwargs
+    )
+
+
+def make_roll_env(
+    estimator: Any = None,
+    include_covariance: bool = False,
+    estimator_options: dict | None = None,
+    frame: str = "world",
+    **kwargs: Any,
+) -> gym.Env:
+    """Entry point of the locomotion IDs: a :class:`~tenseg_gym.envs.locomotion.TensegrityRollEnv`
+    wrapped as :func:`make_shape_env` wraps a shape env."""
+    return _wrapped(
+        TensegrityRollEnv, estimator, include_covariance, estimator_options, frame, kwargs
+    )
+
+
+def _wrapped(
+    env_class: type[TensegrityShapeEnv],
+    estimator: Any,
+    include_covariance: bool,
+    estimator_options: dict | None,
+    frame: str,
+    kwargs: dict[str, Any],
+) -> gym.Env:
     if frame not in FRAMES:
         raise ValueError(f"frame must be one of {FRAMES}, got {frame!r}")
-    env: gym.Env = TensegrityShapeEnv(**kwargs)
+    env: gym.Env = env_class(**kwargs)
     if estimator is None:
         if include_covariance or estimator_options:
             raise ValueError("include_covariance and estimator_options need an estimator")

@@ -11,9 +11,10 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from ..physics.structure import Structure
+from ..sensing.frames import body_frame_rotation
 from ..sensing.sensors import Sensor
 from .rendering import StructureRenderer
-from .task import OBSERVATION_BOUND, REWARD_TERMS, ControlView, CostWeights, ShapeTask
+from .task import OBSERVATION_BOUND, ControlView, CostWeights, ShapeTask
 from .vector_estimation import VectorEstimation, body_frame_states, check_observation_options
 
 OBSERVATIONS = ("measurement", "state")
@@ -137,6 +138,8 @@ class TensegrityShapeEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+    #: the task this env steps (a subclass may step another, e.g. a locomotion task)
+    task_class = ShapeTask
 
     def __init__(
         self,
@@ -153,19 +156,20 @@ class TensegrityShapeEnv(gym.Env):
                 f"render_mode must be one of {self.metadata['render_modes']} or None, "
                 f"got {render_mode!r}"
             )
-        self.task = ShapeTask(structure, sensor, **task_options)
+        self.task = self.task_class(structure, sensor, **task_options)
         self.observation_mode = observation
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": int(round(1 / self.task.dt))}
         k = self.task.n_controls
         self.action_space = spaces.Box(-1.0, 1.0, (k,), dtype=np.float32)
         size = self.task.dim_y if observation == "measurement" else self.task.dim_x
-        self.observation_space = _observation_box(size)
+        self.observation_space = _observation_box(size + self.task.n_features)
         self._renderer: StructureRenderer | None = None
         self._r = self._v = self._u = None
         self._key: np.ndarray | None = None  # (1, 2) uint64 Philox key of the episode's noise
         self._steps = np.zeros(1, dtype=np.int64)  # control steps taken in the episode
         self._contact: np.ndarray | None = None  # (1, n, dim + 1) ground contact state
+        self._features = np.zeros((1, self.task.n_features))  # the task entries of obs
         self._ended: tuple[np.ndarray, dict] | None = None  # (obs, info) once terminated
 
     # -------------------------------------------------------------- gym api
@@ -177,6 +181,7 @@ class TensegrityShapeEnv(gym.Env):
         self._contact = self.task.initial_contact_state(self._r)
         self._u = np.zeros((1, self.task.n_controls))
         self._key, self._steps = key[None], np.zeros(1, dtype=np.int64)
+        self._features = self.task.episode_features(self.np_random)[None]
         y = self.task.measure(self._r, self._v, self._key, self._steps)[0]
         obs, info = self._observe(y, None, float(self.task.shape_errors(self._r, self._v)[0][0]))
         if self.render_mode == "human":
@@ -191,13 +196,16 @@ class TensegrityShapeEnv(gym.Env):
             # the episode is over: it stays over (same observation, no reward) until reset
             gym.logger.warn("step() called after the episode terminated: call reset()")
             obs, info = self._ended
-            return obs.copy(), 0.0, True, False, {**info, **dict.fromkeys(REWARD_TERMS, 0.0)}
+            ended = {**info, **dict.fromkeys(self.task.step_info_keys, 0.0)}
+            return obs.copy(), 0.0, True, False, ended
         task = self.task
+        u_before = self._u
         self._u = task.command(action[None], self._u)
         forces = task.process_forces(self._key, self._steps)
         status, reward, error, terms = task.transition(
-            self._r, self._v, self._u, action[None], forces, self._contact
-        )
+            self._r, self._v, self._u, action[None], forces, self._contact,
+            features=self._features, u_before=u_before,
+        )  # fmt: skip
         self._steps += 1
         y = task.measure(self._r, self._v, self._key, self._steps)[0]
         obs, info = self._observe(y, status[0], float(error[0]))
@@ -243,6 +251,12 @@ class TensegrityShapeEnv(gym.Env):
         return self.task.control_view()
 
     @property
+    def task_features(self) -> np.ndarray:
+        """(c,) the episode's task entries that end every observation (none for shape
+        regulation; the goal direction for locomotion)."""
+        return self._features[0].copy()
+
+    @property
     def rest_length_change(self) -> np.ndarray:
         """(k,) m, the rest-length command held over the last step (zeros after reset);
         what an estimator predicts with. Also ``info["rest_length_change"]``."""
@@ -263,7 +277,8 @@ class TensegrityShapeEnv(gym.Env):
             "terminated_by": status,
         }
         obs = y if self.observation_mode == "measurement" else x
-        return np.asarray(obs, dtype=np.float64).copy(), info
+        obs = np.concatenate([np.asarray(obs, dtype=np.float64), self._features[0]])
+        return obs, info
 
 
 def _observation_box(size: int) -> spaces.Box:
@@ -323,6 +338,8 @@ class TensegrityShapeVectorEnv(VectorEnv):
         "render_fps": 50,
         "autoreset_mode": AutoresetMode.NEXT_STEP,
     }
+    #: the task the copies step (as for the single env)
+    task_class = ShapeTask
 
     def __init__(
         self,
@@ -359,7 +376,7 @@ class TensegrityShapeVectorEnv(VectorEnv):
             observation, estimator, include_covariance, estimator_options, frame
         )
         self.num_envs = int(num_envs)
-        self.task = ShapeTask(structure, sensor, **task_options)
+        self.task = self.task_class(structure, sensor, **task_options)
         self.observation_mode = observation
         self.max_episode_steps = max_episode_steps
         self.render_mode = render_mode
@@ -376,7 +393,7 @@ class TensegrityShapeVectorEnv(VectorEnv):
             size = self.estimation.size
         else:
             size = self.task.dim_y if observation == "measurement" else self.task.dim_x
-        self.single_observation_space = _observation_box(size)
+        self.single_observation_space = _observation_box(size + self.task.n_features)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.metadata = {
@@ -393,6 +410,7 @@ class TensegrityShapeVectorEnv(VectorEnv):
         self._keys = np.zeros((self.num_envs, 2), dtype=np.uint64)  # Philox key per copy
         self._steps = np.zeros(self.num_envs, dtype=np.int64)  # control steps per episode
         self._errors = np.zeros(self.num_envs)  # shape error of the current state, m
+        self._features = np.zeros((self.num_envs, self.task.n_features))  # task entries
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
         self._all = np.arange(self.num_envs)
         self._rngs: list[np.random.Generator] = []
@@ -422,28 +440,32 @@ class TensegrityShapeVectorEnv(VectorEnv):
         actions = check_action(actions, self.action_space.shape)
         task = self.task
         rewards = np.zeros(self.num_envs)
-        terms = {name: np.zeros(self.num_envs) for name in REWARD_TERMS}
+        terms = {name: np.zeros(self.num_envs) for name in task.step_info_keys}
         status = np.array([None] * self.num_envs, dtype=object)
         starting = np.flatnonzero(self._autoreset)
         idx = np.flatnonzero(~self._autoreset)
         if starting.size:
             self._reset_copies(starting)
         if idx.size == self.num_envs:  # no autoreset: whole arrays, no gathers
+            u_before = self._u
             self._u = task.command(actions, self._u)
             forces = task.process_forces(self._keys, self._steps)
             step_status, rewards, self._errors, terms = task.transition(
-                self._r, self._v, self._u, actions, forces, self._contact
-            )
+                self._r, self._v, self._u, actions, forces, self._contact,
+                features=self._features, u_before=u_before,
+            )  # fmt: skip
             self._steps += 1
             self._y = task.measure(self._r, self._v, self._keys, self._steps)
             status[:] = step_status
         elif idx.size:
+            u_before = self._u[idx]
             self._u[idx] = task.command(actions[idx], self._u[idx])
             forces = task.process_forces(self._keys[idx], self._steps[idx])
             r, v, contact = self._r[idx], self._v[idx], self._contact[idx]
             step_status, rewards[idx], self._errors[idx], step_terms = task.transition(
-                r, v, self._u[idx], actions[idx], forces, contact
-            )
+                r, v, self._u[idx], actions[idx], forces, contact,
+                features=self._features[idx], u_before=u_before,
+            )  # fmt: skip
             for name, values in step_terms.items():
                 terms[name][idx] = values
             self._r[idx], self._v[idx], self._contact[idx] = r, v, contact
@@ -497,11 +519,13 @@ class TensegrityShapeVectorEnv(VectorEnv):
 
     def _reset_copies(self, idx: np.ndarray) -> None:
         """New episodes for copies idx: key and initial state from each copy's np_random,
-        as :meth:`TensegrityShapeEnv.reset` draws them, then the first readings."""
+        as :meth:`TensegrityShapeEnv.reset` draws them, then the task entries and the first
+        readings."""
         for i in idx:
             r, v, key = self.task.new_episode(self._rngs[i])
             self._r[i], self._v[i], self._keys[i] = r, v, key
             self._contact[i] = self.task.model.initial_contact_state(r)
+            self._features[i] = self.task.episode_features(self._rngs[i])
         self._u[idx] = 0.0
         self._steps[idx] = 0
         r, v = self._r[idx], self._v[idx]
@@ -532,8 +556,16 @@ class TensegrityShapeVectorEnv(VectorEnv):
             obs = self._y.copy()
         else:
             obs = states.copy()
+        features = self._features
         if self.frame == "body":
+            if self.task.n_features:  # turned with the state (BodyFrameObservation)
+                view = self._view
+                features = np.array([
+                    self.task.rotate_features(f, body_frame_rotation(view.system, x, view.r_eq))
+                    for x, f in zip(obs, features, strict=True)
+                ])  # fmt: skip
             obs = body_frame_states(self._view, obs)
+        obs = np.concatenate([obs, features], axis=1)
         mask = np.ones(self.num_envs, dtype=bool)
         info.update({f"_{key}": mask.copy() for key in list(info)})
         return obs, info

@@ -59,7 +59,8 @@ class CostWeights:
 REWARD_TERMS = ("reward_shape", "reward_rate", "reward_effort", "reward_divergence")
 
 OK, COLLAPSED, DIVERGED = 0, 1, 2
-_STATUS_NAMES = (None, "collapsed", "diverged")
+#: status code -> the name in info["terminated_by"]
+STATUS_NAMES = (None, "collapsed", "diverged")
 _ZERO = np.zeros(1)  # the offset of sensor noise (it is added to the values after)
 
 
@@ -141,6 +142,7 @@ class ControlView:
     dt, substeps, sensor, noise, the maps between x and node positions); ``x_eq``
     (dim_x,) the equilibrium state; ``r_eq`` (n, dim) its node positions, m;
     ``max_change`` (k,) m, the rest-length change that action 1 asks for;
+    ``max_rate_step`` (k,) m, the most the command moves towards it in one step;
     ``initial_covariance`` (dim_x, dim_x), the covariance of the reset state about
     x_eq; ``state_cost`` (dim_x, dim_x) and ``control_cost`` (k, k, for u in m), the
     reward's quadratic cost linearised at equilibrium.
@@ -150,9 +152,19 @@ class ControlView:
     x_eq: np.ndarray
     r_eq: np.ndarray
     max_change: np.ndarray
+    max_rate_step: np.ndarray
     initial_covariance: np.ndarray
     state_cost: np.ndarray
     control_cost: np.ndarray
+
+
+def rate_limited_command(
+    action: np.ndarray, u: np.ndarray, max_change: np.ndarray, max_rate_step: np.ndarray
+) -> np.ndarray:
+    """The env's command rule: rest-length changes (..., k) m moved from u (..., k) m
+    towards clip(action, -1, 1) * max_change (k,) m by at most max_rate_step (k,) m."""
+    target = np.clip(action, -1.0, 1.0) * max_change
+    return u + np.clip(target - u, -max_rate_step, max_rate_step)
 
 
 def default_sensor(structure: Structure) -> Sensor:
@@ -301,6 +313,22 @@ class ShapeTask:
             r[:, -1] += max(0.0, float(extra.max()))
         return r, v
 
+    #: number of task entries at the end of every observation (see :meth:`episode_features`)
+    n_features = 0
+    #: the per-step figures :meth:`transition` returns with the reward (into ``info``)
+    step_info_keys = REWARD_TERMS
+
+    def episode_features(self, rng: np.random.Generator) -> np.ndarray:
+        """(n_features,) the task entries of a new episode (drawn from ``rng`` when the
+        task samples them), appended to every observation of the episode. Shape
+        regulation has none and draws nothing."""
+        return np.zeros(0)
+
+    def rotate_features(self, features: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+        """``features`` (n_features,) seen from a frame rotated by ``rotation`` (dim, dim):
+        how ``frame="body"`` turns them (nothing to turn here)."""
+        return features
+
     def initial_contact_state(self, r: np.ndarray) -> np.ndarray:
         """(B, n, dim + 1) contact states of B configurations r (B, n, dim)."""
         return np.stack([self.model.initial_contact_state(rb) for rb in r])
@@ -317,15 +345,15 @@ class ShapeTask:
             x_eq=self.x_eq.copy(),
             r_eq=self.r_eq.copy(),
             max_change=self.max_change.copy(),
+            max_rate_step=self.max_rate_step.copy(),
             initial_covariance=self.initial_covariance(),
             state_cost=state_cost,
             control_cost=control_cost,
         )
 
     def command(self, action: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """New rest-length changes (B, k) m: towards action * max_change, rate-limited."""
-        target = np.clip(action, -1.0, 1.0) * self.max_change
-        return u + np.clip(target - u, -self.max_rate_step, self.max_rate_step)
+        """New rest-length changes (B, k) m: :func:`rate_limited_command`."""
+        return rate_limited_command(action, u, self.max_change, self.max_rate_step)
 
     def process_forces(self, keys: np.ndarray, steps: np.ndarray) -> np.ndarray:
         """(B, frame_skip, n, dim) node forces in N over control step ``steps[b]`` (B,) of
@@ -360,16 +388,46 @@ class ShapeTask:
         action: np.ndarray,
         forces: np.ndarray,
         contact_state: np.ndarray | None = None,
+        features: np.ndarray | None = None,
+        u_before: np.ndarray | None = None,
     ) -> tuple[list[str | None], np.ndarray, np.ndarray, dict[str, np.ndarray]]:
         """One control step of B copies in place: :meth:`advance`, then status, reward and
         shape error from one :func:`evaluate_batch` pass. ``contact_state``
-        (B, n, dim + 1): the copies' ground contact states, advanced in place.
+        (B, n, dim + 1): the copies' ground contact states, advanced in place;
+        ``features`` (B, n_features): the copies' task entries and ``u_before`` (B, k) m
+        the rest-length changes before this step's command (both unused by shape
+        regulation).
 
         A copy whose physics diverged is put back to its state before the step, so that
         nothing non-finite ever leaves the task. Returns (status list, reward (B,),
         e_rms (B,) m, reward terms): the terms are :data:`REWARD_TERMS` -> (B,), each
         minus one weighted part of the cost, and reward is exactly their sum.
         """
+        codes, e, e_rate = self.advance_checked(r, v, u, forces, contact_state)
+        w = self.cost
+        effort = np.mean(np.clip(action, -1.0, 1.0) ** 2, axis=-1)
+        diverged = codes == DIVERGED
+        terms = {
+            "reward_shape": -(w.shape * e**2),
+            "reward_rate": -(w.rate * e_rate**2),
+            "reward_effort": -(w.effort * effort),
+            "reward_divergence": -(w.divergence * diverged),
+        }
+        reward = sum(terms.values())  # = -(cost), summed in the order of the terms
+        return [STATUS_NAMES[c] for c in codes], reward, e, terms
+
+    def advance_checked(
+        self,
+        r: np.ndarray,
+        v: np.ndarray,
+        u: np.ndarray,
+        forces: np.ndarray,
+        contact_state: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`advance` B copies in place, then judge them in one :func:`evaluate_batch`
+        pass: (status codes (B,), e_rms (B,) m, e_rate_rms (B,) m/s). A copy whose physics
+        diverged is put back to its state before the step (contact state included), so
+        that nothing non-finite ever leaves the task."""
         r_before, v_before = r.copy(), v.copy()
         c_before = None if contact_state is None else contact_state.copy()
         self.advance(r, v, u, forces, contact_state)
@@ -381,16 +439,7 @@ class ShapeTask:
                 contact_state[b] = c_before[b]
         if diverged.any():
             e, e_rate, _ = self.evaluate(r, v)
-        w = self.cost
-        effort = np.mean(np.clip(action, -1.0, 1.0) ** 2, axis=-1)
-        terms = {
-            "reward_shape": -(w.shape * e**2),
-            "reward_rate": -(w.rate * e_rate**2),
-            "reward_effort": -(w.effort * effort),
-            "reward_divergence": -(w.divergence * diverged),
-        }
-        reward = sum(terms.values())  # = -(cost), summed in the order of the terms
-        return [_STATUS_NAMES[c] for c in codes], reward, e, terms
+        return codes, e, e_rate
 
     def measure(
         self, r: np.ndarray, v: np.ndarray, keys: np.ndarray, steps: np.ndarray
