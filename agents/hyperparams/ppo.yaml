@@ -78,11 +78,36 @@ TensegGym/Icosahedron-v0:
   clip_range: 0.2
   policy_kwargs: {net_arch: {pi: [], vf: [128, 128]}, log_std_init: -2.0}
 # The locomotion envs: rolling needs a non-linear policy (which cables to pull depends on
-# the face the robot rests on and on the goal), so both networks have two hidden layers.
-TensegGym/IcosahedronRoll-v0: &roll
+# the face the robot rests on and on the goal), so both networks have two hidden layers;
+# the observation is the EKF's estimate in the world frame (on the ground, down matters).
+TensegGym/IcosahedronRoll-v0:
   n_envs: 8
+  n_timesteps: 1000000
+  policy: MlpPolicy
+  normalize: true
+  env_kwargs: {observation: measurement, estimator: ekf, frame: world}
   n_steps: 256
   batch_size: 256
+  n_epochs: 10
   gamma: 0.99
+  gae_lambda: 0.95
+  learning_rate: 3.0e-4
+  ent_coef: 0.0
+  clip_range: 0.2
   policy_kwargs: {net_arch: {pi: [128, 128], vf: [128, 128]}, log_std_init: -1.0}
-TensegGym/PrismRoll-v0: *roll
+
+TensegGym/PrismRoll-v0:
+  n_envs: 8
+  n_timesteps: 1000000
+  policy: MlpPolicy
+  normalize: true
+  env_kwargs: {observation: measurement, estimator: ekf, frame: world}
+  n_steps: 256
+  batch_size: 256
+  n_epochs: 10
+  gamma: 0.99
+  gae_lambda: 0.95
+  learning_rate: 3.0e-4
+  ent_coef: 0.0
+  clip_range: 0.2
+  policy_kwargs: {net_arch: {pi: [128, 128], vf: [128, 128]}, log_std_init: -1.0}

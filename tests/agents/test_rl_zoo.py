@@ -16,7 +16,7 @@ from agents import make_policy_and_env
 from agents.run_folder import RunFolderError, read_config
 from agents.train import ZOO_KEYS, load_entry, train
 from tenseg_gym.cli import main
-from tenseg_gym.envs.registration import ENV_IDS
+from tenseg_gym.envs.registration import ENV_IDS, ROLL_ENV_IDS
 
 ROOT = Path(__file__).resolve().parents[2]
 ENV_ID = "TensegGym/X-v0"
@@ -34,6 +34,16 @@ def test_every_env_has_a_full_rl_zoo_entry(algo):
                                        "frame": "body"}  # fmt: skip
         assert isinstance(entry["policy_kwargs"], dict)  # a mapping, never Python to eval
         assert load_entry(algo, env_id) == entry
+
+
+def test_locomotion_envs_have_ppo_entries_in_the_world_frame():
+    table = yaml.safe_load((ROOT / "agents" / "hyperparams" / "ppo.yaml").read_text())
+    for env_id in ROLL_ENV_IDS:
+        entry = table[env_id]
+        assert {"n_timesteps", "policy", "normalize", "policy_kwargs", "env_kwargs"} <= set(entry)
+        # on the ground the body frame would hide which way is down
+        assert entry["env_kwargs"]["frame"] == "world"
+        assert load_entry("ppo", env_id) == entry
 
 
 def _zoo_train(log_folder: Path, steps: int, seed: int) -> subprocess.Popen:
