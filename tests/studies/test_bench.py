@@ -301,6 +301,14 @@ def test_bad_noise_exits_2(capsys):
     assert "--noise" in capsys.readouterr().err
 
 
+#: a bench of 2000 runs of a few milliseconds each, for the Ctrl-C tests: some runs are
+#: sure to have finished when the signal comes, however loaded the machine, and not all
+MANY_SHORT_RUNS = ["--structures", "x", "--sensors", "cable-lengths", "--regimes", "near",
+                   "--estimators", "kalman", "--noise", "0.005", "--seeds", "2000",
+                   "--steps", "20"]  # fmt: skip
+MANY_SHORT_RUNS_TOTAL = 2000
+
+
 @pytest.mark.slow
 def test_ctrl_c_with_the_ray_backend_keeps_the_finished_runs(tmp_path):
     """SIGINT to ``tenseg bench --backend ray`` (its own local Ray instance): the Ray
@@ -308,12 +316,22 @@ def test_ctrl_c_with_the_ray_backend_keeps_the_finished_runs(tmp_path):
     pytest.importorskip("ray", reason="the ray extra (pip install -e '.[ray]') is not installed")
     path = tmp_path / "partial.json"
     process = subprocess.Popen(
-        [sys.executable, "-m", "tenseg_gym.cli", "bench", "--backend", "ray", "--json", str(path)],
+        [
+            sys.executable,
+            "-m",
+            "tenseg_gym.cli",
+            "bench",
+            "--backend",
+            "ray",
+            *MANY_SHORT_RUNS,
+            "--json",
+            str(path),
+        ],  # fmt: skip
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
     )
-    time.sleep(40.0)  # Ray's start-up (~10 s here) and some runs
+    time.sleep(40.0)  # Ray's start-up (~10 s here) and some of the short runs
     assert process.poll() is None, "the run ended before the signal"
     process.send_signal(signal.SIGINT)
     _, err = process.communicate(timeout=120)
@@ -321,7 +339,7 @@ def test_ctrl_c_with_the_ray_backend_keeps_the_finished_runs(tmp_path):
     assert "Traceback" not in err and "interrupted" in err
     data = json.loads(path.read_text())
     assert data["config"]["complete"] is False and data["config"]["backend"] == "ray"
-    assert 0 < data["config"]["finished_runs"] < 240
+    assert 0 < data["config"]["finished_runs"] < MANY_SHORT_RUNS_TOTAL
 
 
 @pytest.mark.slow
@@ -331,12 +349,22 @@ def test_ctrl_c_keeps_the_finished_runs(tmp_path, quick):
     has compiled the kernels, so the run is under way when the signal comes.)"""
     path = tmp_path / "partial.json"
     process = subprocess.Popen(
-        [sys.executable, "-m", "tenseg_gym.cli", "bench", "--jobs", "2", "--json", str(path)],
+        [
+            sys.executable,
+            "-m",
+            "tenseg_gym.cli",
+            "bench",
+            "--jobs",
+            "2",
+            *MANY_SHORT_RUNS,
+            "--json",
+            str(path),
+        ],  # fmt: skip
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
     )
-    time.sleep(12.0)
+    time.sleep(20.0)  # start-up, then many of the short runs (each well under a second)
     assert process.poll() is None, "the run ended before the signal"
     process.send_signal(signal.SIGINT)
     _, err = process.communicate(timeout=60)
@@ -344,8 +372,8 @@ def test_ctrl_c_keeps_the_finished_runs(tmp_path, quick):
     assert "Traceback" not in err and "interrupted" in err
     data = json.loads(path.read_text())
     assert data["config"]["complete"] is False
-    assert 0 < data["config"]["finished_runs"] < 240
-    assert data["rows"] and all(1 <= row["runs"] <= 10 for row in data["rows"])
+    assert 0 < data["config"]["finished_runs"] < MANY_SHORT_RUNS_TOTAL
+    assert data["rows"] and all(1 <= row["runs"] <= 2000 for row in data["rows"])
 
 
 def _worst_case_rows(config: bench_config.BenchConfig, template: dict) -> list[dict]:
