@@ -27,25 +27,25 @@ ROLL_ENV_IDS = {
 ROLL_EPISODE_STEPS = 500
 
 
+#: (IDs -> structures, entry point, vector entry point, episode steps) of each family
+_FAMILIES = (
+    (ENV_IDS, "tenseg_gym.envs.make:make_shape_env",
+     "tenseg_gym.envs.shape_control:TensegrityShapeVectorEnv", MAX_EPISODE_STEPS),
+    (ROLL_ENV_IDS, "tenseg_gym.envs.make:make_roll_env",
+     "tenseg_gym.envs.locomotion:TensegrityRollVectorEnv", ROLL_EPISODE_STEPS),
+)  # fmt: skip
+
+
 def register_envs() -> None:
     """Register every ID (idempotent)."""
-    for env_id, structure in ENV_IDS.items():
-        if env_id in gym.registry:
-            continue
-        gym.register(
-            id=env_id,
-            entry_point="tenseg_gym.envs.make:make_shape_env",
-            vector_entry_point="tenseg_gym.envs.shape_control:TensegrityShapeVectorEnv",
-            max_episode_steps=MAX_EPISODE_STEPS,
-            kwargs={"structure": structure},
-        )
-    for env_id, structure in ROLL_ENV_IDS.items():
-        if env_id in gym.registry:
-            continue
-        gym.register(
-            id=env_id,
-            entry_point="tenseg_gym.envs.make:make_roll_env",
-            vector_entry_point="tenseg_gym.envs.locomotion:TensegrityRollVectorEnv",
-            max_episode_steps=ROLL_EPISODE_STEPS,
-            kwargs={"structure": structure},
-        )
+    for ids, entry_point, vector_entry_point, steps in _FAMILIES:
+        for env_id, structure in ids.items():
+            if env_id in gym.registry:
+                continue
+            gym.register(
+                id=env_id,
+                entry_point=entry_point,
+                vector_entry_point=vector_entry_point,
+                max_episode_steps=steps,
+                kwargs={"structure": structure},
+            )
