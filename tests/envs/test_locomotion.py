@@ -209,3 +209,21 @@ def test_gait_rolls_the_icosahedron_a_bar_length_in_ten_seconds():
     assert result["episode_length_mean"] == 500  # 10 s, nothing terminated
     distances = np.array(result["forward_speeds"]) * 10.0
     assert np.all(distances >= bar), distances
+
+
+def test_vector_env_with_estimator_equals_single_envs_with_the_wrapper():
+    envs = gym.make_vec(
+        "TensegGym/PrismRoll-v0", 2, vectorization_mode="vector_entry_point", estimator="ekf"
+    )
+    singles = [gym.make("TensegGym/PrismRoll-v0", estimator="ekf") for _ in range(2)]
+    obs, _ = envs.reset(seed=3)
+    np.testing.assert_array_equal(obs, [env.reset(seed=3 + i)[0] for i, env in enumerate(singles)])
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        actions = rng.uniform(-1, 1, (2, 9)).astype(np.float32)
+        obs, rewards, *_, infos = envs.step(actions)
+        for i, env in enumerate(singles):
+            o, r, _, _, info = env.step(actions[i])
+            np.testing.assert_array_equal(obs[i], o)  # the estimate, then the goal
+            assert rewards[i] == r
+            np.testing.assert_array_equal(infos["estimate"][i], info["estimate"])
