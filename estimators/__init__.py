@@ -16,10 +16,22 @@ from .design import design_matrix, discrete_observer_gain, observer_gain
 from .ekf import EKF
 from .kalman import SteadyStateKalman, filter_gain_from_prior
 from .luenberger import Luenberger
-from .metrics import anees, anees_band, is_diverged, nees, nis, rmse
+from .metrics import (
+    INVARIANT_RTOL,
+    anees,
+    anees_band,
+    invariant_nees,
+    is_diverged,
+    mapped_nees,
+    nees,
+    nis,
+    rmse,
+)
 from .observability import ModeObservability, ObservabilityResult, observability
 from .pcrb import PCRBResult, pcrb
+from .quotient_ekf import QuotientEKF, Symmetry
 from .registry import available_estimators, make_estimator, register_estimator
+from .smoother import SmootherLog, smooth
 from .systems import (
     BatchedDynamics,
     BatchedMeasurement,
@@ -40,6 +52,7 @@ from .ukf import UKF
 
 __all__ = [
     "EKF",
+    "INVARIANT_RTOL",
     "UKF",
     "BatchedDynamics",
     "BatchedMeasurement",
@@ -57,7 +70,10 @@ __all__ = [
     "NumbaCacheWarning",
     "ObservabilityResult",
     "PCRBResult",
+    "QuotientEKF",
+    "SmootherLog",
     "SteadyStateKalman",
+    "Symmetry",
     "anees",
     "anees_band",
     "as_nonlinear",
@@ -66,7 +82,9 @@ __all__ = [
     "discrete_observer_gain",
     "discretize",
     "filter_gain_from_prior",
+    "invariant_nees",
     "is_diverged",
+    "mapped_nees",
     "make_estimator",
     "nees",
     "nis",
@@ -75,6 +93,7 @@ __all__ = [
     "pcrb",
     "register_estimator",
     "rmse",
+    "smooth",
     "van_loan",
     "zoh",
 ]

@@ -129,6 +129,7 @@ class EKF(Estimator):
         self.kf.P = np.eye(self.dim_x) if P0 is None else P0.copy()
         self.kf.x_prior, self.kf.P_prior = self.kf.x.copy(), self.kf.P.copy()
         self._checked_since_predict = False
+        self._last_predict: tuple[Array, Array] | None = None
 
     def _predict(self, u: Array) -> None:
         sys_, n = self.system, self.dim_x
@@ -143,6 +144,7 @@ class EKF(Estimator):
             except ValueError as exc:
                 raise ValueError(f"{exc}{_at(x_old)}") from None
         kf = self.kf
+        self._last_predict = (kf.P, F)  # for predict_cross (the smoother), computed on demand
         P = covariance_predict(F, kf.P, self.Q)  # symmetrised by the kernel
         if not self._checked_since_predict:
             # P is checked once a step: by the update; here only when none came between
@@ -152,6 +154,15 @@ class EKF(Estimator):
         kf.x = x_new.reshape(-1, 1)
         kf.P = P
         kf.x_prior, kf.P_prior = kf.x.copy(), kf.P.copy()
+
+    @property
+    def predict_cross(self) -> Array | None:
+        """(dim_x, dim_x) Cov(x[k], x[k+1] | y[0..k]) = P[k|k] F^T of the last predict (what
+        ``estimators.smooth`` needs); None before the first predict."""
+        if self._last_predict is None:
+            return None
+        P, F = self._last_predict
+        return P @ F.T
 
     def _update(self, y: Array, rows: Array) -> None:
         sys_, n, k = self.system, self.dim_x, rows.size

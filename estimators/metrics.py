@@ -7,16 +7,42 @@ ANEES is [chi2.ppf(0.025, M n) / M, chi2.ppf(0.975, M n) / M]. NIS is the same
 statistic for the innovation and its covariance S.
 
 Errors are ``estimate - truth`` in state units; NEES and NIS are dimensionless.
+
+Invariant-map NEES (:func:`invariant_nees`, :func:`mapped_nees`): where part of the state
+cannot be seen (a rigid motion no sensor responds to), the world-coordinate NEES is
+dominated by that part and says nothing of what the sensors do constrain. Map the state
+through a function g that the unobservable motion leaves unchanged (with Jacobian G):
+the error is e_g = g(x_hat) - g(x), its covariance to first order C = G(x_hat) P G(x_hat)^T,
+generally singular (G annihilates the invariant directions). Its numerical rank r counts
+the singular values of C above ``INVARIANT_RTOL`` (1e-9) times the largest; the NEES is
+e_g^T C^+ e_g with the rank-r pseudo-inverse (the component of e_g outside the range of C,
+second order in the error, is left out), chi2(r) distributed for a consistent filter, so
+its band is ``anees_band(r, M)``.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from ._checks import Array
 
-__all__ = ["anees", "anees_band", "is_diverged", "nees", "nis", "rmse"]
+__all__ = [
+    "INVARIANT_RTOL",
+    "anees",
+    "anees_band",
+    "invariant_nees",
+    "is_diverged",
+    "mapped_nees",
+    "nees",
+    "nis",
+    "rmse",
+]
+
+#: relative tolerance of the rank of a mapped covariance (see the module docstring)
+INVARIANT_RTOL = 1e-9
 
 
 def _float(a: ArrayLike, name: str) -> Array:
@@ -122,3 +148,68 @@ def is_diverged(values: ArrayLike, threshold: float) -> bool:
         return True
     mag = v if v.ndim == 1 else np.linalg.norm(v, axis=1)
     return bool(np.any(mag > threshold))
+
+
+def mapped_nees(
+    error: ArrayLike, covariance: ArrayLike, rtol: float = INVARIANT_RTOL
+) -> tuple[float, int]:
+    """(e^T C^+ e, r) for an error e (m,) with a possibly singular covariance C (m, m).
+
+    r is the numerical rank of C: its eigenvalues above ``rtol`` times the largest (C is
+    symmetrised first; a negative eigenvalue beyond that tolerance is a ValueError, not a
+    covariance). C^+ is the rank-r pseudo-inverse. r = 0 (C = 0) gives (0.0, 0).
+    """
+    e = _float(error, "error")
+    C = _float(covariance, "covariance")
+    if e.ndim != 1 or C.shape != (e.size, e.size):
+        raise ValueError(
+            f"error must be (m,) with covariance (m, m); got {np.shape(error)} and "
+            f"{np.shape(covariance)}"
+        )
+    if not (np.isfinite(e).all() and np.isfinite(C).all()):
+        raise ValueError("error and covariance must be finite")
+    if not (isinstance(rtol, float | int) and 0 < rtol < 1):
+        raise ValueError(f"rtol must be in (0, 1), got {rtol!r}")
+    w, V = np.linalg.eigh(0.5 * (C + C.T))
+    top = float(np.abs(w).max(initial=0.0))
+    if top == 0.0:
+        return 0.0, 0
+    if w[0] < -rtol * top:
+        raise ValueError(
+            f"covariance is not positive semi-definite (eigenvalue {w[0]:.3g}, largest {top:.3g})"
+        )
+    keep = w > rtol * top
+    z = V[:, keep].T @ e
+    return float(np.sum(z**2 / w[keep])), int(keep.sum())
+
+
+def invariant_nees(
+    g: Callable[[Array], ArrayLike],
+    G: Callable[[Array], ArrayLike],
+    estimate: ArrayLike,
+    P: ArrayLike,
+    truth: ArrayLike,
+    rtol: float = INVARIANT_RTOL,
+) -> tuple[float, int]:
+    """NEES of an invariant map g (module docstring): (nees, dof).
+
+    ``g(x) -> (m,)`` and its Jacobian ``G(x) -> (m, n)`` are the user's; ``estimate`` and
+    ``truth`` (n,), ``P`` (n, n) the estimate's covariance. The error is
+    g(estimate) - g(truth) with covariance G(estimate) P G(estimate)^T; dof is that
+    covariance's numerical rank (``rtol``), the degrees of freedom of the chi-square.
+    """
+    x_hat = _float(estimate, "estimate")
+    x = _float(truth, "truth")
+    P = _float(P, "P")
+    n = x_hat.size
+    if x_hat.ndim != 1 or x.shape != (n,) or P.shape != (n, n):
+        raise ValueError(
+            f"estimate and truth must be (n,) with P (n, n); got {np.shape(estimate)}, "
+            f"{np.shape(truth)} and {np.shape(P)}"
+        )
+    g_hat = _float(g(x_hat), "g(estimate)")
+    J = _float(G(x_hat), "G(estimate)")
+    if g_hat.ndim != 1 or J.shape != (g_hat.size, n):
+        raise ValueError(f"g(x) must be (m,) and G(x) (m, {n}); got {g_hat.shape} and {J.shape}")
+    e = g_hat - _float(g(x), "g(truth)")
+    return mapped_nees(e, J @ P @ J.T, rtol)

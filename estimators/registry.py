@@ -21,6 +21,9 @@ Built-ins and what they need:
 ``"ekf"`` -> :class:`~estimators.ekf.EKF`
     A NonlinearSystem, or a LinearSystem (continuous needs ``dt``) viewed through
     :func:`~estimators.systems.as_nonlinear`.
+``"quotient-ekf"`` -> :class:`~estimators.quotient_ekf.QuotientEKF`
+    A NonlinearSystem that also implements
+    :class:`~estimators.quotient_ekf.Symmetry` (``canonical(x)``).
 ``"ukf"`` -> :class:`~estimators.ukf.UKF`
     As "ekf"; optional ``alpha``, ``beta``, ``kappa`` (default 1, 2, 0).
 
@@ -42,6 +45,7 @@ from .base import Estimator
 from .ekf import EKF
 from .kalman import SteadyStateKalman
 from .luenberger import Luenberger
+from .quotient_ekf import QuotientEKF
 from .systems import LinearizableSystem, LinearSystem, NonlinearSystem, as_nonlinear
 from .ukf import UKF
 
@@ -168,6 +172,18 @@ def _make_ekf(
     return EKF(_nonlinear(system, dt), x0=x0, P0=P0, measurement_bound=bound)
 
 
+def _make_quotient_ekf(
+    system: Any,
+    *,
+    dt: float | None = None,
+    x0: ArrayLike | None = None,
+    P0: ArrayLike | None = None,
+    measurement_bound: ArrayLike | None = None,
+) -> Estimator:
+    bound = _bound(system, measurement_bound)
+    return QuotientEKF(_nonlinear(system, dt), x0=x0, P0=P0, measurement_bound=bound)
+
+
 def _make_ukf(
     system: Any,
     *,
@@ -188,4 +204,5 @@ def _make_ukf(
 register_estimator("luenberger", _make_luenberger)
 register_estimator("kalman", _make_kalman)
 register_estimator("ekf", _make_ekf)
+register_estimator("quotient-ekf", _make_quotient_ekf)
 register_estimator("ukf", _make_ukf)

@@ -198,6 +198,7 @@ class UKF(Estimator):
         self.kf.x_prior, self.kf.P_prior = self.kf.x.copy(), self.kf.P.copy()
         self._diffuse = False  # set by an update that found the prior diffuse
         self.diffuse_steps = 0
+        self._last_predict: tuple[str, Array, Array] | None = None
 
     def _sigma_points(self, where: str) -> Array:
         """(2n+1, n) sigma points of the current (x, P); P checked (and kept) first."""
@@ -224,6 +225,7 @@ class UKF(Estimator):
             except ValueError as exc:
                 raise ValueError(f"{exc}{_at(sigmas)} (the sigma points)") from None
         x, P, _, _ = centred_transform(out, self._weight, self._shift_weight, kf.Q)
+        self._last_predict = ("sigma", sigmas, out)  # for predict_cross (the smoother)
         kf.sigmas_f = out
         kf.x = x
         kf.P = self._healthy(P, "after the predict")
@@ -242,12 +244,29 @@ class UKF(Estimator):
                 x_new = as_vector(sys_.f(x, u), n, "system.f(x, u)")
             except ValueError as exc:
                 raise ValueError(f"{exc}{_at(x)}") from None
-        P = covariance_predict(F, self._healthy(kf.P, "before the predict"), kf.Q)
+        P_before = self._healthy(kf.P, "before the predict")
+        self._last_predict = ("linear", P_before, F)
+        P = covariance_predict(F, P_before, kf.Q)
         kf.x = np.array(x_new, dtype=float)
         kf.P = self._healthy(P, "after the (linearised) predict")
         kf.x_prior, kf.P_prior = kf.x.copy(), kf.P.copy()
         self._diffuse = False
         self.diffuse_steps += 1
+
+    @property
+    def predict_cross(self) -> Array | None:
+        """(dim_x, dim_x) Cov(x[k], x[k+1] | y[0..k]) of the last predict, from its sigma
+        points X_i and their images Y_i (centred as the transform: W sum Dx_i Dy_i^T +
+        (beta - alpha^2) m_x m_y^T), or P F^T after a linearised predict; None before the
+        first predict (what ``estimators.smooth`` needs)."""
+        if self._last_predict is None:
+            return None
+        kind, first, second = self._last_predict
+        if kind == "sigma":
+            Dx, Dy = first[1:] - first[0], second[1:] - second[0]
+            mx, my = self._weight * Dx.sum(axis=0), self._weight * Dy.sum(axis=0)
+            return self._weight * (Dx.T @ Dy) + self._shift_weight * np.outer(mx, my)
+        return first @ second.T  # (P, F) of a linearised predict
 
     def _update(self, y: Array, rows: Array) -> None:
         kf = self.kf

@@ -140,6 +140,9 @@ class TensegrityShapeEnv(gym.Env):
         self.observation_space = _observation_box(size)
         self._renderer: StructureRenderer | None = None
         self._r = self._v = self._u = None
+        self._step_count = 0
+        self._offsets: np.ndarray | None = None  # (1, p) per-episode reading offsets
+        self._held: np.ndarray | None = None  # last sampled reading (multi-rate suites)
         self._ended: tuple[np.ndarray, dict] | None = None  # (obs, info) once terminated
 
     # -------------------------------------------------------------- gym api
@@ -149,7 +152,10 @@ class TensegrityShapeEnv(gym.Env):
         r, v = self.task.initial_state(self.np_random)
         self._r, self._v = r[None].copy(), v[None].copy()
         self._u = np.zeros((1, self.task.n_controls))
-        y = self.task.measure(self._r, self._v, [self.np_random])[0]
+        self._step_count = 0
+        self._offsets = self.task.draw_offsets([self.np_random])
+        self._held = None
+        y = self._measure()
         obs, info = self._observe(y, None, float(self.task.shape_errors(self._r, self._v)[0][0]))
         if self.render_mode == "human":
             self.render()
@@ -168,7 +174,8 @@ class TensegrityShapeEnv(gym.Env):
         self._u = task.command(action[None], self._u)
         forces = task.process_forces([self.np_random])
         status, reward, error = task.transition(self._r, self._v, self._u, action[None], forces)
-        y = task.measure(self._r, self._v, [self.np_random])[0]
+        self._step_count += 1
+        y = self._measure()
         obs, info = self._observe(y, status[0], float(error[0]))
         if status[0] is not None:
             self._ended = (obs.copy(), dict(info))
@@ -212,6 +219,13 @@ class TensegrityShapeEnv(gym.Env):
             raise RuntimeError("call reset() first")
         return self._u[0].copy()
 
+    def _measure(self) -> np.ndarray:
+        """The reading (p,) of this step: NaN where a suite's member is not sampled."""
+        steps = np.array([self._step_count])
+        return self.task.measure(
+            self._r, self._v, [self.np_random], u=self._u, steps=steps, offsets=self._offsets
+        )[0]
+
     def _observe(self, y: np.ndarray, status: str | None, shape_error: float):
         r = self._r[0]
         x = self.task.states(self._r, self._v)[0]
@@ -224,7 +238,14 @@ class TensegrityShapeEnv(gym.Env):
             "shape_error": shape_error,
             "terminated_by": status,
         }
-        obs = y if self.observation_mode == "measurement" else x
+        if self.observation_mode == "measurement":
+            # a reading not sampled this step (NaN in info["measurement"]) is observed as
+            # its last sample (zero before the first): observations are never NaN
+            held = np.zeros_like(y) if self._held is None else self._held
+            obs = np.where(np.isnan(y), held, y)
+            self._held = obs.copy()
+        else:
+            obs = x
         return np.asarray(obs, dtype=np.float64).copy(), info
 
 
@@ -354,7 +375,7 @@ class TensegrityShapeVectorEnv(VectorEnv):
             r, v = self._r[idx], self._v[idx]
             step_status, rewards[idx], _ = task.transition(r, v, self._u[idx], actions[idx], forces)
             self._r[idx], self._v[idx] = r, v
-            self._y[idx] = task.measure(r, v, rngs)
+            self._y[idx] = task.measure(r, v, rngs, u=self._u[idx])
             for pos, i in enumerate(idx):
                 status[i] = step_status[pos]
                 self._steps[i] += 1

@@ -23,6 +23,7 @@ from ..physics.stability import STABILITY_LIMIT, max_stable_step
 from ..physics.structure import Structure
 from ..sensing.rollout import process_forces
 from ..sensing.sensors import CableLengthSensor, NodeDistanceSensor, Sensor, make_sensor
+from ..sensing.suite import SensorSuite
 from ..sensing.system import TensegritySystem
 
 #: sensor units (m); noise of the sensors the env builds itself
@@ -334,8 +335,36 @@ class ShapeTask:
         )
         return [_STATUS_NAMES[c] for c in codes], reward, e
 
-    def measure(self, r: np.ndarray, v: np.ndarray, rngs: list[np.random.Generator]) -> np.ndarray:
-        """(B, p) noisy readings of r, v (B, n, dim), copy b drawing from rngs[b]."""
+    def draw_offsets(self, rngs: list[np.random.Generator]) -> np.ndarray | None:
+        """(B, p) constant per-episode reading offsets (gyroscope biases) of a sensor
+        suite, copy b drawing from rngs[b]; None for a sensor without any."""
+        if not isinstance(self.sensor, SensorSuite):
+            return None
+        return np.array([self.sensor.draw_offset(self.model, rng) for rng in rngs])
+
+    def measure(
+        self,
+        r: np.ndarray,
+        v: np.ndarray,
+        rngs: list[np.random.Generator],
+        u: np.ndarray | None = None,
+        steps: np.ndarray | None = None,
+        offsets: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """(B, p) noisy readings of r, v (B, n, dim), copy b drawing from rngs[b].
+
+        A :class:`SensorSuite` reads copy b under the held control u[b] (B, k) (m), at
+        episode step steps[b] (NaN for a member not sampled then), plus offsets[b] (B, p).
+        """
+        if isinstance(self.sensor, SensorSuite):
+            return np.array([
+                self.sensor.measure(
+                    self.model, r[b], v[b], rng, u=None if u is None else u[b],
+                    step=None if steps is None else int(steps[b]), dt=self.dt,
+                    offset=None if offsets is None else offsets[b],
+                )
+                for b, rng in enumerate(rngs)
+            ])  # fmt: skip
         values = self.sensor.value(self.model, r, v)
         noise = np.empty(values.shape)
         for b, rng in enumerate(rngs):

@@ -36,8 +36,8 @@ class EstimatorWrapper(gym.Wrapper):
 
     Per step the estimator predicts with the rest-length command the env held over the
     step (the env's ``rest_length_change`` property) and updates with the new reading,
-    which is the observation of the wrapped env (a measurement-mode env observes its
-    sensor's reading). On reset it starts at the equilibrium state with the
+    which is ``info["measurement"]`` of the wrapped env (its observation, except that a
+    multi-rate suite's unsampled readings are NaN there: dropouts for the estimator). On reset it starts at the equilibrium state with the
     env's initial covariance and updates with the first reading. The estimator sees the
     same model, sample time, substeps and noise levels as the env: the filter's model
     is right, so its covariance can be honest.
@@ -85,13 +85,13 @@ class EstimatorWrapper(gym.Wrapper):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         measurement, info = self.env.reset(seed=seed, options=options)
         self.estimator.reset(self.x_eq, self.P0)
-        self.estimator.update(measurement)
+        self.estimator.update(info.get("measurement", measurement))
         return self._observe(info)
 
     def step(self, action):
         measurement, reward, terminated, truncated, info = self.env.step(action)
         self.estimator.predict(self.base.rest_length_change)
-        self.estimator.update(measurement)
+        self.estimator.update(info.get("measurement", measurement))
         obs, info = self._observe(info)
         return obs, reward, terminated, truncated, info
 

@@ -4,6 +4,8 @@ shape of a state and the named estimators built for a tensegrity system."""
 
 from .estimation import DESIGN_MARGIN, EstimationPlant, build_estimator, measurement_bound
 from .frames import best_rotation, body_frame_state
+from .inertial import Accelerometer, Gyroscope
+from .ranging import RangeSensor, default_anchors
 from .rollout import Rollout, process_forces, rollout
 from .sensors import (
     SENSOR_NAMES,
@@ -14,10 +16,18 @@ from .sensors import (
     Sensor,
     make_sensor,
 )
-from .shape import node_pairs, rotation_directions, sees_rotation, shape_map
+from .shape import node_pairs, rotation_directions, sees_rotation, shape_map, shape_nees
+from .suite import SensorSuite, imu_suite, imu_uwb_suite
 from .system import TensegritySystem
 
 __all__ = [
+    "Accelerometer",
+    "Gyroscope",
+    "RangeSensor",
+    "SensorSuite",
+    "default_anchors",
+    "imu_suite",
+    "imu_uwb_suite",
     "DESIGN_MARGIN",
     "EstimationPlant",
     "SENSOR_NAMES",
@@ -39,4 +49,5 @@ __all__ = [
     "rotation_directions",
     "sees_rotation",
     "shape_map",
+    "shape_nees",
 ]

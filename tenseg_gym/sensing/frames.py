@@ -12,22 +12,10 @@ from __future__ import annotations
 import numpy as np
 
 from ..physics.model import centre_of_mass
+from .rotation import best_rotation
 from .system import TensegritySystem
 
-
-def best_rotation(positions: np.ndarray, reference: np.ndarray, masses: np.ndarray) -> np.ndarray:
-    """Rotation R (dim, dim), det R = +1, minimising sum_i m_i |R p_i - q_i|^2.
-
-    Mass-weighted Kabsch on positions (n, dim) and reference (n, dim) (m), both taken
-    about their own mass-weighted centre; masses (n,) in kg.
-    """
-    w = masses / masses.sum()
-    p = positions - centre_of_mass(positions, masses)
-    q = reference - centre_of_mass(reference, masses)
-    u, _, vt = np.linalg.svd(p.T @ (w[:, None] * q))
-    fix = np.eye(positions.shape[1])
-    fix[-1, -1] = np.sign(np.linalg.det(vt.T @ u.T))
-    return vt.T @ fix @ u.T
+__all__ = ["best_rotation", "body_frame_state"]
 
 
 def body_frame_state(system: TensegritySystem, x: np.ndarray, reference: np.ndarray) -> np.ndarray:

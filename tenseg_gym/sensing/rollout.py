@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .suite import SensorSuite
 from .system import TensegritySystem
 
 
@@ -69,5 +70,18 @@ def rollout(
         vs.append(v[0].copy())
     r_all, v_all = np.array(rs), np.array(vs)
     x = np.array([system.state(ri, vi) for ri, vi in zip(r_all, v_all, strict=True)])
-    y = system.sensor.measure(model, r_all, v_all, rng)
+    sensor = system.sensor
+    if isinstance(sensor, SensorSuite) or getattr(sensor, "uses_control", False):
+        # read step by step: under the control held when read (zero at k = 0), at the
+        # suite's rates (NaN when not sampled), with the episode's constant offsets
+        suite = sensor if isinstance(sensor, SensorSuite) else SensorSuite([sensor])
+        offset = suite.draw_offset(model, rng)
+        held = np.vstack([np.zeros((1, system.dim_u)), u])
+        y = np.array([
+            suite.measure(model, r_all[k], v_all[k], rng, u=held[k], step=k, dt=system.dt,
+                          offset=offset)
+            for k in range(n_steps + 1)
+        ])  # fmt: skip
+    else:
+        y = sensor.measure(model, r_all, v_all, rng)
     return Rollout(x=x, y=y, r=r_all, v=v_all, u=u)

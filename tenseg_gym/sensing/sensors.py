@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import warnings
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 from weakref import WeakKeyDictionary
 
@@ -446,8 +446,9 @@ SENSOR_NAMES: dict[str, str] = {
     "cable-lengths": "the length of every cable; of every member when there is none (m)",
     "node-positions": "absolute node positions, motion capture (m); x gains the centre of mass",
 }
-#: name -> the sensor class and the constructor arguments the name stands for
-SENSORS: dict[str, tuple[type[Sensor], dict[str, Any]]] = {
+#: name -> the sensor class (or a function building a suite) and the constructor arguments
+#: the name stands for; ``tenseg_gym.sensing.suite`` adds the suites "imu" and "imu+uwb"
+SENSORS: dict[str, tuple[Callable[..., Sensor], dict[str, Any]]] = {
     "delta12": (NodeDistanceSensor, {}),
     "all-distances": (NodeDistanceSensor, {"pairs": "all"}),
     "cable-lengths": (CableLengthSensor, {}),

@@ -16,10 +16,18 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
+from estimators import INVARIANT_RTOL, invariant_nees
+
 from ..physics.coordinates import flat_index
 from .system import TensegritySystem
 
-__all__ = ["node_pairs", "rotation_directions", "sees_rotation", "shape_map"]
+__all__ = [
+    "node_pairs",
+    "rotation_directions",
+    "sees_rotation",
+    "shape_map",
+    "shape_nees",
+]
 
 
 def node_pairs(n_nodes: int) -> tuple[np.ndarray, np.ndarray]:
@@ -87,27 +95,13 @@ def rotation_directions(system: TensegritySystem, x: ArrayLike) -> np.ndarray:
     """(dim_x, k) the tangents at x (dim_x,) of the rigid rotations about the centre of
     mass: positions and velocities both turned (k = 1 in 2-D, 3 in 3-D), in x units per
     radian. A sensor whose readings do not change under them (lengths) cannot see the
-    orientation; :func:`shape_map`'s Jacobian annihilates them."""
+    orientation; :func:`shape_map`'s Jacobian annihilates them. (The rotation columns of
+    ``TensegritySystem.rigid_motion_directions``.)"""
     x = _check_states(system, x)
     if x.ndim != 1:
         raise ValueError(f"x must have shape ({system.dim_x},), got {x.shape}")
-    r, v = system.positions(x)
-    com = np.average(r, axis=0, weights=system.model.masses)
-    r = r - com
-    dim = system.model.dim
-    if dim == 2:
-        generators = [np.array([[0.0, -1.0], [1.0, 0.0]])]
-    else:
-        generators = []
-        for axis in range(3):
-            G = np.zeros((3, 3))
-            b, c = (axis + 1) % 3, (axis + 2) % 3
-            G[c, b], G[b, c] = 1.0, -1.0  # e_axis x (.)
-            generators.append(G)
-    columns = []
-    for G in generators:
-        columns.append(system.state(r @ G.T, v @ G.T))
-    return np.stack(columns, axis=1)
+    D, _, names = system.rigid_motion_directions(x)
+    return D[:, [k for k, name in enumerate(names) if name.startswith("rotation")]]
 
 
 def sees_rotation(system: TensegritySystem, x: ArrayLike, rtol: float = 1e-9) -> bool:
@@ -117,3 +111,27 @@ def sees_rotation(system: TensegritySystem, x: ArrayLike, rtol: float = 1e-9) ->
     U = rotation_directions(system, x)
     H = system.H(x)
     return bool(np.linalg.norm(H @ U) > rtol * np.linalg.norm(H) * np.linalg.norm(U))
+
+
+def shape_nees(
+    system: TensegritySystem,
+    estimate: ArrayLike,
+    P: ArrayLike,
+    truth: ArrayLike,
+    rtol: float = INVARIANT_RTOL,
+) -> tuple[float, int]:
+    """(NEES, dof) of the shape (:func:`shape_map`: every node-pair distance and its rate)
+    of ``estimate`` (dim_x,) with covariance ``P`` (dim_x, dim_x) against ``truth``
+    (dim_x,): ``estimators.invariant_nees`` with g = s, G = ds/dx. A rigid motion of the
+    estimate changes neither its value nor its dof. dof is the rank of ds/dx P ds/dx^T:
+    2 (3 n - 6) for a 3-D structure of n >= 3 nodes not on a line (2 (2 n - 3) in 2-D),
+    when P does not vanish along a shape direction; the band is ``anees_band(dof, M)``.
+    """
+
+    def g(x: np.ndarray) -> np.ndarray:
+        return shape_map(system, x, jacobian=False)[0]
+
+    def G(x: np.ndarray) -> np.ndarray:
+        return shape_map(system, x)[1]
+
+    return invariant_nees(g, G, estimate, P, truth, rtol)

@@ -40,6 +40,7 @@ from ..physics import kernel
 from ..physics.coordinates import flat_index
 from ..physics.model import TensegrityModel
 from ..physics.stability import check_time_step
+from .rotation import best_rotation
 from .sensors import NodeDistanceSensor, Sensor
 
 
@@ -155,6 +156,11 @@ class TensegritySystem:
         self._r_from_tangent = np.ascontiguousarray(self._seed_tangent[:size])
         self._v_from_tangent = np.ascontiguousarray(self._seed_tangent[size:])
         self._H_const: np.ndarray | None = None  # H of a sensor with a constant Jacobian
+        self._blind: tuple[np.ndarray, bool] | None = None  # unseen rigid motions (canonical)
+        self._uses_control = bool(getattr(self.sensor, "uses_control", False))
+        #: (dim_u,) the control of the last step (f, F, G, f_and_F, f_batch), m: what a
+        #: sensor that reads the dynamics (an accelerometer) is read under by h and H
+        self.held_control = np.zeros(model.n_controls)
         self._cache_key: bytes | None = None
         self._cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.R = self.sensor.R(model)
@@ -229,6 +235,159 @@ class TensegritySystem:
         shape = (X.shape[0], self.model.n_nodes, self.model.dim)
         return (X @ self._r_from_x.T).reshape(shape), (X @ self._v_from_x.T).reshape(shape)
 
+    # ----------------------------------------------------- rigid motions
+    def rigid_motion_directions(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[str]]:
+        """(D (dim_x, k), V (dim_x, k), names) at x (dim_x,): the tangents of the rigid
+        motions of the whole structure and of their rates.
+
+        Column i of D moves positions and velocities alike: a rotation about the centre of
+        mass (about z in 2-D; about x, y, z in 3-D; x units per radian) or, when x holds
+        the centre of mass, a translation along an axis (x units per m). Column i of V is
+        the velocity of that motion, positions unchanged: the velocity field of a spin at
+        1 rad/s about the same axis, or 1 m/s along it. ``names`` labels the columns
+        ("rotation z", "translation x", ...)."""
+        r, v = self.positions(x)
+        model = self.model
+        com = np.average(r, axis=0, weights=model.masses)
+        rel = r - com
+        dim = model.dim
+        zeros = np.zeros_like(r)
+        moved, rates, names = [], [], []
+        for axis in [2] if dim == 2 else [0, 1, 2]:
+            G = np.zeros((dim, dim))
+            if dim == 2:
+                G[1, 0], G[0, 1] = 1.0, -1.0
+            else:
+                b, c = (axis + 1) % 3, (axis + 2) % 3
+                G[c, b], G[b, c] = 1.0, -1.0  # e_axis x (.)
+            moved.append((rel @ G.T, v @ G.T))
+            rates.append((zeros, rel @ G.T))
+            names.append(f"rotation {'xyz'[axis]}")
+        if self.include_com:
+            for axis in range(dim):
+                shift = np.zeros_like(r)
+                shift[:, axis] = 1.0
+                moved.append((shift, zeros))
+                rates.append((zeros, shift))
+                names.append(f"translation {'xyz'[axis]}")
+
+        def tangents(pairs):
+            return self.states(np.stack([p for p, _ in pairs]), np.stack([q for _, q in pairs])).T
+
+        return tangents(moved), tangents(rates), names
+
+    def unobservable_directions(self, x: np.ndarray, rtol: float = 1e-7) -> np.ndarray:
+        """(dim_x, k) a basis of the rigid motions (and their rates) at x (dim_x,) that the
+        sensor cannot tell, to first order about rest (what ``tenseg bench`` reports per
+        scenario).
+
+        From :meth:`rigid_motion_directions` (D, V): the combinations D c that H(x) does
+        not see (||H D c|| <= rtol ||H|| ||D c||), and with each the rate V c when H does
+        not see that either (a motion whose rate is unseen drifts freely; one whose rate is
+        seen is held by the readings). Cable lengths: every rotation and spin (and
+        translation and velocity of the centre of mass, when x has it). Node positions:
+        none. Gyroscopes: rotations (not spins). Accelerometers under gravity: the
+        rotation about the gravity axis (heading), not the tilt. Columns normalised.
+        """
+        D, V, _ = self.rigid_motion_directions(x)
+        D = D / np.linalg.norm(D, axis=0)
+        V = V / np.linalg.norm(V, axis=0)
+        H = self.H(x)
+        norm = np.linalg.norm(H)
+        if norm == 0.0:
+            return np.hstack([D, V])
+        _, s, Vt = np.linalg.svd(H @ D)
+        s = np.concatenate([s, np.zeros(D.shape[1] - s.size)])
+        blind = Vt[s <= rtol * norm].T  # (k, b) combinations c
+        if blind.shape[1] == 0:
+            return np.zeros((self.dim_x, 0))
+        moved = D @ blind
+        _, s, Vt = np.linalg.svd(H @ V @ blind)
+        s = np.concatenate([s, np.zeros(blind.shape[1] - s.size)])
+        spun = V @ blind @ Vt[s <= rtol * norm].T
+        out = np.hstack([moved, spun])
+        return out / np.linalg.norm(out, axis=0)
+
+    def _blind_motions(self) -> tuple[np.ndarray, bool]:
+        """(B (3, b) in 3-D / (1, b) in 2-D: the rotation axes the sensor cannot see, as
+        an orthonormal basis in axis space; whether it cannot see translations either),
+        found once from H at the reference state."""
+        if getattr(self, "_blind", None) is None:
+            x = self.reference_state
+            D, _, names = self.rigid_motion_directions(x)
+            D = D / np.linalg.norm(D, axis=0)
+            H = self.H(x)
+            tol = 1e-7 * max(np.linalg.norm(H), 1e-300)
+            rot = [k for k, name in enumerate(names) if name.startswith("rotation")]
+            _, s, Vt = np.linalg.svd(H @ D[:, rot])
+            s = np.concatenate([s, np.zeros(len(rot) - s.size)])
+            axes = Vt[s <= tol].T
+            moves = [k for k, name in enumerate(names) if name.startswith("translation")]
+            blind_moves = bool(moves) and np.linalg.norm(H @ D[:, moves]) <= tol
+            self._blind = (axes, blind_moves)
+        return self._blind
+
+    def canonical(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(x_c (dim_x,), N (dim_x, k), A (k, dim_x)): the ``estimators`` protocol
+        ``Symmetry`` of the quotient EKF, for the rigid motions this sensor cannot see.
+
+        x_c is x turned about its centre of mass by the best rotation (mass-weighted
+        Kabsch, :func:`~tenseg_gym.sensing.rotation.best_rotation`) onto the reference
+        configuration (``reference_state``) -- about every axis when the sensor sees no
+        rotation (lengths), about the one unseen axis when it sees the others (heading,
+        with accelerometers under gravity) -- and, when x holds a centre of mass the
+        sensor cannot see, moved to the reference's. N: the tangents at x_c of the
+        unseen rotations (x units per radian) and translations (per m). A: the
+        first-order orbit coordinates, A N = I, zero on the slice's tangent: for the
+        rotations, J^-1 [sum_i m_i (e x q_i) . dr_i for each unseen axis e], with q the
+        reference positions about the centre of mass and J the matrix that makes A N = I
+        (the linearised Kabsch condition); for a translation, the centre of mass. k = 0 when the sensor sees every rigid
+        motion.
+        """
+        x = self._check_x(x)
+        axes, blind_moves = self._blind_motions()
+        model = self.model
+        dim, masses = model.dim, model.masses
+        if axes.shape[1] == 0 and not blind_moves:
+            return x.copy(), np.zeros((self.dim_x, 0)), np.zeros((0, self.dim_x))
+        r, v = self.positions(x)
+        q_full, _ = self.positions(self.reference_state)
+        com = np.average(r, axis=0, weights=masses)
+        q = q_full - np.average(q_full, axis=0, weights=masses)
+        p = r - com
+        if axes.shape[1]:
+            full = axes.shape[1] == axes.shape[0]
+            if not full and axes.shape[1] != 1:
+                raise ValueError("canonical: the sensor cannot see two rotation axes of three")
+            R = best_rotation(p, q, masses, None if full else axes[:, 0])
+            p, v = p @ R.T, v @ R.T
+        if blind_moves:
+            com = np.average(q_full, axis=0, weights=masses)
+        x_c = self.states((p + com)[None], v[None])[0]
+        tangents, readouts = [], []
+        mass = np.repeat(masses, dim)
+        for c in range(axes.shape[1]):
+            if dim == 2:
+                G = np.array([[0.0, -1.0], [1.0, 0.0]])
+            else:
+                e = axes[:, c]
+                G = np.array([[0.0, -e[2], e[1]], [e[2], 0.0, -e[0]], [-e[1], e[0], 0.0]])
+            tangents.append(self.states((p @ G.T)[None], (v @ G.T)[None])[0])
+            readouts.append((mass * (q @ G.T).ravel()) @ self._r_from_x)  # m_i (e x q_i)
+        if readouts:  # normalise: A N = I on the rotations
+            rows = np.stack(readouts)
+            rows = np.linalg.solve(rows @ np.stack(tangents, axis=1), rows)
+            readouts = list(rows)
+        if blind_moves:
+            for axis in range(dim):
+                shift = np.zeros_like(p)
+                shift[:, axis] = 1.0
+                tangents.append(self.states(shift[None], np.zeros_like(v)[None])[0])
+                readout = np.zeros(self.dim_x)
+                readout[2 * self.n_z + axis] = 1.0
+                readouts.append(readout)
+        return x_c, np.stack(tangents, axis=1), np.stack(readouts)
+
     # ------------------------------------------------------------ dynamics
     def f(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """x[k+1] (dim_x,) from x (dim_x,) and u (dim_u,)."""
@@ -245,7 +404,19 @@ class TensegritySystem:
     def h(self, x: np.ndarray) -> np.ndarray:
         """Noise-free reading (dim_y,)."""
         r, v = self.positions(x)
+        return self._read(r, v)
+
+    def _read(self, r: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """The sensor's noise-free reading of r, v (..., n, dim), under ``held_control``
+        when it reads the dynamics."""
+        if self._uses_control:
+            return self.sensor.value(self.model, r, v, u=self.held_control)
         return self.sensor.value(self.model, r, v)
+
+    def _sensor_jacobian(self, r: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self._uses_control:
+            return self.sensor.jacobian(self.model, r, v, u=self.held_control)
+        return self.sensor.jacobian(self.model, r, v)
 
     def H(self, x: np.ndarray) -> np.ndarray:
         """dh/dx (dim_y, dim_x)."""
@@ -253,7 +424,7 @@ class TensegritySystem:
             self._check_x(x)
             return self._H_const.copy()
         r, v = self.positions(x)
-        d_pos, d_vel = self.sensor.jacobian(self.model, r, v)
+        d_pos, d_vel = self._sensor_jacobian(r, v)
         p, size = d_pos.shape[0], r.size
         H = d_pos.reshape(p, size) @ self._r_from_x + d_vel.reshape(p, size) @ self._v_from_x
         if self.sensor.constant_jacobian:
@@ -269,6 +440,7 @@ class TensegritySystem:
         ``model.check_control``, which names the member).
         """
         model = self.model
+        self.held_control = u
         x_next = np.empty(self.dim_x)
         F = np.empty((self.dim_x, self.dim_x))
         bad = kernel.sampled_step_jacobian(
@@ -301,10 +473,10 @@ class TensegritySystem:
         shape = (model.n_nodes, model.dim)
         r = (self._r_from_x @ x).reshape(shape)
         v = (self._v_from_x @ x).reshape(shape)
-        y = self.sensor.value(model, r, v)
+        y = self._read(r, v)
         if self._H_const is not None:
             return y, self._H_const
-        d_pos, d_vel = self.sensor.jacobian(model, r, v)
+        d_pos, d_vel = self._sensor_jacobian(r, v)
         p = d_pos.shape[0]
         H = d_pos.reshape(p, -1) @ self._r_from_x + d_vel.reshape(p, -1) @ self._v_from_x
         if self.sensor.constant_jacobian:
@@ -315,6 +487,7 @@ class TensegritySystem:
     def f_batch(self, X: np.ndarray, u: np.ndarray) -> np.ndarray:
         """f of each row of X (s, dim_x) under one control u (dim_u,): (s, dim_x)."""
         u = self.model.check_control(u if u is not None else np.zeros(self.dim_u))
+        self.held_control = u
         r, v = self._batch_positions(X)
         r, v = np.ascontiguousarray(r), np.ascontiguousarray(v)
         self.model.step_batch(
@@ -325,7 +498,7 @@ class TensegritySystem:
     def h_batch(self, X: np.ndarray) -> np.ndarray:
         """h of each row of X (s, dim_x): (s, dim_y)."""
         r, v = self._batch_positions(X)
-        return self.sensor.value(self.model, r, v)
+        return self._read(r, v)
 
     def linearize(self, x: np.ndarray, u: np.ndarray | None = None) -> LinearSystem:
         """Discrete linearisation at (x, u): A = F, B = G, c, C = H, d, with Q, R, dt."""
@@ -376,6 +549,7 @@ class TensegritySystem:
     def _propagate(self, x, u, tangents):
         x = self._check_x(x)
         u = self.model.check_control(u if u is not None else np.zeros(self.dim_u))
+        self.held_control = u
         key = x.tobytes() + u.tobytes()
         if self._cache_key == key and (self._cache[1] is not None or not tangents):
             return self._cache

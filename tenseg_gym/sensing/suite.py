@@ -1,0 +1,168 @@
+"""Several sensors read together, each at its own rate: :class:`SensorSuite`.
+
+A suite is a :class:`~tenseg_gym.sensing.sensors.Sensor` whose reading is its members'
+readings concatenated (member by member) and whose Jacobian is theirs stacked. Each
+member has a sampling rate (Hz; None: every step). At step k of an episode (time k dt) a
+member is sampled when a sampling instant of its rate falls in (t_{k-1}, t_k] (and always
+at k = 0); a member not sampled gives NaN readings, which every estimator treats as a
+dropout (``estimators.base``). :meth:`SensorSuite.sampled` gives that pattern.
+
+Members that need the held control (accelerometers, ``uses_control``) get ``u``; members
+with a constant per-episode offset (gyroscope bias, ``draw_offset``) get theirs drawn at
+reset. A member's reading may be of any kind that is a float: a boolean (contact) sensor
+reads 0.0 / 1.0 and declares no Jacobian by giving zeros.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from ..physics.model import TensegrityModel
+from .inertial import Accelerometer, Gyroscope
+from .ranging import RangeSensor
+from .sensors import SENSOR_NAMES, SENSORS, CableLengthSensor, Sensor
+
+
+class SensorSuite(Sensor):
+    """Sensors read together at their own rates (module docstring).
+
+    Args:
+        sensors: the member sensors, in reading order (non-empty).
+        rates: one sampling rate per member, Hz, or None for every step (default: every
+            member every step).
+
+    ``noise_std`` of the suite, when set (the envs set one for sensors given by name),
+    overrides every member's; by default each member's own noise applies.
+    """
+
+    name = "suite"
+
+    def __init__(
+        self, sensors: Sequence[Sensor], rates: Sequence[float | None] | None = None
+    ) -> None:
+        super().__init__(0.0)
+        sensors = list(sensors)
+        if not sensors or not all(isinstance(s, Sensor) for s in sensors):
+            raise ValueError(f"sensors must be a non-empty list of Sensor, got {sensors!r}")
+        rates = [None] * len(sensors) if rates is None else list(rates)
+        if len(rates) != len(sensors):
+            raise ValueError(f"rates has {len(rates)} entries for {len(sensors)} sensors")
+        for rate in rates:
+            if rate is not None and not (
+                isinstance(rate, int | float) and np.isfinite(rate) and rate > 0
+            ):
+                raise ValueError(f"rates must be > 0 Hz or None, got {rate!r}")
+        self.sensors = sensors
+        self.rates = rates
+        self.noise_std = None  # members' own noise (see the class docstring)
+        self.sees_com = any(s.sees_com for s in sensors)
+        self.uses_control = any(getattr(s, "uses_control", False) for s in sensors)
+        self.constant_jacobian = all(s.constant_jacobian for s in sensors)
+
+    def _sizes(self, model: TensegrityModel) -> list[int]:
+        return [s.dim(model) for s in self.sensors]
+
+    def dim(self, model: TensegrityModel) -> int:
+        return sum(self._sizes(model))
+
+    def std(self, model: TensegrityModel) -> np.ndarray:
+        if self.noise_std is not None:
+            return np.broadcast_to(
+                np.asarray(self.noise_std, dtype=float), (self.dim(model),)
+            ).copy()
+        return np.concatenate([s.std(model) for s in self.sensors])
+
+    def _call(self, sensor: Sensor, method: str, model, r, v, u):
+        if getattr(sensor, "uses_control", False):
+            return getattr(sensor, method)(model, r, v, u=u)
+        return getattr(sensor, method)(model, r, v)
+
+    def value(self, model, r, v, u=None):
+        return np.concatenate(
+            [self._call(s, "value", model, r, v, u) for s in self.sensors], axis=-1
+        )
+
+    def jacobian(self, model, r, v, u=None):
+        parts = [self._call(s, "jacobian", model, r, v, u) for s in self.sensors]
+        return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+
+    def reading_bound(self, model: TensegrityModel) -> np.ndarray:
+        return np.concatenate([s.reading_bound(model) for s in self.sensors])
+
+    def sampled(self, model: TensegrityModel, step: int, dt: float) -> np.ndarray:
+        """(p,) bool: which readings are sampled at step ``step`` (time step dt, s)."""
+        if isinstance(step, bool) or not isinstance(step, int | np.integer) or step < 0:
+            raise ValueError(f"step must be a whole number >= 0, got {step!r}")
+        if not (isinstance(dt, int | float) and dt > 0):
+            raise ValueError(f"dt must be > 0 s, got {dt!r}")
+        out = []
+        for sensor, rate, size in zip(self.sensors, self.rates, self._sizes(model)):
+            if rate is None or step == 0:
+                hit = True
+            else:  # a sampling instant j / rate in (t_{k-1}, t_k]
+                hit = np.floor(step * dt * rate + 1e-9) > np.floor((step - 1) * dt * rate + 1e-9)
+            out.append(np.full(size, bool(hit)))
+        return np.concatenate(out)
+
+    def draw_offset(self, model: TensegrityModel, rng: np.random.Generator) -> np.ndarray:
+        """(p,) the members' constant offsets of one episode (zeros where none)."""
+        parts = []
+        for sensor in self.sensors:
+            draw = getattr(sensor, "draw_offset", None)
+            parts.append(draw(model, rng) if draw is not None else np.zeros(sensor.dim(model)))
+        return np.concatenate(parts)
+
+    def measure(self, model, r, v, rng=None, u=None, step=None, dt=None, offset=None):
+        """A noisy reading (p,) of one configuration: each member's ``measure`` (its noise,
+        outliers), the suite's noise instead when ``noise_std`` is set, plus ``offset``
+        (p,); NaN where a member is not sampled at ``step`` (needs ``dt``)."""
+        if self.noise_std is not None:  # the suite's noise replaces the members'
+            y = self.value(model, r, v, u=u)
+            if rng is not None:
+                y = y + self.std(model) * rng.standard_normal(y.shape)
+        else:
+            parts = []
+            for sensor in self.sensors:
+                if getattr(sensor, "uses_control", False):
+                    part = sensor.value(model, r, v, u=u)
+                    if rng is not None:
+                        part = part + sensor.std(model) * rng.standard_normal(part.shape)
+                else:
+                    part = sensor.measure(model, r, v, rng)  # its own noise (and outliers)
+                parts.append(part)
+            y = np.concatenate(parts, axis=-1)
+        if offset is not None:
+            y = y + offset
+        if step is not None:
+            y = np.where(self.sampled(model, step, dt), y, np.nan)
+        return y
+
+    def __repr__(self) -> str:
+        return f"SensorSuite({self.sensors!r}, rates={self.rates})"
+
+
+def imu_suite(noise_std: float | None = None) -> SensorSuite:
+    """``"imu"``: cable lengths, plus a gyroscope and an accelerometer on every bar, all
+    read every step; ``noise_std`` (each reading's units) for all, default each sensor's."""
+    options = {} if noise_std is None else {"noise_std": noise_std}
+    return SensorSuite(
+        [CableLengthSensor(**options), Gyroscope(**options), Accelerometer(**options)]
+    )
+
+
+def imu_uwb_suite(noise_std: float | None = None) -> SensorSuite:
+    """``"imu+uwb"``: :func:`imu_suite` plus ranges from every node to 4 fixed anchors
+    (:func:`~tenseg_gym.sensing.ranging.default_anchors`)."""
+    options = {} if noise_std is None else {"noise_std": noise_std}
+    imu = imu_suite(noise_std)
+    return SensorSuite([*imu.sensors, RangeSensor(**options)])
+
+
+SENSOR_NAMES["imu"] = (
+    "cable lengths (m) + a gyroscope (rad/s) and an accelerometer (m/s^2) on every bar"
+)
+SENSOR_NAMES["imu+uwb"] = "imu + ranges from every node to 4 fixed anchors (m), UWB"
+SENSORS["imu"] = (imu_suite, {})
+SENSORS["imu+uwb"] = (imu_uwb_suite, {})
