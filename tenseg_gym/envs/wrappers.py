@@ -36,11 +36,14 @@ class EstimatorWrapper(gym.Wrapper):
 
     Per step the estimator predicts with the rest-length command the env held over the
     step (the env's ``rest_length_change`` property) and updates with the new reading,
-    which is ``info["measurement"]`` of the wrapped env (its observation, except that a
-    multi-rate suite's unsampled readings are NaN there: dropouts for the estimator). On reset it starts at the equilibrium state with the
-    env's initial covariance and updates with the first reading. The estimator sees the
-    same model, sample time, substeps and noise levels as the env: the filter's model
-    is right, so its covariance can be honest.
+    ``info["measurement"]`` of the wrapped env: its observation, except that a
+    multi-rate suite's unsampled readings are NaN there (dropouts for the estimator).
+    On reset it starts at the equilibrium state with the env's initial covariance and
+    updates with the first reading. The estimator sees the same model, sample time,
+    substeps and noise levels as the env: the filter's model is right, so its
+    covariance can be honest. A quotient filter (``"quotient-ekf"``) reports its
+    estimate in the body frame (aligned with the equilibrium): compare it with
+    ``info["state"]`` through the shape (``tenseg_gym.sensing.shape_nees``).
 
     Observation: ``Box(-1e6, 1e6, (dim_x,) or (2 dim_x,), float64)``, the posterior
     estimate x[k|k] (and diag P[k|k]). ``info`` adds ``estimate`` and ``covariance``.

@@ -24,9 +24,10 @@ rotation of the whole structure, as a real body-mounted IMU's do not.
   external forces, gravity), so they depend on the rest lengths: the reading is taken
   under the control ``u`` *held* when it is taken (the rest-length change of the last
   control step, zero before the first), passed as ``u=`` to :meth:`Accelerometer.value`
-  (``uses_control = True``; the env and the sampled system pass it). Under gravity the
-  specific force of a structure at rest is -g in the bar frame: the tilt of each bar
-  becomes observable, its heading (rotation about g) does not.
+  (``uses_control = True``; the env and the sampled system pass it). A free structure
+  falls with g, so its specific force is that of the members alone: rotation-invariant,
+  it sees no tilt. Supported (ground contact) and at rest it reads -g in the bar frame:
+  then the tilt of each bar is observable, its heading (rotation about g) is not.
 
 Jacobians are analytic (chain rule through the frame; tested against finite differences).
 """
@@ -90,7 +91,8 @@ class _BarSensor(Sensor):
             if np.any((k == i) | (k == j)):
                 raise ValueError(f"{self.name}: a bar's frame node must not be one of its ends")
         else:
-            k = np.array([min(set(range(model.n_nodes)) - {a, b}) for a, b in zip(i, j)])
+            nodes = set(range(model.n_nodes))
+            k = np.array([min(nodes - {a, b}) for a, b in zip(i, j, strict=True)])
         return i, j, k
 
     def _frames(self, model, r):
@@ -200,7 +202,7 @@ class Gyroscope(_BarSensor):
         per = self._per_bar(model)
         d_pos = np.zeros((len(i) * per, model.n_nodes, model.dim))
         d_vel = np.zeros_like(d_pos)
-        for b, (a, c, f) in enumerate(zip(i, j, k)):
+        for b, (a, c, f) in enumerate(zip(i, j, k, strict=True)):
             delta, n, rate = r[c] - r[a], r[f] - r[a], v[c] - v[a]
             L = float(np.linalg.norm(delta))
             u, e2, e3, du, de2_dd, de2_dn, de3_dd, de3_dn = self._frame_jacobians(delta, n)
@@ -230,7 +232,10 @@ class Gyroscope(_BarSensor):
         return self.bias_std * rng.standard_normal(self.dim(model))
 
     def __repr__(self) -> str:
-        return f"Gyroscope(bars={self.bars}, noise_std={self.noise_std.tolist()}, bias_std={self.bias_std})"
+        return (
+            f"Gyroscope(bars={self.bars}, noise_std={self.noise_std.tolist()}, "
+            f"bias_std={self.bias_std})"
+        )
 
 
 class Accelerometer(_BarSensor):
@@ -312,7 +317,7 @@ class Accelerometer(_BarSensor):
                 da_dv[node, :, a] -= scale * jv[m]
         d_pos = np.zeros((len(i) * dim, n, dim))
         d_vel = np.zeros_like(d_pos)
-        for b, (a, c, f) in enumerate(zip(i, j, k)):
+        for b, (a, c, f) in enumerate(zip(i, j, k, strict=True)):
             mid = 0.5 * (accel[a] + accel[c])
             dmid_dr = 0.5 * (da_dr[a] + da_dr[c])  # (dim, n, dim)
             dmid_dv = 0.5 * (da_dv[a] + da_dv[c])

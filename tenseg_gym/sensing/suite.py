@@ -98,7 +98,7 @@ class SensorSuite(Sensor):
         if not (isinstance(dt, int | float) and dt > 0):
             raise ValueError(f"dt must be > 0 s, got {dt!r}")
         out = []
-        for sensor, rate, size in zip(self.sensors, self.rates, self._sizes(model)):
+        for rate, size in zip(self.rates, self._sizes(model), strict=True):
             if rate is None or step == 0:
                 hit = True
             else:  # a sampling instant j / rate in (t_{k-1}, t_k]

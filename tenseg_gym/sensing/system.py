@@ -286,8 +286,10 @@ class TensegritySystem:
         not see that either (a motion whose rate is unseen drifts freely; one whose rate is
         seen is held by the readings). Cable lengths: every rotation and spin (and
         translation and velocity of the centre of mass, when x has it). Node positions:
-        none. Gyroscopes: rotations (not spins). Accelerometers under gravity: the
-        rotation about the gravity axis (heading), not the tilt. Columns normalised.
+        none. Gyroscopes: rotations (not spins). Accelerometers on a free structure read
+        the member forces only (free fall hides gravity): rotations stay unseen; under
+        gravity with a support (ground contact) they would see the tilt, not the
+        heading. Ranges to anchors: none. Columns normalised.
         """
         D, V, _ = self.rigid_motion_directions(x)
         D = D / np.linalg.norm(D, axis=0)
@@ -335,14 +337,14 @@ class TensegritySystem:
         Kabsch, :func:`~tenseg_gym.sensing.rotation.best_rotation`) onto the reference
         configuration (``reference_state``) -- about every axis when the sensor sees no
         rotation (lengths), about the one unseen axis when it sees the others (heading,
-        with accelerometers under gravity) -- and, when x holds a centre of mass the
+        with a tilt sensor) -- and, when x holds a centre of mass the
         sensor cannot see, moved to the reference's. N: the tangents at x_c of the
         unseen rotations (x units per radian) and translations (per m). A: the
         first-order orbit coordinates, A N = I, zero on the slice's tangent: for the
         rotations, J^-1 [sum_i m_i (e x q_i) . dr_i for each unseen axis e], with q the
         reference positions about the centre of mass and J the matrix that makes A N = I
-        (the linearised Kabsch condition); for a translation, the centre of mass. k = 0 when the sensor sees every rigid
-        motion.
+        (the linearised Kabsch condition); for a translation, the centre of mass. k = 0
+        when the sensor sees every rigid motion.
         """
         x = self._check_x(x)
         axes, blind_moves = self._blind_motions()

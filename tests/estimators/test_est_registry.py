@@ -47,7 +47,9 @@ def test_paper_style_luenberger_weights():
 
 
 def test_unknown_name_lists_choices():
-    with pytest.raises(ValueError, match="unknown estimator 'pf'.*ekf, kalman, luenberger, quotient-ekf, ukf"):
+    with pytest.raises(
+        ValueError, match="unknown estimator 'pf'.*ekf, kalman, luenberger, quotient-ekf, ukf"
+    ):
         make_estimator("pf", pendulum())
 
 

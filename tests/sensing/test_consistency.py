@@ -1,0 +1,81 @@
+"""Consistency under the unobservable rigid rotation (issue 14): the quotient EKF's shape
+ANEES lies in its 95 % band at >= 80 % of steps on X-v0 and Prism-v0 with cable lengths
+(seeded, zero action), and its update never gains information along the rotation; the
+plain EKF fails both."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import tenseg_gym  # noqa: F401 - registers the envs
+from estimators import anees_band
+from tenseg_gym.sensing import shape_nees
+
+
+def _shape_anees(env_id: str, estimator: str, episodes: int, steps: int) -> tuple[np.ndarray, int]:
+    """(ANEES per step (steps,), dof) of the shape NEES of info["estimate"] against
+    info["state"] over seeded episodes, zero action."""
+    values = np.zeros((episodes, steps))
+    dof = 0
+    for seed in range(episodes):
+        env = gym.make(env_id, estimator=estimator)
+        system = env.unwrapped.control_view().system
+        _, info = env.reset(seed=seed)
+        action = np.zeros(env.action_space.shape)
+        for k in range(steps):
+            _, _, terminated, truncated, info = env.step(action)
+            assert not terminated
+            values[seed, k], dof = shape_nees(
+                system, info["estimate"], info["covariance"], info["state"]
+            )
+    return values.mean(axis=0), dof
+
+
+def _inside(anees: np.ndarray, dof: int, episodes: int) -> float:
+    lo, hi = anees_band(dof, episodes)
+    return float(np.mean((anees >= lo) & (anees <= hi)))
+
+
+def test_x_quotient_ekf_is_consistent_in_shape_the_plain_ekf_is_not():
+    anees, dof = _shape_anees("TensegGym/X-v0", "quotient-ekf", 20, 100)
+    assert dof == 10  # 2 (2 n - 3) for n = 4 nodes in the plane
+    assert _inside(anees, dof, 20) >= 0.8
+    plain, _ = _shape_anees("TensegGym/X-v0", "ekf", 20, 100)
+    assert _inside(plain, dof, 20) < 0.7
+
+
+@pytest.mark.slow
+def test_prism_quotient_ekf_is_consistent_in_shape():
+    # full default episodes (250 steps): the first ~20 steps of the 2 cm / 5 cm/s reset
+    # are overconfident (the model's nonlinearity: slack cables), as for every filter here
+    anees, dof = _shape_anees("TensegGym/Prism-v0", "quotient-ekf", 20, 250)
+    assert dof == 24  # 2 (3 n - 6) for n = 6
+    assert _inside(anees, dof, 20) >= 0.8
+
+
+@pytest.mark.parametrize("structure", ["TensegGym/X-v0", "TensegGym/Prism-v0"])
+def test_no_spurious_information_along_the_rotation(structure):
+    """Along the rigid rotations the sensor cannot see (tangents N, read out by A, from
+    ``system.canonical``), an update never shrinks the covariance: the quotient EKF's
+    A P+ A^T (at its posterior) equals the predicted A P- A^T (at the prior) to
+    round-off; the plain EKF's A P+ A^T at the prior, where it linearised h, shrinks."""
+    shrink = {}
+    for name in ("quotient-ekf", "ekf"):
+        env = gym.make(structure, estimator=name)
+        wrapper = env
+        while not hasattr(wrapper, "estimator"):
+            wrapper = wrapper.env
+        est, system = wrapper.estimator, wrapper.system
+        env.reset(seed=3)
+        worst = 0.0
+        for _ in range(40):
+            env.step(np.zeros(env.action_space.shape))  # predict, then update
+            prior, P_prior, P_post = est.kf.x_prior[:, 0], est.kf.P_prior, est.P_post
+            A_prior = system.canonical(prior)[2]
+            A_post = system.canonical(est.x_post)[2] if name == "quotient-ekf" else A_prior
+            before, after = A_prior @ P_prior @ A_prior.T, A_post @ P_post @ A_post.T
+            # smallest eigenvalue of (after - before), relative to the variance
+            worst = min(worst, np.linalg.eigvalsh(after - before)[0] / np.trace(before))
+        shrink[name] = worst
+    assert shrink["quotient-ekf"] >= -1e-9
+    assert shrink["ekf"] < -1e-3
