@@ -132,6 +132,11 @@ def _add_bench(commands) -> None:
         default=None,
         help="worker processes (default: the CPU count, at most 8; results do not depend on it)",
     )
+    bench.add_argument(
+        "--smooth",
+        action="store_true",
+        help="also score the fixed-interval RTS smoother of the EKF and UKF",
+    )
     bench.add_argument("--json", default=None, help="write results as JSON")
     bench.add_argument("--csv", default=None, help="write results as CSV")
     bench.add_argument("--plot", default=None, help="write plots to this folder")

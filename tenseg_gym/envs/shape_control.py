@@ -96,14 +96,17 @@ class TensegrityShapeEnv(gym.Env):
 
     ## Arguments
 
-    ``structure`` (name, YAML path or Structure), ``sensor`` (a Sensor, a name of
-    ``tenseg_gym.sensing.SENSOR_NAMES``: "delta12", "all-distances", "cable-lengths",
-    "node-positions", or None for the default),
+    ``structure`` (name, YAML path or Structure), ``sensor`` (a Sensor or a
+    ``SensorSuite``, a name of ``tenseg_gym.sensing.SENSOR_NAMES``: "delta12",
+    "all-distances", "cable-lengths", "node-positions", "imu", "imu+uwb", or None for the
+    default: cable lengths, shape-only sensing, on the free structures; the paper's
+    delta_12 on x-paper),
     ``observation``, ``dt`` (0.02 s), ``frame_skip`` (10), ``integrator`` ("rk4"),
     ``damping`` (None: the structure's default), ``gravity`` (0 m/s^2),
     ``process_noise`` (0.05 N node-force std per substep), ``measurement_noise`` (sensor
     units; default 0.002 for a sensor given by name or None, a Sensor instance's own
-    noise otherwise), ``reset_noise_scale`` (0.02 m),
+    noise otherwise; a suite given by name keeps its members' noise, each in its unit),
+    ``reset_noise_scale`` (0.02 m),
     ``reset_velocity_scale`` (0.05 m/s), ``max_rest_change`` (0.15 of the rest length),
     ``rest_rate`` (1.0 rest lengths per second), ``cost`` (CostWeights),
     ``collapse_ratio`` (0.3), ``max_speed`` (50 m/s), ``render_mode``.

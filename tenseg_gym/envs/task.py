@@ -212,7 +212,8 @@ class ShapeTask:
         if sensor is None or isinstance(sensor, str):
             # sensors the env builds read with DEFAULT_MEASUREMENT_NOISE unless told
             sensor = default_sensor(structure) if sensor is None else make_sensor(sensor)
-            if measurement_noise is None:
+            if measurement_noise is None and not isinstance(sensor, SensorSuite):
+                # a suite by name ("imu") keeps its members' noise, each in its own unit
                 measurement_noise = DEFAULT_MEASUREMENT_NOISE
         elif not isinstance(sensor, Sensor):
             raise TypeError(f"sensor must be a Sensor, a sensor name or None, got {sensor!r}")

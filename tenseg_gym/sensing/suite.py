@@ -145,19 +145,17 @@ class SensorSuite(Sensor):
 
 def imu_suite(noise_std: float | None = None) -> SensorSuite:
     """``"imu"``: cable lengths, plus a gyroscope and an accelerometer on every bar, all
-    read every step; ``noise_std`` (each reading's units) for all, default each sensor's."""
+    read every step. ``noise_std`` (m) is the cable lengths' (default theirs, 5 mm); the
+    gyroscopes read with 0.01 rad/s, the accelerometers with 0.05 m/s^2 (their defaults)."""
     options = {} if noise_std is None else {"noise_std": noise_std}
-    return SensorSuite(
-        [CableLengthSensor(**options), Gyroscope(**options), Accelerometer(**options)]
-    )
+    return SensorSuite([CableLengthSensor(**options), Gyroscope(), Accelerometer()])
 
 
 def imu_uwb_suite(noise_std: float | None = None) -> SensorSuite:
     """``"imu+uwb"``: :func:`imu_suite` plus ranges from every node to 4 fixed anchors
-    (:func:`~tenseg_gym.sensing.ranging.default_anchors`)."""
-    options = {} if noise_std is None else {"noise_std": noise_std}
+    (:func:`~tenseg_gym.sensing.ranging.default_anchors`) with 2 cm noise (UWB)."""
     imu = imu_suite(noise_std)
-    return SensorSuite([*imu.sensors, RangeSensor(**options)])
+    return SensorSuite([*imu.sensors, RangeSensor()])
 
 
 SENSOR_NAMES["imu"] = (

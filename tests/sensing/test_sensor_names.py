@@ -8,8 +8,10 @@ import tenseg_gym as tg
 from tenseg_gym.sensing import (
     SENSOR_NAMES,
     CableLengthSensor,
+    Gyroscope,
     NodeDistanceSensor,
     NodePositionSensor,
+    SensorSuite,
     make_sensor,
 )
 from tenseg_gym.studies.bench.config import SENSOR_CHOICES
@@ -22,12 +24,19 @@ def test_every_name_builds_its_sensor_with_the_noise_given():
         "all-distances": (NodeDistanceSensor, 15 * 3),
         "cable-lengths": (CableLengthSensor, 9),
         "node-positions": (NodePositionSensor, 18),
+        # suites: 9 cable lengths + 3 bars x (2 gyro + 3 accelerometer) (+ 6 nodes x 4 anchors)
+        "imu": (SensorSuite, 24),
+        "imu+uwb": (SensorSuite, 48),
     }
     assert set(SENSOR_NAMES) == set(expected)
     for name, (cls, dim) in expected.items():
         sensor = make_sensor(name, noise_std=0.004)
         assert type(sensor) is cls and sensor.dim(model) == dim
-        np.testing.assert_allclose(sensor.std(model), 0.004)
+        if cls is SensorSuite:  # the noise given is the cable lengths'; the rest keep theirs
+            np.testing.assert_allclose(sensor.std(model)[:9], 0.004)
+            np.testing.assert_allclose(sensor.std(model)[9:15], Gyroscope().noise_std)
+        else:
+            np.testing.assert_allclose(sensor.std(model), 0.004)
 
 
 def test_bench_and_envs_take_the_same_names():

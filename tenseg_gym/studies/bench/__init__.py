@@ -28,7 +28,7 @@ from .config import (
     default_jobs,
     resolve_config,
 )
-from .report import render_table, write_csv, write_json, write_plots
+from .report import observability_lines, render_table, write_csv, write_json, write_plots
 from .run import aggregate, run_bench, run_task
 
 __all__ = [
@@ -43,6 +43,7 @@ __all__ = [
     "aggregate",
     "command_line",
     "default_jobs",
+    "observability_lines",
     "render_table",
     "resolve_config",
     "run",
@@ -82,6 +83,8 @@ def run(args: argparse.Namespace) -> int:
         console = Console(width=200)
     if data["rows"]:
         console.print(render_table(data["rows"], data["config"]))
+        for line in observability_lines(data["rows"]):
+            print(line)
     if not complete:
         print(
             f"tenseg bench: interrupted: {data['config']['finished_runs']} runs had finished; "

@@ -20,7 +20,12 @@ Sensors (``--sensors``), all with white noise of std ``--noise`` (m):
 
 * ``delta12`` -- the paper's delta_12 = r_2 - r_1 (both/all components);
 * ``cable-lengths`` -- the length of every cable (x-paper has none: every member);
-* ``all-distances`` -- every component of every node-distance vector delta_ij.
+* ``all-distances`` -- every component of every node-distance vector delta_ij;
+* ``imu`` -- cable lengths (std ``--noise``) plus a gyroscope (0.01 rad/s) and an
+  accelerometer (0.05 m/s^2) on every bar, in the bar's frame
+  (``tenseg_gym.sensing.inertial``);
+* ``imu+uwb`` -- imu plus ranges from every node to 4 fixed anchors (2 cm): the pose
+  becomes observable (the state then holds the centre of mass).
 
 Length readings cannot see a rigid rotation; node-distance *vectors* can. So with
 ``cable-lengths`` the rotation modes (marginally stable: eigenvalue 1) are undetectable.
@@ -106,6 +111,20 @@ x[k|k] (after the update with y_k; for luenberger, its estimate at t_k):
   consistent filter has ~0.95; the band of the time average itself would be far
   tighter, since it pools M T dim_x degrees of freedom, and would flag any small
   model mismatch). Null for luenberger (no covariance);
+* ``anees_sense`` -- in which sense the ANEES is meaningful for the sensor: ``both``
+  (world and shape) when it sees every rigid motion the state holds, ``shape`` when it
+  does not (``unobservable_motions`` names them, from
+  ``TensegritySystem.unobservable_directions`` at x_ref, e.g. "rotation z"); ``tenseg
+  bench`` prints them per scenario;
+* ``shape_anees``, ``shape_anees_band``, ``shape_anees_inside_fraction``, ``shape_dof``
+  -- the same for the shape NEES (``tenseg_gym.sensing.shape_nees``: every node-pair
+  distance and its rate, covariance ds/dx P ds/dx^T, dof its rank; in ``linear`` the
+  shape map linearised at x_ref): the rigid-motion-invariant consistency, meaningful
+  whatever the sensor sees. The quotient EKF (``quotient-ekf``) estimates in the body
+  frame: only its shape ANEES means something when the rotation is unobservable;
+* ``rmse_smoothed``, ``rmse_shape_smoothed`` -- with ``--smooth``: the rmse and
+  rmse_shape of the fixed-interval RTS smoother (``estimators.smooth``) over the same
+  runs, for the EKF and UKF (null for the others);
 * ``nis`` -- mean over runs and steps of nu^T S^-1 nu (its expectation for a
   consistent filter is ``nis_dof`` = dim_y); null for luenberger;
 * ``diverged_fraction`` -- fraction of runs that diverged: a non-finite estimate, an
@@ -145,9 +164,11 @@ from dataclasses import asdict, dataclass
 
 STRUCTURES = ("x-paper", "x", "prism", "icosahedron")
 #: the sensors a bench scenario can use (names from :data:`tenseg_gym.sensing.SENSOR_NAMES`)
-SENSOR_CHOICES = ("delta12", "cable-lengths", "all-distances")
+SENSOR_CHOICES = ("delta12", "cable-lengths", "all-distances", "imu", "imu+uwb")
 REGIMES = ("linear", "near", "large")
 BUILTIN_ESTIMATORS = ("luenberger", "kalman", "ekf", "ukf")
+#: estimators whose stored moments the RTS smoother (``--smooth``) can use
+SMOOTHABLE = ("ekf", "ukf")
 
 #: sample time in s per structure (10 RK4 substeps each)
 SAMPLE_TIME = {"x-paper": 0.1, "x": 0.02, "prism": 0.02, "icosahedron": 0.02}
@@ -198,6 +219,14 @@ ROW_FIELDS = (
     "anees_band",
     "anees_inside",
     "anees_inside_fraction",
+    "anees_sense",
+    "shape_anees",
+    "shape_anees_band",
+    "shape_anees_inside_fraction",
+    "shape_dof",
+    "unobservable_motions",
+    "rmse_smoothed",
+    "rmse_shape_smoothed",
     "nis",
     "nis_dof",
     "diverged_fraction",
@@ -238,6 +267,7 @@ class Task:
     cell: Cell
     seed: int
     estimators: tuple[str, ...]
+    smooth: bool = False
 
 
 @dataclass
@@ -252,6 +282,7 @@ class BenchConfig:
     noise: list[float]
     jobs: int = 1
     preset: str = "default"
+    smooth: bool = False
 
     def cells(self) -> list[Cell]:
         return [
@@ -321,6 +352,7 @@ def resolve_config(args: argparse.Namespace) -> BenchConfig:
         noise=[float(v) for v in noise],
         jobs=int(getattr(args, "jobs", None) or default_jobs()),
         preset="quick" if getattr(args, "quick", False) else "default",
+        smooth=bool(getattr(args, "smooth", False)),
     )
 
 
@@ -329,6 +361,8 @@ def command_line(args: argparse.Namespace) -> str:
     parts = ["tenseg", "bench"]
     if getattr(args, "quick", False):
         parts.append("--quick")
+    if getattr(args, "smooth", False):
+        parts.append("--smooth")
     for flag in ("structures", "sensors", "regimes", "estimators"):
         value = getattr(args, flag, None)
         if value:

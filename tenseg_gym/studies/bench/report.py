@@ -53,7 +53,8 @@ def render_table(rows: Sequence[dict], config: dict):
     caption = (
         "eff = PCRB / RMSE of x (1: at the limit) ± its Monte Carlo standard error; * = of "
         "the shape (pair distances and rates), where the orientation is unobservable and the "
-        "bound of x infinite"
+        "bound of x infinite; ANEES (world) is shown only where the sensor sees the pose, "
+        "ANEES shape (pair distances and rates) everywhere, 'in s' its fraction of steps in band"
     )
     table = Table(title=title, caption=caption, show_lines=False)
     for name, justify in [
@@ -69,6 +70,9 @@ def render_table(rows: Sequence[dict], config: dict):
         ("ANEES", "right"),
         ("band", "right"),
         ("in", "center"),
+        ("ANEES shape", "right"),
+        ("band s", "right"),
+        ("in s", "center"),
         ("NIS/p", "right"),
         ("div", "right"),
         ("slack", "right"),
@@ -84,6 +88,10 @@ def render_table(rows: Sequence[dict], config: dict):
         previous = scenario
         band = row["anees_band"]
         inside = row["anees_inside"]
+        if row.get("anees_sense") == "shape":  # world ANEES means nothing: pose unobservable
+            band = inside = None
+        shape_band = row.get("shape_anees_band")
+        shape_in = row.get("shape_anees_inside_fraction")
         nis = row["nis"] / row["nis_dof"] if row["nis"] is not None and row["nis_dof"] else None
         pos = row["rmse_position"] * 1e3 if row["rmse_position"] is not None else None
         table.add_row(
@@ -96,9 +104,12 @@ def render_table(rows: Sequence[dict], config: dict):
             _fmt(pos, ".2f"),
             _fmt(row["rmse_tail"], ".4f"),
             efficiency_text(row),
-            _fmt(row["anees"], ".3g"),
+            _fmt(row["anees"], ".3g") if band is not None or inside is not None else "-",
             "-" if band is None else f"{band[0]:.2f}-{band[1]:.2f}",
             "-" if inside is None else ("yes" if inside else "no"),
+            _fmt(row.get("shape_anees"), ".3g"),
+            "-" if shape_band is None else f"{shape_band[0]:.2f}-{shape_band[1]:.2f}",
+            "-" if shape_in is None else f"{shape_in:.2f}",
             _fmt(nis, ".3g"),
             _fmt(row["diverged_fraction"], ".2f"),
             _fmt(row["slack_fraction"], ".2f"),
@@ -106,6 +117,21 @@ def render_table(rows: Sequence[dict], config: dict):
             _note(row["error"]),
         )
     return table
+
+
+def observability_lines(rows: Sequence[dict]) -> list[str]:
+    """One line per (structure, sensor): the rigid motions its readings cannot see."""
+    seen: dict[tuple[str, str], str | None] = {}
+    for row in rows:
+        seen.setdefault((row["structure"], row["sensor"]), row.get("unobservable_motions"))
+    lines = []
+    for (structure, sensor), motions in seen.items():
+        if motions is None:
+            continue
+        what = f"unobservable {motions}" if motions else "every rigid motion observable"
+        sense = "shape ANEES" if motions else "world and shape ANEES"
+        lines.append(f"observability {structure} / {sensor}: {what} ({sense})")
+    return lines
 
 
 def write_json(path: Path, data: dict) -> None:

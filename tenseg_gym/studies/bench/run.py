@@ -19,9 +19,11 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedCo
 from estimators import (
     LinearModel,
     LinearSystem,
+    SmootherLog,
     anees_band,
     discretize,
     is_diverged,
+    mapped_nees,
     nees,
     pcrb,
 )
@@ -35,6 +37,7 @@ from ...sensing import (
     rotation_directions,
     sees_rotation,
     shape_map,
+    shape_nees,
 )
 from .config import (
     ANEES_INSIDE_RULE,
@@ -43,6 +46,7 @@ from .config import (
     PROCESS_FORCE_STD,
     ROW_FIELDS,
     SAMPLE_TIME,
+    SMOOTHABLE,
     STRUCTURES,
     SUBSTEPS,
     BenchConfig,
@@ -60,6 +64,10 @@ class RunResult:
     sq_position: np.ndarray  # (T+1,) mean over nodes of ||r_hat_i - r_i||^2, m^2
     sq_shape: np.ndarray  # (T+1,) mean over node pairs of the squared shape error
     nees: np.ndarray | None  # (T+1,)
+    shape_nees: np.ndarray | None  # (T+1,) NEES of the shape (tenseg_gym.sensing.shape_nees)
+    shape_dof: int  # its degrees of freedom (rank of the mapped covariance)
+    sq_error_smoothed: np.ndarray | None  # (T+1,) ||x_smoothed - x||^2 (--smooth)
+    sq_shape_smoothed: np.ndarray | None  # (T+1,) as sq_shape, of the smoothed estimates
     nis: np.ndarray | None  # (T+1,)
     diverged: bool
     seconds: float  # wall time of update + predict
@@ -90,6 +98,7 @@ class TaskResult:
     dim_y: int = 0
     bound: BoundResult | None = None
     bound_error: str | None = None
+    unobservable_motions: str | None = None
 
 
 # ------------------------------------------------------------------- scenario setup
@@ -123,6 +132,7 @@ class _Setup:
     position_jacobian: np.ndarray  # (n*dim, dim_x) / sqrt(n): x -> node positions rel. com
     rotation_blind: bool  # the sensor cannot see a rigid rotation (length readings)
     shape_jacobian: np.ndarray | None  # linear regime: ds/dx at x_ref / sqrt(pairs)
+    unobservable_motions: str  # the rigid motions the sensor cannot see ("" for none)
     estimators: dict[str, Any] = field(default_factory=dict)
     errors: dict[str, str] = field(default_factory=dict)
 
@@ -167,10 +177,25 @@ def _setup(cell: Cell) -> _Setup:
         shape_jacobian = shape_map(system, x_ref)[1] / math.sqrt(pairs)
     setup = _Setup(
         model, system, plant, linear, r_ref, x_ref, P0, (s_r, s_v), position_jacobian, blind,
-        shape_jacobian,
+        shape_jacobian, unobservable_motions(system, x_ref),
     )  # fmt: skip
     _SETUPS[cell] = setup
     return setup
+
+
+def unobservable_motions(system: TensegritySystem, x: np.ndarray, rtol: float = 1e-7) -> str:
+    """The rigid motions (``TensegritySystem.rigid_motion_directions``) whose tangent at x
+    (dim_x,) the sensor's H does not see, e.g. "rotation x, rotation y, rotation z"; ""
+    when it sees them all."""
+    D, _, names = system.rigid_motion_directions(x)
+    H = system.H(x)
+    scale = rtol * np.linalg.norm(H)
+    blind = [
+        name
+        for name, column in zip(names, D.T, strict=True)
+        if np.linalg.norm(H @ column) <= scale * np.linalg.norm(column)
+    ]
+    return ", ".join(blind)
 
 
 def _short(exc: BaseException) -> str:
@@ -231,15 +256,31 @@ def _slack_fraction(model, r: np.ndarray) -> float | None:
     return float(slack.any(axis=1).mean())
 
 
-def _run_estimator(est, setup: _Setup, x: np.ndarray, y: np.ndarray) -> RunResult:
-    """Run one estimator over a truth trajectory and score it."""
+def _shape_nees(setup: _Setup, estimate: np.ndarray, P: np.ndarray, truth: np.ndarray):
+    """(shape NEES, dof) at one step; (NaN, 0) where it cannot be formed."""
+    try:
+        if setup.shape_jacobian is not None:  # linear regime: the linearised shape map
+            G = setup.shape_jacobian
+            return mapped_nees(G @ (estimate - truth), G @ P @ G.T)
+        return shape_nees(setup.system, estimate, P, truth)
+    except ValueError:
+        return math.nan, 0
+
+
+def _run_estimator(
+    est, setup: _Setup, x: np.ndarray, y: np.ndarray, smooth: bool = False
+) -> RunResult:
+    """Run one estimator over a truth trajectory and score it (and its RTS smoother)."""
     T1, n = x.shape
     model = setup.model
     n_z = model.n_z
     est.reset(setup.x_ref, setup.P0)
     estimates = np.full((T1, n), np.nan)
     nees = np.full(T1, np.nan)
+    shape = np.full(T1, np.nan)
+    shape_dof = 0
     nis = np.full(T1, np.nan)
+    log = SmootherLog() if smooth and est.name in SMOOTHABLE else None
     has_cov = est.P_post is not None
     u = np.zeros(est.dim_u)
     seconds, timed, failed = 0.0, 0, False
@@ -251,11 +292,15 @@ def _run_estimator(est, setup: _Setup, x: np.ndarray, y: np.ndarray) -> RunResul
             xk = np.array(est.x_post, dtype=float)
             P = est.P_post
             res, S = est.y_res, est.S
+            if log is not None:
+                log.after_update(est)
             if k + 1 < T1:
                 t2 = time.perf_counter()
                 est.predict(u)
                 seconds += (t1 - t0) + (time.perf_counter() - t2)
                 timed += 1
+                if log is not None:
+                    log.after_predict(est)
         except Exception:  # noqa: BLE001 - a failing estimator is a diverged run
             failed = True
             break
@@ -266,6 +311,8 @@ def _run_estimator(est, setup: _Setup, x: np.ndarray, y: np.ndarray) -> RunResul
         e = xk - x[k]
         if P is not None:
             nees[k] = _normalised_square(e, P)
+            shape[k], dof = _shape_nees(setup, xk, P, x[k])
+            shape_dof = max(shape_dof, dof)
         if res is not None and S is not None:
             nis[k] = _normalised_square(np.asarray(res, float), np.asarray(S, float))
     errors = estimates - x
@@ -278,12 +325,24 @@ def _run_estimator(est, setup: _Setup, x: np.ndarray, y: np.ndarray) -> RunResul
         sq_shape = _shape_errors(setup.system, estimates, x)
     scale = math.sqrt(np.trace(setup.P0)) + float(np.linalg.norm(x - setup.x_ref, axis=1).max())
     diverged = failed or is_diverged(errors, DIVERGE_FACTOR * scale)
+    sq_smoothed = sq_shape_smoothed = None
+    if log is not None and not failed:
+        smoothed = log.smooth()[0]
+        sq_smoothed = np.sum((smoothed - x) ** 2, axis=1)
+        if setup.shape_jacobian is not None:
+            sq_shape_smoothed = np.sum(((smoothed - x) @ setup.shape_jacobian.T) ** 2, axis=1)
+        else:
+            sq_shape_smoothed = _shape_errors(setup.system, smoothed, x)
     return RunResult(
         error_norm=np.sqrt(sq),
         sq_error=sq,
         sq_position=sq_pos,
         sq_shape=sq_shape,
         nees=nees if has_cov else None,
+        shape_nees=shape if has_cov else None,
+        shape_dof=shape_dof,
+        sq_error_smoothed=sq_smoothed,
+        sq_shape_smoothed=sq_shape_smoothed,
         nis=nis if has_cov else None,
         diverged=bool(diverged),
         seconds=seconds,
@@ -362,6 +421,7 @@ def run_task(task: Task) -> TaskResult:
         result.errors = {name: message for name in task.estimators}
         return result
     result.slack_fraction = _slack_fraction(setup.model, r)
+    result.unobservable_motions = setup.unobservable_motions
     result.dim_x, result.dim_y = setup.system.dim_x, setup.system.dim_y
     try:
         result.bound = _bound(setup, x, y)
@@ -373,7 +433,7 @@ def run_task(task: Task) -> TaskResult:
         except ValueError as exc:
             result.errors[name] = str(exc)
             continue
-        result.runs[name] = _run_estimator(est, setup, x, y)
+        result.runs[name] = _run_estimator(est, setup, x, y, task.smooth)
     return result
 
 
@@ -456,6 +516,29 @@ def aggregate(cell: Cell, estimator: str, results: Sequence[TaskResult]) -> dict
         row["anees_band"] = [low, high]
         row["anees_inside_fraction"] = inside
         row["anees_inside"] = bool(inside >= ANEES_INSIDE_RULE)
+    motions = next(
+        (r.unobservable_motions for r in results if r.unobservable_motions is not None), None
+    )
+    if motions is not None:
+        row["unobservable_motions"] = motions
+        row["anees_sense"] = "shape" if motions else "both"
+    if ok[0].shape_nees is not None and ok[0].shape_dof:
+        per_step = np.mean([run.shape_nees for run in ok], axis=0)
+        dof = max(run.shape_dof for run in ok)
+        low, high = anees_band(dof, len(ok))
+        finite = np.isfinite(per_step)
+        row["shape_anees"] = _clean(np.mean(per_step[finite])) if finite.any() else None
+        row["shape_anees_band"] = [low, high]
+        row["shape_anees_inside_fraction"] = float(
+            np.mean((per_step >= low) & (per_step <= high) & finite)
+        )
+        row["shape_dof"] = dof
+    smoothed = [run for run in ok if run.sq_error_smoothed is not None]
+    if smoothed:
+        row["rmse_smoothed"] = _clean(np.sqrt(np.mean([run.sq_error_smoothed for run in smoothed])))
+        row["rmse_shape_smoothed"] = _clean(
+            np.sqrt(np.mean([run.sq_shape_smoothed for run in smoothed]))
+        )
     if ok[0].nis is not None:
         values = np.concatenate([run.nis for run in ok])
         values = values[np.isfinite(values)]
@@ -549,7 +632,7 @@ def run_bench(config: BenchConfig, progress: bool = True) -> dict:
     """
     cells = config.cells()
     tasks = [
-        Task(i, cell, seed, tuple(config.estimators))
+        Task(i, cell, seed, tuple(config.estimators), config.smooth)
         for i, cell in enumerate(cells)
         for seed in range(config.seeds)
     ]
