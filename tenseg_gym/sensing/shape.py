@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
-from estimators import INVARIANT_RTOL, invariant_nees
+from estimators import INVARIANT_RTOL, mapped_nees
 
 from ..physics.coordinates import flat_index
 from .system import TensegritySystem
@@ -122,16 +122,17 @@ def shape_nees(
 ) -> tuple[float, int]:
     """(NEES, dof) of the shape (:func:`shape_map`: every node-pair distance and its rate)
     of ``estimate`` (dim_x,) with covariance ``P`` (dim_x, dim_x) against ``truth``
-    (dim_x,): ``estimators.invariant_nees`` with g = s, G = ds/dx. A rigid motion of the
-    estimate changes neither its value nor its dof. dof is the rank of ds/dx P ds/dx^T:
+    (dim_x,): ``estimators.invariant_nees`` with g = s, G = ds/dx (computed here with
+    one evaluation of s and ds/dx at the estimate, through ``estimators.mapped_nees``).
+    A rigid motion of the estimate changes neither its value nor its dof. dof is the
+    rank of ds/dx P ds/dx^T:
     2 (3 n - 6) for a 3-D structure of n >= 3 nodes not on a line (2 (2 n - 3) in 2-D),
     when P does not vanish along a shape direction; the band is ``anees_band(dof, M)``.
     """
 
-    def g(x: np.ndarray) -> np.ndarray:
-        return shape_map(system, x, jacobian=False)[0]
-
-    def G(x: np.ndarray) -> np.ndarray:
-        return shape_map(system, x)[1]
-
-    return invariant_nees(g, G, estimate, P, truth, rtol)
+    s_hat, J = shape_map(system, estimate)  # one evaluation for the value and Jacobian
+    s_true = shape_map(system, truth, jacobian=False)[0]
+    P = np.asarray(P, dtype=float)
+    if P.shape != (system.dim_x, system.dim_x):
+        raise ValueError(f"P must have shape ({system.dim_x}, {system.dim_x}), got {P.shape}")
+    return mapped_nees(s_hat - s_true, J @ P @ J.T, rtol)
