@@ -2,7 +2,8 @@
 
 Policies: ``lqg`` (LQR on the EKF estimate, or on ``--estimator``), ``lqr-state`` (LQR
 on the true state), ``pd`` (PD shape control on the estimate), ``zero``, ``random``,
-or a folder written by ``tenseg train`` (its env settings come from its config.json).
+or a folder written by ``tenseg train`` (its env settings come from its config.json) or by
+RL Zoo's ``rl_zoo3.train`` (from its config.yml and args.yml).
 Episode i is reset with seed ``--seed + i``, so every policy meets the same episodes.
 """
 
@@ -18,11 +19,31 @@ import numpy as np
 import tenseg_gym  # noqa: F401  (registers the envs)
 from tenseg_gym import outputs
 
+from .gait import RollGait
 from .policies import LQRPolicy, PDShapePolicy, Policy, RandomPolicy, SB3Policy, ZeroPolicy
 from .run_folder import read_config
 from .train import env_kwargs
 
-NAMED = ("lqg", "lqr-state", "pd", "zero", "random")
+NAMED = ("lqg", "lqr-state", "pd", "zero", "random", "roll")
+
+
+def run_settings(config: dict, estimator: str | None = None) -> dict[str, Any]:
+    """gym.make keyword arguments of a run folder's config (its recorded ``env_kwargs``;
+    a folder without them: its observation, estimator and frame), with ``estimator``
+    replacing the run's estimator when given."""
+    if "env_kwargs" in config:
+        settings = dict(config["env_kwargs"])
+        if estimator is not None:
+            settings["estimator"] = estimator
+        checked = env_kwargs(
+            settings.get("observation", "measurement"),
+            settings.get("estimator"),
+            settings.get("frame", "world"),
+        )
+        return {**settings, **checked}
+    return env_kwargs(
+        config["observation"], estimator or config["estimator"], config.get("frame", "world")
+    )
 
 
 def make_policy_and_env(
@@ -34,8 +55,9 @@ def make_policy_and_env(
 ) -> tuple[Policy, gym.Env, dict[str, Any]]:
     """The policy and the env it acts on, and the env's settings.
 
-    ``policy`` is a scripted name (:data:`NAMED`) or a ``tenseg train`` folder, read
-    without running code from it (``trust_pickle`` admits an old folder's pickle).
+    ``policy`` is a scripted name (:data:`NAMED`), a ``tenseg train`` folder or an RL Zoo
+    run folder (``logs/ppo/TensegGym-X-v0_1``), read without running code from it
+    (``trust_pickle`` admits the pickled normalisation of an old or an RL Zoo folder).
     """
     if policy in ("lqg", "pd"):
         settings = env_kwargs("measurement", estimator or "ekf")
@@ -45,6 +67,8 @@ def make_policy_and_env(
         settings = env_kwargs("state", None)
     elif policy in ("zero", "random"):
         settings = env_kwargs("measurement", estimator)
+    elif policy == "roll":  # the gait plans from a world-frame state: true, or estimated
+        settings = env_kwargs("state" if estimator is None else "measurement", estimator)
     else:
         folder = Path(policy)
         if not folder.is_dir():
@@ -54,14 +78,14 @@ def make_policy_and_env(
         config = read_config(folder)
         if config["env"] != env_id:
             raise ValueError(f"{folder} was trained on {config['env']}, not {env_id}")
-        settings = env_kwargs(
-            config["observation"], estimator or config["estimator"], config.get("frame", "world")
-        )
+        settings = run_settings(config, estimator)
     env = gym.make(env_id, render_mode=render_mode, **settings)
     if policy in ("lqg", "lqr-state"):
         agent: Policy = LQRPolicy.for_env(env)
     elif policy == "pd":
         agent = PDShapePolicy.for_env(env)
+    elif policy == "roll":
+        agent = RollGait(env)
     elif policy == "zero":
         agent = ZeroPolicy.for_env(env)
     elif policy == "random":
@@ -78,10 +102,13 @@ def make_policy_and_env(
 
 
 def evaluate(env: gym.Env, policy: Policy, episodes: int = 10, seed: int = 1000) -> dict:
-    """Run ``episodes`` episodes; returns mean/std of return and final shape error."""
-    returns, finals, lengths = [], [], []
+    """Run ``episodes`` episodes; returns mean/std of return and final shape error, and on
+    a locomotion env the mean speed of the centre of mass along the goal (m/s: its
+    displacement along the goal over the episode's duration)."""
+    returns, finals, lengths, speeds = [], [], [], []
     for episode in range(episodes):
         obs, info = env.reset(seed=seed + episode)
+        start = info["com"].copy()
         policy.reset()
         total, done, steps = 0.0, False, 0
         while not done:
@@ -92,7 +119,18 @@ def evaluate(env: gym.Env, policy: Policy, episodes: int = 10, seed: int = 1000)
         returns.append(total)
         finals.append(float(info["shape_error"]))
         lengths.append(steps)
+        if "goal_direction" in info:
+            duration = steps * env.unwrapped.task.dt
+            speeds.append(float((info["com"] - start) @ info["goal_direction"]) / duration)
+    speed = {}
+    if speeds:
+        speed = {
+            "forward_speed_mean": float(np.mean(speeds)),
+            "forward_speed_std": float(np.std(speeds)),
+            "forward_speeds": speeds,
+        }
     return {
+        **speed,
         "episodes": episodes,
         "return_mean": float(np.mean(returns)),
         "return_std": float(np.std(returns)),
@@ -128,6 +166,11 @@ def run(args) -> int:
         f"{args.env} {args.policy}: return {mean:.2f} +- {std:.2f} over {args.episodes} "
         f"episodes; final shape error {error:.2f} +- {spread:.2f} mm"
     )
+    if "forward_speed_mean" in result:
+        print(
+            f"forward speed along the goal {result['forward_speed_mean']:.3f} +- "
+            f"{result['forward_speed_std']:.3f} m/s"
+        )
     if args.json:
         outputs.write_json(args.json, result, indent=2)
     return 0

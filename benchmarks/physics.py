@@ -14,9 +14,9 @@ What it measures
 3. Cost per step of ``simulate`` over tower-K (pairs="members"), with a straight-line
    fit cost = a + b * members and its R^2.
 
-The MuJoCo model: one body per node carrying the node mass (explicit ``<inertial>`` with
-a negligible rotational inertia; no geom, so nothing to collide or to place) and a
-site at its origin; one ``<spatial>`` tendon per
+The MuJoCo model (:func:`tenseg_gym.physics.export.to_mjcf`): one body per node carrying
+the node mass (explicit ``<inertial>`` with a negligible rotational inertia; no geom, so
+nothing to collide or to place) and a site at its origin; one ``<spatial>`` tendon per
 member between the two sites with ``stiffness``, ``damping`` and ``springlength`` = rest
 length (one-sided cables use the dead-band form ``springlength="0 rho"``: no spring
 force while 0 <= L <= rho). The nodes move on slide joints (x, y, z; x, y in 2-D: exactly
@@ -30,6 +30,18 @@ MuJoCo is timed two ways: ``mujoco.mj_step`` in a Python loop (one Python call p
 and ``mujoco.rollout`` (the stepping loop in C, single thread, in chunks); the faster is
 used for the ratio. Every timing is the best of 3 runs of >= 0.5 s (after a warm-up, so
 numba's JIT/cache load is not timed); ``simulate`` records only the first and last state.
+
+4. The contact scene: SUPERball (``superball``: 12 nodes of 1.75 kg, 31 mm spheres, 24
+   cables) under gravity on a ``Ground`` plane, resting (the ``find_equilibrium``
+   resting state) and rolling (that state with the rigid velocity of rolling at 1 m/s
+   over the ground), against MuJoCo on the same scene: one free-joint body per node with
+   a sphere geom of the node radius, a plane, the same tendons, gravity, contacts on
+   (spheres touch only the plane), RK4 at the same step. Timed in interleaved rounds
+   (tenseg, MuJoCo mj_step, MuJoCo rollout, tenseg, ...; each round's ratio is against
+   the faster MuJoCo way; median and spread reported).
+   Agreement check: after 2 s at rest, the centre-of-mass height and the sum of the
+   contact normal forces of both (MuJoCo's soft contacts and ours differ in law, so
+   this is qualitative: heights within a few mm, both sums at the weight).
 
 Run from the repository root::
 
@@ -52,6 +64,7 @@ from timing import best_rate
 
 import tenseg_gym as tg
 from tenseg_gym import outputs
+from tenseg_gym.physics.export import to_mjcf
 
 try:
     import mujoco
@@ -89,57 +102,10 @@ def tenseg_runner(model: tg.TensegrityModel, r0: np.ndarray) -> Callable[[int], 
 
 
 # --------------------------------------------------------------------------- MuJoCo
-def _vec(x: np.ndarray) -> str:
-    return " ".join(repr(float(a)) for a in x)
-
-
 def build_mjcf(structure: tg.Structure, joint: str = "slide") -> str:
-    """MJCF of ``structure`` as point masses joined by spatial-tendon springs.
-
-    joint: ``"slide"`` (one slide joint per axis: exactly a point mass, any dim) or
-    ``"free"`` (3-D only: a free joint; the rotation is inert since the tendon sites sit at
-    the body origins and carry no moment).
-    """
-    if joint not in ("slide", "free"):
-        raise ValueError(f"joint must be 'slide' or 'free', got {joint!r}")
-    if joint == "free" and structure.dim != 3:
-        raise ValueError("a free joint would let a 2-D structure leave its plane; use 'slide'")
-    lines = [
-        f'<mujoco model="{structure.name}">',
-        '  <option integrator="RK4" timestep="0.001" gravity="0 0 0">',
-        '    <flag contact="disable" constraint="disable" frictionloss="disable"'
-        ' limit="disable" equality="disable" actuation="disable" sensor="disable"'
-        ' gravity="disable"/>',
-        "  </option>",
-        '  <default><joint damping="0" armature="0" stiffness="0"/></default>',
-        "  <worldbody>",
-    ]
-    axes = ("1 0 0", "0 1 0", "0 0 1")[: structure.dim]
-    for k, (position, mass) in enumerate(zip(structure.nodes, structure.masses, strict=True)):
-        pos = np.zeros(3)
-        pos[: structure.dim] = position
-        lines.append(f'    <body name="node{k}" pos="{_vec(pos)}">')
-        lines.append(
-            f'      <inertial pos="0 0 0" mass="{float(mass)!r}" diaginertia="1e-9 1e-9 1e-9"/>'
-        )
-        if joint == "free":
-            lines.append("      <freejoint/>")
-        else:
-            for a, axis in enumerate(axes):
-                lines.append(f'      <joint name="node{k}_{"xyz"[a]}" type="slide" axis="{axis}"/>')
-        lines.append(f'      <site name="site{k}" size="0.001"/>')
-        lines.append("    </body>")
-    lines += ["  </worldbody>", "  <tendon>"]
-    for k, member in enumerate(structure.members):
-        rho = float(member.rest_length)
-        spring = f"0 {rho!r}" if member.one_sided else repr(rho)
-        lines.append(
-            f'    <spatial name="member{k}" stiffness="{float(member.stiffness)!r}"'
-            f' damping="{float(member.damping)!r}" springlength="{spring}">'
-            f'<site site="site{member.i}"/><site site="site{member.j}"/></spatial>'
-        )
-    lines += ["  </tendon>", "</mujoco>"]
-    return "\n".join(lines)
+    """MJCF of ``structure`` as point masses joined by spatial-tendon springs, RK4 at DT
+    (the library's :func:`tenseg_gym.physics.export.to_mjcf`, no ground, no gravity)."""
+    return to_mjcf(structure, joint=joint, timestep=DT, integrator="RK4")
 
 
 def mujoco_model(structure: tg.Structure, joint: str) -> Any:
@@ -202,6 +168,147 @@ def rollout_runner(mj_model: Any, data: Any, roller: Any) -> Callable[[int], Non
             done += chunk
 
     return run
+
+
+# ---------------------------------------------------------------- contact scene
+CONTACT_STRUCTURE = "superball"
+CONTACT_ROUNDS = 5
+CONTACT_CHECK_TIME = 2.0  # s
+ROLL_SPEED = 1.0  # m/s of the centre of mass in the rolling scene
+
+
+def contact_scene(structure: tg.Structure) -> tuple[tg.TensegrityModel, dict[str, tuple]]:
+    """The model on the ground and the (r0, v0) of the resting and rolling scenes."""
+    model = tg.TensegrityModel(structure, pairs="members", gravity=9.81, ground=tg.Ground())
+    r_rest = tg.find_equilibrium(model)
+    com = model.com(r_rest)
+    height = com[2] - model.ground.height
+    spin = np.array([0.0, ROLL_SPEED / height, 0.0])  # rolling along +x
+    v_roll = np.array([ROLL_SPEED, 0.0, 0.0]) + np.cross(spin, r_rest - com)
+    return model, {"resting": (r_rest, np.zeros_like(r_rest)), "rolling": (r_rest, v_roll)}
+
+
+def build_contact_mjcf(model: tg.TensegrityModel) -> str:
+    """MJCF of the contact scene (:func:`tenseg_gym.physics.export.to_mjcf` with a ground
+    plane): free-joint node bodies with sphere end caps that touch the plane, not each
+    other; MuJoCo's friction is the ground's kinetic coefficient."""
+    ground = model.ground
+    return to_mjcf(
+        model.structure,
+        joint="free",
+        timestep=0.001,
+        integrator="RK4",
+        ground={"friction": ground.kinetic_friction, "height": ground.height},
+        gravity=float(-model.gravity[2]),
+    )
+
+
+def _mujoco_contact_data(mj_model: Any, r0: np.ndarray, v0: np.ndarray) -> Any:
+    data = mujoco.MjData(mj_model)
+    n = r0.shape[0]
+    qpos = data.qpos.reshape(n, 7)
+    qpos[:, :3] = r0
+    qpos[:, 3:] = (1.0, 0.0, 0.0, 0.0)
+    qvel = data.qvel.reshape(n, 6)
+    qvel[:, :3] = v0  # free joint: linear velocity in the world frame first
+    qvel[:, 3:] = 0.0
+    mujoco.mj_forward(mj_model, data)
+    return data
+
+
+def _mujoco_normal_sum(mj_model: Any, data: Any) -> float:
+    force = np.zeros(6)
+    total = 0.0
+    for c in range(data.ncon):
+        mujoco.mj_contactForce(mj_model, data, c, force)
+        total += force[0]  # the normal component, in the contact frame
+    return total
+
+
+def contact_benchmark(min_seconds: float, rounds: int) -> dict[str, Any]:
+    """Steps/s of both on the resting and rolling scenes in interleaved rounds, and the
+    resting-state agreement check."""
+    structure = tg.load_structure(CONTACT_STRUCTURE)
+    model, scenes = contact_scene(structure)
+    mj_model = mujoco.MjModel.from_xml_string(build_contact_mjcf(model))
+    result: dict[str, Any] = {"structure": structure.name, "rounds": rounds, "scenes": {}}
+    for name, (r0, v0) in scenes.items():
+
+        def tenseg_run(n: int, r0=r0, v0=v0) -> None:
+            tg.simulate(model, r0, v0, n * DT, DT, integrator="rk4", record_every=n)
+
+        tenseg_rates, step_rates, rollout_rates = [], [], []
+        with mj_rollout.Rollout(nthread=0) as roller:
+            for _ in range(rounds):
+                tenseg_rates.append(best_rate(tenseg_run, min_seconds, 1, **STEPS))
+                data = _mujoco_contact_data(mj_model, r0, v0)
+                step_rates.append(
+                    best_rate(mj_step_runner(mj_model, data), min_seconds, 1, **STEPS)
+                )
+                data = _mujoco_contact_data(mj_model, r0, v0)
+                run = rollout_runner(mj_model, data, roller)
+                rollout_rates.append(best_rate(run, min_seconds, 1, **STEPS))
+        # per round, the faster of MuJoCo's two ways of stepping
+        mj_rates = np.maximum(step_rates, rollout_rates).tolist()
+        ratios = np.array(tenseg_rates) / np.array(mj_rates)
+        result["scenes"][name] = {
+            "tenseg_steps_per_s": tenseg_rates,
+            "mujoco_mj_step_steps_per_s": step_rates,
+            "mujoco_rollout_steps_per_s": rollout_rates,
+            "mujoco_steps_per_s": mj_rates,
+            "ratios": ratios.tolist(),
+            "ratio_median": float(np.median(ratios)),
+            "ratio_min": float(ratios.min()),
+            "ratio_max": float(ratios.max()),
+            "meets_target": bool(np.median(ratios) >= TARGET_RATIO),
+        }
+    # agreement at rest
+    r0, v0 = scenes["resting"]
+    steps = int(round(CONTACT_CHECK_TIME / DT))
+    traj = tg.simulate(model, r0, v0, CONTACT_CHECK_TIME, DT, record_every=steps)
+    normal, _ = model.contact_forces(traj.r[-1], traj.v[-1], traj.contact_state)
+    data = _mujoco_contact_data(mj_model, r0, v0)
+    for _ in range(steps):
+        mujoco.mj_step(mj_model, data)
+    r_mj = data.xpos[1:].copy()
+    weight = float(model.masses.sum() * 9.81)
+    result["agreement"] = {
+        "weight_N": weight,
+        "tenseg_normal_sum_N": float(normal.sum()),
+        "mujoco_normal_sum_N": _mujoco_normal_sum(mj_model, data),
+        "tenseg_com_height_m": float(model.com(traj.r[-1])[2]),
+        "mujoco_com_height_m": float(model.com(r_mj)[2]),
+        "tenseg_contacts": int(model.in_contact(traj.r[-1]).sum()),
+        "mujoco_contacts": int(data.ncon),
+    }
+    return result
+
+
+def print_contact(result: dict[str, Any]) -> None:
+    print(
+        f"\nContact scene: {result['structure']} on a plane, gravity, RK4 dt = {DT:g} s, "
+        f"{result['rounds']} interleaved rounds"
+    )
+    header = (
+        f"{'scene':<9} {'tenseg steps/s':>15} {'MuJoCo steps/s':>15} {'ratio (min-max)':>22}  >=10x"
+    )
+    print(header)
+    print("-" * len(header))
+    for name, res in result["scenes"].items():
+        spread = f"{res['ratio_median']:.1f}x ({res['ratio_min']:.1f}-{res['ratio_max']:.1f})"
+        print(
+            f"{name:<9} {np.median(res['tenseg_steps_per_s']):>15.0f} "
+            f"{np.median(res['mujoco_steps_per_s']):>15.0f} {spread:>22}  "
+            f"{'yes' if res['meets_target'] else 'NO'}"
+        )
+    a = result["agreement"]
+    print(
+        f"after {CONTACT_CHECK_TIME:g} s at rest: normal force sum tenseg "
+        f"{a['tenseg_normal_sum_N']:.2f} N, "
+        f"MuJoCo {a['mujoco_normal_sum_N']:.2f} N (weight {a['weight_N']:.2f} N); COM height "
+        f"tenseg {a['tenseg_com_height_m']:.4f} m, MuJoCo {a['mujoco_com_height_m']:.4f} m; "
+        f"contacts {a['tenseg_contacts']} / {a['mujoco_contacts']}"
+    )
 
 
 # ----------------------------------------------------------------------- benchmarks
@@ -388,6 +495,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--min-time", type=float, help="seconds per timing run (default 0.5)")
     parser.add_argument("--repeats", type=int, help="timing runs, best taken (default 3)")
+    parser.add_argument(
+        "--contact-only", action="store_true", help="only the contact scene (section 4)"
+    )
     args = parser.parse_args(argv)
     try:
         if args.json:
@@ -428,6 +538,14 @@ def main(argv: list[str] | None = None) -> int:
         "speed": {},
         "correctness": {},
     }
+    if mujoco is not None:
+        rounds = 2 if args.quick else CONTACT_ROUNDS
+        report["contact"] = contact_benchmark(min_seconds, rounds)
+        print_contact(report["contact"])
+    if args.contact_only:
+        if args.json:
+            outputs.write_json(args.json, report, indent=2)
+        return 0
     joints_of = {}
     for name in STRUCTURES:
         structure = tg.load_structure(name)

@@ -11,9 +11,11 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from ..physics.structure import Structure
+from ..sensing.frames import body_frame_rotation
 from ..sensing.sensors import Sensor
 from .rendering import StructureRenderer
 from .task import OBSERVATION_BOUND, ControlView, CostWeights, ShapeTask
+from .vector_estimation import VectorEstimation, body_frame_states, check_observation_options
 
 OBSERVATIONS = ("measurement", "state")
 
@@ -68,6 +70,15 @@ class TensegrityShapeEnv(gym.Env):
     make the cost blind to rigid motion, which internal actuation cannot steer. A 1 cm
     RMS shape error costs 1 per step. A step whose physics diverges costs 100 more
     (and the state is put back to the last finite one before the episode ends).
+    Every step's ``info`` holds the four parts, which sum to the reward (as in
+    Gymnasium's MuJoCo envs): ``reward_shape`` (-1e4 e^2), ``reward_rate``
+    (-1e2 e_rate^2), ``reward_effort`` (-0.1 mean(a^2)) and ``reward_divergence``
+    (-100 or 0).
+
+    No ``reward_threshold`` is registered: the return of a good controller depends on the
+    arguments (sensor and process noise, reset spread, episode length), so no one level
+    means "solved"; compare with the model-based baseline instead (``tenseg eval
+    --policy lqg``, LQR on the EKF's estimate).
 
     ## Starting State
 
@@ -75,6 +86,13 @@ class TensegrityShapeEnv(gym.Env):
     equilibrium: a 0.854 m square) with N(0, reset_noise_scale^2) node displacements
     and N(0, reset_velocity_scale^2) node velocities; rest lengths at their nominal
     values.
+
+    Randomness: ``reset(seed=s)`` seeds ``np_random``; every reset draws from it the
+    episode's Philox key, then the initial state. The node forces of control step k and
+    the reading after it are normals from the Philox4x64-10 counters (j, k, stream, 0)
+    under that key, drawn in compiled code (:mod:`tenseg_gym.physics.philox`); the same
+    seed gives the same episode bit for bit, and copy i of the native vector env seeded
+    s is this env seeded s + i.
 
     ## Episode End
 
@@ -89,7 +107,9 @@ class TensegrityShapeEnv(gym.Env):
 
     ``info``: ``state`` (true x), ``com`` (centre of mass, m), ``node_positions`` (n, dim),
     ``measurement`` (the noisy reading), ``rest_length_change`` (the held command, m),
-    ``shape_error`` (e, m), ``terminated_by`` (None, "collapsed" or "diverged"). For
+    ``shape_error`` (e, m), ``terminated_by`` (None, "collapsed" or "diverged") and, after
+    a step, the reward's parts (see Rewards). ``env.unwrapped.dt`` is the control period
+    in s (``dt``: time per step, ``frame_skip`` physics substeps). For
     estimators and controllers the env offers typed accessors instead: the observation
     itself (in measurement mode, the reading), ``rest_length_change`` (property) and
     ``control_view()`` (model, equilibrium, action scale, initial covariance, cost).
@@ -102,7 +122,11 @@ class TensegrityShapeEnv(gym.Env):
     default: cable lengths, shape-only sensing, on the free structures; the paper's
     delta_12 on x-paper),
     ``observation``, ``dt`` (0.02 s), ``frame_skip`` (10), ``integrator`` ("rk4"),
-    ``damping`` (None: the structure's default), ``gravity`` (0 m/s^2),
+    ``damping`` (None: the structure's default), ``gravity`` (0 m/s^2; a scalar is the
+    magnitude pulling along -z / -y, a vector is taken as given; without ground the
+    structure falls and the reward, a shape error, is blind to the fall), ``ground``
+    (None, or a ``tenseg_gym.Ground``: the structure starts resting on its lowest face,
+    the state includes the centre of mass),
     ``process_noise`` (0.05 N node-force std per substep), ``measurement_noise`` (sensor
     units; default 0.002 for a sensor given by name or None, a Sensor instance's own
     noise otherwise; a suite given by name keeps its members' noise, each in its unit),
@@ -117,6 +141,8 @@ class TensegrityShapeEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+    #: the task this env steps (a subclass may step another, e.g. a locomotion task)
+    task_class = ShapeTask
 
     def __init__(
         self,
@@ -133,18 +159,20 @@ class TensegrityShapeEnv(gym.Env):
                 f"render_mode must be one of {self.metadata['render_modes']} or None, "
                 f"got {render_mode!r}"
             )
-        self.task = ShapeTask(structure, sensor, **task_options)
+        self.task = self.task_class(structure, sensor, **task_options)
         self.observation_mode = observation
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": int(round(1 / self.task.dt))}
         k = self.task.n_controls
         self.action_space = spaces.Box(-1.0, 1.0, (k,), dtype=np.float32)
         size = self.task.dim_y if observation == "measurement" else self.task.dim_x
-        self.observation_space = _observation_box(size)
+        self.observation_space = _observation_box(size + self.task.n_features)
         self._renderer: StructureRenderer | None = None
         self._r = self._v = self._u = None
-        self._step_count = 0
-        self._offsets: np.ndarray | None = None  # (1, p) per-episode reading offsets
+        self._key: np.ndarray | None = None  # (1, 2) uint64 Philox key of the episode's noise
+        self._steps = np.zeros(1, dtype=np.int64)  # control steps taken in the episode
+        self._contact: np.ndarray | None = None  # (1, n, dim + 1) ground contact state
+        self._features = np.zeros((1, self.task.n_features))  # the task entries of obs
         self._held: np.ndarray | None = None  # last sampled reading (multi-rate suites)
         self._ended: tuple[np.ndarray, dict] | None = None  # (obs, info) once terminated
 
@@ -152,13 +180,14 @@ class TensegrityShapeEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=check_seed(seed))
         self._ended = None
-        r, v = self.task.initial_state(self.np_random)
+        r, v, key = self.task.new_episode(self.np_random)
         self._r, self._v = r[None].copy(), v[None].copy()
+        self._contact = self.task.initial_contact_state(self._r)
         self._u = np.zeros((1, self.task.n_controls))
-        self._step_count = 0
-        self._offsets = self.task.draw_offsets([self.np_random])
+        self._key, self._steps = key[None], np.zeros(1, dtype=np.int64)
+        self._features = self.task.episode_features(self.np_random)[None]
         self._held = None
-        y = self._measure()
+        y = self.task.measure(self._r, self._v, self._key, self._steps, u=self._u)[0]
         obs, info = self._observe(y, None, float(self.task.shape_errors(self._r, self._v)[0][0]))
         if self.render_mode == "human":
             self.render()
@@ -172,14 +201,20 @@ class TensegrityShapeEnv(gym.Env):
             # the episode is over: it stays over (same observation, no reward) until reset
             gym.logger.warn("step() called after the episode terminated: call reset()")
             obs, info = self._ended
-            return obs.copy(), 0.0, True, False, dict(info)
+            ended = {**info, **dict.fromkeys(self.task.step_info_keys, 0.0)}
+            return obs.copy(), 0.0, True, False, ended
         task = self.task
+        u_before = self._u
         self._u = task.command(action[None], self._u)
-        forces = task.process_forces([self.np_random])
-        status, reward, error = task.transition(self._r, self._v, self._u, action[None], forces)
-        self._step_count += 1
-        y = self._measure()
+        forces = task.process_forces(self._key, self._steps)
+        status, reward, error, terms = task.transition(
+            self._r, self._v, self._u, action[None], forces, self._contact,
+            features=self._features, u_before=u_before,
+        )  # fmt: skip
+        self._steps += 1
+        y = task.measure(self._r, self._v, self._key, self._steps, u=self._u)[0]
         obs, info = self._observe(y, status[0], float(error[0]))
+        info.update({name: float(value[0]) for name, value in terms.items()})
         if status[0] is not None:
             self._ended = (obs.copy(), dict(info))
         if self.render_mode == "human":
@@ -209,10 +244,22 @@ class TensegrityShapeEnv(gym.Env):
         return state
 
     # ------------------------------------------------------- public accessors
+    @property
+    def dt(self) -> float:
+        """s, the control period: time between two steps (``frame_skip`` physics
+        substeps), as Gymnasium's MuJoCo envs define ``dt``."""
+        return self.task.dt
+
     def control_view(self) -> ControlView:
         """What a controller or estimator may know of this env (:class:`ControlView`:
         the sampled system, equilibrium, action scale, initial covariance, cost)."""
         return self.task.control_view()
+
+    @property
+    def task_features(self) -> np.ndarray:
+        """(c,) the episode's task entries that end every observation (none for shape
+        regulation; the goal direction for locomotion)."""
+        return self._features[0].copy()
 
     @property
     def rest_length_change(self) -> np.ndarray:
@@ -221,13 +268,6 @@ class TensegrityShapeEnv(gym.Env):
         if self._u is None:
             raise RuntimeError("call reset() first")
         return self._u[0].copy()
-
-    def _measure(self) -> np.ndarray:
-        """The reading (p,) of this step: NaN where a suite's member is not sampled."""
-        steps = np.array([self._step_count])
-        return self.task.measure(
-            self._r, self._v, [self.np_random], u=self._u, steps=steps, offsets=self._offsets
-        )[0]
 
     def _observe(self, y: np.ndarray, status: str | None, shape_error: float):
         r = self._r[0]
@@ -249,7 +289,8 @@ class TensegrityShapeEnv(gym.Env):
             self._held = obs.copy()
         else:
             obs = x
-        return np.asarray(obs, dtype=np.float64).copy(), info
+        obs = np.concatenate([np.asarray(obs, dtype=np.float64), self._features[0]])
+        return obs, info
 
 
 def _observation_box(size: int) -> spaces.Box:
@@ -283,12 +324,30 @@ def check_action(action, shape: tuple[int, ...]) -> np.ndarray:
 class TensegrityShapeVectorEnv(VectorEnv):
     """``num_envs`` copies of :class:`TensegrityShapeEnv` stepped in one kernel call.
 
-    Same arguments as the single env plus ``num_envs`` and ``max_episode_steps``.
-    Copy i reset with ``seed`` gets ``seed + i`` and then evolves exactly as a single
-    env reset with that seed (same random streams, same physics code). Gymnasium 1.x
-    next-step autoreset: the step after an episode ends resets that copy, returns its
-    first observation with reward 0 and ignores its action. ``info`` holds arrays
-    (num_envs, ...) with ``_key`` masks, as SyncVectorEnv gives them.
+    Same arguments as the single env made by ``gym.make`` (including ``estimator``,
+    ``include_covariance``, ``estimator_options`` and ``frame`` of
+    :func:`tenseg_gym.envs.make.make_shape_env`) plus ``num_envs`` and
+    ``max_episode_steps``. Copy i reset with ``seed`` gets ``seed + i`` and then evolves
+    exactly as a single env reset with that seed (same random streams, same physics
+    code), bit for bit: observations, rewards, flags and infos. With ``estimator=`` all
+    copies' filters advance in compiled batch calls (``estimators.batch``; the UKF runs
+    one filter per copy) and each copy's estimate equals that of a single env with the
+    :class:`~tenseg_gym.envs.wrappers.EstimatorWrapper`; ``frame="body"`` rotates state
+    observations as :class:`~tenseg_gym.envs.wrappers.BodyFrameObservation` does.
+    A sensor suite reads as in the single env (same Philox key and step counter: held
+    readings in the observation, NaN for unsampled ones in ``info["measurement"]``); an
+    estimator on a sensor that reads the held control (an accelerometer: ``"imu"``,
+    ``"imu+uwb"``) is refused here (ValueError) until the batched filters carry a
+    control per copy in h. Gymnasium 1.x next-step autoreset by default: the step after
+    an episode ends resets that copy, returns its first observation with reward 0 and
+    ignores its action;
+    ``autoreset_mode=AutoresetMode.SAME_STEP`` resets it in the step that ended it
+    (its last observation in ``info["final_obs"]``, as Gymnasium's same-step mode, and
+    what stable-baselines3 expects: ``agents.native_vec_env``). ``info`` holds
+    arrays (num_envs, ...) with ``_key`` masks, as SyncVectorEnv gives them (with an
+    estimator also ``estimate`` and ``covariance``; after a step also the reward's parts,
+    ``reward_shape`` ... ``reward_divergence``, 0 for a copy that was reset, which sum
+    to the rewards). ``dt``: the control period, s.
     """
 
     metadata = {
@@ -296,6 +355,8 @@ class TensegrityShapeVectorEnv(VectorEnv):
         "render_fps": 50,
         "autoreset_mode": AutoresetMode.NEXT_STEP,
     }
+    #: the task the copies step (as for the single env)
+    task_class = ShapeTask
 
     def __init__(
         self,
@@ -305,40 +366,82 @@ class TensegrityShapeVectorEnv(VectorEnv):
         observation: str = "measurement",
         max_episode_steps: int | None = None,
         render_mode: str | None = None,
+        estimator: str | None = None,
+        include_covariance: bool = False,
+        estimator_options: dict | None = None,
+        frame: str = "world",
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         **task_options: Any,
     ) -> None:
+        try:
+            autoreset_mode = AutoresetMode(autoreset_mode)
+        except ValueError:
+            raise ValueError(
+                f"autoreset_mode must be 'NextStep' or 'SameStep', got {autoreset_mode!r}"
+            ) from None
+        if autoreset_mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
+            raise ValueError(f"autoreset_mode must be NEXT_STEP or SAME_STEP, got {autoreset_mode}")
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer):
+            raise TypeError(f"num_envs must be a whole number >= 1, got {num_envs!r}")
         if int(num_envs) < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs!r}")
         if observation not in OBSERVATIONS:
             raise ValueError(f"observation must be one of {OBSERVATIONS}, got {observation!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be 'rgb_array' or None, got {render_mode!r}")
-        if task_options.pop("estimator", None) is not None:
-            raise ValueError("the native vector env takes no estimator; wrap single envs")
-        if task_options.pop("frame", "world") != "world":
-            raise ValueError(
-                "the native vector env gives world-frame observations; for frame='body' "
-                "wrap single envs"
-            )
+        check_observation_options(
+            observation, estimator, include_covariance, estimator_options, frame
+        )
         self.num_envs = int(num_envs)
-        self.task = ShapeTask(structure, sensor, **task_options)
+        self.task = self.task_class(structure, sensor, **task_options)
+        if estimator is not None and getattr(self.task.sensor, "uses_control", False):
+            # the copies' filters share one sampled system, whose measurement function
+            # reads under one held control (TensegritySystem.held_control): per-copy
+            # controls would give each copy another copy's h
+            raise ValueError(
+                f"estimator={estimator!r} with sensor {self.task.sensor!r}: the native vector "
+                "env cannot yet run estimators on a sensor that reads the held control (an "
+                "accelerometer, e.g. 'imu', 'imu+uwb'); use gym.make with the "
+                "EstimatorWrapper per copy (SyncVectorEnv), or no estimator"
+            )
         self.observation_mode = observation
         self.max_episode_steps = max_episode_steps
         self.render_mode = render_mode
+        self.frame = frame
+        self._view = self.task.control_view() if estimator or frame == "body" else None
+        self.estimation: VectorEstimation | None = None
+        if estimator is not None:
+            self.estimation = VectorEstimation(
+                self._view, self.num_envs, estimator, include_covariance, estimator_options
+            )
         k = self.task.n_controls
         self.single_action_space = spaces.Box(-1.0, 1.0, (k,), dtype=np.float32)
-        size = self.task.dim_y if observation == "measurement" else self.task.dim_x
-        self.single_observation_space = _observation_box(size)
+        if self.estimation is not None:
+            size = self.estimation.size
+        else:
+            size = self.task.dim_y if observation == "measurement" else self.task.dim_x
+        self.single_observation_space = _observation_box(size + self.task.n_features)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
-        self.metadata = {**self.metadata, "render_fps": int(round(1 / self.task.dt))}
+        self.metadata = {
+            **self.metadata,
+            "render_fps": int(round(1 / self.task.dt)),
+            "autoreset_mode": autoreset_mode,
+        }
         n, dim = self.task.model.n_nodes, self.task.model.dim
         self._r = np.zeros((self.num_envs, n, dim))
         self._v = np.zeros((self.num_envs, n, dim))
+        self._contact = np.zeros((self.num_envs, n, dim + 1))
         self._u = np.zeros((self.num_envs, k))
         self._y = np.zeros((self.num_envs, self.task.dim_y))
-        self._steps = np.zeros(self.num_envs, dtype=np.int64)
+        #: the observed readings: the last sample of each (multi-rate suites; NaN in _y)
+        self._held = np.zeros((self.num_envs, self.task.dim_y))
+        self._keys = np.zeros((self.num_envs, 2), dtype=np.uint64)  # Philox key per copy
+        self._steps = np.zeros(self.num_envs, dtype=np.int64)  # control steps per episode
+        self._errors = np.zeros(self.num_envs)  # shape error of the current state, m
+        self._features = np.zeros((self.num_envs, self.task.n_features))  # task entries
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
+        self._all = np.arange(self.num_envs)
         self._rngs: list[np.random.Generator] = []
         self._renderer: StructureRenderer | None = None
 
@@ -353,10 +456,12 @@ class TensegrityShapeVectorEnv(VectorEnv):
                 raise ValueError(f"seed list must have {self.num_envs} entries, got {len(seeds)}")
         if seed is not None or not self._rngs:
             self._rngs = [gym.utils.seeding.np_random(s)[0] for s in seeds]
-        for i in range(self.num_envs):
-            self._reset_copy(i)
+        self._reset_copies(self._all)
+        if self.estimation is not None:
+            self.estimation.reset(self._all)
+            self.estimation.update(self._all, self._y)
         self._autoreset[:] = False
-        return self._observations(), self._infos([None] * self.num_envs)
+        return self._observe(np.array([None] * self.num_envs, dtype=object))
 
     def step(self, actions):
         if not self._rngs:
@@ -364,29 +469,72 @@ class TensegrityShapeVectorEnv(VectorEnv):
         actions = check_action(actions, self.action_space.shape)
         task = self.task
         rewards = np.zeros(self.num_envs)
-        terminated = np.zeros(self.num_envs, dtype=bool)
-        truncated = np.zeros(self.num_envs, dtype=bool)
-        stepping = ~self._autoreset
-        for i in np.flatnonzero(self._autoreset):
-            self._reset_copy(i)
-        idx = np.flatnonzero(stepping)
-        status: list[str | None] = [None] * self.num_envs
-        if idx.size:
+        terms = {name: np.zeros(self.num_envs) for name in task.step_info_keys}
+        status = np.array([None] * self.num_envs, dtype=object)
+        starting = np.flatnonzero(self._autoreset)
+        idx = np.flatnonzero(~self._autoreset)
+        if starting.size:
+            self._reset_copies(starting)
+        if idx.size == self.num_envs:  # no autoreset: whole arrays, no gathers
+            u_before = self._u
+            self._u = task.command(actions, self._u)
+            forces = task.process_forces(self._keys, self._steps)
+            step_status, rewards, self._errors, terms = task.transition(
+                self._r, self._v, self._u, actions, forces, self._contact,
+                features=self._features, u_before=u_before,
+            )  # fmt: skip
+            self._steps += 1
+            self._y = task.measure(self._r, self._v, self._keys, self._steps, u=self._u)
+            self._hold(self._all)
+            status[:] = step_status
+        elif idx.size:
+            u_before = self._u[idx]
             self._u[idx] = task.command(actions[idx], self._u[idx])
-            rngs = [self._rngs[i] for i in idx]
-            forces = task.process_forces(rngs)
-            r, v = self._r[idx], self._v[idx]
-            step_status, rewards[idx], _ = task.transition(r, v, self._u[idx], actions[idx], forces)
-            self._r[idx], self._v[idx] = r, v
-            self._y[idx] = task.measure(r, v, rngs, u=self._u[idx])
-            for pos, i in enumerate(idx):
-                status[i] = step_status[pos]
-                self._steps[i] += 1
-                terminated[i] = step_status[pos] is not None
-                if self.max_episode_steps is not None and not terminated[i]:
-                    truncated[i] = self._steps[i] >= self.max_episode_steps
-        self._autoreset = terminated | truncated
-        return self._observations(), rewards, terminated, truncated, self._infos(status)
+            forces = task.process_forces(self._keys[idx], self._steps[idx])
+            r, v, contact = self._r[idx], self._v[idx], self._contact[idx]
+            step_status, rewards[idx], self._errors[idx], step_terms = task.transition(
+                r, v, self._u[idx], actions[idx], forces, contact,
+                features=self._features[idx], u_before=u_before,
+            )  # fmt: skip
+            for name, values in step_terms.items():
+                terms[name][idx] = values
+            self._r[idx], self._v[idx], self._contact[idx] = r, v, contact
+            self._steps[idx] += 1
+            self._y[idx] = task.measure(r, v, self._keys[idx], self._steps[idx], u=self._u[idx])
+            self._hold(idx)
+            status[idx] = step_status
+        if self.estimation is not None:
+            if starting.size:
+                self.estimation.reset(starting)
+            if idx.size:
+                self.estimation.predict(idx, self._u[idx])
+            self.estimation.update(self._all, self._y)
+        terminated = status != None  # noqa: E711  (elementwise on an object array)
+        truncated = np.zeros(self.num_envs, dtype=bool)
+        if self.max_episode_steps is not None:
+            truncated = ~terminated & (self._steps >= self.max_episode_steps)
+            truncated[starting] = False
+        done = terminated | truncated
+        obs, infos = self._observe(status, terms)
+        if self.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP and done.any():
+            ended = np.flatnonzero(done)  # reset now; the last observation goes to info
+            final_obs = np.full(self.num_envs, None, dtype=object)
+            for i in ended:
+                final_obs[i] = obs[i]
+            self._reset_copies(ended)
+            if self.estimation is not None:
+                self.estimation.reset(ended)
+                self.estimation.update(ended, self._y[ended])
+            obs, infos = self._observe(np.array([None] * self.num_envs, dtype=object), terms)
+            infos["final_obs"], infos["_final_obs"] = final_obs, done.copy()
+            done[:] = False
+        self._autoreset = done
+        return obs, rewards, terminated, truncated, infos
+
+    @property
+    def dt(self) -> float:
+        """s, the control period of every copy (see :attr:`TensegrityShapeEnv.dt`)."""
+        return self.task.dt
 
     def render(self):
         if self.render_mode != "rgb_array":
@@ -400,33 +548,66 @@ class TensegrityShapeVectorEnv(VectorEnv):
             self._renderer.close()
             self._renderer = None
 
-    def _reset_copy(self, i: int) -> None:
-        rng = self._rngs[i]
-        r, v = self.task.initial_state(rng)
-        self._r[i], self._v[i] = r, v
-        self._u[i] = 0.0
-        self._y[i] = self.task.measure(r[None], v[None], [rng])[0]
-        self._steps[i] = 0
+    def _hold(self, idx: np.ndarray) -> None:
+        """Observe the new readings of copies idx, each unsampled one (NaN) as its last
+        sample (zero before the first), as the single env does."""
+        y = self._y[idx]
+        self._held[idx] = np.where(np.isnan(y), self._held[idx], y)
 
-    def _observations(self) -> np.ndarray:
-        if self.observation_mode == "measurement":
-            return self._y.copy()
-        return self.task.states(self._r, self._v)
+    def _reset_copies(self, idx: np.ndarray) -> None:
+        """New episodes for copies idx: key and initial state from each copy's np_random,
+        as :meth:`TensegrityShapeEnv.reset` draws them, then the task entries and the first
+        readings."""
+        for i in idx:
+            r, v, key = self.task.new_episode(self._rngs[i])
+            self._r[i], self._v[i], self._keys[i] = r, v, key
+            self._contact[i] = self.task.model.initial_contact_state(r)
+            self._features[i] = self.task.episode_features(self._rngs[i])
+        self._u[idx] = 0.0
+        self._steps[idx] = 0
+        r, v = self._r[idx], self._v[idx]
+        self._y[idx] = self.task.measure(r, v, self._keys[idx], self._steps[idx], u=self._u[idx])
+        self._held[idx] = 0.0  # nothing sampled yet in the new episodes
+        self._hold(idx)
+        self._errors[idx] = self.task.shape_errors(r, v)[0]
 
-    def _infos(self, status: list[str | None]) -> dict[str, Any]:
+    def _observe(
+        self, status: np.ndarray, terms: dict[str, np.ndarray] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         model = self.task.model
+        states = self.task.states(self._r, self._v)
         info = {
-            "state": self.task.states(self._r, self._v),
+            "state": states,
             "com": model.com(self._r),
             "node_positions": self._r.copy(),
             "measurement": self._y.copy(),
             "rest_length_change": self._u.copy(),
-            "shape_error": self.task.shape_errors(self._r, self._v)[0],
-            "terminated_by": np.array(status, dtype=object),
+            "shape_error": self._errors.copy(),
+            "terminated_by": status,
+            **(terms or {}),  # step only: the reward's parts (0 for a copy just reset)
         }
+        if self.estimation is not None:
+            obs, info["estimate"], covariance = self.estimation.observe()
+            info["covariance"] = (
+                np.full(self.num_envs, None, dtype=object) if covariance is None else covariance
+            )
+        elif self.observation_mode == "measurement":
+            obs = self._held.copy()  # info["measurement"] keeps the NaN of unsampled readings
+        else:
+            obs = states.copy()
+        features = self._features
+        if self.frame == "body":
+            if self.task.n_features:  # turned with the state (BodyFrameObservation)
+                view = self._view
+                features = np.array([
+                    self.task.rotate_features(f, body_frame_rotation(view.system, x, view.r_eq))
+                    for x, f in zip(obs, features, strict=True)
+                ])  # fmt: skip
+            obs = body_frame_states(self._view, obs)
+        obs = np.concatenate([obs, features], axis=1)
         mask = np.ones(self.num_envs, dtype=bool)
         info.update({f"_{key}": mask.copy() for key in list(info)})
-        return info
+        return obs, info
 
 
 __all__ = [

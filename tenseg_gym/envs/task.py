@@ -16,14 +16,16 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from ..physics.contact import Ground
 from ..physics.equilibrium import find_equilibrium
 from ..physics.library import load_structure
 from ..physics.model import TensegrityModel
+from ..physics.philox import READINGS, draw_key, scaled_normals_batch
 from ..physics.stability import STABILITY_LIMIT, max_stable_step
 from ..physics.structure import Structure
 from ..sensing.rollout import process_forces
 from ..sensing.sensors import CableLengthSensor, NodeDistanceSensor, Sensor, make_sensor
-from ..sensing.suite import SensorSuite
+from ..sensing.suite import SensorSuite, as_suite
 from ..sensing.system import TensegritySystem
 
 #: sensor units (m); noise of the sensors the env builds itself
@@ -53,8 +55,14 @@ class CostWeights:
     divergence: float = 100.0
 
 
+#: the reward's parts, in ``info`` of every step (each <= 0; they sum to the reward):
+#: shape error, distance rates, effort (action), divergence penalty
+REWARD_TERMS = ("reward_shape", "reward_rate", "reward_effort", "reward_divergence")
+
 OK, COLLAPSED, DIVERGED = 0, 1, 2
-_STATUS_NAMES = (None, "collapsed", "diverged")
+#: status code -> the name in info["terminated_by"]
+STATUS_NAMES = (None, "collapsed", "diverged")
+_ZERO = np.zeros(1)  # the offset of sensor noise (it is added to the values after)
 
 
 @njit(cache=True)
@@ -135,6 +143,7 @@ class ControlView:
     dt, substeps, sensor, noise, the maps between x and node positions); ``x_eq``
     (dim_x,) the equilibrium state; ``r_eq`` (n, dim) its node positions, m;
     ``max_change`` (k,) m, the rest-length change that action 1 asks for;
+    ``max_rate_step`` (k,) m, the most the command moves towards it in one step;
     ``initial_covariance`` (dim_x, dim_x), the covariance of the reset state about
     x_eq; ``state_cost`` (dim_x, dim_x) and ``control_cost`` (k, k, for u in m), the
     reward's quadratic cost linearised at equilibrium.
@@ -144,9 +153,19 @@ class ControlView:
     x_eq: np.ndarray
     r_eq: np.ndarray
     max_change: np.ndarray
+    max_rate_step: np.ndarray
     initial_covariance: np.ndarray
     state_cost: np.ndarray
     control_cost: np.ndarray
+
+
+def rate_limited_command(
+    action: np.ndarray, u: np.ndarray, max_change: np.ndarray, max_rate_step: np.ndarray
+) -> np.ndarray:
+    """The env's command rule: rest-length changes (..., k) m moved from u (..., k) m
+    towards clip(action, -1, 1) * max_change (k,) m by at most max_rate_step (k,) m."""
+    target = np.clip(action, -1.0, 1.0) * max_change
+    return u + np.clip(target - u, -max_rate_step, max_rate_step)
 
 
 def default_sensor(structure: Structure) -> Sensor:
@@ -170,7 +189,8 @@ class ShapeTask:
         frame_skip: int = 10,
         integrator: str = "rk4",
         damping: str | None = None,
-        gravity: float = 0.0,
+        gravity: float | np.ndarray | None = 0.0,
+        ground: Ground | None = None,
         process_noise: float = 0.05,
         measurement_noise: float | None = None,
         reset_noise_scale: float = 0.02,
@@ -220,7 +240,13 @@ class ShapeTask:
         if measurement_noise is not None:
             sensor = _with_noise(sensor, measurement_noise)
         self.structure = structure
-        self.model = TensegrityModel(structure, damping=damping, gravity=gravity or None)
+        no_gravity = gravity is None or (np.ndim(gravity) == 0 and gravity == 0)
+        self.model = TensegrityModel(
+            structure, damping=damping, gravity=None if no_gravity else gravity, ground=ground
+        )
+        #: free fall (gravity, no ground): the status checks use motion relative to the
+        #: centre of mass, so the fall itself never ends an episode
+        self.falls = self.model.ground is None and bool(np.any(self.model.gravity))
         if integrator in STABILITY_LIMIT and dt / frame_skip > max_stable_step(
             self.model, integrator
         ):
@@ -233,6 +259,9 @@ class ShapeTask:
         if self.model.n_controls == 0:
             raise ValueError(f"structure '{structure.name}' has no actuated members")
         self.sensor = sensor
+        #: how the sensor is read (:func:`~tenseg_gym.sensing.suite.as_suite`): None for
+        #: a plain sensor (value + white noise)
+        self._suite = as_suite(sensor, self.model)
         self.dt = float(dt)
         self.frame_skip = int(frame_skip)
         self.process_noise = float(process_noise)
@@ -264,15 +293,50 @@ class ShapeTask:
         self.n_controls = model.n_controls
         self.dim_y = sensor.dim(model)
         self.sensor_std = sensor.std(model)
+        self._sensor_scale = np.ascontiguousarray(
+            np.broadcast_to(self.sensor_std, (self.dim_y,)), dtype=np.float64
+        )
         self.dim_x = self.system.dim_x
 
     # ------------------------------------------------------------- episodes
+    def new_episode(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(r, v, key) of a new episode: the Philox key (2,) uint64 of its noise
+        (:func:`tenseg_gym.physics.philox.draw_key`), then :meth:`initial_state`, both
+        drawn from ``rng`` (the env's ``np_random``), in that order."""
+        key = draw_key(rng)
+        r, v = self.initial_state(rng)
+        return r, v, key
+
     def initial_state(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """(r, v) (n, dim): the equilibrium with Gaussian node displacements and velocities."""
+        """(r, v) (n, dim): the equilibrium with Gaussian node displacements and velocities
+        (with ground, lifted so that no node starts deeper than at equilibrium)."""
         shape = self.r_eq.shape
         r = self.r_eq + self.reset_noise_scale * rng.standard_normal(shape)
         v = self.reset_velocity_scale * rng.standard_normal(shape)
+        if self.model.ground is not None:
+            extra = self.model.penetration(r) - np.maximum(self.model.penetration(self.r_eq), 0)
+            r[:, -1] += max(0.0, float(extra.max()))
         return r, v
+
+    #: number of task entries at the end of every observation (see :meth:`episode_features`)
+    n_features = 0
+    #: the per-step figures :meth:`transition` returns with the reward (into ``info``)
+    step_info_keys = REWARD_TERMS
+
+    def episode_features(self, rng: np.random.Generator) -> np.ndarray:
+        """(n_features,) the task entries of a new episode (drawn from ``rng`` when the
+        task samples them), appended to every observation of the episode. Shape
+        regulation has none and draws nothing."""
+        return np.zeros(0)
+
+    def rotate_features(self, features: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+        """``features`` (n_features,) seen from a frame rotated by ``rotation`` (dim, dim):
+        how ``frame="body"`` turns them (nothing to turn here)."""
+        return features
+
+    def initial_contact_state(self, r: np.ndarray) -> np.ndarray:
+        """(B, n, dim + 1) contact states of B configurations r (B, n, dim)."""
+        return np.stack([self.model.initial_contact_state(rb) for rb in r])
 
     def initial_covariance(self) -> np.ndarray:
         """(dim_x, dim_x) covariance of the initial state about x_eq (for estimators)."""
@@ -286,91 +350,126 @@ class ShapeTask:
             x_eq=self.x_eq.copy(),
             r_eq=self.r_eq.copy(),
             max_change=self.max_change.copy(),
+            max_rate_step=self.max_rate_step.copy(),
             initial_covariance=self.initial_covariance(),
             state_cost=state_cost,
             control_cost=control_cost,
         )
 
     def command(self, action: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """New rest-length changes (B, k) m: towards action * max_change, rate-limited."""
-        target = np.clip(action, -1.0, 1.0) * self.max_change
-        return u + np.clip(target - u, -self.max_rate_step, self.max_rate_step)
+        """New rest-length changes (B, k) m: :func:`rate_limited_command`."""
+        return rate_limited_command(action, u, self.max_change, self.max_rate_step)
 
-    def process_forces(self, rngs: list[np.random.Generator]) -> np.ndarray:
-        """(B, frame_skip, n, dim) node forces in N, copy b drawing from rngs[b]
-        (:func:`tenseg_gym.rollout.process_forces`)."""
-        return process_forces(self.system, rngs)
+    def process_forces(self, keys: np.ndarray, steps: np.ndarray) -> np.ndarray:
+        """(B, frame_skip, n, dim) node forces in N over control step ``steps[b]`` (B,) of
+        the episode of copy b, whose noise key is ``keys[b]`` ((B, 2) uint64)
+        (:func:`tenseg_gym.sensing.rollout.process_forces`)."""
+        return process_forces(self.system, keys, steps)
 
-    def advance(self, r: np.ndarray, v: np.ndarray, u: np.ndarray, forces: np.ndarray) -> None:
+    def advance(
+        self,
+        r: np.ndarray,
+        v: np.ndarray,
+        u: np.ndarray,
+        forces: np.ndarray,
+        contact_state: np.ndarray | None = None,
+    ) -> None:
         """Step r, v (B, n, dim) in place over one control step.
 
-        u (B, k) rest-length changes in m; forces (B, frame_skip, n, dim) node forces in N.
+        u (B, k) rest-length changes in m; forces (B, frame_skip, n, dim) node forces in N;
+        contact_state (B, n, dim + 1), advanced in place (needed with ground).
         """
         self.model.step_batch(
             r, v, u, self.system.physics_dt, substeps=self.frame_skip, forces=forces,
             integrator=self.system.integrator, parallel=r.shape[0] >= PARALLEL_BATCH,
+            contact_state=contact_state,
         )  # fmt: skip
 
     def transition(
-        self, r: np.ndarray, v: np.ndarray, u: np.ndarray, action: np.ndarray, forces: np.ndarray
-    ) -> tuple[list[str | None], np.ndarray, np.ndarray]:
+        self,
+        r: np.ndarray,
+        v: np.ndarray,
+        u: np.ndarray,
+        action: np.ndarray,
+        forces: np.ndarray,
+        contact_state: np.ndarray | None = None,
+        features: np.ndarray | None = None,
+        u_before: np.ndarray | None = None,
+    ) -> tuple[list[str | None], np.ndarray, np.ndarray, dict[str, np.ndarray]]:
         """One control step of B copies in place: :meth:`advance`, then status, reward and
-        shape error from one :func:`evaluate_batch` pass.
+        shape error from one :func:`evaluate_batch` pass. ``contact_state``
+        (B, n, dim + 1): the copies' ground contact states, advanced in place;
+        ``features`` (B, n_features): the copies' task entries and ``u_before`` (B, k) m
+        the rest-length changes before this step's command (both unused by shape
+        regulation).
 
         A copy whose physics diverged is put back to its state before the step, so that
         nothing non-finite ever leaves the task. Returns (status list, reward (B,),
-        e_rms (B,) m).
+        e_rms (B,) m, reward terms): the terms are :data:`REWARD_TERMS` -> (B,), each
+        minus one weighted part of the cost, and reward is exactly their sum.
         """
+        codes, e, e_rate = self.advance_checked(r, v, u, forces, contact_state)
+        w = self.cost
+        effort = np.mean(np.clip(action, -1.0, 1.0) ** 2, axis=-1)
+        diverged = codes == DIVERGED
+        terms = {
+            "reward_shape": -(w.shape * e**2),
+            "reward_rate": -(w.rate * e_rate**2),
+            "reward_effort": -(w.effort * effort),
+            "reward_divergence": -(w.divergence * diverged),
+        }
+        reward = sum(terms.values())  # = -(cost), summed in the order of the terms
+        return [STATUS_NAMES[c] for c in codes], reward, e, terms
+
+    def advance_checked(
+        self,
+        r: np.ndarray,
+        v: np.ndarray,
+        u: np.ndarray,
+        forces: np.ndarray,
+        contact_state: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`advance` B copies in place, then judge them in one :func:`evaluate_batch`
+        pass: (status codes (B,), e_rms (B,) m, e_rate_rms (B,) m/s). A copy whose physics
+        diverged is put back to its state before the step (contact state included), so
+        that nothing non-finite ever leaves the task."""
         r_before, v_before = r.copy(), v.copy()
-        self.advance(r, v, u, forces)
+        c_before = None if contact_state is None else contact_state.copy()
+        self.advance(r, v, u, forces, contact_state)
         e, e_rate, codes = self.evaluate(r, v)
         diverged = codes == DIVERGED
         for b in np.flatnonzero(diverged):
             r[b], v[b] = r_before[b], v_before[b]
+            if contact_state is not None:
+                contact_state[b] = c_before[b]
         if diverged.any():
             e, e_rate, _ = self.evaluate(r, v)
-        w = self.cost
-        effort = np.mean(np.clip(action, -1.0, 1.0) ** 2, axis=-1)
-        reward = -(
-            w.shape * e**2 + w.rate * e_rate**2 + w.effort * effort + w.divergence * diverged
-        )
-        return [_STATUS_NAMES[c] for c in codes], reward, e
-
-    def draw_offsets(self, rngs: list[np.random.Generator]) -> np.ndarray | None:
-        """(B, p) constant per-episode reading offsets (gyroscope biases) of a sensor
-        suite, copy b drawing from rngs[b]; None for a sensor without any."""
-        if not isinstance(self.sensor, SensorSuite):
-            return None
-        return np.array([self.sensor.draw_offset(self.model, rng) for rng in rngs])
+        return codes, e, e_rate
 
     def measure(
         self,
         r: np.ndarray,
         v: np.ndarray,
-        rngs: list[np.random.Generator],
+        keys: np.ndarray,
+        steps: np.ndarray,
         u: np.ndarray | None = None,
-        steps: np.ndarray | None = None,
-        offsets: np.ndarray | None = None,
     ) -> np.ndarray:
-        """(B, p) noisy readings of r, v (B, n, dim), copy b drawing from rngs[b].
+        """(B, p) noisy readings of r, v (B, n, dim) after control step ``steps[b]`` (0 at
+        reset) of the episode of copy b, whose noise key is ``keys[b]`` ((B, 2) uint64):
+        the sensor's values plus N(0, sensor_std^2) from the counter-based generator.
 
-        A :class:`SensorSuite` reads copy b under the held control u[b] (B, k) (m), at
-        episode step steps[b] (NaN for a member not sampled then), plus offsets[b] (B, p).
+        A :class:`SensorSuite` (or a sensor that needs more than white noise: an
+        accelerometer, a biased gyroscope, ranges with outliers) is read by
+        :meth:`SensorSuite.read` from the same key and step: copy b under the held
+        rest-length command u[b] ((B, k) m; None: zeros), with its episode's offsets,
+        NaN for a member not sampled at that step.
         """
-        if isinstance(self.sensor, SensorSuite):
-            return np.array([
-                self.sensor.measure(
-                    self.model, r[b], v[b], rng, u=None if u is None else u[b],
-                    step=None if steps is None else int(steps[b]), dt=self.dt,
-                    offset=None if offsets is None else offsets[b],
-                )
-                for b, rng in enumerate(rngs)
-            ])  # fmt: skip
+        if self._suite is not None:
+            return self._suite.read(self.model, r, v, keys, steps, self.dt, u=u)
         values = self.sensor.value(self.model, r, v)
         noise = np.empty(values.shape)
-        for b, rng in enumerate(rngs):
-            rng.standard_normal(out=noise[b])
-        return values + self.sensor_std * noise
+        scaled_normals_batch(keys, steps, READINGS, _ZERO, self._sensor_scale, noise)
+        return values + noise
 
     # ------------------------------------------------------------------ cost
     def _distances(self, r: np.ndarray) -> np.ndarray:
@@ -378,6 +477,9 @@ class ShapeTask:
 
     def evaluate(self, r: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(e (B,) m, e_rate (B,) m/s, status codes (B,)) of r, v (B, n, dim)."""
+        if self.falls:  # judge the motion in the falling frame of the centre of mass
+            r = r - self.model.com(r)[:, None, :]
+            v = v - self.model.com(v)[:, None, :]
         return evaluate_batch(
             r, v, self.pair_i, self.pair_j, self.distance_eq, self.model.pi, self.model.pj,
             self.member_length_eq, self.collapse_ratio, self.max_speed, POSITION_LIMIT,

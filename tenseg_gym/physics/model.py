@@ -21,11 +21,14 @@ positive: a u with rest + u <= 0 is refused (ValueError naming the member).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Literal
 
 import numpy as np
+import scipy.sparse
 
 from . import kernel
+from .contact import Ground
 from .coordinates import (
     Basis,
     Ordering,
@@ -36,11 +39,27 @@ from .coordinates import (
     node_distance_matrix,
     pair_list,
     relative_coordinates,
+    sparse_node_distance_matrix,
     unflatten,
 )
 from .structure import Structure
 
 Damping = Literal["axial", "vector"]
+
+#: the dense maps of a model, built on first use (see ``TensegrityModel.map_cost``)
+DENSE_MAPS = (
+    "D",
+    "N",
+    "position_map",
+    "z_map",
+    "member_to_node",
+    "member_map",
+    "dynamics_map",
+    "force_map",
+)
+#: pairs="all" is refused above this many nodes: its n(n-1)/2 pairs make D and N
+#: quadratic in nodes (at 300 nodes a dense N already takes ~1 GB)
+ALL_PAIRS_MAX_NODES = 300
 
 
 @dataclass(frozen=True)
@@ -74,17 +93,32 @@ class TensegrityModel:
             or ``"vector"`` (the paper's eq. 4: the whole relative velocity is damped,
             which also damps rigid rotation, so angular momentum decays). Default: the
             structure's ``defaults["damping"]``, else ``"axial"``.
-        gravity: None (off), a float g in m/s^2 along -y (2-D) / -z (3-D), or a (dim,) vector.
+        gravity: None (off); a scalar g >= 0, the magnitude in m/s^2 of gravity pulling
+            along -z (3-D) / -y (2-D), so 9.81 pulls down; or a (dim,) vector in m/s^2,
+            e.g. (0, 0, -9.81). A negative scalar is refused (it would pull up).
         external_forces: None or (n, dim) constant node forces in N.
+        ground: None (free space) or a :class:`~tenseg_gym.physics.contact.Ground`: the
+            plane r[up] = height under the nodes, each a sphere of radius
+            ``structure.node_radius[i]``. With ground the motion depends on the absolute
+            pose and on the contact state (anchors, stuck flags), see
+            :meth:`initial_contact_state`.
         basis: ``"canonical"`` (default, Loewdin, reproducible) or ``"orth"`` (the paper's
             ``orth(D)``, BLAS-dependent); see the module docstring. Results that depend on
             the basis: anything in z coordinates (x, P, an error curve from e(0) given in
             z); results that do not: eigenvalues, node positions, member lengths.
 
-    Attributes (all in the chosen ordering): ``D`` (P*dim, n*dim), ``N`` (P*dim, n_z),
-    ``position_map`` (n*dim, n_z) from z to node positions relative to the centre of
-    mass, ``member_map`` (m*dim, n_z) from z to member vectors (member-major),
-    ``force_map`` (n_z, m*dim) from member forces to z''.
+    Attributes (all in the chosen ordering): ``D`` (P*dim, n*dim) and ``D_sparse`` (the
+    same, scipy.sparse CSR), ``N`` (P*dim, n_z), ``position_map`` (n*dim, n_z) from z to
+    node positions relative to the centre of mass, ``z_map`` (n_z, n*dim),
+    ``member_map`` (m*dim, n_z) from z to member vectors (member-major), ``force_map``
+    (n_z, m*dim) from member forces to z''.
+
+    Cost: construction is linear in members (the kernel's member arrays only); stepping,
+    forces, energy and sensor readings use nothing more. The maps above are built on first
+    access (linearisation, minimal coordinates, the estimators' systems) and are dense:
+    O(n^2) memory each and O(n^3) time for N (an eigendecomposition). :meth:`map_cost`
+    gives the bytes before anything is built. ``pairs="all"`` has n(n-1)/2 pairs, quadratic
+    in nodes, and is refused above ``ALL_PAIRS_MAX_NODES`` nodes.
     """
 
     def __init__(
@@ -96,6 +130,7 @@ class TensegrityModel:
         gravity: float | np.ndarray | None = None,
         external_forces: np.ndarray | None = None,
         basis: Basis = "canonical",
+        ground: Ground | None = None,
     ) -> None:
         if not isinstance(structure, Structure):
             raise TypeError(f"structure must be a Structure, got {type(structure).__name__}")
@@ -137,35 +172,142 @@ class TensegrityModel:
         self.inv_mass = 1.0 / self.masses
         self.gravity = _gravity_vector(gravity, dim)
         self.external_forces = _external(external_forces, n, dim)
+        if ground is not None and not isinstance(ground, Ground):
+            raise TypeError(f"ground must be a Ground or None, got {type(ground).__name__}")
+        self.ground = ground
+        #: the kernel's contact parameters (None without ground: see the kernel docstring)
+        self.contact = None if ground is None else ground.law(structure.node_radius)
+        self._options = dict(
+            pairs=pairs, ordering=ordering, damping=damping, gravity=gravity,
+            external_forces=external_forces, basis=basis,
+        )  # fmt: skip
+        self._idle_states: dict[int, np.ndarray] = {}
 
-        # node-distance coordinates and minimal coordinates
+        # node-distance coordinates and minimal coordinates: built on first use (below)
+        if basis not in ("canonical", "orth"):
+            raise ValueError(f"basis must be 'canonical' or 'orth', got {basis!r}")
+        if pairs not in ("all", "members"):
+            raise ValueError(f"pairs must be 'all' or 'members', got {pairs!r}")
+        if pairs == "all" and n > ALL_PAIRS_MAX_NODES:
+            count = n * (n - 1) // 2
+            raise ValueError(
+                f"pairs='all' on {n} nodes means {count} node pairs: the paper's D is quadratic "
+                f"in nodes (dense N would take {count * dim * self.n_z * 8 / 1e9:.1f} GB); it is "
+                f"refused above {ALL_PAIRS_MAX_NODES} nodes: use pairs='members' (linear in "
+                "members)"
+            )
+
+    # ------------------------------------------------- maps, built on first use
+    # Stepping, forces, energy and sensor readings need none of these; linearisation,
+    # minimal coordinates and the estimators do. Each is computed once, on first access,
+    # by the same operations as an eager build (so the same numbers bit for bit).
+    @cached_property
+    def pairs(self) -> np.ndarray:
+        """(P, 2) node index pairs of delta: P = m (``"members"``) or n(n-1)/2 (``"all"``)."""
         member_pairs = np.stack([self.pi, self.pj], axis=1)
-        self.pairs = pair_list(n, member_pairs, pairs)
-        self.D = node_distance_matrix(n, dim, self.pairs, ordering)
-        relative = relative_coordinates(n, dim, ordering)
-        self.N = column_space_basis(self.D, relative, basis)
+        return pair_list(self.n_nodes, member_pairs, self.pairs_mode)
+
+    @cached_property
+    def D_sparse(self) -> scipy.sparse.csr_array:
+        """D (P*dim, n*dim) as a sparse matrix: 2 P dim non-zeros, O(P) time and memory."""
+        return sparse_node_distance_matrix(self.n_nodes, self.dim, self.pairs, self.ordering)
+
+    @cached_property
+    def D(self) -> np.ndarray:
+        """D (P*dim, n*dim), dense: O(P n) memory (``D_sparse`` is linear in P)."""
+        return node_distance_matrix(self.n_nodes, self.dim, self.pairs, self.ordering)
+
+    @cached_property
+    def N(self) -> np.ndarray:
+        """N (P*dim, n_z), an orthonormal basis of col(D). Dense: O(P n) memory and
+        O(n^3) time (an eigendecomposition of the (n_z, n_z) Gram matrix); see
+        :meth:`map_cost`."""
+        relative = relative_coordinates(self.n_nodes, self.dim, self.ordering)
+        return column_space_basis(self.D, relative, self.basis)
+
+    @cached_property
+    def position_map(self) -> np.ndarray:
+        """(n*dim, n_z) from z to node positions relative to the centre of mass. Dense."""
         # r relative to the centre of mass from z, exactly (no pseudo-inverse): for
         # r = T s + translation, z = N^T D T s with N^T D T invertible, so s = (N^T D T)^-1 z
+        n, dim, ordering = self.n_nodes, self.dim, self.ordering
+        relative = relative_coordinates(n, dim, ordering)
         weights = np.kron(self.masses / self.masses.sum(), np.ones(dim))
         weights = flatten(unflatten(weights, dim, "node-major"), ordering)
         translation = flatten(np.broadcast_to(np.eye(dim), (n, dim, dim)).swapaxes(0, 1), ordering)
         centre = np.eye(n * dim) - translation.T @ (translation * weights)
         s_from_z = np.linalg.solve(self.N.T @ self.D @ relative, np.eye(self.n_z))
-        self.position_map = centre @ relative @ s_from_z
-        # z from node-major flat positions (n*dim,): the one z-map (N^T D, columns reordered)
-        node_major = flat_index(n, dim, ordering).ravel()
-        self.z_map = np.ascontiguousarray((self.N.T @ self.D)[:, node_major])
-        # member force (m, dim) -> node force (ordered); its transpose maps r to member vectors
-        index = flat_index(n, dim, ordering)
-        self.member_to_node = np.zeros((n * dim, self.n_members * dim))
+        return centre @ relative @ s_from_z
+
+    @cached_property
+    def z_map(self) -> np.ndarray:
+        """(n_z, n*dim) z from node-major flat positions: the one z-map (N^T D, columns
+        reordered). Dense."""
+        node_major = flat_index(self.n_nodes, self.dim, self.ordering).ravel()
+        return np.ascontiguousarray((self.N.T @ self.D)[:, node_major])
+
+    @cached_property
+    def member_to_node(self) -> np.ndarray:
+        """(n*dim, m*dim) member forces (member-major) to node forces (ordered); its
+        transpose maps r to member vectors. Dense."""
+        n, dim = self.n_nodes, self.dim
+        index = flat_index(n, dim, self.ordering)
+        out = np.zeros((n * dim, self.n_members * dim))
         for k in range(self.n_members):
             for a in range(dim):
-                self.member_to_node[index[self.pj[k], a], k * dim + a] += 1.0
-                self.member_to_node[index[self.pi[k], a], k * dim + a] -= 1.0
-        self.member_map = self.member_to_node.T @ self.position_map
-        inv_mass_flat = flatten(np.repeat(self.inv_mass[:, None], dim, axis=1), ordering)
-        self.dynamics_map = self.N.T @ self.D * inv_mass_flat  # N^T D H^-1, (n_z, n*dim)
-        self.force_map = self.dynamics_map @ self.member_to_node
+                out[index[self.pj[k], a], k * dim + a] += 1.0
+                out[index[self.pi[k], a], k * dim + a] -= 1.0
+        return out
+
+    @cached_property
+    def member_map(self) -> np.ndarray:
+        """(m*dim, n_z) from z to member vectors (member-major). Dense."""
+        return self.member_to_node.T @ self.position_map
+
+    @cached_property
+    def dynamics_map(self) -> np.ndarray:
+        """N^T D H^-1, (n_z, n*dim). Dense."""
+        inv_mass_flat = flatten(np.repeat(self.inv_mass[:, None], self.dim, axis=1), self.ordering)
+        return self.N.T @ self.D * inv_mass_flat
+
+    @cached_property
+    def force_map(self) -> np.ndarray:
+        """(n_z, m*dim) from member forces to z''. Dense."""
+        return self.dynamics_map @ self.member_to_node
+
+    def built_maps(self) -> tuple[str, ...]:
+        """Names of the dense maps built so far (``DENSE_MAPS`` order)."""
+        return tuple(name for name in DENSE_MAPS if name in self.__dict__)
+
+    def map_cost(self, unbuilt_only: bool = False) -> dict[str, float]:
+        """Bytes of the dense maps (computed before any is built), by name, and their
+        ``"total"``: what linearisation or an estimator on this model will allocate.
+        ``unbuilt_only``: leave out the maps already built (:meth:`built_maps`).
+
+        The maps are dense, so they grow as (rows x columns) with rows and columns
+        linear in nodes and members: tower-1000 (3003 nodes, 9003 members, n_z = 9006)
+        needs 1.95 GB for each of D, N, member_to_node, member_map and force_map and
+        0.65 GB for each of position_map, z_map and dynamics_map, 11.7 GB in all, and N
+        costs an O(n_z^3) eigendecomposition (minutes there). Sizes are of the full maps
+        whether or not some are built already, unless ``unbuilt_only``.
+        """
+        n = self.n_nodes
+        rows = self.dim * (self.n_members if self.pairs_mode == "members" else n * (n - 1) // 2)
+        flat, n_z, member_flat = self.n_nodes * self.dim, self.n_z, self.n_members * self.dim
+        sizes = {
+            "D": rows * flat,
+            "N": rows * n_z,
+            "position_map": flat * n_z,
+            "z_map": n_z * flat,
+            "member_to_node": flat * member_flat,
+            "member_map": member_flat * n_z,
+            "dynamics_map": n_z * flat,
+            "force_map": n_z * member_flat,
+        }
+        skip = self.built_maps() if unbuilt_only else ()
+        out = {name: 8.0 * size for name, size in sizes.items() if name not in skip}
+        out["total"] = sum(out.values())
+        return out
 
     # ----------------------------------------------------------- coordinates
     def flatten(self, r: np.ndarray) -> np.ndarray:
@@ -215,7 +357,7 @@ class TensegrityModel:
     def output_matrix(self, C1: np.ndarray, C2: np.ndarray | None = None) -> np.ndarray:
         """C = [C1 N, C2 N] (p, 2 n_z) for y = C1 delta + C2 delta_dot (eq. 17-21)."""
         C1 = np.atleast_2d(np.asarray(C1, dtype=float))
-        rows = self.D.shape[0]
+        rows = len(self.pairs) * self.dim
         if C1.shape[1] != rows:
             raise ValueError(f"C1 must have {rows} columns (len(delta)), got shape {C1.shape}")
         C2 = np.zeros_like(C1) if C2 is None else np.atleast_2d(np.asarray(C2, dtype=float))
@@ -281,6 +423,7 @@ class TensegrityModel:
         forces: np.ndarray | None = None,
         integrator: Literal["rk4", "symplectic-euler"] = "rk4",
         parallel: bool = False,
+        contact_state: np.ndarray | None = None,
     ) -> None:
         """Advance B copies in place by ``substeps`` compiled steps of ``dt`` s each.
 
@@ -296,6 +439,10 @@ class TensegrityModel:
             integrator: ``"rk4"`` or ``"symplectic-euler"``.
             parallel: spread the copies over threads (``kernel.step_batch_parallel``);
                 the numbers are the same either way.
+            contact_state: (B, n, dim + 1) contact states (:meth:`initial_contact_state`),
+                C-contiguous float64, advanced in place; with ground and None, each copy
+                starts from ``initial_contact_state`` of its r (and the result is lost).
+                Ignored without ground.
         """
         batch = r.shape[0]
         if r.shape != (batch, self.n_nodes, self.dim) or v.shape != r.shape:
@@ -314,10 +461,85 @@ class TensegrityModel:
         elif forces.shape != shape:
             raise ValueError(f"forces must have shape {shape}, got {forces.shape}")
         rest = self.batch_rest_lengths(u, batch)
+        cstate = self._batch_contact_state(r, contact_state)
         stepper = kernel.step_batch_parallel if parallel else kernel.step_batch
         stepper(
-            r, v, substeps, float(dt), method, self.law, rest, self.inv_mass, forces, self.gravity
-        )
+            r, v, substeps, float(dt), method, self.law, rest, self.inv_mass, forces, self.gravity,
+            self.contact, cstate,
+        )  # fmt: skip
+
+    def _batch_contact_state(self, r: np.ndarray, contact_state: np.ndarray | None) -> np.ndarray:
+        """The (B, n, dim + 1) contact state array the batched kernel gets."""
+        batch = r.shape[0]
+        shape = (batch, self.n_nodes, self.dim + 1)
+        if self.ground is None:  # never read: one zero array per batch size
+            idle = self._idle_states.get(batch)
+            if idle is None:
+                idle = self._idle_states[batch] = np.zeros(shape)
+            return idle
+        if contact_state is None:
+            return np.stack([self.initial_contact_state(rb) for rb in r])
+        if (
+            contact_state.shape != shape
+            or contact_state.dtype != np.float64
+            or not contact_state.flags.c_contiguous
+        ):
+            raise ValueError(
+                f"contact_state must be a C-contiguous float64 array of shape {shape}, got "
+                f"{contact_state.dtype} {contact_state.shape}"
+            )
+        return contact_state
+
+    # ---------------------------------------------------------------- ground
+    def with_ground(self, ground: Ground | None) -> TensegrityModel:
+        """A model like this one (same options) on ``ground``."""
+        return TensegrityModel(self.structure, ground=ground, **self._options)
+
+    def initial_contact_state(self, r: np.ndarray) -> np.ndarray:
+        """(n, dim + 1) contact state at node positions r (n, dim): every anchor at its
+        node's tangential position, nodes in contact stuck (flag 1.0), the others free.
+
+        Without ground: zeros (the kernel does not read it).
+        """
+        r = np.ascontiguousarray(self._positions(r, "r"))
+        state = np.zeros((self.n_nodes, self.dim + 1))
+        if self.ground is not None:
+            kernel.contact_state_at(r, self.contact, state)
+        return state
+
+    def penetration(self, r: np.ndarray) -> np.ndarray:
+        """(n,) depth in m of each node sphere below the ground plane (<= 0: no contact;
+        -inf without ground)."""
+        r = self._positions(r, "r")
+        if self.ground is None:
+            return np.full(self.n_nodes, -np.inf)
+        return self.ground.height + self.structure.node_radius - r[:, -1]
+
+    def in_contact(self, r: np.ndarray) -> np.ndarray:
+        """(n,) bool: which node spheres touch the ground (penetration > 0)."""
+        return self.penetration(r) > 0.0
+
+    def contact_forces(
+        self, r: np.ndarray, v: np.ndarray | None = None, contact_state: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(normal (n,) N, tangential (n, dim - 1) N): the ground's force on each node at
+        (r, v) (v default 0) with ``contact_state`` (default :meth:`initial_contact_state`)."""
+        r = np.ascontiguousarray(self._positions(r, "r"))
+        v = np.zeros_like(r) if v is None else np.ascontiguousarray(self._positions(v, "v"))
+        state = self._contact_state(r, contact_state)
+        forces = kernel.contact_forces(r, v, self.contact, state)
+        return forces[:, -1].copy(), forces[:, :-1].copy()
+
+    def _contact_state(self, r: np.ndarray, contact_state: np.ndarray | None) -> np.ndarray:
+        if contact_state is None:
+            return self.initial_contact_state(r)
+        state = np.ascontiguousarray(contact_state, dtype=float)
+        if state.shape != (self.n_nodes, self.dim + 1) or not np.all(np.isfinite(state)):
+            raise ValueError(
+                f"contact_state must be finite with shape ({self.n_nodes}, {self.dim + 1}) "
+                f"(anchors, stuck flag), got {state.shape}"
+            )
+        return state
 
     def member_vectors(self, r: np.ndarray) -> np.ndarray:
         """(m, dim) member vectors delta_ij = r_j - r_i."""
@@ -335,11 +557,17 @@ class TensegrityModel:
         )
 
     def accelerations(
-        self, r: np.ndarray, v: np.ndarray | None = None, u: np.ndarray | None = None
+        self,
+        r: np.ndarray,
+        v: np.ndarray | None = None,
+        u: np.ndarray | None = None,
+        contact_state: np.ndarray | None = None,
     ) -> np.ndarray:
-        """Node accelerations (n, dim) in m/s^2 (eq. 2 with gravity and external forces)."""
+        """Node accelerations (n, dim) in m/s^2 (eq. 2 with gravity, external forces and
+        the ground, whose state defaults to :meth:`initial_contact_state` of r)."""
         r = np.ascontiguousarray(self._positions(r, "r"))
         v = np.zeros_like(r) if v is None else np.ascontiguousarray(self._positions(v, "v"))
+        state = self._contact_state(r, contact_state)
         out = np.empty_like(r)
         kernel.accelerations(
             r,
@@ -349,6 +577,8 @@ class TensegrityModel:
             self.inv_mass,
             self.external_forces,
             self.gravity,
+            self.contact,
+            state,
             out,
         )
         return out
@@ -364,7 +594,10 @@ class TensegrityModel:
         return np.concatenate([z_dot, z_ddot])
 
     def com_acceleration(self) -> np.ndarray:
-        """(dim,) centre-of-mass acceleration: sum of external forces / M + g."""
+        """(dim,) centre-of-mass acceleration: sum of external forces / M + g (free space:
+        without the ground's reaction)."""
+        if self.ground is not None:
+            raise ValueError("com_acceleration is the free-space one; with ground it depends on r")
         return self.external_forces.sum(axis=0) / self.masses.sum() + self.gravity
 
     def linearize(
@@ -399,14 +632,36 @@ class TensegrityModel:
         return np.einsum("zka,kab->zkb", force_map, blocks).reshape(self.n_z, -1)
 
     # ------------------------------------------------------------ invariants
-    def energy(self, r: np.ndarray, v: np.ndarray, u: np.ndarray | None = None) -> float:
-        """Kinetic plus elastic energy in J (slack cables store none)."""
+    def energy(
+        self,
+        r: np.ndarray,
+        v: np.ndarray,
+        u: np.ndarray | None = None,
+        contact_state: np.ndarray | None = None,
+    ) -> float:
+        """Total mechanical energy in J: kinetic + elastic (slack cables store none) +
+        gravitational (-sum m_i g . r_i, zero at the origin) + the ground's springs
+        (0.5 k p^2 per penetrating node, 0.5 k_t |r_t - a_t|^2 per node in contact, with
+        the anchors of ``contact_state``, default :meth:`initial_contact_state`: none).
+
+        Damping, contact damping and slip only remove energy, so along a motion this
+        never rises beyond the integrator's error.
+        """
         r, v = self._positions(r, "r"), self._positions(v, "v")
         length = np.linalg.norm(self.member_vectors(r), axis=1)
         stretch = length - self.rest_lengths(u)
         stretch = np.where(self.one_sided & (stretch < 0), 0.0, stretch)
         kinetic = 0.5 * np.sum(self.masses[:, None] * v**2)
-        return float(kinetic + 0.5 * np.sum(self.stiffness * stretch**2))
+        total = kinetic + 0.5 * np.sum(self.stiffness * stretch**2)
+        total -= float(np.sum(self.masses * (r @ self.gravity)))
+        if self.ground is not None:
+            state = self._contact_state(r, contact_state)
+            depth = self.penetration(r)
+            touching = depth > 0
+            total += 0.5 * self.ground.stiffness * np.sum(depth[touching] ** 2)
+            slide = r[touching, :-1] - state[touching, :-2]
+            total += 0.5 * self.ground.tangential_stiffness * np.sum(slide**2)
+        return float(total)
 
     def linear_momentum(self, v: np.ndarray) -> np.ndarray:
         """(dim,) total linear momentum in kg m/s."""
@@ -451,9 +706,18 @@ def centre_of_mass(r: np.ndarray, masses: np.ndarray) -> np.ndarray:
 def _gravity_vector(gravity: float | np.ndarray | None, dim: int) -> np.ndarray:
     if gravity is None:
         return np.zeros(dim)
-    if np.isscalar(gravity):
+    if isinstance(gravity, bool):
+        raise TypeError("gravity must be None, a magnitude in m/s^2 or a vector, got a bool")
+    if np.ndim(gravity) == 0:
+        value = float(gravity)
+        if value < 0:
+            axis = "(0, 0, -9.81)" if dim == 3 else "(0, -9.81)"
+            raise ValueError(
+                f"gravity={value:g}: a scalar is a magnitude pulling along -{'zy'[3 - dim]}; "
+                f"write gravity={-value:g} or gravity={axis.replace('9.81', f'{-value:g}')}"
+            )
         out = np.zeros(dim)
-        out[-1] = -float(gravity)
+        out[-1] = -value
     else:
         out = np.asarray(gravity, dtype=float)
         if out.shape != (dim,):

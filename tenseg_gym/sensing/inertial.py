@@ -224,6 +224,10 @@ class Gyroscope(_BarSensor):
                 d_vel[row, a] -= g_rate
         return d_pos, d_vel
 
+    def offset_std(self, model: TensegrityModel) -> np.ndarray:
+        """(p,) ``bias_std`` for every reading, rad/s."""
+        return np.full(self.dim(model), self.bias_std)
+
     def draw_offset(self, model: TensegrityModel, rng: np.random.Generator) -> np.ndarray:
         """(p,) the constant bias of one episode, rad/s (zeros when ``bias_std`` is 0;
         draws nothing from ``rng`` then)."""
@@ -264,17 +268,15 @@ class Accelerometer(_BarSensor):
         return len(self._resolve(model)[0]) * model.dim
 
     def _accelerations(self, model, r, v, u) -> np.ndarray:
-        """(..., n, dim) node accelerations minus gravity (specific force per node)."""
+        """(..., n, dim) node accelerations minus gravity (specific force per node), from
+        ``model.accelerations`` (with a ground: its contact forces at the contact state
+        ``model.initial_contact_state`` gives r; the Jacobian sees the members only)."""
         r, v = np.asarray(r, dtype=float), np.asarray(v, dtype=float)
-        rest = model.rest_lengths(u)
         flat_r = np.ascontiguousarray(r.reshape(-1, model.n_nodes, model.dim))
         flat_v = np.ascontiguousarray(v.reshape(-1, model.n_nodes, model.dim))
-        out = np.empty_like(flat_r)
-        for b in range(flat_r.shape[0]):
-            kernel.accelerations(
-                flat_r[b], flat_v[b], model.law, rest, model.inv_mass, model.external_forces,
-                model.gravity, out[b],
-            )  # fmt: skip
+        out = np.stack(
+            [model.accelerations(rb, vb, u) for rb, vb in zip(flat_r, flat_v, strict=True)]
+        )
         return (out - model.gravity).reshape(r.shape)
 
     def value(self, model, r, v, u=None):

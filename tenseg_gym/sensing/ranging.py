@@ -134,6 +134,11 @@ class RangeSensor(Sensor):
             return y
         y = y + self.std(model) * rng.standard_normal(y.shape)
         if self.outlier_rate > 0:
-            hit = rng.random(y.shape) < self.outlier_rate
-            y = y + hit * self.outlier_excess * rng.random(y.shape)
+            y = self.add_outliers(y, rng.random(y.shape), rng.random(y.shape))
         return y
+
+    def add_outliers(self, y: np.ndarray, hit: np.ndarray, excess: np.ndarray) -> np.ndarray:
+        """y (..., p) m with the outliers of two uniform draws in [0, 1) of y's shape: a
+        reading whose ``hit`` is below ``outlier_rate`` is lengthened by ``excess *
+        outlier_excess`` m (module docstring)."""
+        return y + (hit < self.outlier_rate) * self.outlier_excess * excess

@@ -11,7 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .suite import SensorSuite
+from ..physics.philox import FORCES, draw_key, scaled_normals_batch
+from .suite import as_suite
 from .system import TensegritySystem
 
 
@@ -28,17 +29,24 @@ class Rollout:
     u: np.ndarray
 
 
-def process_forces(system: TensegritySystem, rngs: list[np.random.Generator]) -> np.ndarray:
+def process_forces(system: TensegritySystem, keys: np.ndarray, steps: np.ndarray) -> np.ndarray:
     """(B, substeps, n, dim) node forces in N for one sample step of B copies: the model's
-    own external forces plus N(0, process_force_std^2) noise, copy b drawing from rngs[b]."""
+    own external forces plus N(0, process_force_std^2) noise.
+
+    Copy b draws from the counter-based generator (:mod:`tenseg_gym.physics.philox`)
+    under its key ``keys[b]`` ((B, 2) uint64) at sample step ``steps[b]`` ((B,) int), in
+    one compiled call for the batch; its forces depend on nothing else.
+    """
     model = system.model
-    shape = (len(rngs), system.substeps, model.n_nodes, model.dim)
+    keys = np.asarray(keys, dtype=np.uint64).reshape(-1, 2)
+    shape = (keys.shape[0], system.substeps, model.n_nodes, model.dim)
     if system.process_force_std == 0:
         return np.broadcast_to(model.external_forces, shape).copy()
-    noise = np.empty(shape)
-    for b, rng in enumerate(rngs):
-        rng.standard_normal(out=noise[b])
-    return model.external_forces + system.process_force_std * noise
+    out = np.empty((shape[0], int(np.prod(shape[1:]))))
+    offset = np.ascontiguousarray(np.broadcast_to(model.external_forces, shape[1:])).ravel()
+    scale = np.array([system.process_force_std])
+    scaled_normals_batch(keys, steps, FORCES, offset, scale, out)
+    return out.reshape(shape)
 
 
 def rollout(
@@ -49,7 +57,8 @@ def rollout(
     rng: np.random.Generator,
     controls: np.ndarray | None = None,
 ) -> Rollout:
-    """Simulate ``n_steps`` sample steps from (r0, v0) (n, dim) with noise from ``rng``.
+    """Simulate ``n_steps`` sample steps from (r0, v0) (n, dim) with noise from ``rng``
+    (the node forces from a key drawn from it, as an env episode draws them).
 
     controls: None (zeros) or (n_steps, dim_u) rest-length changes in m.
     """
@@ -60,8 +69,9 @@ def rollout(
     r = np.ascontiguousarray(model._positions(r0, "r0"))[None].copy()
     v = np.ascontiguousarray(model._positions(v0, "v0"))[None].copy()
     rs, vs = [r[0].copy()], [v[0].copy()]
+    key = draw_key(rng)[None]
     for k in range(n_steps):
-        forces = process_forces(system, [rng])
+        forces = process_forces(system, key, np.array([k]))
         model.step_batch(
             r, v, model.check_control(u[k]), system.physics_dt, substeps=system.substeps,
             forces=forces, integrator=system.integrator,
@@ -70,18 +80,15 @@ def rollout(
         vs.append(v[0].copy())
     r_all, v_all = np.array(rs), np.array(vs)
     x = np.array([system.state(ri, vi) for ri, vi in zip(r_all, v_all, strict=True)])
-    sensor = system.sensor
-    if isinstance(sensor, SensorSuite) or getattr(sensor, "uses_control", False):
-        # read step by step: under the control held when read (zero at k = 0), at the
-        # suite's rates (NaN when not sampled), with the episode's constant offsets
-        suite = sensor if isinstance(sensor, SensorSuite) else SensorSuite([sensor])
-        offset = suite.draw_offset(model, rng)
+    suite = as_suite(system.sensor, model)
+    if suite is not None:
+        # read step by step as the envs read (SensorSuite.read, from the episode's key):
+        # under the control held when read (zero at k = 0), at the suite's rates (NaN
+        # when not sampled), with the episode's constant offsets
         held = np.vstack([np.zeros((1, system.dim_u)), u])
-        y = np.array([
-            suite.measure(model, r_all[k], v_all[k], rng, u=held[k], step=k, dt=system.dt,
-                          offset=offset)
-            for k in range(n_steps + 1)
-        ])  # fmt: skip
+        steps = np.arange(n_steps + 1)
+        keys = np.repeat(key, n_steps + 1, axis=0)
+        y = suite.read(model, r_all, v_all, keys, steps, system.dt, u=held)
     else:
-        y = sensor.measure(model, r_all, v_all, rng)
+        y = system.sensor.measure(model, r_all, v_all, rng)
     return Rollout(x=x, y=y, r=r_all, v=v_all, u=u)

@@ -11,6 +11,15 @@ Members that need the held control (accelerometers, ``uses_control``) get ``u``;
 with a constant per-episode offset (gyroscope bias, ``draw_offset``) get theirs drawn at
 reset. A member's reading may be of any kind that is a float: a boolean (contact) sensor
 reads 0.0 / 1.0 and declares no Jacobian by giving zeros.
+
+Noise in the envs and rollouts (:meth:`SensorSuite.read`): from the counter-based
+generator of :mod:`tenseg_gym.physics.philox`, under the copy's episode key at the
+episode step, so that a copy's readings depend only on its key and step (single env ==
+vector env): white noise from stream ``READINGS`` (as for a plain sensor), range
+outliers from uniforms of stream ``OUTLIERS`` (Phi of its normals: the first p are the
+hit draws, the next p the excess draws), and the constant offsets from stream
+``OFFSETS`` at step 0. :meth:`SensorSuite.measure` is the same reading with draws from a
+``np.random.Generator`` (one configuration, for tests and scripts).
 """
 
 from __future__ import annotations
@@ -18,8 +27,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+from scipy.special import ndtr
 
 from ..physics.model import TensegrityModel
+from ..physics.philox import OFFSETS, OUTLIERS, READINGS, scaled_normals_batch
 from .inertial import Accelerometer, Gyroscope
 from .ranging import RangeSensor
 from .sensors import SENSOR_NAMES, SENSORS, CableLengthSensor, Sensor
@@ -114,6 +125,65 @@ class SensorSuite(Sensor):
             parts.append(draw(model, rng) if draw is not None else np.zeros(sensor.dim(model)))
         return np.concatenate(parts)
 
+    def offset_std(self, model: TensegrityModel) -> np.ndarray:
+        """(p,) the members' offset standard deviations (``Sensor.offset_std``)."""
+        return np.concatenate([s.offset_std(model) for s in self.sensors])
+
+    def read(
+        self,
+        model: TensegrityModel,
+        r: np.ndarray,
+        v: np.ndarray,
+        keys: np.ndarray,
+        steps: np.ndarray,
+        dt: float,
+        u: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """(B, p) noisy readings of B copies r, v (B, n, dim) at episode steps ``steps``
+        (B,) int (time step dt, s), copy b under its Philox key ``keys[b]`` ((B, 2)
+        uint64) and held control u[b] ((B, k) m; None: zeros): values, white noise,
+        outliers (members' own noise only, as :meth:`measure`), the episode's offsets,
+        NaN where a member is not sampled (module docstring)."""
+        keys = np.ascontiguousarray(keys, dtype=np.uint64).reshape(-1, 2)
+        steps = np.asarray(steps, dtype=np.int64).reshape(-1)
+        batch = keys.shape[0]
+        y = np.array([
+            self.value(model, r[b], v[b], u=None if u is None else u[b]) for b in range(batch)
+        ]).reshape(batch, -1)  # fmt: skip
+        p = y.shape[1]
+        zero = np.zeros(1)
+        noise = np.empty((batch, p))
+        scale = np.ascontiguousarray(self.std(model), dtype=np.float64)
+        scaled_normals_batch(keys, steps, READINGS, zero, scale, noise)
+        y = y + noise
+        outliers = [
+            (sensor, a, a + size)
+            for sensor, a, size in zip(
+                self.sensors, self._starts(model), self._sizes(model), strict=True
+            )
+            if self.noise_std is None and getattr(sensor, "outlier_rate", 0.0) > 0
+        ]
+        if outliers:
+            z = np.empty((batch, 2 * p))
+            scaled_normals_batch(keys, steps, OUTLIERS, zero, np.ones(1), z)
+            uniform = ndtr(z)
+            for sensor, a, b in outliers:
+                y[:, a:b] = sensor.add_outliers(
+                    y[:, a:b], uniform[:, a:b], uniform[:, p + a : p + b]
+                )
+        offset_std = np.ascontiguousarray(self.offset_std(model), dtype=np.float64)
+        if np.any(offset_std > 0):
+            offsets = np.empty((batch, p))
+            at_start = np.zeros(batch, dtype=np.int64)
+            scaled_normals_batch(keys, at_start, OFFSETS, zero, offset_std, offsets)
+            y = y + offsets
+        sampled = np.array([self.sampled(model, int(k), dt) for k in steps]).reshape(batch, p)
+        return np.where(sampled, y, np.nan)
+
+    def _starts(self, model: TensegrityModel) -> list[int]:
+        sizes = self._sizes(model)
+        return [int(v) for v in np.cumsum([0, *sizes[:-1]])]
+
     def measure(self, model, r, v, rng=None, u=None, step=None, dt=None, offset=None):
         """A noisy reading (p,) of one configuration: each member's ``measure`` (its noise,
         outliers), the suite's noise instead when ``noise_std`` is set, plus ``offset``
@@ -141,6 +211,21 @@ class SensorSuite(Sensor):
 
     def __repr__(self) -> str:
         return f"SensorSuite({self.sensors!r}, rates={self.rates})"
+
+
+def as_suite(sensor: Sensor, model: TensegrityModel) -> SensorSuite | None:
+    """The suite ``sensor`` is read as by the envs and rollouts (:meth:`SensorSuite.read`):
+    itself for a suite; a suite of it alone when it needs more than white noise (the
+    held control, a constant offset, outliers); None for a plain sensor, read as
+    value + white noise."""
+    if isinstance(sensor, SensorSuite):
+        return sensor
+    needs_more = (
+        getattr(sensor, "uses_control", False)
+        or bool(np.any(sensor.offset_std(model) > 0))
+        or getattr(sensor, "outlier_rate", 0.0) > 0
+    )
+    return SensorSuite([sensor]) if needs_more else None
 
 
 def imu_suite(noise_std: float | None = None) -> SensorSuite:

@@ -14,6 +14,18 @@ State: x = [z, z_dot] (2 n_z,) in the model's minimal coordinates; if the sensor
 the centre of mass (motion capture) or ``include_com=True``, x = [z, z_dot, r_C, v_C]
 (2 n_z + 2 dim,).
 
+Ground contact: when the model has a ground, the motion depends on the absolute pose,
+so x always carries the centre of mass (``include_com`` is forced on), and on the
+contact state (anchors and stuck flags, see :mod:`tenseg_gym.physics.contact`), which
+is not part of x. f stays a pure function of (x, u): by default
+(``contact_state = None``) each call starts from the *fresh* contact state of x's own
+positions (every anchor at its node, the touching nodes stuck), and F differentiates
+that choice too (the anchors move with x); or the owner sets ``system.contact_state``
+to a held (n, dim + 1) array (e.g. the contact state of the trajectory it advanced
+along), which f reads and never changes, and F treats as data. Over one sample the
+anchors then evolve inside f as the kernel's stick-slip law says. Q (below) is built
+from the members' linearisation only: the ground's springs are not in it.
+
 Process noise: random node forces, independent N(0, process_force_std^2) per node and
 axis, held over each physics substep (that is how the environments inject it). Q is
 that noise mapped through the linearised substep dynamics at the reference
@@ -37,9 +49,11 @@ from numba import njit
 from estimators import LinearSystem, zoh
 
 from ..physics import kernel
+from ..physics.contact import Ground
 from ..physics.coordinates import flat_index
 from ..physics.model import TensegrityModel
 from ..physics.stability import check_time_step
+from .batch_kernels import lengths_and_jacobians, sampled_steps_and_jacobians
 from .rotation import best_rotation
 from .sensors import NodeDistanceSensor, Sensor
 
@@ -64,6 +78,51 @@ def apply_state_maps(r_flat, v_flat, x_from_r, x_from_v):
     return out
 
 
+#: bytes of dense matrices above which :class:`TensegritySystem` refuses to build unless
+#: asked (``max_bytes=``)
+MAX_SYSTEM_BYTES = 2e9
+
+
+def estimated_bytes(model: TensegrityModel, include_com: bool = False) -> dict[str, float]:
+    """Estimated bytes a :class:`TensegritySystem` (and a filter on it) allocates, by part:
+
+    ``"maps"``: the model's dense maps not built yet (``TensegrityModel.map_cost``);
+    ``"system"``: the system's own state maps and tangent seeds (about 10 (n dim) dim_x
+    numbers); ``"per_covariance"``: one (dim_x, dim_x) matrix, of which Q, the Van Loan
+    block of its discretisation (4x), an EKF's P and F and the UKF's sigma points each
+    take one or more; ``"total"``: maps + system + 8 covariances, about what a system
+    with an EKF holds (measured on tower-30 and tower-60: held 1.08x this, peak while
+    building 1.85x). Linear-size arrays are left out.
+    """
+    dim_x = 2 * model.n_z + (2 * model.dim if include_com else 0)
+    size = model.n_nodes * model.dim
+    maps = model.map_cost(unbuilt_only=True)["total"]
+    system = 8.0 * (10 * size * (dim_x + model.n_controls))
+    per_covariance = 8.0 * dim_x**2
+    return {
+        "maps": maps,
+        "system": system,
+        "per_covariance": per_covariance,
+        "total": maps + system + 8 * per_covariance,
+    }
+
+
+def _check_size(model: TensegrityModel, include_com: bool, max_bytes: float) -> None:
+    if not (_is_real(max_bytes) and max_bytes > 0):
+        raise ValueError(f"max_bytes must be a positive number of bytes or None, got {max_bytes!r}")
+    cost = estimated_bytes(model, include_com)
+    if cost["total"] > max_bytes:
+        dim_x = 2 * model.n_z + (2 * model.dim if include_com else 0)
+        raise ValueError(
+            f"a TensegritySystem on {model.structure.name} ({model.n_nodes} nodes, dim_x = "
+            f"{dim_x}) needs about {cost['total'] / 1e9:.1f} GB of dense matrices (model maps "
+            f"{cost['maps'] / 1e9:.1f} GB, system maps {cost['system'] / 1e9:.1f} GB, "
+            f"{cost['per_covariance'] / 1e9:.2f} GB per dim_x^2 matrix such as P, F, Q) and "
+            f"~{2.0 * dim_x**3:.1e} flops per filter step, more than max_bytes = "
+            f"{max_bytes / 1e9:.1f} GB; pass max_bytes=None (or a larger bound) to build it anyway"
+        )
+
+
 class TensegritySystem:
     """A sampled :class:`TensegrityModel` with a sensor (see the module docstring).
 
@@ -80,6 +139,16 @@ class TensegritySystem:
         reference: (n, dim) node positions of the linearisation point of Q and of
             :meth:`continuous_linearization` (default the structure's nodes; the envs pass
             their equilibrium).
+        max_bytes: refuse (ValueError, with the estimate) a system whose dense matrices
+            would take more than this many bytes (:func:`estimated_bytes`; default
+            ``MAX_SYSTEM_BYTES``, 2 GB); None builds it whatever the size. Everything
+            here is dense in dim_x = 2 (n-1) dim: a filter on tower-1000 (18k states)
+            needs tens of GB and O(dim_x^3) flops a step, not a reasonable default.
+        ground: run the model on this ground (``model.with_ground``); default the
+            model's own. With ground, x includes the centre of mass (module docstring).
+
+    Attribute ``contact_state``: None (default: fresh contact state of each x) or a held
+    (n, dim + 1) contact state that f, F and f_batch start from (module docstring).
 
     f, F and G share a one-entry cache: the arrays they return are read-only.
     """
@@ -95,7 +164,20 @@ class TensegritySystem:
         include_com: bool | None = None,
         q_floor: float = 1e-12,
         reference: np.ndarray | None = None,
+        max_bytes: float | None = MAX_SYSTEM_BYTES,
+        ground: Ground | None = None,
     ) -> None:
+        if ground is not None:
+            if model.ground is not None and model.ground != ground:
+                raise ValueError("TensegritySystem: the model already has a different ground")
+            model = model.with_ground(ground)
+        if model.ground is not None:
+            if include_com is False:
+                raise ValueError(
+                    "with ground the dynamics depend on the absolute pose: include_com must "
+                    "be on (or None)"
+                )
+            include_com = True
         if not (_is_real(dt) and np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
         if not (isinstance(substeps, int | np.integer) and substeps >= 1):
@@ -121,6 +203,8 @@ class TensegritySystem:
         self.include_com = self.sensor.sees_com if include_com is None else bool(include_com)
         if self.sensor.sees_com and not self.include_com:
             raise ValueError(f"{self.sensor.name} sees the centre of mass: include_com must be on")
+        if max_bytes is not None:
+            _check_size(model, self.include_com, max_bytes)
         n, dim, n_z = model.n_nodes, model.dim, model.n_z
         self.n_z = n_z
         self.dim_x = 2 * n_z + (2 * dim if self.include_com else 0)
@@ -162,6 +246,7 @@ class TensegritySystem:
         #: sensor that reads the dynamics (an accelerometer) is read under by h and H
         self.held_control = np.zeros(model.n_controls)
         self._cache_key: bytes | None = None
+        self.contact_state: np.ndarray | None = None
         self._cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.R = self.sensor.R(model)
         #: (dim_y,) largest plausible |reading| (``estimators.BoundedMeasurement``)
@@ -448,6 +533,7 @@ class TensegritySystem:
         bad = kernel.sampled_step_jacobian(
             x, u, self._rv_from_x, self._x_from_rv, self.substeps, self.physics_dt, self.method,
             model.law, model.rest_length, model.inv_mass, model.external_forces, model.gravity,
+            model.contact, self._held_contact_state(), self.contact_state is None,
             model.actuated, self._work, x_next, F,
         )  # fmt: skip
         if bad >= 0:  # a rest length <= 0: the model's check names the member
@@ -486,15 +572,66 @@ class TensegritySystem:
             self._H_const.setflags(write=False)
         return y, H
 
+    def f_and_F_batch(self, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(f (B, dim_x), F (B, dim_x, dim_x)) of B estimates X (B, dim_x) under controls U
+        (B, dim_u), in one parallel compiled call (``estimators.batch.FusedBatchDynamics``):
+        row b equals :meth:`f_and_F` (X[b], U[b]) bit for bit. Unchecked inputs, as
+        :meth:`f_and_F`; a control that leaves a rest length <= 0, or a non-finite result,
+        raises ValueError naming the copy."""
+        model = self.model
+        X = np.ascontiguousarray(X, dtype=np.float64)
+        U = np.ascontiguousarray(U, dtype=np.float64)
+        x_next, F, bad = sampled_steps_and_jacobians(
+            X, U, self._rv_from_x, self._x_from_rv, self.substeps, self.physics_dt,
+            self.method, model.law, model.rest_length, model.inv_mass, model.external_forces,
+            model.gravity, model.contact, self._held_contact_state(), self.contact_state is None,
+            model.actuated, model.n_nodes, model.dim,
+        )  # fmt: skip
+        for b in np.flatnonzero(bad >= 0):
+            try:
+                model.check_control(U[b])
+            except ValueError as exc:
+                raise ValueError(f"copy {b}: {exc}") from None
+        if not (np.isfinite(x_next).all() and np.isfinite(F).all()):
+            b = int(np.flatnonzero(~np.isfinite(x_next).all(1) | ~np.isfinite(F).all((1, 2)))[0])
+            raise ValueError(f"copy {b}: the step of its estimate gave non-finite values")
+        return x_next, F
+
+    def h_and_H_batch(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(h (B, dim_y), H (B, dim_y, dim_x)) of B estimates X (B, dim_x)
+        (``estimators.batch.FusedBatchMeasurement``): row b equals :meth:`h_and_H` (X[b])
+        bit for bit. Length sensors: one parallel compiled call; others: a loop."""
+        X = np.ascontiguousarray(X, dtype=np.float64)
+        if self._length_maps is None:
+            pairs = [self.h_and_H(x) for x in X]
+            if not pairs:
+                return np.zeros((0, self.dim_y)), np.zeros((0, self.dim_y, self.dim_x))
+            return np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs])
+        y, H, bad = lengths_and_jacobians(X, self._length_maps)
+        for b in np.flatnonzero(bad >= 0):
+            try:
+                self.h_and_H(X[b])
+            except ValueError as exc:
+                raise ValueError(f"copy {b}: {exc}") from None
+        return y, H
+
     def f_batch(self, X: np.ndarray, u: np.ndarray) -> np.ndarray:
         """f of each row of X (s, dim_x) under one control u (dim_u,): (s, dim_x)."""
         u = self.model.check_control(u if u is not None else np.zeros(self.dim_u))
         self.held_control = u
         r, v = self._batch_positions(X)
         r, v = np.ascontiguousarray(r), np.ascontiguousarray(v)
+        held = None
+        if self.model.ground is not None and self.contact_state is not None:
+            held = np.ascontiguousarray(
+                np.broadcast_to(
+                    self._held_contact_state(), r.shape[:1] + self._held_contact_state().shape
+                )
+            )
         self.model.step_batch(
-            r, v, u, self.physics_dt, substeps=self.substeps, integrator=self.integrator
-        )
+            r, v, u, self.physics_dt, substeps=self.substeps, integrator=self.integrator,
+            contact_state=held,
+        )  # fmt: skip
         return self.states(r, v)
 
     def h_batch(self, X: np.ndarray) -> np.ndarray:
@@ -553,26 +690,38 @@ class TensegritySystem:
         u = self.model.check_control(u if u is not None else np.zeros(self.dim_u))
         self.held_control = u
         key = x.tobytes() + u.tobytes()
+        if self.contact_state is not None:
+            key += self._held_contact_state().tobytes()
         if self._cache_key == key and (self._cache[1] is not None or not tangents):
             return self._cache
         model = self.model
         r, v = self.positions(x)
         r, v = np.ascontiguousarray(r), np.ascontiguousarray(v)
         rest = model.rest_lengths(u)
+        if self.contact_state is None:
+            cstate = model.initial_contact_state(r)
+        else:
+            cstate = self._held_contact_state().copy()
         if tangents:
             tr = self._r_from_tangent.copy()  # step_tangent_n works in place
             tv = self._v_from_tangent.copy()
+            ta = np.zeros_like(tr)
+            if model.ground is not None and self.contact_state is None:
+                # fresh anchors sit at the nodes: they move with x (module docstring)
+                tangential = np.arange(tr.shape[0]) % model.dim != model.dim - 1
+                ta[tangential] = tr[tangential]
             kernel.step_tangent_n(
                 r, v, tr, tv, self.substeps, self.dim_x, self.physics_dt, self.method,
                 model.law, rest, model.inv_mass, model.external_forces, model.gravity,
-                model.actuated, self._work,
+                model.contact, cstate, ta, model.actuated, self._work,
             )  # fmt: skip
             jac = self._x_from_r @ tr + self._x_from_v @ tv
             F, G = jac[:, : self.dim_x], jac[:, self.dim_x :]
         else:
             kernel.step_n(
                 r, v, self.substeps, self.physics_dt, self.method, model.law, rest,
-                model.inv_mass, model.external_forces, model.gravity, self._work,
+                model.inv_mass, model.external_forces, model.gravity, model.contact, cstate,
+                self._work,
             )  # fmt: skip
             F = G = None
         result = (self.states(r[None], v[None])[0], F, G)
@@ -581,6 +730,13 @@ class TensegritySystem:
                 array.setflags(write=False)
         self._cache_key, self._cache = key, result
         return result
+
+    def _held_contact_state(self) -> np.ndarray:
+        """The held contact state (validated), or a zero one when f uses fresh states."""
+        model = self.model
+        if self.contact_state is None:
+            return np.zeros((model.n_nodes, model.dim + 1))
+        return model._contact_state(np.zeros((model.n_nodes, model.dim)), self.contact_state)
 
     def _noise_input_continuous(self) -> np.ndarray:
         """d x_dot / d F_node (dim_x, n*dim): node forces enter through H^-1."""

@@ -1,11 +1,10 @@
 """``tenseg bench`` execution: set up each cell, simulate the truth, run the estimators,
-aggregate the metrics (defined in :mod:`.config`), over a process pool."""
+aggregate the metrics (defined in :mod:`.config`), on a backend of :mod:`..backends`
+(this process, a process pool, or Ray tasks)."""
 
 from __future__ import annotations
 
 import math
-import multiprocessing
-import signal
 import time
 import zlib
 from collections.abc import Sequence
@@ -39,6 +38,7 @@ from ...sensing import (
     shape_map,
     shape_nees,
 )
+from ..backends import open_backend
 from .config import (
     ANEES_INSIDE_RULE,
     DIVERGE_FACTOR,
@@ -283,6 +283,12 @@ def _run_estimator(
     log = SmootherLog() if smooth and est.name in SMOOTHABLE else None
     has_cov = est.P_post is not None
     u = np.zeros(est.dim_u)
+    try:  # one untimed step first: us_per_step never includes compiling or loading kernels
+        est.update(y[0])
+        est.predict(u)
+    except Exception:  # noqa: BLE001 - the timed loop below meets the same failure
+        pass
+    est.reset(setup.x_ref, setup.P0)
     seconds, timed, failed = 0.0, 0, False
     for k in range(T1):
         try:
@@ -450,8 +456,26 @@ def _clean(value: Any) -> Any:
     return value if math.isfinite(value) else None
 
 
+#: internal field (SI) -> (row field, factor): the row's units, named in its fields
+_ROW_UNITS = {
+    "noise": ("noise_m", 1.0),
+    "rmse_position": ("rmse_position_mm", 1e3),
+    "rmse_position_bound": ("rmse_position_bound_mm", 1e3),
+}
+
+
 def aggregate(cell: Cell, estimator: str, results: Sequence[TaskResult]) -> dict:
-    """The row of ``estimator`` in ``cell`` from its M task results (see module docstring)."""
+    """The row of ``estimator`` in ``cell`` from its M task results (see module
+    docstring), its fields :data:`ROW_FIELDS` in the units they name."""
+    metrics = _aggregate_si(cell, estimator, results)
+    for internal, (field_name, factor) in _ROW_UNITS.items():
+        value = metrics.pop(internal, None)
+        metrics[field_name] = None if value is None else value * factor
+    return {key: metrics.get(key) for key in ROW_FIELDS}
+
+
+def _aggregate_si(cell: Cell, estimator: str, results: Sequence[TaskResult]) -> dict:
+    """:func:`aggregate`'s metrics, with positions in m under their internal names."""
     row: dict[str, Any] = {key: None for key in ROW_FIELDS}
     row.update(
         structure=cell.structure,
@@ -557,21 +581,15 @@ def _efficiency_se(efficiency: float, bounds: np.ndarray, errors: np.ndarray) ->
     return _clean(0.5 * efficiency * np.std(spread, ddof=1) / math.sqrt(errors.size))
 
 
-def _ignore_sigint() -> None:
-    """Pool worker initializer: Ctrl-C is the parent's to handle (it stops the pool)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
-def _indexed_task(item: tuple[int, Task]) -> tuple[int, TaskResult]:
-    index, task = item
-    return index, run_task(task)
-
-
-def _execute(tasks: list[Task], jobs: int, progress: bool) -> tuple[list[TaskResult], bool]:
-    """Run tasks (in processes when jobs > 1) with a progress bar, input order kept.
+def _execute(
+    tasks: list[Task], jobs: int, progress: bool, backend: str = "local", address: str | None = None
+) -> tuple[list[TaskResult], bool]:
+    """Run tasks on the backend (:mod:`..backends`: this process when ``jobs == 1``, a
+    process pool, or Ray tasks) with a progress bar, input order kept.
 
     Returns (the finished results, complete). Ctrl-C stops the workers at once
-    (``Pool.terminate``) and returns what had finished, with complete = False.
+    (``Pool.terminate``, ``ray.cancel``) and returns what had finished, with complete =
+    False.
     """
     console = Console(stderr=True)
     bar = Progress(
@@ -585,29 +603,18 @@ def _execute(tasks: list[Task], jobs: int, progress: bool) -> tuple[list[TaskRes
     )
     results: list[TaskResult | None] = [None] * len(tasks)
     complete = True
+    # expensive (large) structures first, for a better balance at the end
+    order = sorted(range(len(tasks)), key=lambda i: (-STRUCTURES.index(tasks[i].cell.structure), i))
+    if backend == "local" and jobs <= 1:
+        order = list(range(len(tasks)))
+    pool = open_backend(backend, jobs=min(jobs, max(1, len(tasks))), address=address)
     with bar:
         job = bar.add_task("tenseg bench", total=len(tasks))
         try:
-            if jobs <= 1:
-                for i, task in enumerate(tasks):
-                    results[i] = run_task(task)
+            with pool:
+                for position, result in pool.imap_unordered(run_task, [tasks[i] for i in order]):
+                    results[order[position]] = result
                     bar.advance(job)
-            else:
-                # expensive (large) structures first, for a better balance at the end
-                order = sorted(
-                    range(len(tasks)),
-                    key=lambda i: (-STRUCTURES.index(tasks[i].cell.structure), i),
-                )
-                pool = multiprocessing.Pool(min(jobs, len(tasks)), initializer=_ignore_sigint)
-                try:
-                    items = [(i, tasks[i]) for i in order]
-                    for index, result in pool.imap_unordered(_indexed_task, items):
-                        results[index] = result
-                        bar.advance(job)
-                    pool.close()
-                finally:
-                    pool.terminate()
-                    pool.join()
         except KeyboardInterrupt:
             complete = False
     return [r for r in results if r is not None], complete
@@ -619,13 +626,23 @@ def _bound_curve(values: list[np.ndarray]) -> np.ndarray | None:
     return curve if np.isfinite(curve).all() else None
 
 
+def compile_kernels(cells: Sequence[Cell], estimators: Sequence[str]) -> None:
+    """Compile (or load from numba's cache) every kernel the cells' estimators use, in
+    this process, before any timing and before the worker processes start (they inherit
+    them): a 2-step run of the small X structure per (sensor, regime) of the cells (the
+    kernels depend on argument types only, not on the structure's size)."""
+    pairs = sorted({(cell.sensor, cell.regime) for cell in cells})
+    for sensor, regime in pairs:
+        run_task(Task(0, Cell("x", sensor, regime, 0.005, 2), 0, tuple(estimators)))
+
+
 def run_bench(config: BenchConfig, progress: bool = True) -> dict:
     """Run the benchmark; returns ``{"config": ..., "rows": [...], "curves": ...}``.
 
     ``config["complete"]`` is False when Ctrl-C stopped the run: the rows then cover
     the runs that had finished (``runs`` per row; cells with none are left out).
 
-    ``curves[label]`` (for plots; not written to JSON) holds ``dt`` (s), ``state`` and
+    ``curves[label]`` (for plots; not written to JSON) holds ``cell``, ``dt`` (s), ``state`` and
     ``shape``: estimator -> (M, T+1) error norms of x and RMS shape errors per node
     pair, and ``bound_state``, ``bound_shape``: (T+1,) the matching PCRB (root of the
     mean over runs), None when infinite (orientation unobservable) or not computed.
@@ -636,8 +653,9 @@ def run_bench(config: BenchConfig, progress: bool = True) -> dict:
         for i, cell in enumerate(cells)
         for seed in range(config.seeds)
     ]
+    compile_kernels(cells, config.estimators)
     start = time.perf_counter()
-    results, complete = _execute(tasks, config.jobs, progress)
+    results, complete = _execute(tasks, config.jobs, progress, config.backend, config.address)
     elapsed = time.perf_counter() - start
     by_cell: dict[int, list[TaskResult]] = {}
     for result in results:
@@ -657,6 +675,7 @@ def run_bench(config: BenchConfig, progress: bool = True) -> dict:
         bounds = [r.bound for r in group]
         bounded = bool(bounds) and all(b is not None for b in bounds)
         curves[cell.label()] = {
+            "cell": cell,
             "dt": SAMPLE_TIME[cell.structure],
             "state": state,
             "shape": shape,
