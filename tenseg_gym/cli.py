@@ -269,7 +269,13 @@ def _add_bench(commands) -> None:
         "`ray start --head` on this machine; none given: start a local Ray instance)",
     )
     bench.add_argument(
-        "--wide", action="store_true", help="print every column (about 150 characters wide)"
+        "--smooth",
+        action="store_true",
+        help="also score the fixed-interval RTS smoother of the EKF and UKF (adds the "
+        "smoothed position RMSE beside the filter's)",
+    )
+    bench.add_argument(
+        "--wide", action="store_true", help="print every column (about 190 characters wide)"
     )
     bench.add_argument("--json", default=None, help="write every metric as JSON to this file")
     bench.add_argument("--csv", default=None, help="write every metric as CSV to this file")

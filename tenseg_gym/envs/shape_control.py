@@ -116,9 +116,11 @@ class TensegrityShapeEnv(gym.Env):
 
     ## Arguments
 
-    ``structure`` (name, YAML path or Structure), ``sensor`` (a Sensor, a name of
-    ``tenseg_gym.sensing.SENSOR_NAMES``: "delta12", "all-distances", "cable-lengths",
-    "node-positions", or None for the default),
+    ``structure`` (name, YAML path or Structure), ``sensor`` (a Sensor or a
+    ``SensorSuite``, a name of ``tenseg_gym.sensing.SENSOR_NAMES``: "delta12",
+    "all-distances", "cable-lengths", "node-positions", "imu", "imu+uwb", or None for the
+    default: cable lengths, shape-only sensing, on the free structures; the paper's
+    delta_12 on x-paper),
     ``observation``, ``dt`` (0.02 s), ``frame_skip`` (10), ``integrator`` ("rk4"),
     ``damping`` (None: the structure's default), ``gravity`` (0 m/s^2; a scalar is the
     magnitude pulling along -z / -y, a vector is taken as given; without ground the
@@ -127,7 +129,8 @@ class TensegrityShapeEnv(gym.Env):
     the state includes the centre of mass),
     ``process_noise`` (0.05 N node-force std per substep), ``measurement_noise`` (sensor
     units; default 0.002 for a sensor given by name or None, a Sensor instance's own
-    noise otherwise), ``reset_noise_scale`` (0.02 m),
+    noise otherwise; a suite given by name keeps its members' noise, each in its unit),
+    ``reset_noise_scale`` (0.02 m),
     ``reset_velocity_scale`` (0.05 m/s), ``max_rest_change`` (0.15 of the rest length),
     ``rest_rate`` (1.0 rest lengths per second), ``cost`` (CostWeights),
     ``collapse_ratio`` (0.3), ``max_speed`` (50 m/s), ``render_mode``.
@@ -170,6 +173,7 @@ class TensegrityShapeEnv(gym.Env):
         self._steps = np.zeros(1, dtype=np.int64)  # control steps taken in the episode
         self._contact: np.ndarray | None = None  # (1, n, dim + 1) ground contact state
         self._features = np.zeros((1, self.task.n_features))  # the task entries of obs
+        self._held: np.ndarray | None = None  # last sampled reading (multi-rate suites)
         self._ended: tuple[np.ndarray, dict] | None = None  # (obs, info) once terminated
 
     # -------------------------------------------------------------- gym api
@@ -182,7 +186,8 @@ class TensegrityShapeEnv(gym.Env):
         self._u = np.zeros((1, self.task.n_controls))
         self._key, self._steps = key[None], np.zeros(1, dtype=np.int64)
         self._features = self.task.episode_features(self.np_random)[None]
-        y = self.task.measure(self._r, self._v, self._key, self._steps)[0]
+        self._held = None
+        y = self.task.measure(self._r, self._v, self._key, self._steps, u=self._u)[0]
         obs, info = self._observe(y, None, float(self.task.shape_errors(self._r, self._v)[0][0]))
         if self.render_mode == "human":
             self.render()
@@ -207,7 +212,7 @@ class TensegrityShapeEnv(gym.Env):
             features=self._features, u_before=u_before,
         )  # fmt: skip
         self._steps += 1
-        y = task.measure(self._r, self._v, self._key, self._steps)[0]
+        y = task.measure(self._r, self._v, self._key, self._steps, u=self._u)[0]
         obs, info = self._observe(y, status[0], float(error[0]))
         info.update({name: float(value[0]) for name, value in terms.items()})
         if status[0] is not None:
@@ -276,7 +281,14 @@ class TensegrityShapeEnv(gym.Env):
             "shape_error": shape_error,
             "terminated_by": status,
         }
-        obs = y if self.observation_mode == "measurement" else x
+        if self.observation_mode == "measurement":
+            # a reading not sampled this step (NaN in info["measurement"]) is observed as
+            # its last sample (zero before the first): observations are never NaN
+            held = np.zeros_like(y) if self._held is None else self._held
+            obs = np.where(np.isnan(y), held, y)
+            self._held = obs.copy()
+        else:
+            obs = x
         obs = np.concatenate([np.asarray(obs, dtype=np.float64), self._features[0]])
         return obs, info
 
@@ -322,8 +334,13 @@ class TensegrityShapeVectorEnv(VectorEnv):
     one filter per copy) and each copy's estimate equals that of a single env with the
     :class:`~tenseg_gym.envs.wrappers.EstimatorWrapper`; ``frame="body"`` rotates state
     observations as :class:`~tenseg_gym.envs.wrappers.BodyFrameObservation` does.
-    Gymnasium 1.x next-step autoreset by default: the step after an episode ends resets
-    that copy, returns its first observation with reward 0 and ignores its action;
+    A sensor suite reads as in the single env (same Philox key and step counter: held
+    readings in the observation, NaN for unsampled ones in ``info["measurement"]``); an
+    estimator on a sensor that reads the held control (an accelerometer: ``"imu"``,
+    ``"imu+uwb"``) is refused here (ValueError) until the batched filters carry a
+    control per copy in h. Gymnasium 1.x next-step autoreset by default: the step after
+    an episode ends resets that copy, returns its first observation with reward 0 and
+    ignores its action;
     ``autoreset_mode=AutoresetMode.SAME_STEP`` resets it in the step that ended it
     (its last observation in ``info["final_obs"]``, as Gymnasium's same-step mode, and
     what stable-baselines3 expects: ``agents.native_vec_env``). ``info`` holds
@@ -377,6 +394,16 @@ class TensegrityShapeVectorEnv(VectorEnv):
         )
         self.num_envs = int(num_envs)
         self.task = self.task_class(structure, sensor, **task_options)
+        if estimator is not None and getattr(self.task.sensor, "uses_control", False):
+            # the copies' filters share one sampled system, whose measurement function
+            # reads under one held control (TensegritySystem.held_control): per-copy
+            # controls would give each copy another copy's h
+            raise ValueError(
+                f"estimator={estimator!r} with sensor {self.task.sensor!r}: the native vector "
+                "env cannot yet run estimators on a sensor that reads the held control (an "
+                "accelerometer, e.g. 'imu', 'imu+uwb'); use gym.make with the "
+                "EstimatorWrapper per copy (SyncVectorEnv), or no estimator"
+            )
         self.observation_mode = observation
         self.max_episode_steps = max_episode_steps
         self.render_mode = render_mode
@@ -407,6 +434,8 @@ class TensegrityShapeVectorEnv(VectorEnv):
         self._contact = np.zeros((self.num_envs, n, dim + 1))
         self._u = np.zeros((self.num_envs, k))
         self._y = np.zeros((self.num_envs, self.task.dim_y))
+        #: the observed readings: the last sample of each (multi-rate suites; NaN in _y)
+        self._held = np.zeros((self.num_envs, self.task.dim_y))
         self._keys = np.zeros((self.num_envs, 2), dtype=np.uint64)  # Philox key per copy
         self._steps = np.zeros(self.num_envs, dtype=np.int64)  # control steps per episode
         self._errors = np.zeros(self.num_envs)  # shape error of the current state, m
@@ -455,7 +484,8 @@ class TensegrityShapeVectorEnv(VectorEnv):
                 features=self._features, u_before=u_before,
             )  # fmt: skip
             self._steps += 1
-            self._y = task.measure(self._r, self._v, self._keys, self._steps)
+            self._y = task.measure(self._r, self._v, self._keys, self._steps, u=self._u)
+            self._hold(self._all)
             status[:] = step_status
         elif idx.size:
             u_before = self._u[idx]
@@ -470,7 +500,8 @@ class TensegrityShapeVectorEnv(VectorEnv):
                 terms[name][idx] = values
             self._r[idx], self._v[idx], self._contact[idx] = r, v, contact
             self._steps[idx] += 1
-            self._y[idx] = task.measure(r, v, self._keys[idx], self._steps[idx])
+            self._y[idx] = task.measure(r, v, self._keys[idx], self._steps[idx], u=self._u[idx])
+            self._hold(idx)
             status[idx] = step_status
         if self.estimation is not None:
             if starting.size:
@@ -517,6 +548,12 @@ class TensegrityShapeVectorEnv(VectorEnv):
             self._renderer.close()
             self._renderer = None
 
+    def _hold(self, idx: np.ndarray) -> None:
+        """Observe the new readings of copies idx, each unsampled one (NaN) as its last
+        sample (zero before the first), as the single env does."""
+        y = self._y[idx]
+        self._held[idx] = np.where(np.isnan(y), self._held[idx], y)
+
     def _reset_copies(self, idx: np.ndarray) -> None:
         """New episodes for copies idx: key and initial state from each copy's np_random,
         as :meth:`TensegrityShapeEnv.reset` draws them, then the task entries and the first
@@ -529,7 +566,9 @@ class TensegrityShapeVectorEnv(VectorEnv):
         self._u[idx] = 0.0
         self._steps[idx] = 0
         r, v = self._r[idx], self._v[idx]
-        self._y[idx] = self.task.measure(r, v, self._keys[idx], self._steps[idx])
+        self._y[idx] = self.task.measure(r, v, self._keys[idx], self._steps[idx], u=self._u[idx])
+        self._held[idx] = 0.0  # nothing sampled yet in the new episodes
+        self._hold(idx)
         self._errors[idx] = self.task.shape_errors(r, v)[0]
 
     def _observe(
@@ -553,7 +592,7 @@ class TensegrityShapeVectorEnv(VectorEnv):
                 np.full(self.num_envs, None, dtype=object) if covariance is None else covariance
             )
         elif self.observation_mode == "measurement":
-            obs = self._y.copy()
+            obs = self._held.copy()  # info["measurement"] keeps the NaN of unsampled readings
         else:
             obs = states.copy()
         features = self._features

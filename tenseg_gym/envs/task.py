@@ -25,6 +25,7 @@ from ..physics.stability import STABILITY_LIMIT, max_stable_step
 from ..physics.structure import Structure
 from ..sensing.rollout import process_forces
 from ..sensing.sensors import CableLengthSensor, NodeDistanceSensor, Sensor, make_sensor
+from ..sensing.suite import SensorSuite, as_suite
 from ..sensing.system import TensegritySystem
 
 #: sensor units (m); noise of the sensors the env builds itself
@@ -231,7 +232,8 @@ class ShapeTask:
         if sensor is None or isinstance(sensor, str):
             # sensors the env builds read with DEFAULT_MEASUREMENT_NOISE unless told
             sensor = default_sensor(structure) if sensor is None else make_sensor(sensor)
-            if measurement_noise is None:
+            if measurement_noise is None and not isinstance(sensor, SensorSuite):
+                # a suite by name ("imu") keeps its members' noise, each in its own unit
                 measurement_noise = DEFAULT_MEASUREMENT_NOISE
         elif not isinstance(sensor, Sensor):
             raise TypeError(f"sensor must be a Sensor, a sensor name or None, got {sensor!r}")
@@ -257,6 +259,9 @@ class ShapeTask:
         if self.model.n_controls == 0:
             raise ValueError(f"structure '{structure.name}' has no actuated members")
         self.sensor = sensor
+        #: how the sensor is read (:func:`~tenseg_gym.sensing.suite.as_suite`): None for
+        #: a plain sensor (value + white noise)
+        self._suite = as_suite(sensor, self.model)
         self.dt = float(dt)
         self.frame_skip = int(frame_skip)
         self.process_noise = float(process_noise)
@@ -442,11 +447,25 @@ class ShapeTask:
         return codes, e, e_rate
 
     def measure(
-        self, r: np.ndarray, v: np.ndarray, keys: np.ndarray, steps: np.ndarray
+        self,
+        r: np.ndarray,
+        v: np.ndarray,
+        keys: np.ndarray,
+        steps: np.ndarray,
+        u: np.ndarray | None = None,
     ) -> np.ndarray:
         """(B, p) noisy readings of r, v (B, n, dim) after control step ``steps[b]`` (0 at
         reset) of the episode of copy b, whose noise key is ``keys[b]`` ((B, 2) uint64):
-        the sensor's values plus N(0, sensor_std^2) from the counter-based generator."""
+        the sensor's values plus N(0, sensor_std^2) from the counter-based generator.
+
+        A :class:`SensorSuite` (or a sensor that needs more than white noise: an
+        accelerometer, a biased gyroscope, ranges with outliers) is read by
+        :meth:`SensorSuite.read` from the same key and step: copy b under the held
+        rest-length command u[b] ((B, k) m; None: zeros), with its episode's offsets,
+        NaN for a member not sampled at that step.
+        """
+        if self._suite is not None:
+            return self._suite.read(self.model, r, v, keys, steps, self.dt, u=u)
         values = self.sensor.value(self.model, r, v)
         noise = np.empty(values.shape)
         scaled_normals_batch(keys, steps, READINGS, _ZERO, self._sensor_scale, noise)

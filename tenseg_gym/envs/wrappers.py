@@ -34,11 +34,14 @@ class EstimatorWrapper(gym.Wrapper):
 
     Per step the estimator predicts with the rest-length command the env held over the
     step (the env's ``rest_length_change`` property) and updates with the new reading,
-    which is the observation of the wrapped env (a measurement-mode env observes its
-    sensor's reading). On reset it starts at the equilibrium state with the
-    env's initial covariance and updates with the first reading. The estimator sees the
-    same model, sample time, substeps and noise levels as the env: the filter's model
-    is right, so its covariance can be honest.
+    ``info["measurement"]`` of the wrapped env: its observation, except that a
+    multi-rate suite's unsampled readings are NaN there (dropouts for the estimator).
+    On reset it starts at the equilibrium state with the env's initial covariance and
+    updates with the first reading. The estimator sees the same model, sample time,
+    substeps and noise levels as the env: the filter's model is right, so its
+    covariance can be honest. A quotient filter (``"quotient-ekf"``) reports its
+    estimate in the body frame (aligned with the equilibrium): compare it with
+    ``info["state"]`` through the shape (``tenseg_gym.sensing.shape_nees``).
 
     Observation: ``Box(-1e6, 1e6, (dim_x,) or (2 dim_x,), float64)``, the posterior
     estimate x[k|k] (and diag P[k|k]), followed by the env's task entries (a locomotion
@@ -85,18 +88,22 @@ class EstimatorWrapper(gym.Wrapper):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         observation, info = self.env.reset(seed=seed, options=options)
         self.estimator.reset(self.x_eq, self.P0)
-        self.estimator.update(self._reading(observation))
+        self.estimator.update(self._reading(observation, info))
         return self._observe(observation, info)
 
     def step(self, action):
         observation, reward, terminated, truncated, info = self.env.step(action)
         self.estimator.predict(self.base.rest_length_change)
-        self.estimator.update(self._reading(observation))
+        self.estimator.update(self._reading(observation, info))
         obs, info = self._observe(observation, info)
         return obs, reward, terminated, truncated, info
 
-    def _reading(self, observation: np.ndarray) -> np.ndarray:
-        """The sensor reading: the observation without its task entries."""
+    def _reading(self, observation: np.ndarray, info: dict) -> np.ndarray:
+        """The sensor reading: ``info["measurement"]`` (NaN where a multi-rate suite's
+        member was not sampled: a dropout), else the observation without its task
+        entries."""
+        if "measurement" in info:
+            return np.asarray(info["measurement"], dtype=np.float64)
         return observation[: observation.shape[0] - self.n_features]
 
     def _observe(self, observation: np.ndarray, info: dict) -> tuple[np.ndarray, dict]:

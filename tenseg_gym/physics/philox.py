@@ -15,7 +15,8 @@ multiply, done here with four 32-bit products.)
 
 Stream layout: a copy's episode has a key (two uint64 words, drawn from the copy's
 ``np.random.Generator`` at reset: :func:`draw_key`); the normals for control step
-``step`` and purpose ``stream`` (:data:`FORCES`, :data:`READINGS`) come from the
+``step`` and purpose ``stream`` (:data:`FORCES`, :data:`READINGS`, :data:`OUTLIERS`,
+:data:`OFFSETS`) come from the
 counters ``(j, step, stream, 0)``, j = 0, 1, ..., each block giving four normals.
 
 Normal transform: Box-Muller, exact for exact uniforms. A uint64 word w gives the
@@ -34,6 +35,11 @@ from numba import njit, prange
 FORCES = 0
 #: counter word 2 of the sensor noise of a reading
 READINGS = 1
+#: counter word 2 of the outlier draws of a reading (range sensors' NLOS outliers)
+OUTLIERS = 2
+#: counter word 2 of an episode's constant reading offsets (gyroscope biases), drawn at
+#: step 0 only
+OFFSETS = 3
 
 _M0 = np.uint64(0xD2E7470EE14C6C93)
 _M1 = np.uint64(0xCA5A826395121157)

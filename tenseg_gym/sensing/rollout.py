@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..physics.philox import FORCES, draw_key, scaled_normals_batch
+from .suite import as_suite
 from .system import TensegritySystem
 
 
@@ -79,5 +80,15 @@ def rollout(
         vs.append(v[0].copy())
     r_all, v_all = np.array(rs), np.array(vs)
     x = np.array([system.state(ri, vi) for ri, vi in zip(r_all, v_all, strict=True)])
-    y = system.sensor.measure(model, r_all, v_all, rng)
+    suite = as_suite(system.sensor, model)
+    if suite is not None:
+        # read step by step as the envs read (SensorSuite.read, from the episode's key):
+        # under the control held when read (zero at k = 0), at the suite's rates (NaN
+        # when not sampled), with the episode's constant offsets
+        held = np.vstack([np.zeros((1, system.dim_u)), u])
+        steps = np.arange(n_steps + 1)
+        keys = np.repeat(key, n_steps + 1, axis=0)
+        y = suite.read(model, r_all, v_all, keys, steps, system.dt, u=held)
+    else:
+        y = system.sensor.measure(model, r_all, v_all, rng)
     return Rollout(x=x, y=y, r=r_all, v=v_all, u=u)

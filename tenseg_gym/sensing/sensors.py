@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import warnings
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 from weakref import WeakKeyDictionary
 
@@ -167,6 +167,11 @@ class Sensor(ABC):
         docstring). This base version bounds nothing (inf); the sensors here override it,
         and so should a new sensor."""
         return np.full(self.dim(model), np.inf)
+
+    def offset_std(self, model: TensegrityModel) -> np.ndarray:
+        """(p,) standard deviation of a constant per-episode offset of each reading, in the
+        sensor's units (a gyroscope's bias); zeros (none) for this base version."""
+        return np.zeros(self.dim(model))
 
     def R(self, model: TensegrityModel) -> np.ndarray:
         """(p, p) measurement noise covariance."""
@@ -451,8 +456,9 @@ SENSOR_NAMES: dict[str, str] = {
     "cable-lengths": "the length of every cable; of every member when there is none (m)",
     "node-positions": "absolute node positions, motion capture (m); x gains the centre of mass",
 }
-#: name -> the sensor class and the constructor arguments the name stands for
-SENSORS: dict[str, tuple[type[Sensor], dict[str, Any]]] = {
+#: name -> the sensor class (or a function building a suite) and the constructor arguments
+#: the name stands for; ``tenseg_gym.sensing.suite`` adds the suites "imu" and "imu+uwb"
+SENSORS: dict[str, tuple[Callable[..., Sensor], dict[str, Any]]] = {
     "delta12": (NodeDistanceSensor, {}),
     "all-distances": (NodeDistanceSensor, {"pairs": "all"}),
     "cable-lengths": (CableLengthSensor, {}),

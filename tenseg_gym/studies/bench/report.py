@@ -61,6 +61,10 @@ COLUMNS: tuple[tuple[str, str, str, bool], ...] = (
     ("anees", "ANEES\nratio", "right", False),
     ("band", "95% band\nratio", "right", False),
     ("inside", "in band\nfrac", "right", False),
+    ("shape_anees", "ANEES s\nratio", "right", True),
+    ("shape_band", "band s\nratio", "right", True),
+    ("shape_inside", "in band s\nfrac", "right", True),
+    ("smoothed", "RMSE RTS\nm, m/s", "right", True),
     ("nis", "NIS/p\nratio", "right", True),
     ("diverged", "div\nfrac", "right", False),
     ("slack", "slack\nfrac", "right", True),
@@ -82,14 +86,18 @@ LEGEND = (
     "(node-pair distances and rates), where the orientation is unobservable. ANEES: mean "
     "over steps of the runs' average NEES (consistent: about dim x); 95% band: of one "
     "step's ANEES (chi-square, dim x, M runs); in band: fraction of steps whose ANEES "
-    "lies in that band (a consistent filter: ~0.95; 'low' marks < {rule:g}). div: "
+    "lies in that band (a consistent filter: ~0.95; 'low' marks < {rule:g}); world ANEES "
+    "means something only where the sensor sees the pose (see the observability lines; "
+    "--wide adds the shape ANEES, meaningful everywhere). div: "
     "fraction of runs that diverged. us/step: estimator update + predict, µs, compiled "
     "kernels warmed first. --json/--csv hold every metric."
 )
 WIDE_LEGEND = (
     " RMSE x, RMSE tail (second half of the run): minimal state x = [z, z_dot], m and m/s. "
     "NIS/p: mean NIS over its degrees of freedom (consistent: 1). slack: fraction of "
-    "steps with a slack cable."
+    "steps with a slack cable. ANEES s, band s, in band s: the same for the shape NEES "
+    "(node-pair distances and rates: rigid-motion invariant). RMSE RTS: of x, the "
+    "fixed-interval RTS smoother (--smooth; EKF and UKF)."
 )
 
 
@@ -136,6 +144,10 @@ def _cells(row: dict, note: str) -> dict[str, str]:
         "anees": _compact(row["anees"]),
         "band": _band_text(row["anees_band"]),
         "inside": _inside_text(row),
+        "shape_anees": _compact(row.get("shape_anees")),
+        "shape_band": _band_text(row.get("shape_anees_band")),
+        "shape_inside": _fmt(row.get("shape_anees_inside_fraction"), ".2f"),
+        "smoothed": _fmt(row.get("rmse_smoothed"), ".4f"),
         "nis": _compact(nis),
         "diverged": _fmt(row["diverged_fraction"], ".2f"),
         "slack": _fmt(row["slack_fraction"], ".2f"),
@@ -195,6 +207,21 @@ def render_table(rows: Sequence[dict], config: dict, wide: bool = False) -> Tabl
             table.add_section()
         table.add_row(*(values[key] for key, _, _ in columns))
     return table
+
+
+def observability_lines(rows: Sequence[dict]) -> list[str]:
+    """One line per (structure, sensor): the rigid motions its readings cannot see."""
+    seen: dict[tuple[str, str], str | None] = {}
+    for row in rows:
+        seen.setdefault((row["structure"], row["sensor"]), row.get("unobservable_motions"))
+    lines = []
+    for (structure, sensor), motions in seen.items():
+        if motions is None:
+            continue
+        what = f"unobservable {motions}" if motions else "every rigid motion observable"
+        sense = "shape ANEES" if motions else "world and shape ANEES"
+        lines.append(f"observability {structure} / {sensor}: {what} ({sense})")
+    return lines
 
 
 def write_json(path: Path, data: dict) -> None:
