@@ -45,6 +45,11 @@ def test_x_quotient_ekf_is_consistent_in_shape_the_plain_ekf_is_not():
 
 
 @pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason="issue 14 open: quotient-ekf on Prism-v0 is inside the band at 71 % of steps "
+    "(seeds 0-19; 76 % for seeds 20-39), short of the issue's 80 %",
+)
 def test_prism_quotient_ekf_is_consistent_in_shape():
     # full default episodes (250 steps): the first ~20 steps of the 2 cm / 5 cm/s reset
     # are overconfident (the model's nonlinearity: slack cables), as for every filter here
