@@ -19,8 +19,11 @@ settings (the same vectorised env, VecNormalize with the algorithm's gamma, and 
 
 from __future__ import annotations
 
+import contextlib
 import platform
+import signal
 import sys
+import threading
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -155,6 +158,42 @@ def _normalize_settings(value: Any, gamma: float | None) -> dict[str, Any] | Non
     return settings
 
 
+class _StopOnInterrupt:
+    """Ctrl-C during training as a request, not an exception: the first SIGINT sets
+    :attr:`requested` and the SB3 callback ends ``learn`` at the next env step (an
+    exception raised inside a compiled numba call would surface as a SystemError and
+    lose the run); a second SIGINT raises KeyboardInterrupt at once."""
+
+    def __init__(self) -> None:
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        self.requested = False
+        owner = self
+
+        class Callback(BaseCallback):
+            def _on_step(self) -> bool:
+                return not owner.requested
+
+        self.callback = Callback()
+
+    @contextlib.contextmanager
+    def catching_sigint(self):
+        if threading.current_thread() is not threading.main_thread():
+            yield  # signal handlers belong to the main thread: Ctrl-C raises as before
+            return
+
+        def request(signum, frame) -> None:
+            if self.requested:
+                raise KeyboardInterrupt
+            self.requested = True
+
+        previous = signal.signal(signal.SIGINT, request)
+        try:
+            yield
+        finally:
+            signal.signal(signal.SIGINT, previous)
+
+
 class TrainingInterrupted(KeyboardInterrupt):
     """Ctrl-C during training, after the partial run was saved to ``folder``."""
 
@@ -236,11 +275,14 @@ def train(
         venv = VecNormalize(venv, **normalize)
     algorithm = {"ppo": PPO, "sac": SAC}[algo]
     model = algorithm(policy, venv, seed=seed, device="cpu", verbose=0, **hp)
+    stop = _StopOnInterrupt()
     interrupted = False
     try:
-        model.learn(total_timesteps=steps, progress_bar=progress_bar)
+        with stop.catching_sigint():
+            model.learn(total_timesteps=steps, progress_bar=progress_bar, callback=stop.callback)
     except KeyboardInterrupt:
         interrupted = True  # keep what was trained: saved below, marked incomplete
+    interrupted = interrupted or stop.requested
     config = {
         "env": env_id,
         "env_kwargs": kwargs,
