@@ -5,7 +5,33 @@ Free space: prestressed library structures are in equilibrium in their reference
 geometry. The paper's X is not (its springs all have rest length 1 m), so environments
 regulate around the stable equilibrium nearest to the given geometry, found by
 minimising the elastic energy from there (scipy BFGS with the analytic gradient,
--D^T f). Uniform gravity and any external load are felt in the frame of the centre of
+-D^T f).
+
+Large structures (more than ``DENSE_BFGS_COORDINATES`` node coordinates, e.g. NTRT's
+robots: dense BFGS needs minutes there and stalls near round-off) are settled by a
+trust-region Newton-Krylov minimiser with the exact sparse stiffness (scipy
+``trust-krylov``; the Hessian D^T K_member D from the kernel's member Jacobians), then
+polished by Newton steps that are least-squares steps on the stiffness's eigenbasis:
+the rigid motions and the mechanisms (zero-stiffness modes, e.g. of cables left
+unstressed, as in ultra-spine's HorizontalSpine) are the modes below
+``MECHANISM_CUTOFF`` x the largest stiffness eigenvalue, and the steps leave them alone
+(each step is halved until the residual falls). Where the steps stall above the accepted
+residual (cables switching between slack and taut on a mechanism make the curvature
+jump), a damped dynamic relaxation (kinetic damping, as NTRT lets pretension settle a
+structure dynamically) finishes.
+Such an equilibrium is accepted when no stiffness eigenvalue is negative beyond that
+cutoff: the mechanisms make it neutrally (not strictly) stable to first order. The
+library structures (at most 36 coordinates) keep the dense path, so their results are
+unchanged.
+
+Residual accepted: ``max(1e-8 N, 1e-12 x max_k mu_k L_k)`` (:func:`residual_tolerance`,
+mu_k L_k the stiffest member's force at unit strain, L_k its length in r0): a member
+force carries a round-off error of about eps mu_k L_k (eps = 2.2e-16), so for NTRT's
+rods (2e5 N/m, ~10 m) no double-precision solution reaches an absolute 1e-8 N; 1e-12 is
+about 4500 eps above that floor. For the library structures the bound is 1e-8 N except
+superball's (1.7e-7 N), which settles far below either.
+
+Uniform gravity and any external load are felt in the frame of the centre of
 mass: a free structure under gravity falls without changing shape (N^T D H^-1 M g = 0),
 so its shape equilibrium balances the member forces against m_i (a_C) only, a_C the
 centre-of-mass acceleration; with gravity alone that is the gravity-free equilibrium.
@@ -23,10 +49,22 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import scipy.sparse
 from scipy.optimize import minimize
 
 from .coordinates import pseudo_inverse
+from .kernel import member_jacobians
 from .model import TensegrityModel
+
+#: free structures with more node coordinates (n * dim) than this are settled by the
+#: sparse trust-region Newton path (module docstring), smaller ones by dense BFGS
+DENSE_BFGS_COORDINATES = 60
+#: stiffness eigenvalues below this fraction of the largest count as zero modes (rigid
+#: motions, mechanisms): round-off puts them near 1e-16 of it, real soft modes of NTRT's
+#: robots lie above 1e-9 of it while unconverged and vanish at the equilibrium
+MECHANISM_CUTOFF = 1e-10
+#: the round-off allowance of the accepted residual, relative to max_k mu_k L_k
+RELATIVE_RESIDUAL = 1e-12
 
 
 def force_residual(model: TensegrityModel, r: np.ndarray) -> float:
@@ -49,14 +87,19 @@ def find_equilibrium(model: TensegrityModel, r0: np.ndarray | None = None, tol: 
     """Node positions (n, dim) of a stable equilibrium near r0 (default the reference).
 
     Free space: the shape equilibrium (module docstring); returns r0 itself when it
-    already is one (residual <= tol N). On the ground: the structure resting on its lowest
-    face (module docstring). Raises RuntimeError when the minimiser does not reach a
-    residual below 1e-8 N. The centre of mass and the orientation are those of the energy
-    descent from r0.
+    already is one (residual <= tol N; for large structures <= the accepted residual of
+    :func:`residual_tolerance`, with no negative stiffness). On the ground: the structure
+    resting on its lowest face (module docstring). Raises RuntimeError when the minimiser
+    does not reach the accepted residual (free space: :func:`residual_tolerance`, on the
+    ground 1e-8 N), or (large structures) ends on a saddle. The centre of mass and the
+    orientation are those of the energy descent from r0.
     """
     r0 = np.array(model.structure.nodes if r0 is None else r0, dtype=float)
     if model.ground is not None:
         return _resting(model, r0, tol)
+    accept = residual_tolerance(model, r0)
+    if r0.size > DENSE_BFGS_COORDINATES:
+        return _settle_large(model, r0, tol, accept)
     if force_residual(model, r0) <= tol and _is_stable(model, r0):
         return r0
     shape = r0.shape
@@ -87,9 +130,149 @@ def find_equilibrium(model: TensegrityModel, r0: np.ndarray | None = None, tol: 
             -lin.c[n_z:] - stiffness @ lin.x0[:n_z]
         )
         r = model.node_positions(lin.x0[:n_z] + step, model.com(r))
-    if force_residual(model, r) > 1e-8:
-        raise RuntimeError(f"no equilibrium found: residual {force_residual(model, r):.3e} N")
+    if force_residual(model, r) > accept:
+        raise RuntimeError(
+            f"no equilibrium found: residual {force_residual(model, r):.3e} N > {accept:.1e} N"
+        )
     return r
+
+
+def residual_tolerance(model: TensegrityModel, r: np.ndarray) -> float:
+    """The largest node force residual (N) find_equilibrium accepts for a free structure
+    near r (n, dim): ``max(1e-8, RELATIVE_RESIDUAL * max_k mu_k L_k)`` (module docstring)."""
+    lengths = np.linalg.norm(r[model.pj] - r[model.pi], axis=1)
+    scale = float(np.max(model.stiffness * lengths, initial=0.0))
+    return max(1e-8, RELATIVE_RESIDUAL * scale)
+
+
+def stiffness_matrix(model: TensegrityModel, r: np.ndarray) -> scipy.sparse.csr_array:
+    """Tangent stiffness (n*dim, n*dim) N/m at rest in r (n, dim), rows and columns in
+    node-major order (r.ravel()): the Hessian of the elastic energy, D^T (-df/d delta) D
+    assembled from the kernel's per-member Jacobians (slack cables add nothing)."""
+    n, dim = r.shape
+    delta = r[model.pj] - r[model.pi]
+    jd, _, _ = member_jacobians(delta, np.zeros_like(delta), model.law, model.rest_lengths())
+    axis = np.arange(dim)
+    rows, cols, values = [], [], []
+    for a, b, sign in (
+        (model.pi, model.pi, -1.0),
+        (model.pj, model.pj, -1.0),
+        (model.pi, model.pj, 1.0),
+        (model.pj, model.pi, 1.0),
+    ):
+        rows.append(np.broadcast_to((a[:, None] * dim + axis)[:, :, None], jd.shape).ravel())
+        cols.append(np.broadcast_to((b[:, None] * dim + axis)[:, None, :], jd.shape).ravel())
+        values.append((sign * jd).ravel())
+    return scipy.sparse.csr_array(
+        (np.concatenate(values), (np.concatenate(rows), np.concatenate(cols))),
+        shape=(n * dim, n * dim),
+    )
+
+
+def _settle_large(model: TensegrityModel, r0: np.ndarray, tol: float, accept: float):
+    """The shape equilibrium of a large free structure (module docstring): trust-region
+    Newton-Krylov on the elastic energy, then least-squares Newton polishing."""
+    shape = r0.shape
+    elastic = _shape_model(model)
+    zero = np.zeros(shape)
+
+    def gradient(r: np.ndarray) -> np.ndarray:
+        return -(elastic.accelerations(r) * elastic.masses[:, None]).ravel()
+
+    r = r0
+    # r0 already settled (to the accepted residual): returned as it is, if stable
+    target = accept
+    if force_residual(model, r0) > accept:
+        target = tol
+        energy0 = elastic.energy(r0, zero) or 1.0
+
+        def energy(flat: np.ndarray) -> tuple[float, np.ndarray]:
+            ri = flat.reshape(shape)
+            return elastic.energy(ri, zero) / energy0, gradient(ri) / energy0
+
+        def hessp(flat: np.ndarray, p: np.ndarray) -> np.ndarray:
+            return stiffness_matrix(elastic, flat.reshape(shape)) @ p / energy0
+
+        # it stops once round-off spoils its model of the energy; the polish finishes
+        result = minimize(
+            energy,
+            r0.ravel(),
+            jac=True,
+            hessp=hessp,
+            method="trust-ncg",
+            options={"gtol": 1e-14, "maxiter": 1000},
+        )
+        r = result.x.reshape(shape)
+    previous = np.inf
+    residual = force_residual(model, r)
+    for _ in range(12):
+        values, vectors = np.linalg.eigh(stiffness_matrix(elastic, r).toarray())
+        zero_mode = MECHANISM_CUTOFF * max(values[-1], 0.0)
+        # done at the target, or when round-off stops the steps from halving it
+        if residual <= target or (residual <= accept and residual > 0.5 * previous):
+            break
+        previous = residual
+        keep = np.abs(values) > zero_mode
+        modes = vectors[:, keep]
+        step = -(modes @ ((modes.T @ gradient(r)) / values[keep])).reshape(shape)
+        # a cable that a full step turns from slack to taut (or back) makes the energy's
+        # curvature jump: halve the step until the residual falls
+        for _ in range(30):
+            trial = r + step
+            trial_residual = force_residual(model, trial)
+            if trial_residual < residual:
+                break
+            step = 0.5 * step
+        else:
+            break  # no step lowers it: the best r is kept (and its eigenvalues)
+        r, residual = trial, trial_residual
+    if residual > accept:
+        r = _dynamic_relaxation(model, elastic, r, 0.1 * accept, values[-1])
+        residual = force_residual(model, r)
+        values = np.linalg.eigvalsh(stiffness_matrix(elastic, r).toarray())
+        zero_mode = MECHANISM_CUTOFF * max(values[-1], 0.0)
+    if residual > accept:
+        raise RuntimeError(f"no equilibrium found: residual {residual:.3e} N > {accept:.1e} N")
+    if values[0] < -zero_mode:
+        raise RuntimeError(
+            f"no stable equilibrium found: stiffness eigenvalue {values[0]:.3e} N/m < 0 "
+            f"at residual {residual:.3e} N (a saddle)"
+        )
+    return r
+
+
+def _dynamic_relaxation(
+    model: TensegrityModel,
+    elastic: TensegrityModel,
+    r: np.ndarray,
+    target: float,
+    stiffest: float,
+    max_steps: int = 200_000,
+) -> np.ndarray:
+    """r (n, dim) relaxed by kinetic damping (Barnes' dynamic relaxation, as used in
+    tensegrity form finding) until the residual is <= target N or after max_steps.
+
+    The fallback when Newton steps stall on a mechanism: cables switching between slack
+    and taut make the energy's curvature jump, and the Newton model fails there. Each
+    node gets the fictitious mass ``stiffest`` (the largest stiffness eigenvalue, N/m,
+    so a unit time step is stable), the motion follows the forces and is stopped (all
+    velocities zeroed) whenever the kinetic energy would fall, i.e. at each of its peaks.
+    Returns the iterate with the smallest residual.
+    """
+    velocity = np.zeros_like(r)
+    best, best_residual = r, force_residual(model, r)
+    for _ in range(max_steps):
+        force = elastic.accelerations(r) * elastic.masses[:, None]
+        if np.sum(velocity * force) < 0.0:
+            velocity[:] = 0.0  # past a peak of the kinetic energy
+        velocity += force / stiffest
+        r = r + velocity
+        residual = force_residual(model, r)
+        if residual < best_residual:
+            best, best_residual = r, residual
+            if residual <= target:
+                break
+    return best
 
 
 def _shape_model(model: TensegrityModel) -> TensegrityModel:

@@ -20,7 +20,7 @@ import pytest
 import yaml
 
 import tenseg_gym as tg
-from tenseg_gym.physics.equilibrium import force_residual
+from tenseg_gym.physics.equilibrium import force_residual, residual_tolerance, stiffness_matrix
 from tenseg_gym.physics.ntrt import yaml_cpp_text
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "ntrt"
@@ -46,18 +46,6 @@ REFUSED = {
     "src/dev/ultra-spine/SpineKinematicsTest/TwoSegSpine.yaml": "no such file",
 }
 
-#: files that load but are not settled here. find_equilibrium's fixed 1e-8 N residual is
-#: near round-off for these large stiff structures (forces up to ~1e5 N), and unstressed
-#: cables leave mechanisms the minimiser drifts along. Measured (gravity off): MountainGoat
-#: settles (9.6e-9 N, 254 s: too slow and too close to the limit for a test); BigPuppy and
-#: the ultra-spine TetrahedralSpine end with RuntimeError; Centipede (428 nodes) not run.
-SETTLE_OPEN = {
-    "resources/YamlStructures/BigPuppy.yaml",
-    "resources/YamlStructures/Centipede.yaml",
-    "resources/YamlStructures/MountainGoat.yaml",
-    "src/dev/ultra-spine/HorizontalSpine/TetrahedralSpine.yaml",
-}
-
 
 def _ntrt(path: Path) -> dict:
     return yaml.safe_load(yaml_cpp_text(path.read_text()))
@@ -69,11 +57,17 @@ def _z_up(xyz) -> np.ndarray:
 
 
 def _settles(structure: tg.Structure) -> np.ndarray:
-    """find_equilibrium with gravity off; returns the equilibrium (checked here too)."""
+    """find_equilibrium with gravity off; returns the equilibrium (checked here too: the
+    accepted residual, 1e-8 N or round-off of the stiffest member; no energy gained; no
+    negative stiffness beyond round-off, mechanisms being neutral)."""
     model = tg.TensegrityModel(structure, pairs="members")
     r = tg.find_equilibrium(model)
-    assert force_residual(model, r) <= 1e-8
     assert np.all(np.isfinite(r))
+    assert force_residual(model, r) <= residual_tolerance(model, structure.nodes)
+    zero = np.zeros_like(r)
+    assert model.energy(r, zero) <= model.energy(structure.nodes, zero) + 1e-9
+    lowest, highest = np.linalg.eigvalsh(stiffness_matrix(model, r).toarray())[[0, -1]]
+    assert lowest >= -1e-10 * highest
     return r
 
 
@@ -326,8 +320,7 @@ def test_all_ntrt_files_load_or_name_the_feature(tmp_path):
             assert str(path) in str(info.value) and REFUSED[relative] in str(info.value)
             continue
         structure = tg.load_structure(path)
-        if relative not in SETTLE_OPEN:
-            _settles(structure)
+        _settles(structure)
         loaded.append(relative)
     assert len(loaded) == 48 - len(REFUSED)
 
