@@ -18,7 +18,11 @@ unstressed, as in ultra-spine's HorizontalSpine) are the modes below
 (each step is halved until the residual falls). Where the steps stall above the accepted
 residual (cables switching between slack and taut on a mechanism make the curvature
 jump), a damped dynamic relaxation (kinetic damping, as NTRT lets pretension settle a
-structure dynamically) finishes.
+structure dynamically) finishes. The zero modes leave a family of equilibria and where the
+descent ends on it depends on round-off (the BLAS kernel), so the result is then moved
+to the member of the family whose offset from r0 has no zero-mode part (locally the
+nearest to r0; at most 3 rounds of a move and 4 polishing steps, skipped when those do
+not re-settle it, as for NTRT's 428-node Centipede).
 Such an equilibrium is accepted when no stiffness eigenvalue is negative beyond that
 cutoff: the mechanisms make it neutrally (not strictly) stable to first order. The
 library structures (at most 36 coordinates) keep the dense path, so their results are
@@ -190,8 +194,15 @@ def _settle_large(model: TensegrityModel, r0: np.ndarray, tol: float, accept: fl
             ri = flat.reshape(shape)
             return elastic.energy(ri, zero) / energy0, gradient(ri) / energy0
 
+        cached: dict[bytes, scipy.sparse.csr_array] = {}
+
         def hessp(flat: np.ndarray, p: np.ndarray) -> np.ndarray:
-            return stiffness_matrix(elastic, flat.reshape(shape)) @ p / energy0
+            # the Krylov solver asks for many products at one point: assemble once there
+            key = flat.tobytes()
+            if key not in cached:
+                cached.clear()
+                cached[key] = stiffness_matrix(elastic, flat.reshape(shape)) / energy0
+            return cached[key] @ p
 
         # it stops once round-off spoils its model of the energy; the polish finishes
         result = minimize(
@@ -203,18 +214,65 @@ def _settle_large(model: TensegrityModel, r0: np.ndarray, tol: float, accept: fl
             options={"gtol": 1e-14, "maxiter": 1000},
         )
         r = result.x.reshape(shape)
+    r, residual, values, vectors = _polish(model, elastic, r, target, accept)
+    if residual > accept:
+        r = _dynamic_relaxation(model, elastic, r, 0.1 * accept, values[-1])
+        residual = force_residual(model, r)
+        values, vectors = np.linalg.eigh(stiffness_matrix(elastic, r).toarray())
+    if residual > accept:
+        raise RuntimeError(f"no equilibrium found: residual {residual:.3e} N > {accept:.1e} N")
+    # the zero modes (rigid motions, mechanisms) leave a family of equilibria, and where
+    # on it the descent ends depends on round-off (the BLAS kernel): move to the one
+    # whose offset from r0 has no zero-mode part (locally the nearest to r0), re-polishing
+    extent = float(np.ptp(r0, axis=0).max())
+    previous = np.inf
+    for _ in range(3):
+        null = vectors[:, np.abs(values) <= MECHANISM_CUTOFF * max(values[-1], 0.0)]
+        move = (null @ (null.T @ (r0 - r).ravel())).reshape(shape)
+        size = float(np.abs(move).max())
+        # done, or round-off (the polish's own zero-mode part) stops it from halving
+        if size <= 1e-12 * extent or size > 0.5 * previous:
+            break
+        previous = size
+        moved = _polish(model, elastic, r + move, tol, accept, steps=4)
+        if moved[1] > accept:
+            break
+        r, residual, values, vectors = moved
+    zero_mode = MECHANISM_CUTOFF * max(values[-1], 0.0)
+    if values[0] < -zero_mode:
+        raise RuntimeError(
+            f"no stable equilibrium found: stiffness eigenvalue {values[0]:.3e} N/m < 0 "
+            f"at residual {residual:.3e} N (a saddle)"
+        )
+    return r
+
+
+def _polish(
+    model: TensegrityModel,
+    elastic: TensegrityModel,
+    r: np.ndarray,
+    target: float,
+    accept: float,
+    steps: int = 12,
+) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
+    """Least-squares Newton steps from r (n, dim) on the non-zero stiffness modes, each
+    halved until the residual falls, until the residual is <= target N (or round-off
+    stops the steps from halving it below accept), at most ``steps`` steps. Returns (r,
+    residual, the stiffness eigenvalues (n*dim,) and eigenvectors at r)."""
+    shape = r.shape
     previous = np.inf
     residual = force_residual(model, r)
-    for _ in range(12):
+    for step_count in range(steps + 1):
         values, vectors = np.linalg.eigh(stiffness_matrix(elastic, r).toarray())
-        zero_mode = MECHANISM_CUTOFF * max(values[-1], 0.0)
-        # done at the target, or when round-off stops the steps from halving it
         if residual <= target or (residual <= accept and residual > 0.5 * previous):
             break
+        if step_count == steps:
+            break  # out of steps: the eigenvalues are r's
         previous = residual
-        keep = np.abs(values) > zero_mode
+        keep = np.abs(values) > MECHANISM_CUTOFF * max(values[-1], 0.0)
         modes = vectors[:, keep]
-        step = -(modes @ ((modes.T @ gradient(r)) / values[keep])).reshape(shape)
+        gradient = -(elastic.accelerations(r) * elastic.masses[:, None]).ravel()
+        step = -(modes @ ((modes.T @ gradient) / values[keep])).reshape(shape)
         # a cable that a full step turns from slack to taut (or back) makes the energy's
         # curvature jump: halve the step until the residual falls
         for _ in range(30):
@@ -224,21 +282,9 @@ def _settle_large(model: TensegrityModel, r0: np.ndarray, tol: float, accept: fl
                 break
             step = 0.5 * step
         else:
-            break  # no step lowers it: the best r is kept (and its eigenvalues)
+            break  # no step lowers it: r is kept (and its eigenvalues)
         r, residual = trial, trial_residual
-    if residual > accept:
-        r = _dynamic_relaxation(model, elastic, r, 0.1 * accept, values[-1])
-        residual = force_residual(model, r)
-        values = np.linalg.eigvalsh(stiffness_matrix(elastic, r).toarray())
-        zero_mode = MECHANISM_CUTOFF * max(values[-1], 0.0)
-    if residual > accept:
-        raise RuntimeError(f"no equilibrium found: residual {residual:.3e} N > {accept:.1e} N")
-    if values[0] < -zero_mode:
-        raise RuntimeError(
-            f"no stable equilibrium found: stiffness eigenvalue {values[0]:.3e} N/m < 0 "
-            f"at residual {residual:.3e} N (a saddle)"
-        )
-    return r
+    return r, residual, values, vectors
 
 
 def _dynamic_relaxation(

@@ -6,7 +6,7 @@ every OpenBLAS kernel the CPU supports and compares): the paper study (eigenvalu
 error curve), one ``linear`` bench cell (RMSE of every estimator), and for every library
 structure, both ``pairs`` and both orderings, the z -> r -> z round-trip error and the
 finite-difference error of the analytic Jacobian A; the resting equilibria of the robots
-on the ground.
+on the ground; free equilibria of a large structure (find_equilibrium's sparse path).
 """
 
 from __future__ import annotations
@@ -67,6 +67,14 @@ def round_trip_error(model: tg.TensegrityModel, rng: np.random.Generator) -> flo
     return float(max(np.abs(back - r).max(), np.abs(model.z(back) - z).max()))
 
 
+def free_equilibria() -> dict:
+    """find_equilibrium's large-structure path (tower-7, 72 coordinates) from a perturbed
+    start."""
+    s = tg.load_structure("tower-7")
+    r0 = s.nodes + 0.02 * np.random.default_rng(5).standard_normal(s.nodes.shape)
+    return {"tower-7": tg.find_equilibrium(tg.TensegrityModel(s, pairs="members"), r0).tolist()}
+
+
 def probe() -> dict:
     study = run_paper_study()
     config = BenchConfig(
@@ -99,6 +107,7 @@ def probe() -> dict:
     return {
         "core": openblas_core(),
         "resting": resting,
+        "free": free_equilibria(),
         "paper": {
             "open_loop": [[v.real, v.imag] for v in study.open_loop_eigenvalues],
             "closed_loop": [[v.real, v.imag] for v in study.closed_loop_eigenvalues],

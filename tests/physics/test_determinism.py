@@ -119,3 +119,14 @@ def test_resting_equilibrium_on_the_ground_is_the_same_under_every_kernel(probes
     for kernel, probe in probes.items():
         for name, r in probe["resting"].items():
             np.testing.assert_allclose(r, reference[name], atol=1e-9, err_msg=f"{kernel} {name}")
+
+
+def test_large_free_equilibrium_is_the_same_under_every_kernel(probes):
+    """find_equilibrium's large-structure path moves to the equilibrium whose offset from
+    r0 has no zero-mode part (here the rigid rotations): the same nodes (to 1e-9 m)
+    whatever BLAS kernel it ran on."""
+    reference = probes["default"]["free"]
+    assert set(reference) == {"tower-7"}
+    for kernel, probe in probes.items():
+        for name, r in probe["free"].items():
+            np.testing.assert_allclose(r, reference[name], atol=1e-9, err_msg=f"{kernel} {name}")
