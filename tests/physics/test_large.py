@@ -73,6 +73,19 @@ def test_tower_1000_steps_within_memory_and_builds_no_dense_map(tower_1000):
 
 
 def test_tower_1000_peak_rss_in_a_fresh_process_under_1_gb():
+    # numba's first compilation of the kernels (LLVM) takes several hundred MB once per
+    # install, whatever the structure: compile them first in a process of their own (a
+    # two-node step), then measure a fresh process that finds them in the cache
+    warm = textwrap.dedent(
+        """
+        import numpy as np
+        import tenseg_gym as tg
+        s = tg.load_structure("tower-1")
+        r = np.ascontiguousarray(s.nodes[None].copy())
+        tg.TensegrityModel(s, pairs="members").step_batch(r, np.zeros_like(r), None, 1e-3)
+        """
+    )
+    subprocess.run([sys.executable, "-c", warm], capture_output=True, timeout=600, check=True)
     script = textwrap.dedent(
         """
         import json, resource

@@ -301,12 +301,13 @@ def test_bad_noise_exits_2(capsys):
     assert "--noise" in capsys.readouterr().err
 
 
-#: a bench of 2000 runs of a few milliseconds each, for the Ctrl-C tests: some runs are
-#: sure to have finished when the signal comes, however loaded the machine, and not all
+#: a bench of 20000 runs of about 10 ms each (about 3 minutes on 2 cores), for the Ctrl-C
+#: tests: some runs are sure to have finished when the signal comes, however loaded the
+#: machine, and not all, however quiet
 MANY_SHORT_RUNS = ["--structures", "x", "--sensors", "cable-lengths", "--regimes", "near",
-                   "--estimators", "kalman", "--noise", "0.005", "--seeds", "2000",
+                   "--estimators", "kalman", "--noise", "0.005", "--seeds", "20000",
                    "--steps", "20"]  # fmt: skip
-MANY_SHORT_RUNS_TOTAL = 2000
+MANY_SHORT_RUNS_TOTAL = 20000
 
 
 @pytest.mark.slow
@@ -373,7 +374,7 @@ def test_ctrl_c_keeps_the_finished_runs(tmp_path, quick):
     data = json.loads(path.read_text())
     assert data["config"]["complete"] is False
     assert 0 < data["config"]["finished_runs"] < MANY_SHORT_RUNS_TOTAL
-    assert data["rows"] and all(1 <= row["runs"] <= 2000 for row in data["rows"])
+    assert data["rows"] and all(1 <= row["runs"] < MANY_SHORT_RUNS_TOTAL for row in data["rows"])
 
 
 def _worst_case_rows(config: bench_config.BenchConfig, template: dict) -> list[dict]:
