@@ -74,24 +74,14 @@ def test_tower_1000_steps_within_memory_and_builds_no_dense_map(tower_1000):
 
 def test_tower_1000_peak_rss_in_a_fresh_process_under_1_gb():
     # numba's first compilation of the kernels (LLVM) takes several hundred MB once per
-    # install, whatever the structure: compile them first in a process of their own (a
-    # two-node step), then measure a fresh process that finds them in the cache
-    warm = textwrap.dedent(
-        """
-        import numpy as np
-        import tenseg_gym as tg
-        s = tg.load_structure("tower-1")
-        r = np.ascontiguousarray(s.nodes[None].copy())
-        tg.TensegrityModel(s, pairs="members").step_batch(r, np.zeros_like(r), None, 1e-3)
-        """
-    )
-    subprocess.run([sys.executable, "-c", warm], capture_output=True, timeout=600, check=True)
+    # install, whatever the structure: run the same script on tower-2 first (it compiles
+    # and caches every kernel the script uses), then measure tower-1000 in a fresh process
     script = textwrap.dedent(
         """
-        import json, resource
+        import json, resource, sys
         import numpy as np
         import tenseg_gym as tg
-        s = tg.load_structure("tower-1000")
+        s = tg.load_structure(sys.argv[1])
         m = tg.TensegrityModel(s, pairs="members")
         r = np.ascontiguousarray(s.nodes[None].copy()); v = np.zeros_like(r)
         m.step_batch(r, v, None, 1e-3, substeps=1000)
@@ -99,8 +89,10 @@ def test_tower_1000_peak_rss_in_a_fresh_process_under_1_gb():
         print(json.dumps({"rss": rss, "finite": bool(np.isfinite(r).all())}))
         """
     )
+    command = [sys.executable, "-c", script]
+    subprocess.run([*command, "tower-2"], capture_output=True, timeout=600, check=True)
     done = subprocess.run(
-        [sys.executable, "-c", script], capture_output=True, text=True, timeout=600, check=True
+        [*command, "tower-1000"], capture_output=True, text=True, timeout=600, check=True
     )
     out = json.loads(done.stdout.strip().splitlines()[-1])
     assert out["finite"]
