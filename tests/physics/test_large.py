@@ -78,14 +78,17 @@ def test_tower_1000_peak_rss_in_a_fresh_process_under_1_gb():
     # and caches every kernel the script uses), then measure tower-1000 in a fresh process
     script = textwrap.dedent(
         """
-        import json, resource, sys
+        import json, sys
         import numpy as np
         import tenseg_gym as tg
         s = tg.load_structure(sys.argv[1])
         m = tg.TensegrityModel(s, pairs="members")
         r = np.ascontiguousarray(s.nodes[None].copy()); v = np.zeros_like(r)
         m.step_batch(r, v, None, 1e-3, substeps=1000)
-        rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+        # VmHWM, this process's own peak (getrusage's ru_maxrss keeps the forking
+        # parent's: pytest's, after the suite, is over 1 GB)
+        status = open("/proc/self/status").read().split("VmHWM:")[1].split()
+        rss = int(status[0]) * 1024
         print(json.dumps({"rss": rss, "finite": bool(np.isfinite(r).all())}))
         """
     )
