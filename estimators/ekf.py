@@ -68,6 +68,23 @@ def _at(x: Array) -> str:
     return f" at an estimate x with max|x| = {float(np.abs(x).max(initial=0.0)):.3g}"
 
 
+def dynamics_and_jacobian(system: NonlinearSystem, x: Array, u: Array) -> tuple[Array, Array]:
+    """(f(x, u) (dim_x,), F(x, u) (dim_x, dim_x)), checked: from the system's fused
+    ``f_and_F`` when it offers one, else from ``f`` and ``F``; a wrong shape or a
+    non-finite value raises ValueError naming the call and the estimate."""
+    n = system.dim_x
+    if isinstance(system, FusedDynamics):
+        x_new, F = system.f_and_F(x, u)
+        _check_fused(x_new, F, (n,), (n, n), "system.f_and_F(x, u)", x)
+        return x_new, F
+    try:
+        F = as_matrix(system.F(x, u), n, n, "system.F(x, u)")
+        x_new = as_vector(system.f(x, u), n, "system.f(x, u)")
+    except ValueError as exc:
+        raise ValueError(f"{exc}{_at(x)}") from None
+    return x_new, F
+
+
 class EKF(Estimator):
     """Extended Kalman filter (see the module docstring).
 
@@ -104,7 +121,6 @@ class EKF(Estimator):
         self.kf.Q = self.Q
         self.kf.R = self.R
         # optional fused calls of a system: (f, F) and (h, H) in one evaluation each
-        self._fused_f = isinstance(system, FusedDynamics)
         self._fused_h = isinstance(system, FusedMeasurement)
         self.reset(x0, P0)
 
@@ -132,17 +148,8 @@ class EKF(Estimator):
         self._last_predict: tuple[Array, Array] | None = None
 
     def _predict(self, u: Array) -> None:
-        sys_, n = self.system, self.dim_x
         x_old = self.x  # a view: f and F must not change their input
-        if self._fused_f:
-            x_new, F = sys_.f_and_F(x_old, u)
-            _check_fused(x_new, F, (n,), (n, n), "system.f_and_F(x, u)", x_old)
-        else:
-            try:
-                F = as_matrix(sys_.F(x_old, u), n, n, "system.F(x, u)")
-                x_new = as_vector(sys_.f(x_old, u), n, "system.f(x, u)")
-            except ValueError as exc:
-                raise ValueError(f"{exc}{_at(x_old)}") from None
+        x_new, F = dynamics_and_jacobian(self.system, x_old, u)
         kf = self.kf
         self._last_predict = (kf.P, F)  # for predict_cross (the smoother), computed on demand
         P = covariance_predict(F, kf.P, self.Q)  # symmetrised by the kernel

@@ -70,12 +70,17 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike
 
-from ._checks import Array, as_covariance, as_matrix, as_vector
+from ._checks import Array, as_covariance, as_vector
 from ._kalman_kernels import covariance_predict
 from ._linalg import repair_covariance, robust_sqrt, symmetrize
 from .base import Estimator
-from .ekf import _at, _check_fused, _check_innovation_covariance, _check_system
-from .systems import BatchedDynamics, BatchedMeasurement, FusedDynamics, NonlinearSystem
+from .ekf import (
+    _at,
+    _check_innovation_covariance,
+    _check_system,
+    dynamics_and_jacobian,
+)
+from .systems import BatchedDynamics, BatchedMeasurement, NonlinearSystem
 
 __all__ = ["DIFFUSE_SHRINK", "UKF", "centred_transform"]
 
@@ -170,7 +175,6 @@ class UKF(Estimator):
             n, p, float(system.dt), hx, fx, self.points, sqrt_fn=robust_sqrt
         )
         self._f_batch = system.f_batch if isinstance(system, BatchedDynamics) else None
-        self._fused_f = isinstance(system, FusedDynamics)
         self._h_batch = system.h_batch if isinstance(system, BatchedMeasurement) else None
         self.kf.Q = as_covariance(system.Q, n, "system.Q")
         self.kf.R = as_covariance(system.R, p, "system.R")
@@ -233,17 +237,8 @@ class UKF(Estimator):
 
     def _linearised_predict(self, u: Array) -> None:
         """x = f(x, u), P = F P F^T + Q (the EKF's predict), for a diffuse prior."""
-        kf, sys_, n = self.kf, self.system, self.dim_x
-        x = kf.x
-        if self._fused_f:
-            x_new, F = sys_.f_and_F(x, u)
-            _check_fused(x_new, F, (n,), (n, n), "system.f_and_F(x, u)", x)
-        else:
-            try:
-                F = as_matrix(sys_.F(x, u), n, n, "system.F(x, u)")
-                x_new = as_vector(sys_.f(x, u), n, "system.f(x, u)")
-            except ValueError as exc:
-                raise ValueError(f"{exc}{_at(x)}") from None
+        kf = self.kf
+        x_new, F = dynamics_and_jacobian(self.system, kf.x, u)
         P_before = self._healthy(kf.P, "before the predict")
         self._last_predict = ("linear", P_before, F)
         P = covariance_predict(F, P_before, kf.Q)
