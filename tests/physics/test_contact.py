@@ -155,13 +155,21 @@ def test_sliding_bar_stops_after_the_coulomb_distance():
     assert np.abs(traj.v[-1]).max() < 1e-3  # and it has stopped
 
 
-def test_bar_on_a_slope_below_the_friction_angle_does_not_creep():
+def _bar_on_a_slope(angle_over_friction_angle: float):
+    """(model, ground, r0, angle): the bar on the ground tilted by the given fraction of
+    its static friction angle (gravity turned, not the plane), resting at the normal
+    spring's static compression."""
     s, ground = bar_on_ground()
-    angle = 0.8 * np.arctan(ground.static_friction)
+    angle = angle_over_friction_angle * np.arctan(ground.static_friction)
     gravity = G * np.array([np.sin(angle), 0.0, -np.cos(angle)])
     model = tg.TensegrityModel(s, gravity=gravity, ground=ground)
     r0 = s.nodes.copy()
     r0[:, 2] -= model.masses * G * np.cos(angle) / ground.stiffness
+    return model, ground, r0, angle
+
+
+def test_bar_on_a_slope_below_the_friction_angle_does_not_creep():
+    model, ground, r0, angle = _bar_on_a_slope(0.8)
     traj = tg.simulate(model, r0, None, 10.0, 1e-3, record_every=100)
     drift = np.linalg.norm(traj.r[:, :, :2] - r0[:, :2], axis=-1).max()
     assert drift < 1e-3
@@ -169,12 +177,7 @@ def test_bar_on_a_slope_below_the_friction_angle_does_not_creep():
 
 
 def test_bar_on_a_slope_above_the_friction_angle_slides_at_the_coulomb_rate():
-    s, ground = bar_on_ground()
-    angle = 1.3 * np.arctan(ground.static_friction)
-    gravity = G * np.array([np.sin(angle), 0.0, -np.cos(angle)])
-    model = tg.TensegrityModel(s, gravity=gravity, ground=ground)
-    r0 = s.nodes.copy()
-    r0[:, 2] -= model.masses * G * np.cos(angle) / ground.stiffness
+    model, ground, r0, angle = _bar_on_a_slope(1.3)
     traj = tg.simulate(model, r0, None, 1.0, 1e-4, record_every=100)
     # fit x(t) = x0 + a t^2 / 2 over the second half (after the break-away)
     t, x = traj.t, model.com(traj.r)[:, 0]

@@ -310,37 +310,33 @@ MANY_SHORT_RUNS = ["--structures", "x", "--sensors", "cable-lengths", "--regimes
 MANY_SHORT_RUNS_TOTAL = 20000
 
 
+def _interrupted_bench(path, options: list[str], wait: float, timeout: float) -> tuple[dict, str]:
+    """Start ``tenseg bench OPTIONS --json PATH`` on :data:`MANY_SHORT_RUNS`, send SIGINT
+    after ``wait`` s; assert it was still running, exited 130 with an "interrupted"
+    message and no traceback. Returns (the JSON it left, its stderr)."""
+    command = [sys.executable, "-m", "tenseg_gym.cli", "bench", *options, *MANY_SHORT_RUNS,
+               "--json", str(path)]  # fmt: skip
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(wait)
+    assert process.poll() is None, "the run ended before the signal"
+    process.send_signal(signal.SIGINT)
+    _, err = process.communicate(timeout=timeout)
+    assert process.returncode == 130, err
+    assert "Traceback" not in err and "interrupted" in err
+    data = json.loads(path.read_text())
+    assert data["config"]["complete"] is False
+    assert 0 < data["config"]["finished_runs"] < MANY_SHORT_RUNS_TOTAL
+    return data, err
+
+
 @pytest.mark.slow
 def test_ctrl_c_with_the_ray_backend_keeps_the_finished_runs(tmp_path):
     """SIGINT to ``tenseg bench --backend ray`` (its own local Ray instance): the Ray
     tasks are cancelled and Ray shut down, exit 130, no traceback, finished runs kept."""
     pytest.importorskip("ray", reason="the ray extra (pip install -e '.[ray]') is not installed")
-    path = tmp_path / "partial.json"
-    process = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "tenseg_gym.cli",
-            "bench",
-            "--backend",
-            "ray",
-            *MANY_SHORT_RUNS,
-            "--json",
-            str(path),
-        ],  # fmt: skip
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    time.sleep(40.0)  # Ray's start-up (~10 s here) and some of the short runs
-    assert process.poll() is None, "the run ended before the signal"
-    process.send_signal(signal.SIGINT)
-    _, err = process.communicate(timeout=120)
-    assert process.returncode == 130, err
-    assert "Traceback" not in err and "interrupted" in err
-    data = json.loads(path.read_text())
-    assert data["config"]["complete"] is False and data["config"]["backend"] == "ray"
-    assert 0 < data["config"]["finished_runs"] < MANY_SHORT_RUNS_TOTAL
+    # wait: Ray's start-up (~10 s here) and some of the short runs
+    data, _ = _interrupted_bench(tmp_path / "partial.json", ["--backend", "ray"], 40.0, 120)
+    assert data["config"]["backend"] == "ray"
 
 
 @pytest.mark.slow
@@ -348,32 +344,8 @@ def test_ctrl_c_keeps_the_finished_runs(tmp_path, quick):
     """SIGINT to a running ``tenseg bench --jobs 2``: exit 130 at once, no traceback, and
     the JSON holds the runs that had finished, marked incomplete. (The ``quick`` fixture
     has compiled the kernels, so the run is under way when the signal comes.)"""
-    path = tmp_path / "partial.json"
-    process = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "tenseg_gym.cli",
-            "bench",
-            "--jobs",
-            "2",
-            *MANY_SHORT_RUNS,
-            "--json",
-            str(path),
-        ],  # fmt: skip
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    time.sleep(20.0)  # start-up, then many of the short runs (each well under a second)
-    assert process.poll() is None, "the run ended before the signal"
-    process.send_signal(signal.SIGINT)
-    _, err = process.communicate(timeout=60)
-    assert process.returncode == 130, err
-    assert "Traceback" not in err and "interrupted" in err
-    data = json.loads(path.read_text())
-    assert data["config"]["complete"] is False
-    assert 0 < data["config"]["finished_runs"] < MANY_SHORT_RUNS_TOTAL
+    # wait: start-up, then many of the short runs (each well under a second)
+    data, _ = _interrupted_bench(tmp_path / "partial.json", ["--jobs", "2"], 20.0, 60)
     assert data["rows"] and all(1 <= row["runs"] < MANY_SHORT_RUNS_TOTAL for row in data["rows"])
 
 
