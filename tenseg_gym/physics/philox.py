@@ -81,9 +81,10 @@ def philox4x64(c0, c1, c2, c3, k0, k1):
 
 @njit(cache=True, inline="always")
 def _normal_pair(w1, w2):
-    s = 1.0 - (w1 >> _S11) * _TWO_M53
+    # w >> 11 < 2**53 converts exactly through int64 (a cheaper conversion than uint64's)
+    s = 1.0 - np.int64(w1 >> _S11) * _TWO_M53
     radius = np.sqrt(-2.0 * np.log(s))
-    angle = _TWO_PI * ((w2 >> _S11) * _TWO_M53)
+    angle = _TWO_PI * (np.int64(w2 >> _S11) * _TWO_M53)
     return radius * np.cos(angle), radius * np.sin(angle)
 
 
@@ -113,8 +114,21 @@ def fill_normals(k0, k1, step, stream, out):
 @njit(cache=True, inline="always")
 def _scaled_row(key, step, stream, offset, scale, row):
     fill_normals(key[0], key[1], step, stream, row)
-    for i in range(row.shape[0]):
-        row[i] = offset[i % offset.shape[0]] + scale[i % scale.shape[0]] * row[i]
+    size = row.shape[0]
+    if offset.shape[0] == size and scale.shape[0] == size:
+        for i in range(size):
+            row[i] = offset[i] + scale[i] * row[i]
+    elif offset.shape[0] == size and scale.shape[0] == 1:
+        s = scale[0]
+        for i in range(size):
+            row[i] = offset[i] + s * row[i]
+    elif offset.shape[0] == 1 and scale.shape[0] == 1:
+        o, s = offset[0], scale[0]
+        for i in range(size):
+            row[i] = o + s * row[i]
+    else:  # the general broadcast (an integer modulo per entry: the slow path)
+        for i in range(size):
+            row[i] = offset[i % offset.shape[0]] + scale[i % scale.shape[0]] * row[i]
 
 
 @njit(cache=True)
