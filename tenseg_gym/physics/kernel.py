@@ -104,7 +104,7 @@ class ContactLaw(NamedTuple):
 # The member law
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _member_force(dl, dv, mu, rho, gamma, one_sided, axial, out):
     """Force on the j end of one member into ``out`` (dim,); returns False when slack."""
     dim = dl.shape[0]
@@ -130,7 +130,7 @@ def _member_force(dl, dv, mu, rho, gamma, one_sided, axial, out):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def member_forces(
     delta: np.ndarray, delta_dot: np.ndarray, law: MemberLaw, rest: np.ndarray
 ) -> np.ndarray:
@@ -149,107 +149,135 @@ def member_forces(
     return out
 
 
-@njit(cache=True, inline="always")
-def node_forces(r, v, law, rest, out):
-    """Net elastic node forces D^T f (n, dim) in N into ``out``, overwriting it.
+@njit(cache=True, inline="always", error_model="numpy")
+def _node_forces_lanes(r, v, law, rest, out):
+    """Net elastic node forces D^T f of L systems side by side, into ``out`` (n, dim, L)
+    N, overwriting it: r, v, out (n, dim, L) (copy b in lane b), rest (m, L).
 
     The same law as :func:`_member_force`, written out with scalars (this is the hot
-    loop of every simulation).
+    loop of every simulation) and the copies innermost, so that the lane loop runs in
+    SIMD registers: a slack member's force is computed and then replaced by zero (adding
+    +0.0 leaves every sum's bits as skipping it would).
     """
     pi, pj = law.pi, law.pj
     stiffness, damping = law.stiffness, law.damping
     one_sided, axial = law.one_sided, law.axial
-    n, dim = r.shape
+    n, dim, lanes = r.shape
     for i in range(n):
         for a in range(dim):
-            out[i, a] = 0.0
+            for b in range(lanes):
+                out[i, a, b] = 0.0
+    three = dim == 3
+    force = np.empty((3, lanes))  # one member's force on its j end, per lane
     for k in range(pi.shape[0]):
         i = pi[k]
         j = pj[k]
-        dx = r[j, 0] - r[i, 0]
-        dy = r[j, 1] - r[i, 1]
-        dz = r[j, 2] - r[i, 2] if dim == 3 else 0.0
-        length = np.sqrt(dx * dx + dy * dy + dz * dz)
-        stretch = length - rest[k]
-        if (one_sided[k] and stretch <= 0.0) or length == 0.0:
-            continue  # slack, or coincident nodes (no direction: no force)
-        vx = v[j, 0] - v[i, 0]
-        vy = v[j, 1] - v[i, 1]
-        vz = v[j, 2] - v[i, 2] if dim == 3 else 0.0
-        inv = 1.0 / length
-        ux, uy, uz = dx * inv, dy * inv, dz * inv
-        if axial:
-            scale = -stiffness[k] * stretch - damping[k] * (ux * vx + uy * vy + uz * vz)
-            fx, fy, fz = scale * ux, scale * uy, scale * uz
-        else:
-            spring = -stiffness[k] * stretch
-            gamma = damping[k]
-            fx = spring * ux - gamma * vx
-            fy = spring * uy - gamma * vy
-            fz = spring * uz - gamma * vz
-        out[j, 0] += fx
-        out[j, 1] += fy
-        out[i, 0] -= fx
-        out[i, 1] -= fy
-        if dim == 3:
-            out[j, 2] += fz
-            out[i, 2] -= fz
+        mu = stiffness[k]
+        gamma = damping[k]
+        cable = one_sided[k]
+        a2 = 2 if three else 1  # the z rows (read only in 3-D)
+        for b in range(lanes):
+            dx = r[j, 0, b] - r[i, 0, b]
+            dy = r[j, 1, b] - r[i, 1, b]
+            dz = r[j, a2, b] - r[i, a2, b] if three else 0.0
+            length = np.sqrt(dx * dx + dy * dy + dz * dz)
+            stretch = length - rest[k, b]
+            vx = v[j, 0, b] - v[i, 0, b]
+            vy = v[j, 1, b] - v[i, 1, b]
+            vz = v[j, a2, b] - v[i, a2, b] if three else 0.0
+            inv = 1.0 / length
+            ux, uy, uz = dx * inv, dy * inv, dz * inv
+            if axial:
+                scale = -mu * stretch - gamma * (ux * vx + uy * vy + uz * vz)
+                fx, fy, fz = scale * ux, scale * uy, scale * uz
+            else:
+                spring = -mu * stretch
+                fx = spring * ux - gamma * vx
+                fy = spring * uy - gamma * vy
+                fz = spring * uz - gamma * vz
+            # slack, or coincident nodes (no direction): no force
+            slack = (cable & (stretch <= 0.0)) | (length == 0.0)
+            force[0, b] = 0.0 if slack else fx
+            force[1, b] = 0.0 if slack else fy
+            force[2, b] = 0.0 if slack else fz
+        for a in range(dim):  # f on node j, -f on node i
+            fa = force[a]
+            oj = out[j, a]
+            for b in range(lanes):
+                oj[b] += fa[b]
+            oi = out[i, a]
+            for b in range(lanes):
+                oi[b] -= fa[b]
 
 
 # ---------------------------------------------------------------------------
-# The contact law (module docstring); one implementation, used by every stepper
+# The contact law (module docstring); one implementation, used by every stepper. Like
+# the member law it works on L systems side by side (arrays (n, dim, L), cstate
+# (n, dim + 1, L)); one system is L = 1.
 
 
-@njit(cache=True, inline="always")
-def _normal_force(r, v, contact, i, up):
-    """(p, p', N) of node i: penetration m, its rate m/s, normal force N (>= 0)."""
-    p = contact.height + contact.radius[i] - r[i, up]
+@njit(cache=True, inline="always", error_model="numpy")
+def _normal_force(r, v, contact, i, up, b):
+    """(p, p', N) of node i of lane b: penetration m, its rate m/s, normal force N (>= 0)."""
+    p = contact.height + contact.radius[i] - r[i, up, b]
     if p <= 0.0:
         return p, 0.0, 0.0
-    rate = -v[i, up]
+    rate = -v[i, up, b]
     normal = p * (contact.stiffness + contact.damping * rate)
     return p, rate, normal if normal > 0.0 else 0.0
 
 
-@njit(cache=True, inline="always")
-def _trial_force(r, v, contact, cstate, i):
-    """The tangential trial force T = -k_t (r_t - a_t) - d_t v_t of node i: (tx, ty) N
-    (ty = 0 in 2-D)."""
+@njit(cache=True, inline="always", error_model="numpy")
+def _trial_force(r, v, contact, cstate, i, b):
+    """The tangential trial force T = -k_t (r_t - a_t) - d_t v_t of node i of lane b:
+    (tx, ty) N (ty = 0 in 2-D)."""
     up = r.shape[1] - 1
     kt, dt_ = contact.tangential_stiffness, contact.tangential_damping
-    tx = -kt * (r[i, 0] - cstate[i, 0]) - dt_ * v[i, 0]
+    tx = -kt * (r[i, 0, b] - cstate[i, 0, b]) - dt_ * v[i, 0, b]
     ty = 0.0
     if up == 2:
-        ty = -kt * (r[i, 1] - cstate[i, 1]) - dt_ * v[i, 1]
+        ty = -kt * (r[i, 1, b] - cstate[i, 1, b]) - dt_ * v[i, 1, b]
     return tx, ty
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def _add_contact_forces_lanes(r, v, contact, cstate, out):
+    """Add the ground's node forces at (r, v) with contact state ``cstate`` into ``out``
+    (lanes)."""
+    n, dim, lanes = r.shape
+    up = dim - 1
+    for i in range(n):
+        for b in range(lanes):
+            p, rate, normal = _normal_force(r, v, contact, i, up, b)
+            if normal <= 0.0:
+                continue
+            out[i, up, b] += normal
+            stuck = cstate[i, dim, b] > 0.5
+            mu = contact.static_friction if stuck else contact.kinetic_friction
+            cap = mu * normal
+            tx, ty = _trial_force(r, v, contact, cstate, i, b)
+            size = np.sqrt(tx * tx + ty * ty)
+            if size > cap:
+                scale = cap / size
+                tx *= scale
+                ty *= scale
+            out[i, 0, b] += tx
+            if up == 2:
+                out[i, 1, b] += ty
+
+
+@njit(cache=True, error_model="numpy")
 def add_contact_forces(r, v, contact, cstate, out):
     """Add the ground's node forces (n, dim) N at (r, v) with contact state ``cstate``
     (n, dim + 1) into ``out``."""
     n, dim = r.shape
-    up = dim - 1
-    for i in range(n):
-        p, rate, normal = _normal_force(r, v, contact, i, up)
-        if normal <= 0.0:
-            continue
-        out[i, up] += normal
-        stuck = cstate[i, dim] > 0.5
-        mu = contact.static_friction if stuck else contact.kinetic_friction
-        cap = mu * normal
-        tx, ty = _trial_force(r, v, contact, cstate, i)
-        size = np.sqrt(tx * tx + ty * ty)
-        if size > cap:
-            scale = cap / size
-            tx *= scale
-            ty *= scale
-        out[i, 0] += tx
-        if up == 2:
-            out[i, 1] += ty
+    _add_contact_forces_lanes(
+        r.reshape((n, dim, 1)), v.reshape((n, dim, 1)), contact,
+        cstate.reshape((n, dim + 1, 1)), out.reshape((n, dim, 1)),
+    )  # fmt: skip
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def contact_forces(
     r: np.ndarray, v: np.ndarray, contact: ContactLaw, cstate: np.ndarray
 ) -> np.ndarray:
@@ -260,7 +288,7 @@ def contact_forces(
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def contact_state_at(r: np.ndarray, contact: ContactLaw, cstate: np.ndarray) -> None:
     """The fresh contact state of positions r (n, dim) into cstate (n, dim + 1): every
     anchor at its node, the touching nodes (penetration > 0) stuck, the others free."""
@@ -275,55 +303,68 @@ def contact_state_at(r: np.ndarray, contact: ContactLaw, cstate: np.ndarray) -> 
             cstate[i, dim] = 1.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def _update_contact_state_lanes(r, v, contact, cstate):
+    """The end-of-step update of the anchors and stuck flags (module docstring), in place
+    (lanes)."""
+    n, dim, lanes = r.shape
+    up = dim - 1
+    kt, dt_ = contact.tangential_stiffness, contact.tangential_damping
+    for i in range(n):
+        for b in range(lanes):
+            p, rate, normal = _normal_force(r, v, contact, i, up, b)
+            if p <= 0.0:
+                for a in range(up):
+                    cstate[i, a, b] = r[i, a, b]
+                cstate[i, dim, b] = 0.0
+                continue
+            tx, ty = _trial_force(r, v, contact, cstate, i, b)
+            size = np.sqrt(tx * tx + ty * ty)
+            stuck = cstate[i, dim, b] > 0.5
+            if stuck:
+                stuck = size <= contact.static_friction * normal
+            else:
+                stuck = size <= contact.kinetic_friction * normal
+            if stuck:
+                cstate[i, dim, b] = 1.0
+                continue
+            cstate[i, dim, b] = 0.0
+            scale = contact.kinetic_friction * normal / size
+            cstate[i, 0, b] = r[i, 0, b] + (scale * tx + dt_ * v[i, 0, b]) / kt
+            if up == 2:
+                cstate[i, 1, b] = r[i, 1, b] + (scale * ty + dt_ * v[i, 1, b]) / kt
+
+
+@njit(cache=True, error_model="numpy")
 def update_contact_state(
     r: np.ndarray, v: np.ndarray, contact: ContactLaw, cstate: np.ndarray
 ) -> None:
-    """The end-of-step update of the anchors and stuck flags (module docstring), in place."""
+    """The end-of-step update of the anchors and stuck flags (module docstring), in place:
+    r, v (n, dim), cstate (n, dim + 1)."""
     n, dim = r.shape
-    up = dim - 1
-    for i in range(n):
-        p, rate, normal = _normal_force(r, v, contact, i, up)
-        if p <= 0.0:
-            for a in range(up):
-                cstate[i, a] = r[i, a]
-            cstate[i, dim] = 0.0
-            continue
-        tx, ty = _trial_force(r, v, contact, cstate, i)
-        size = np.sqrt(tx * tx + ty * ty)
-        stuck = cstate[i, dim] > 0.5
-        if stuck:
-            stuck = size <= contact.static_friction * normal
-        else:
-            stuck = size <= contact.kinetic_friction * normal
-        if stuck:
-            cstate[i, dim] = 1.0
-            continue
-        cstate[i, dim] = 0.0
-        kt, dt_ = contact.tangential_stiffness, contact.tangential_damping
-        scale = contact.kinetic_friction * normal / size
-        cstate[i, 0] = r[i, 0] + (scale * tx + dt_ * v[i, 0]) / kt
-        if up == 2:
-            cstate[i, 1] = r[i, 1] + (scale * ty + dt_ * v[i, 1]) / kt
+    _update_contact_state_lanes(
+        r.reshape((n, dim, 1)), v.reshape((n, dim, 1)), contact, cstate.reshape((n, dim + 1, 1))
+    )
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _contact_tangent_forcing(r, v, dr, dv, contact, cstate, ta, inv_mass, out):
     """Add the contact part of da/dr dr + da/dv dv + da/d anchor ta to out (n*dim, c):
     the exact derivative of :func:`add_contact_forces` / m with the flags held."""
     n, dim = r.shape
+    r3, v3, c3 = r.reshape((n, dim, 1)), v.reshape((n, dim, 1)), cstate.reshape((n, dim + 1, 1))
     up = dim - 1
     cols = dr.shape[1]
     kt, dt_ = contact.tangential_stiffness, contact.tangential_damping
     for i in range(n):
-        p, rate, normal = _normal_force(r, v, contact, i, up)
+        p, rate, normal = _normal_force(r3, v3, contact, i, up, 0)
         if normal <= 0.0:
             continue
         w = inv_mass[i]
         stuck = cstate[i, dim] > 0.5
         mu = contact.static_friction if stuck else contact.kinetic_friction
         cap = mu * normal
-        tx, ty = _trial_force(r, v, contact, cstate, i)
+        tx, ty = _trial_force(r3, v3, contact, c3, i, 0)
         size = np.sqrt(tx * tx + ty * ty)
         row = i * dim
         dn_dp = contact.stiffness + contact.damping * rate
@@ -346,24 +387,25 @@ def _contact_tangent_forcing(r, v, dr, dv, contact, cstate, ta, inv_mass, out):
                 out[row + 1, c] += w * dty
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _update_contact_tangents(r, v, tr, tv, contact, cstate, ta):
     """Anchor tangents ta (n*dim, c) through :func:`update_contact_state`; call it just
     before that update (it reads the old anchors and flags)."""
     n, dim = r.shape
+    r3, v3, c3 = r.reshape((n, dim, 1)), v.reshape((n, dim, 1)), cstate.reshape((n, dim + 1, 1))
     up = dim - 1
     cols = tr.shape[1]
     kt, dt_ = contact.tangential_stiffness, contact.tangential_damping
     mu_s, mu_k = contact.static_friction, contact.kinetic_friction
     for i in range(n):
         row = i * dim
-        p, rate, normal = _normal_force(r, v, contact, i, up)
+        p, rate, normal = _normal_force(r3, v3, contact, i, up, 0)
         if p <= 0.0:
             for a in range(up):
                 for c in range(cols):
                     ta[row + a, c] = tr[row + a, c]
             continue
-        tx, ty = _trial_force(r, v, contact, cstate, i)
+        tx, ty = _trial_force(r3, v3, contact, c3, i, 0)
         size = np.sqrt(tx * tx + ty * ty)
         stuck = cstate[i, dim] > 0.5
         stuck = size <= (mu_s if stuck else mu_k) * normal
@@ -390,7 +432,23 @@ def _update_contact_tangents(r, v, tr, tv, contact, cstate, ta):
                 ta[row + 1, c] = tr[row + 1, c] + (fy + dt_ * tv[row + 1, c]) / kt
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
+def _accelerations_lanes(r, v, law, rest, inv_mass, external, gravity, contact, cstate, out):
+    """:func:`accelerations` of L systems side by side: r, v, external, out (n, dim, L),
+    rest (m, L), cstate (n, dim + 1, L)."""
+    _node_forces_lanes(r, v, law, rest, out)
+    if contact is not None:
+        _add_contact_forces_lanes(r, v, contact, cstate, out)
+    n, dim, lanes = r.shape
+    for i in range(n):
+        w = inv_mass[i]
+        for a in range(dim):
+            g = gravity[a]
+            for b in range(lanes):
+                out[i, a, b] = (out[i, a, b] + external[i, a, b]) * w + g
+
+
+@njit(cache=True, error_model="numpy")
 def accelerations(
     r: np.ndarray,
     v: np.ndarray,
@@ -407,18 +465,18 @@ def accelerations(
     H^-1 (D^T f + external + ground) + gravity.
 
     r (n, dim) m, v (n, dim) m/s, rest (m,) m, inv_mass (n,) 1/kg, external (n, dim) N,
-    gravity (dim,) m/s^2, contact state cstate (n, dim + 1) (module docstring).
+    gravity (dim,) m/s^2, contact state cstate (n, dim + 1) (module docstring); all
+    C-contiguous (one system: lane layout with L = 1).
     """
-    node_forces(r, v, law, rest, out)
-    if contact is not None:
-        add_contact_forces(r, v, contact, cstate, out)
     n, dim = r.shape
-    for i in range(n):
-        for a in range(dim):
-            out[i, a] = (out[i, a] + external[i, a]) * inv_mass[i] + gravity[a]
+    _accelerations_lanes(
+        r.reshape((n, dim, 1)), v.reshape((n, dim, 1)), law, rest.reshape((rest.shape[0], 1)),
+        inv_mass, external.reshape((n, dim, 1)), gravity, contact,
+        cstate.reshape((n, dim + 1, 1)), out.reshape((n, dim, 1)),
+    )  # fmt: skip
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def member_jacobians(
     delta: np.ndarray, delta_dot: np.ndarray, law: MemberLaw, rest: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -440,7 +498,7 @@ def member_jacobians(
     return jd, jv, jr
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def member_jacobians_into(
     delta: np.ndarray,
     delta_dot: np.ndarray,
@@ -498,7 +556,7 @@ def member_jacobians_into(
 # state (r, v) (n, dim) and its tangents (d r / d p, d v / d p) (n*dim, c) alike.
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _stage_point(x, y, h, dx, dy, x_out, y_out):
     """An RK4 stage's argument: x_out = x + h dx, y_out = y + h dy (2-D arrays)."""
     rows, cols = x.shape
@@ -508,7 +566,7 @@ def _stage_point(x, y, h, dx, dy, x_out, y_out):
             y_out[i, a] = y[i, a] + h * dy[i, a]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _rk4_combine(x, y, dt, y2, y3, y4, a1, a2, a3, a4):
     """The RK4 update in place from the stage velocities y2..y4 and accelerations a1..a4:
     x += dt/6 (y + 2 y2 + 2 y3 + y4), y += dt/6 (a1 + 2 a2 + 2 a3 + a4)."""
@@ -520,7 +578,7 @@ def _rk4_combine(x, y, dt, y2, y3, y4, a1, a2, a3, a4):
             y[i, a] += sixth * (a1[i, a] + 2.0 * a2[i, a] + 2.0 * a3[i, a] + a4[i, a])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _euler_update(x, y, dt, acc):
     """Symplectic (semi-implicit) Euler in place: y += dt acc, then x += dt y (new y)."""
     rows, cols = x.shape
@@ -530,17 +588,79 @@ def _euler_update(x, y, dt, acc):
             x[i, a] += dt * y[i, a]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _rk4_stage(
     r, v, h, dr, dv, law, rest, inv_mass, external, gravity, contact, cstate, r_out, v_out, acc
 ):
-    """One RK4 stage of the state: (r_out, v_out) = (r + h dr, v + h dv) and its
+    """One RK4 stage of one system's state: (r_out, v_out) = (r + h dr, v + h dv) and its
     accelerations into ``acc`` (all (n, dim))."""
     _stage_point(r, v, h, dr, dv, r_out, v_out)
     accelerations(r_out, v_out, law, rest, inv_mass, external, gravity, contact, cstate, acc)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
+def _rk4_stage_lanes(
+    r, v, h, dr, dv, law, rest, inv_mass, external, gravity, contact, cstate, r_out, v_out, acc
+):
+    """:func:`_rk4_stage` of L systems (arrays (n, dim, L))."""
+    n, dim, lanes = r.shape
+    rows = (n * dim, lanes)
+    _stage_point(
+        r.reshape(rows), v.reshape(rows), h, dr.reshape(rows), dv.reshape(rows),
+        r_out.reshape(rows), v_out.reshape(rows),
+    )  # fmt: skip
+    _accelerations_lanes(
+        r_out, v_out, law, rest, inv_mass, external, gravity, contact, cstate, acc
+    )
+
+
+@njit(cache=True, error_model="numpy")
+def step_lanes(
+    r: np.ndarray,
+    v: np.ndarray,
+    dt: float,
+    method: int,
+    law: MemberLaw,
+    rest: np.ndarray,
+    inv_mass: np.ndarray,
+    external: np.ndarray,
+    gravity: np.ndarray,
+    contact: ContactLaw | None,
+    cstate: np.ndarray,
+    work: np.ndarray,
+) -> None:
+    """:func:`step` of L systems side by side, in place: the one implementation of a step.
+
+    Lane layout, copy b in the last index b: r, v, external (n, dim, L), rest (m, L),
+    cstate (n, dim + 1, L), work (8, n, dim, L), all C-contiguous. Each lane gets the
+    arithmetic of a lone system (L = 1), operation for operation, so its bits do not
+    depend on L or on its place among the lanes.
+    """
+    n, dim, lanes = r.shape
+    rows = (n * dim, lanes)
+    if method == SYMPLECTIC_EULER:
+        acc = work[0]
+        _accelerations_lanes(r, v, law, rest, inv_mass, external, gravity, contact, cstate, acc)
+        _euler_update(r.reshape(rows), v.reshape(rows), dt, acc.reshape(rows))
+    else:
+        k1, k2, k3, k4 = work[0], work[1], work[2], work[3]
+        rt, vt, v2, v3 = work[4], work[5], work[6], work[7]
+        half = 0.5 * dt
+        g, c, s = gravity, contact, cstate
+        _accelerations_lanes(r, v, law, rest, inv_mass, external, g, c, s, k1)
+        _rk4_stage_lanes(r, v, half, v, k1, law, rest, inv_mass, external, g, c, s, rt, v2, k2)
+        _rk4_stage_lanes(r, v, half, v2, k2, law, rest, inv_mass, external, g, c, s, rt, v3, k3)
+        _rk4_stage_lanes(r, v, dt, v3, k3, law, rest, inv_mass, external, g, c, s, rt, vt, k4)
+        _rk4_combine(
+            r.reshape(rows), v.reshape(rows), dt, v2.reshape(rows), v3.reshape(rows),
+            vt.reshape(rows), k1.reshape(rows), k2.reshape(rows), k3.reshape(rows),
+            k4.reshape(rows),
+        )  # fmt: skip
+    if contact is not None:
+        _update_contact_state_lanes(r, v, contact, cstate)
+
+
+@njit(cache=True, error_model="numpy")
 def step(
     r: np.ndarray,
     v: np.ndarray,
@@ -560,27 +680,18 @@ def step(
     ``work`` is an (8, n, dim) scratch array. Rest lengths rest (m,) m, external forces
     (n, dim) N and the contact state cstate (n, dim + 1) are held constant over the step;
     then cstate is updated in place (:func:`update_contact_state`). Four force
-    evaluations per RK4 step, one per symplectic Euler step.
+    evaluations per RK4 step, one per symplectic Euler step. All C-contiguous: this is
+    :func:`step_lanes` with one lane.
     """
-    if method == SYMPLECTIC_EULER:
-        acc = work[0]
-        accelerations(r, v, law, rest, inv_mass, external, gravity, contact, cstate, acc)
-        _euler_update(r, v, dt, acc)
-    else:
-        k1, k2, k3, k4 = work[0], work[1], work[2], work[3]
-        rt, vt, v2, v3 = work[4], work[5], work[6], work[7]
-        half = 0.5 * dt
-        g, c, s = gravity, contact, cstate
-        accelerations(r, v, law, rest, inv_mass, external, g, c, s, k1)
-        _rk4_stage(r, v, half, v, k1, law, rest, inv_mass, external, g, c, s, rt, v2, k2)
-        _rk4_stage(r, v, half, v2, k2, law, rest, inv_mass, external, g, c, s, rt, v3, k3)
-        _rk4_stage(r, v, dt, v3, k3, law, rest, inv_mass, external, g, c, s, rt, vt, k4)
-        _rk4_combine(r, v, dt, v2, v3, vt, k1, k2, k3, k4)
-    if contact is not None:
-        update_contact_state(r, v, contact, cstate)
+    n, dim = r.shape
+    step_lanes(
+        r.reshape((n, dim, 1)), v.reshape((n, dim, 1)), dt, method, law,
+        rest.reshape((rest.shape[0], 1)), inv_mass, external.reshape((n, dim, 1)), gravity,
+        contact, cstate.reshape((n, dim + 1, 1)), work.reshape((8, n, dim, 1)),
+    )  # fmt: skip
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def integrate(
     r0: np.ndarray,
     v0: np.ndarray,
@@ -632,7 +743,56 @@ def integrate(
     return r_hist, v_hist
 
 
-@njit(cache=True)
+#: copies stepped side by side in one lane group of the batched steppers (the SIMD
+#: width times a few: enough to fill the vector units, small enough to stay in cache)
+LANES = 32
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _step_group(
+    r, v, start, stop, n_substeps, dt, method, law, rest, inv_mass, external, gravity,
+    contact, cstate,
+):  # fmt: skip
+    """Copies start..stop-1 of the batch (B, n, dim) through ``n_substeps`` steps: into
+    the lane layout, :func:`step_lanes`, and back."""
+    _, n, dim = r.shape
+    m = rest.shape[1]
+    lanes = stop - start
+    rl = np.empty((n, dim, lanes))
+    vl = np.empty((n, dim, lanes))
+    restl = np.empty((m, lanes))
+    ext = np.empty((n, dim, lanes))
+    cl = np.empty((n, dim + 1, lanes))
+    work = np.empty((8, n, dim, lanes))
+    for b in range(lanes):
+        for i in range(n):
+            for a in range(dim):
+                rl[i, a, b] = r[start + b, i, a]
+                vl[i, a, b] = v[start + b, i, a]
+        for k in range(m):
+            restl[k, b] = rest[start + b, k]
+        if contact is not None:
+            for i in range(n):
+                for a in range(dim + 1):
+                    cl[i, a, b] = cstate[start + b, i, a]
+    for s in range(n_substeps):
+        for b in range(lanes):
+            for i in range(n):
+                for a in range(dim):
+                    ext[i, a, b] = external[start + b, s, i, a]
+        step_lanes(rl, vl, dt, method, law, restl, inv_mass, ext, gravity, contact, cl, work)
+    for b in range(lanes):
+        for i in range(n):
+            for a in range(dim):
+                r[start + b, i, a] = rl[i, a, b]
+                v[start + b, i, a] = vl[i, a, b]
+        if contact is not None:
+            for i in range(n):
+                for a in range(dim + 1):
+                    cstate[start + b, i, a] = cl[i, a, b]
+
+
+@njit(cache=True, error_model="numpy")
 def step_batch(
     r: np.ndarray,
     v: np.ndarray,
@@ -652,19 +812,21 @@ def step_batch(
     r, v (B, n, dim); rest (B, m) per-copy rest lengths in m; external (B, n_substeps,
     n, dim) node forces in N held over each substep (process noise, pushes); cstate
     (B, n, dim + 1) per-copy contact states, updated in place. Callers go through
-    :meth:`TensegrityModel.step_batch`, which builds ``rest`` from controls.
+    :meth:`TensegrityModel.step_batch`, which builds ``rest`` from controls. The copies
+    run in groups of :data:`LANES` side by side (:func:`step_lanes`); copy b's numbers
+    are those of a lone system, whatever B and its group.
     """
-    batch, n, dim = r.shape
-    work = np.empty((8, n, dim))
-    for b in range(batch):
-        for s in range(n_substeps):
-            step(
-                r[b], v[b], dt, method, law, rest[b], inv_mass, external[b, s], gravity,
-                contact, cstate[b], work,
-            )  # fmt: skip
+    batch = r.shape[0]
+    for g in range((batch + LANES - 1) // LANES):
+        start = g * LANES
+        stop = min(batch, start + LANES)
+        _step_group(
+            r, v, start, stop, n_substeps, dt, method, law, rest, inv_mass, external, gravity,
+            contact, cstate,
+        )  # fmt: skip
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, error_model="numpy")
 def step_batch_parallel(
     r: np.ndarray,
     v: np.ndarray,
@@ -679,19 +841,19 @@ def step_batch_parallel(
     contact: ContactLaw | None,
     cstate: np.ndarray,
 ) -> None:
-    """:func:`step_batch` with the copies spread over threads (numba prange).
+    """:func:`step_batch` with the lane groups spread over threads (numba prange).
 
-    Each copy runs exactly the same :func:`step` calls, so the numbers do not depend on
-    which function or how many threads stepped it. Worth it for B >= ~16.
+    Each copy runs exactly the same arithmetic, so the numbers do not depend on which
+    function or how many threads stepped it. Worth it for B >= ~16.
     """
-    batch, n, dim = r.shape
-    for b in prange(batch):
-        work = np.empty((8, n, dim))
-        for s in range(n_substeps):
-            step(
-                r[b], v[b], dt, method, law, rest[b], inv_mass, external[b, s], gravity,
-                contact, cstate[b], work,
-            )  # fmt: skip
+    batch = r.shape[0]
+    for g in prange((batch + LANES - 1) // LANES):
+        start = g * LANES
+        stop = min(batch, start + LANES)
+        _step_group(
+            r, v, start, stop, n_substeps, dt, method, law, rest, inv_mass, external, gravity,
+            contact, cstate,
+        )  # fmt: skip
 
 
 # ---------------------------------------------------------------------------
@@ -699,7 +861,7 @@ def step_batch_parallel(
 # sample instead of one per physics substep), with and without tangents.
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def step_n(
     r: np.ndarray,
     v: np.ndarray,
@@ -721,7 +883,7 @@ def step_n(
         step(r, v, dt, method, law, rest, inv_mass, external, gravity, contact, cstate, work)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _tangent_forcing(r, v, dr, dv, n_param, law, rest, inv_mass, actuated, scratch, out):
     """out (n*dim, c) = da/dr dr + da/dv dv (+ da/du on the control columns), member by member.
 
@@ -777,7 +939,7 @@ def _tangent_forcing(r, v, dr, dv, n_param, law, rest, inv_mass, actuated, scrat
             out[pi[k] * dim + a, n_param + c] -= inv_mass[pi[k]] * jrest[k, a]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def step_tangent_n(
     r: np.ndarray,
     v: np.ndarray,
@@ -881,7 +1043,7 @@ def step_tangent_n(
 # passed in.
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def sampled_step_jacobian(
     x: np.ndarray,
     u: np.ndarray,
@@ -958,7 +1120,7 @@ def sampled_step_jacobian(
     return -1
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def lengths_and_jacobian(x, difference_maps, y, H):
     """y_k = |D_k x| and H_k = (D_k x / y_k)^T D_k for difference_maps D (p, dim, d).
 
