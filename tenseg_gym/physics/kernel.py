@@ -288,19 +288,27 @@ def contact_forces(
     return out
 
 
+@njit(cache=True, inline="always", error_model="numpy")
+def _contact_state_at_lanes(r, contact, cstate):
+    """:func:`contact_state_at` of L systems: r (n, dim, L), cstate (n, dim + 1, L)."""
+    n, dim, lanes = r.shape
+    up = dim - 1
+    for i in range(n):
+        for b in range(lanes):
+            for a in range(dim + 1):
+                cstate[i, a, b] = 0.0
+            for a in range(up):
+                cstate[i, a, b] = r[i, a, b]
+            if contact.height + contact.radius[i] - r[i, up, b] > 0.0:
+                cstate[i, dim, b] = 1.0
+
+
 @njit(cache=True, error_model="numpy")
 def contact_state_at(r: np.ndarray, contact: ContactLaw, cstate: np.ndarray) -> None:
     """The fresh contact state of positions r (n, dim) into cstate (n, dim + 1): every
     anchor at its node, the touching nodes (penetration > 0) stuck, the others free."""
     n, dim = r.shape
-    up = dim - 1
-    for i in range(n):
-        for a in range(dim + 1):
-            cstate[i, a] = 0.0
-        for a in range(up):
-            cstate[i, a] = r[i, a]
-        if contact.height + contact.radius[i] - r[i, up] > 0.0:
-            cstate[i, dim] = 1.0
+    _contact_state_at_lanes(r.reshape((n, dim, 1)), contact, cstate.reshape((n, dim + 1, 1)))
 
 
 @njit(cache=True, error_model="numpy")
@@ -349,87 +357,89 @@ def update_contact_state(
 
 @njit(cache=True, error_model="numpy")
 def _contact_tangent_forcing(r, v, dr, dv, contact, cstate, ta, inv_mass, out):
-    """Add the contact part of da/dr dr + da/dv dv + da/d anchor ta to out (n*dim, c):
-    the exact derivative of :func:`add_contact_forces` / m with the flags held."""
-    n, dim = r.shape
-    r3, v3, c3 = r.reshape((n, dim, 1)), v.reshape((n, dim, 1)), cstate.reshape((n, dim + 1, 1))
+    """Add the contact part of da/dr dr + da/dv dv + da/d anchor ta to out (n*dim, c, L):
+    the exact derivative of :func:`add_contact_forces` / m with the flags held (lanes:
+    r, v (n, dim, L), cstate (n, dim + 1, L), dr, dv, ta (n*dim, c, L))."""
+    n, dim, lanes = r.shape
     up = dim - 1
     cols = dr.shape[1]
     kt, dt_ = contact.tangential_stiffness, contact.tangential_damping
     for i in range(n):
-        p, rate, normal = _normal_force(r3, v3, contact, i, up, 0)
-        if normal <= 0.0:
-            continue
         w = inv_mass[i]
-        stuck = cstate[i, dim] > 0.5
-        mu = contact.static_friction if stuck else contact.kinetic_friction
-        cap = mu * normal
-        tx, ty = _trial_force(r3, v3, contact, c3, i, 0)
-        size = np.sqrt(tx * tx + ty * ty)
         row = i * dim
-        dn_dp = contact.stiffness + contact.damping * rate
-        dn_drate = contact.damping * p
-        for c in range(cols):
-            d_normal = -dn_dp * dr[row + up, c] - dn_drate * dv[row + up, c]
-            out[row + up, c] += w * d_normal
-            dtx = -kt * (dr[row, c] - ta[row, c]) - dt_ * dv[row, c]
-            dty = 0.0
-            if up == 2:
-                dty = -kt * (dr[row + 1, c] - ta[row + 1, c]) - dt_ * dv[row + 1, c]
-            if size > cap:
-                ux, uy = tx / size, ty / size
-                along = ux * dtx + uy * dty
-                ratio = cap / size
-                dtx = mu * d_normal * ux + ratio * (dtx - ux * along)
-                dty = mu * d_normal * uy + ratio * (dty - uy * along)
-            out[row, c] += w * dtx
-            if up == 2:
-                out[row + 1, c] += w * dty
+        for b in range(lanes):
+            p, rate, normal = _normal_force(r, v, contact, i, up, b)
+            if normal <= 0.0:
+                continue
+            stuck = cstate[i, dim, b] > 0.5
+            mu = contact.static_friction if stuck else contact.kinetic_friction
+            cap = mu * normal
+            tx, ty = _trial_force(r, v, contact, cstate, i, b)
+            size = np.sqrt(tx * tx + ty * ty)
+            dn_dp = contact.stiffness + contact.damping * rate
+            dn_drate = contact.damping * p
+            for c in range(cols):
+                d_normal = -dn_dp * dr[row + up, c, b] - dn_drate * dv[row + up, c, b]
+                out[row + up, c, b] += w * d_normal
+                dtx = -kt * (dr[row, c, b] - ta[row, c, b]) - dt_ * dv[row, c, b]
+                dty = 0.0
+                if up == 2:
+                    dty = -kt * (dr[row + 1, c, b] - ta[row + 1, c, b]) - dt_ * dv[row + 1, c, b]
+                if size > cap:
+                    ux, uy = tx / size, ty / size
+                    along = ux * dtx + uy * dty
+                    ratio = cap / size
+                    dtx = mu * d_normal * ux + ratio * (dtx - ux * along)
+                    dty = mu * d_normal * uy + ratio * (dty - uy * along)
+                out[row, c, b] += w * dtx
+                if up == 2:
+                    out[row + 1, c, b] += w * dty
 
 
 @njit(cache=True, error_model="numpy")
 def _update_contact_tangents(r, v, tr, tv, contact, cstate, ta):
-    """Anchor tangents ta (n*dim, c) through :func:`update_contact_state`; call it just
-    before that update (it reads the old anchors and flags)."""
-    n, dim = r.shape
-    r3, v3, c3 = r.reshape((n, dim, 1)), v.reshape((n, dim, 1)), cstate.reshape((n, dim + 1, 1))
+    """Anchor tangents ta (n*dim, c, L) through :func:`update_contact_state`; call it just
+    before that update (it reads the old anchors and flags). Lanes as
+    :func:`_contact_tangent_forcing`."""
+    n, dim, lanes = r.shape
     up = dim - 1
     cols = tr.shape[1]
     kt, dt_ = contact.tangential_stiffness, contact.tangential_damping
     mu_s, mu_k = contact.static_friction, contact.kinetic_friction
     for i in range(n):
         row = i * dim
-        p, rate, normal = _normal_force(r3, v3, contact, i, up, 0)
-        if p <= 0.0:
-            for a in range(up):
-                for c in range(cols):
-                    ta[row + a, c] = tr[row + a, c]
-            continue
-        tx, ty = _trial_force(r3, v3, contact, c3, i, 0)
-        size = np.sqrt(tx * tx + ty * ty)
-        stuck = cstate[i, dim] > 0.5
-        stuck = size <= (mu_s if stuck else mu_k) * normal
-        if stuck:
-            continue  # the anchor stays: so does its tangent
-        clipped = normal > 0.0
-        dn_dp = contact.stiffness + contact.damping * rate
-        dn_drate = contact.damping * p
-        ux, uy = tx / size, ty / size
-        for c in range(cols):
-            d_normal = 0.0
-            if clipped:
-                d_normal = -dn_dp * tr[row + up, c] - dn_drate * tv[row + up, c]
-            dtx = -kt * (tr[row, c] - ta[row, c]) - dt_ * tv[row, c]
-            dty = 0.0
-            if up == 2:
-                dty = -kt * (tr[row + 1, c] - ta[row + 1, c]) - dt_ * tv[row + 1, c]
-            along = ux * dtx + uy * dty
-            ratio = mu_k * normal / size
-            fx = mu_k * d_normal * ux + ratio * (dtx - ux * along)
-            fy = mu_k * d_normal * uy + ratio * (dty - uy * along)
-            ta[row, c] = tr[row, c] + (fx + dt_ * tv[row, c]) / kt
-            if up == 2:
-                ta[row + 1, c] = tr[row + 1, c] + (fy + dt_ * tv[row + 1, c]) / kt
+        for b in range(lanes):
+            p, rate, normal = _normal_force(r, v, contact, i, up, b)
+            if p <= 0.0:
+                for a in range(up):
+                    for c in range(cols):
+                        ta[row + a, c, b] = tr[row + a, c, b]
+                continue
+            tx, ty = _trial_force(r, v, contact, cstate, i, b)
+            size = np.sqrt(tx * tx + ty * ty)
+            stuck = cstate[i, dim, b] > 0.5
+            stuck = size <= (mu_s if stuck else mu_k) * normal
+            if stuck:
+                continue  # the anchor stays: so does its tangent
+            clipped = normal > 0.0
+            dn_dp = contact.stiffness + contact.damping * rate
+            dn_drate = contact.damping * p
+            ux, uy = tx / size, ty / size
+            for c in range(cols):
+                d_normal = 0.0
+                if clipped:
+                    d_normal = -dn_dp * tr[row + up, c, b] - dn_drate * tv[row + up, c, b]
+                dtx = -kt * (tr[row, c, b] - ta[row, c, b]) - dt_ * tv[row, c, b]
+                dty = 0.0
+                if up == 2:
+                    dty = -kt * (tr[row + 1, c, b] - ta[row + 1, c, b]) - dt_ * tv[row + 1, c, b]
+                along = ux * dtx + uy * dty
+                ratio = mu_k * normal / size
+                fx = mu_k * d_normal * ux + ratio * (dtx - ux * along)
+                fy = mu_k * d_normal * uy + ratio * (dty - uy * along)
+                ta[row, c, b] = tr[row, c, b] + (fx + dt_ * tv[row, c, b]) / kt
+                if up == 2:
+                    ta[row + 1, c, b] = tr[row + 1, c, b] + (fy + dt_ * tv[row + 1, c, b]) / kt
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -508,47 +518,61 @@ def member_jacobians_into(
     jv: np.ndarray,
     jr: np.ndarray,
 ) -> None:
-    """:func:`member_jacobians` written into jd, jv (m, dim, dim) and jr (m, dim)."""
-    stiffness, damping, one_sided, axial = law.stiffness, law.damping, law.one_sided, law.axial
+    """:func:`member_jacobians` written into jd, jv (m, dim, dim) and jr (m, dim) (all
+    C-contiguous: :func:`_member_jacobians_lanes` with one lane)."""
     m, dim = delta.shape
-    jd[:, :, :] = 0.0
-    jv[:, :, :] = 0.0
-    jr[:, :] = 0.0
-    u = np.empty(dim)
+    _member_jacobians_lanes(
+        delta.reshape((m, dim, 1)), delta_dot.reshape((m, dim, 1)), law,
+        rest.reshape((m, 1)), jd.reshape((m, dim, dim, 1)), jv.reshape((m, dim, dim, 1)),
+        jr.reshape((m, dim, 1)), np.empty((dim + 4, 1)),
+    )  # fmt: skip
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _member_jacobians_lanes(delta, delta_dot, law, rest, jd, jv, jr, scratch):
+    """:func:`member_jacobians` of L systems side by side: delta, delta_dot (m, dim, L),
+    rest (m, L) into jd, jv (m, dim, dim, L) and jr (m, dim, L); ``scratch`` (dim + 4, L).
+    Slack members (and coincident nodes) get exact zeros."""
+    stiffness, damping, one_sided, axial = law.stiffness, law.damping, law.one_sided, law.axial
+    m, dim, lanes = delta.shape
+    u = scratch[:dim]
+    length, ratio, rate, slack = scratch[dim], scratch[dim + 1], scratch[dim + 2], scratch[dim + 3]
     for k in range(m):
-        # the sum of squares in index order from 0.0, as np.sum(delta[k] ** 2) adds it
-        # (same bits), without that expression's temporary array
-        length2 = 0.0
-        for a in range(dim):
-            length2 += delta[k, a] * delta[k, a]
-        length = np.sqrt(length2)
-        stretch = length - rest[k]
-        if (one_sided[k] and stretch <= 0.0) or length == 0.0:
-            continue
         mu = stiffness[k]
         gamma = damping[k]
-        for a in range(dim):
-            u[a] = delta[k, a] / length
-        ratio = rest[k] / length
-        rate = 0.0
-        for a in range(dim):
-            rate += u[a] * delta_dot[k, a]
-        for a in range(dim):
-            jr[k, a] = mu * u[a]
-            for b in range(dim):
-                eye = 1.0 if a == b else 0.0
-                jd[k, a, b] = -mu * ((1.0 - ratio) * eye + ratio * u[a] * u[b])
-                if axial:
-                    jv[k, a, b] = -gamma * u[a] * u[b]
-                else:
-                    jv[k, a, b] = -gamma * eye
-        if axial:
-            # projector P = I - u u^T; d(rate u)/d delta = u (P dv)^T / L + rate P / L
+        cable = one_sided[k]
+        for b in range(lanes):
+            # the sum of squares in index order from 0.0, as np.sum(delta[k] ** 2) adds it
+            length2 = 0.0
             for a in range(dim):
-                for b in range(dim):
-                    pdv_b = delta_dot[k, b] - rate * u[b]
-                    proj = (1.0 if a == b else 0.0) - u[a] * u[b]
-                    jd[k, a, b] -= gamma / length * (u[a] * pdv_b + rate * proj)
+                length2 += delta[k, a, b] * delta[k, a, b]
+            size = np.sqrt(length2)
+            stretch = size - rest[k, b]
+            slack[b] = 1.0 if (cable & (stretch <= 0.0)) | (size == 0.0) else 0.0
+            length[b] = size
+            ratio[b] = rest[k, b] / size
+            along = 0.0
+            for a in range(dim):
+                u[a, b] = delta[k, a, b] / size
+                along += u[a, b] * delta_dot[k, a, b]
+            rate[b] = along
+        for a in range(dim):
+            for b in range(lanes):
+                jr[k, a, b] = 0.0 if slack[b] > 0.0 else mu * u[a, b]
+            for c in range(dim):
+                eye = 1.0 if a == c else 0.0
+                for b in range(lanes):
+                    value = -mu * ((1.0 - ratio[b]) * eye + ratio[b] * u[a, b] * u[c, b])
+                    if axial:
+                        # projector P = I - u u^T; d(rate u)/d delta = u (P dv)^T / L + rate P / L
+                        pdv_c = delta_dot[k, c, b] - rate[b] * u[c, b]
+                        proj = eye - u[a, b] * u[c, b]
+                        value -= gamma / length[b] * (u[a, b] * pdv_c + rate[b] * proj)
+                        damp = -gamma * u[a, b] * u[c, b]
+                    else:
+                        damp = -gamma * eye
+                    jd[k, a, c, b] = 0.0 if slack[b] > 0.0 else value
+                    jv[k, a, c, b] = 0.0 if slack[b] > 0.0 else damp
 
 
 # ---------------------------------------------------------------------------
@@ -885,58 +909,173 @@ def step_n(
 
 @njit(cache=True, error_model="numpy")
 def _tangent_forcing(r, v, dr, dv, n_param, law, rest, inv_mass, actuated, scratch, out):
-    """out (n*dim, c) = da/dr dr + da/dv dv (+ da/du on the control columns), member by member.
+    """out (n*dim, c, L) = da/dr dr + da/dv dv (+ da/du on the control columns), member by
+    member, for L systems side by side: r, v (n, dim, L), dr, dv (n*dim, c, L), rest (m, L).
 
     From :func:`member_jacobians`: f acts +f on node j and -f on node i, delta = r_j - r_i,
     so each member adds H^-1 D^T (J d delta); ``scratch`` holds the work arrays
-    (delta, rate, jd, jv, jr, ddr, ddv, force) that step_tangent_n allocates once.
+    (delta, rate, jd, jv, jr, ddr, ddv, force, jacobian scratch) that
+    :func:`step_tangent_lanes` allocates once. A member slack in every lane adds nothing
+    and is skipped.
     """
     pi, pj = law.pi, law.pj
-    n, dim = r.shape
+    n, dim, lanes = r.shape
     m = pi.shape[0]
     cols = dr.shape[1]
-    delta, rate, jd, jvel, jrest, ddr, ddv, force = scratch
+    delta, rate, jd, jvel, jrest, ddr, ddv, force, jscratch = scratch
     for k in range(m):
         for a in range(dim):
-            delta[k, a] = r[pj[k], a] - r[pi[k], a]
-            rate[k, a] = v[pj[k], a] - v[pi[k], a]
-    member_jacobians_into(delta, rate, law, rest, jd, jvel, jrest)
-    out[:, :] = 0.0
+            for b in range(lanes):
+                delta[k, a, b] = r[pj[k], a, b] - r[pi[k], a, b]
+                rate[k, a, b] = v[pj[k], a, b] - v[pi[k], a, b]
+    _member_jacobians_lanes(delta, rate, law, rest, jd, jvel, jrest, jscratch)
+    for row in range(out.shape[0]):
+        for c in range(cols):
+            for b in range(lanes):
+                out[row, c, b] = 0.0
     for k in range(m):
         slack = True
         for a in range(dim):
-            for b in range(dim):
-                if jd[k, a, b] != 0.0 or jvel[k, a, b] != 0.0:
-                    slack = False
+            for e in range(dim):
+                for b in range(lanes):
+                    if jd[k, a, e, b] != 0.0 or jvel[k, a, e, b] != 0.0:
+                        slack = False
         if slack:
             continue
         i = pi[k]
         j = pj[k]
-        for b in range(dim):
+        for e in range(dim):
             for c in range(cols):
-                ddr[b, c] = dr[j * dim + b, c] - dr[i * dim + b, c]
-                ddv[b, c] = dv[j * dim + b, c] - dv[i * dim + b, c]
+                for b in range(lanes):
+                    ddr[e, c, b] = dr[j * dim + e, c, b] - dr[i * dim + e, c, b]
+                    ddv[e, c, b] = dv[j * dim + e, c, b] - dv[i * dim + e, c, b]
         for a in range(dim):
             for c in range(cols):
-                force[a, c] = 0.0
-            for b in range(dim):
-                cd = jd[k, a, b]
-                cv = jvel[k, a, b]
+                for b in range(lanes):
+                    force[a, c, b] = 0.0
+            for e in range(dim):
                 for c in range(cols):
-                    force[a, c] += cd * ddr[b, c] + cv * ddv[b, c]
+                    for b in range(lanes):
+                        force[a, c, b] += jd[k, a, e, b] * ddr[e, c, b] + jvel[k, a, e, b] * ddv[e, c, b]
         wi = inv_mass[i]
         wj = inv_mass[j]
         for a in range(dim):
             row_i = i * dim + a
             row_j = j * dim + a
             for c in range(cols):
-                out[row_j, c] += wj * force[a, c]
-                out[row_i, c] -= wi * force[a, c]
+                for b in range(lanes):
+                    out[row_j, c, b] += wj * force[a, c, b]
+                for b in range(lanes):
+                    out[row_i, c, b] -= wi * force[a, c, b]
     for c in range(actuated.shape[0]):
         k = actuated[c]
         for a in range(dim):
-            out[pj[k] * dim + a, n_param + c] += inv_mass[pj[k]] * jrest[k, a]
-            out[pi[k] * dim + a, n_param + c] -= inv_mass[pi[k]] * jrest[k, a]
+            for b in range(lanes):
+                out[pj[k] * dim + a, n_param + c, b] += inv_mass[pj[k]] * jrest[k, a, b]
+                out[pi[k] * dim + a, n_param + c, b] -= inv_mass[pi[k]] * jrest[k, a, b]
+
+
+@njit(cache=True, error_model="numpy")
+def step_tangent_lanes(
+    r: np.ndarray,
+    v: np.ndarray,
+    tr: np.ndarray,
+    tv: np.ndarray,
+    n_steps: int,
+    n_param: int,
+    dt: float,
+    method: int,
+    law: MemberLaw,
+    rest: np.ndarray,
+    inv_mass: np.ndarray,
+    external: np.ndarray,
+    gravity: np.ndarray,
+    contact: ContactLaw | None,
+    cstate: np.ndarray,
+    ta: np.ndarray,
+    actuated: np.ndarray,
+    work: np.ndarray,
+) -> None:
+    """:func:`step_tangent_n` of L systems side by side (the one implementation): r, v,
+    external (n, dim, L), rest (m, L), cstate (n, dim + 1, L), tangents tr, tv, ta
+    (n*dim, c, L), work (8, n, dim, L), all C-contiguous. The state advances through the
+    stages of :func:`step_lanes` (same bits)."""
+    n, dim, lanes = r.shape
+    size = n * dim
+    cols = tr.shape[1]
+    m = law.pi.shape[0]
+    # delta, rate, jr; member Jacobians; tangents of delta, delta_dot and of a member force
+    per_member = np.empty((3, m, dim, lanes))
+    jacobians = np.empty((2, m, dim, dim, lanes))
+    per_force = np.empty((3, dim, cols, lanes))
+    scratch = (
+        per_member[0], per_member[1], jacobians[0], jacobians[1], per_member[2],
+        per_force[0], per_force[1], per_force[2], np.empty((dim + 4, lanes)),
+    )  # fmt: skip
+    # tangent stages: forcing t1..t4, stage position tangent, stage velocity tangents
+    stages = np.empty((8, size, cols, lanes))
+    t1, t2, t3, t4 = stages[0], stages[1], stages[2], stages[3]
+    dr, dv2, dv3, dv4 = stages[4], stages[5], stages[6], stages[7]
+    k1, k2, k3, k4 = work[0], work[1], work[2], work[3]
+    rt, vt, v2, v3 = work[4], work[5], work[6], work[7]
+    flat = (size, cols * lanes)  # tangents as 2-D arrays for the generic integrator steps
+    rows = (size, lanes)
+    half = 0.5 * dt
+    g, cl, cs = gravity, contact, cstate
+    for _ in range(n_steps):
+        if method == SYMPLECTIC_EULER:
+            _tangent_forcing(r, v, tr, tv, n_param, law, rest, inv_mass, actuated, scratch, t1)
+            if contact is not None:
+                _contact_tangent_forcing(r, v, tr, tv, cl, cs, ta, inv_mass, t1)
+            _euler_update(tr.reshape(flat), tv.reshape(flat), dt, t1.reshape(flat))
+            _accelerations_lanes(r, v, law, rest, inv_mass, external, g, cl, cs, k1)
+            _euler_update(r.reshape(rows), v.reshape(rows), dt, k1.reshape(rows))
+        else:
+            # stage 1 at (r, v); tangents (tr, tv)
+            _accelerations_lanes(r, v, law, rest, inv_mass, external, g, cl, cs, k1)
+            _tangent_forcing(r, v, tr, tv, n_param, law, rest, inv_mass, actuated, scratch, t1)
+            if contact is not None:
+                _contact_tangent_forcing(r, v, tr, tv, cl, cs, ta, inv_mass, t1)
+            # stage 2 at (r + h/2 v, v + h/2 k1); tangents (tr + h/2 tv, tv + h/2 t1)
+            _rk4_stage_lanes(r, v, half, v, k1, law, rest, inv_mass, external, g, cl, cs, rt, v2, k2)
+            _stage_point(
+                tr.reshape(flat), tv.reshape(flat), half, tv.reshape(flat), t1.reshape(flat),
+                dr.reshape(flat), dv2.reshape(flat),
+            )  # fmt: skip
+            _tangent_forcing(rt, v2, dr, dv2, n_param, law, rest, inv_mass, actuated, scratch, t2)
+            if contact is not None:
+                _contact_tangent_forcing(rt, v2, dr, dv2, cl, cs, ta, inv_mass, t2)
+            # stage 3 at (r + h/2 v2, v + h/2 k2); tangents (tr + h/2 dv2, tv + h/2 t2)
+            _rk4_stage_lanes(r, v, half, v2, k2, law, rest, inv_mass, external, g, cl, cs, rt, v3, k3)
+            _stage_point(
+                tr.reshape(flat), tv.reshape(flat), half, dv2.reshape(flat), t2.reshape(flat),
+                dr.reshape(flat), dv3.reshape(flat),
+            )  # fmt: skip
+            _tangent_forcing(rt, v3, dr, dv3, n_param, law, rest, inv_mass, actuated, scratch, t3)
+            if contact is not None:
+                _contact_tangent_forcing(rt, v3, dr, dv3, cl, cs, ta, inv_mass, t3)
+            # stage 4 at (r + h v3, v + h k3); tangents (tr + h dv3, tv + h t3)
+            _rk4_stage_lanes(r, v, dt, v3, k3, law, rest, inv_mass, external, g, cl, cs, rt, vt, k4)
+            _stage_point(
+                tr.reshape(flat), tv.reshape(flat), dt, dv3.reshape(flat), t3.reshape(flat),
+                dr.reshape(flat), dv4.reshape(flat),
+            )  # fmt: skip
+            _tangent_forcing(rt, vt, dr, dv4, n_param, law, rest, inv_mass, actuated, scratch, t4)
+            if contact is not None:
+                _contact_tangent_forcing(rt, vt, dr, dv4, cl, cs, ta, inv_mass, t4)
+            _rk4_combine(
+                tr.reshape(flat), tv.reshape(flat), dt, dv2.reshape(flat), dv3.reshape(flat),
+                dv4.reshape(flat), t1.reshape(flat), t2.reshape(flat), t3.reshape(flat),
+                t4.reshape(flat),
+            )  # fmt: skip
+            _rk4_combine(
+                r.reshape(rows), v.reshape(rows), dt, v2.reshape(rows), v3.reshape(rows),
+                vt.reshape(rows), k1.reshape(rows), k2.reshape(rows), k3.reshape(rows),
+                k4.reshape(rows),
+            )  # fmt: skip
+        if contact is not None:
+            _update_contact_tangents(r, v, tr, tv, cl, cs, ta)
+            _update_contact_state_lanes(r, v, cl, cs)
 
 
 @njit(cache=True, error_model="numpy")
@@ -975,72 +1114,123 @@ def step_tangent_n(
 
     The state stages are computed once and serve both the tangents and the state update,
     with the arithmetic of :func:`step` (same bits): per RK4 step, four force and four
-    Jacobian evaluations. ``work`` is an (8, n, dim) scratch array.
+    Jacobian evaluations. ``work`` is an (8, n, dim) scratch array; all arrays
+    C-contiguous (:func:`step_tangent_lanes` with one lane).
     """
     n, dim = r.shape
-    size = n * dim
-    cols = tr.shape[1]
-    m = law.pi.shape[0]
-    # delta, rate; member Jacobians; tangents of delta, delta_dot and of a member force
-    # (three allocations, viewed as the eight arrays of _tangent_forcing)
-    per_member = np.empty((3, m, dim))
-    jacobians = np.empty((2, m, dim, dim))
-    per_force = np.empty((3, dim, cols))
-    scratch = (
-        per_member[0], per_member[1], jacobians[0], jacobians[1], per_member[2],
-        per_force[0], per_force[1], per_force[2],
+    size, cols = tr.shape
+    step_tangent_lanes(
+        r.reshape((n, dim, 1)), v.reshape((n, dim, 1)), tr.reshape((size, cols, 1)),
+        tv.reshape((size, cols, 1)), n_steps, n_param, dt, method, law,
+        rest.reshape((rest.shape[0], 1)), inv_mass, external.reshape((n, dim, 1)), gravity,
+        contact, cstate.reshape((n, dim + 1, 1)), ta.reshape((size, cols, 1)), actuated,
+        work.reshape((8, n, dim, 1)),
     )  # fmt: skip
-    # tangent stages: forcing t1..t4, stage position tangent, stage velocity tangents
-    stages = np.empty((8, size, cols))
-    t1, t2, t3, t4 = stages[0], stages[1], stages[2], stages[3]
-    dr, dv2, dv3, dv4 = stages[4], stages[5], stages[6], stages[7]
-    k1, k2, k3, k4 = work[0], work[1], work[2], work[3]
-    rt, vt, v2, v3 = work[4], work[5], work[6], work[7]
-    half = 0.5 * dt
-    g, cl, cs = gravity, contact, cstate
-    for _ in range(n_steps):
-        if method == SYMPLECTIC_EULER:
-            _tangent_forcing(r, v, tr, tv, n_param, law, rest, inv_mass, actuated, scratch, t1)
-            if contact is not None:
-                _contact_tangent_forcing(r, v, tr, tv, cl, cs, ta, inv_mass, t1)
-            _euler_update(tr, tv, dt, t1)
-            accelerations(r, v, law, rest, inv_mass, external, g, cl, cs, k1)
-            _euler_update(r, v, dt, k1)
-        else:
-            # stage 1 at (r, v); tangents (tr, tv)
-            accelerations(r, v, law, rest, inv_mass, external, g, cl, cs, k1)
-            _tangent_forcing(r, v, tr, tv, n_param, law, rest, inv_mass, actuated, scratch, t1)
-            if contact is not None:
-                _contact_tangent_forcing(r, v, tr, tv, cl, cs, ta, inv_mass, t1)
-            # stage 2 at (r + h/2 v, v + h/2 k1); tangents (tr + h/2 tv, tv + h/2 t1)
-            _rk4_stage(r, v, half, v, k1, law, rest, inv_mass, external, g, cl, cs, rt, v2, k2)
-            _stage_point(tr, tv, half, tv, t1, dr, dv2)
-            _tangent_forcing(rt, v2, dr, dv2, n_param, law, rest, inv_mass, actuated, scratch, t2)
-            if contact is not None:
-                _contact_tangent_forcing(rt, v2, dr, dv2, cl, cs, ta, inv_mass, t2)
-            # stage 3 at (r + h/2 v2, v + h/2 k2); tangents (tr + h/2 dv2, tv + h/2 t2)
-            _rk4_stage(r, v, half, v2, k2, law, rest, inv_mass, external, g, cl, cs, rt, v3, k3)
-            _stage_point(tr, tv, half, dv2, t2, dr, dv3)
-            _tangent_forcing(rt, v3, dr, dv3, n_param, law, rest, inv_mass, actuated, scratch, t3)
-            if contact is not None:
-                _contact_tangent_forcing(rt, v3, dr, dv3, cl, cs, ta, inv_mass, t3)
-            # stage 4 at (r + h v3, v + h k3); tangents (tr + h dv3, tv + h t3)
-            _rk4_stage(r, v, dt, v3, k3, law, rest, inv_mass, external, g, cl, cs, rt, vt, k4)
-            _stage_point(tr, tv, dt, dv3, t3, dr, dv4)
-            _tangent_forcing(rt, vt, dr, dv4, n_param, law, rest, inv_mass, actuated, scratch, t4)
-            if contact is not None:
-                _contact_tangent_forcing(rt, vt, dr, dv4, cl, cs, ta, inv_mass, t4)
-            _rk4_combine(tr, tv, dt, dv2, dv3, dv4, t1, t2, t3, t4)
-            _rk4_combine(r, v, dt, v2, v3, vt, k1, k2, k3, k4)
-        if contact is not None:
-            _update_contact_tangents(r, v, tr, tv, cl, cs, ta)
-            update_contact_state(r, v, cl, cs)
 
 
 # ---------------------------------------------------------------------------
 # Fused sampled step for the EKF: state in, (next state, exact Jacobian) out, in one
 # compiled call. The linear maps between the estimator's state x and node positions are
 # passed in.
+
+
+@njit(cache=True, error_model="numpy")
+def sampled_steps_jacobians_lanes(
+    X: np.ndarray,
+    U: np.ndarray,
+    rv_from_x: np.ndarray,
+    x_from_rv: np.ndarray,
+    n_steps: int,
+    dt: float,
+    method: int,
+    law: MemberLaw,
+    rest: np.ndarray,
+    inv_mass: np.ndarray,
+    external: np.ndarray,
+    gravity: np.ndarray,
+    contact: ContactLaw | None,
+    cstate: np.ndarray,
+    anchors_follow: bool,
+    actuated: np.ndarray,
+    n: int,
+    dim: int,
+    x_next: np.ndarray,
+    F: np.ndarray,
+    bad: np.ndarray,
+) -> None:
+    """:func:`sampled_step_jacobian` of L estimates side by side (the one implementation):
+    X (L, d), U (L, k) into x_next (L, d), F (L, d, d) and bad (L,) (-1, or the first
+    control that leaves its member a rest length <= 0: that row's x_next and F are then
+    meaningless). ``cstate`` (n, dim + 1), the held contact state, is only read."""
+    lanes, d = X.shape
+    size = n * dim
+    m = rest.shape[0]
+    state = np.empty((2, n, dim, lanes))  # r, v
+    r = state[0]
+    v = state[1]
+    for s in range(size):
+        for b in range(lanes):
+            acc_r = 0.0
+            acc_v = 0.0
+            for c in range(d):
+                acc_r += rv_from_x[s, c] * X[b, c]
+                acc_v += rv_from_x[size + s, c] * X[b, c]
+            r[s // dim, s % dim, b] = acc_r
+            v[s // dim, s % dim, b] = acc_v
+    held = np.empty((m, lanes))
+    for k in range(m):
+        for b in range(lanes):
+            held[k, b] = rest[k]
+    for b in range(lanes):
+        bad[b] = -1
+        for c in range(actuated.shape[0]):
+            held[actuated[c], b] += U[b, c]
+            if not held[actuated[c], b] > 0.0 and bad[b] < 0:
+                bad[b] = c
+    tangents = np.empty((2 * size, d, lanes))  # [d r / d x; d v / d x], stacked
+    for s in range(2 * size):
+        for c in range(d):
+            for b in range(lanes):
+                tangents[s, c, b] = rv_from_x[s, c]
+    tr = tangents[:size]
+    tv = tangents[size:]
+    no_controls = np.empty(0, dtype=actuated.dtype)  # tangents of x only: no du columns
+    local_state = np.empty((n, dim + 1, lanes))
+    for i in range(n):
+        for a in range(dim + 1):
+            for b in range(lanes):
+                local_state[i, a, b] = cstate[i, a]
+    ext = np.empty((n, dim, lanes))
+    for i in range(n):
+        for a in range(dim):
+            for b in range(lanes):
+                ext[i, a, b] = external[i, a]
+    ta = np.zeros((size, d, lanes))
+    if contact is not None:
+        if anchors_follow:
+            _contact_state_at_lanes(r, contact, local_state)
+            up = dim - 1
+            for i in range(n):
+                for a in range(up):
+                    for c in range(d):
+                        for b in range(lanes):
+                            ta[i * dim + a, c, b] = tr[i * dim + a, c, b]
+    work = np.empty((8, n, dim, lanes))
+    step_tangent_lanes(
+        r, v, tr, tv, n_steps, d, dt, method, law, held, inv_mass, ext, gravity,
+        contact, local_state, ta, no_controls, work,
+    )  # fmt: skip
+    column = np.empty((2 * size, d))
+    flat = np.empty(2 * size)
+    for b in range(lanes):
+        for s in range(2 * size):
+            for c in range(d):
+                column[s, c] = tangents[s, c, b]
+        for s in range(size):
+            flat[s] = r[s // dim, s % dim, b]
+            flat[size + s] = v[s // dim, s % dim, b]
+        F[b] = np.dot(x_from_rv, column)
+        x_next[b] = np.dot(x_from_rv, flat)
 
 
 @njit(cache=True, error_model="numpy")
@@ -1076,47 +1266,23 @@ def sampled_step_jacobian(
     ``anchors_follow`` a function of x (:func:`contact_state_at`: anchors at the nodes'
     start positions, touching nodes stuck), differentiated with them. Writes x_next (d,)
     and F (d, d) and returns -1; returns the index c of the first control that leaves
-    its member a rest length <= 0 (writing nothing) instead.
+    its member a rest length <= 0 (writing nothing) instead. ``work`` (8, n, dim) only
+    gives n and dim. This is :func:`sampled_steps_jacobians_lanes` with one lane.
     """
     n, dim = work.shape[1], work.shape[2]
-    size = n * dim
     d = x.shape[0]
-    state = np.empty((2, n, dim))  # r, v; flat, the stacked [r; v]
-    r = state[0]
-    v = state[1]
-    for s in range(size):
-        acc_r = 0.0
-        acc_v = 0.0
-        for c in range(d):
-            acc_r += rv_from_x[s, c] * x[c]
-            acc_v += rv_from_x[size + s, c] * x[c]
-        r[s // dim, s % dim] = acc_r
-        v[s // dim, s % dim] = acc_v
-    held = rest.copy()
-    for c in range(actuated.shape[0]):
-        held[actuated[c]] += u[c]
-        if not held[actuated[c]] > 0.0:
-            return c
-    tangents = rv_from_x.copy()  # [d r / d x; d v / d x], stacked for one product
-    tr = tangents[:size]
-    tv = tangents[size:]
-    no_controls = np.empty(0, dtype=actuated.dtype)  # tangents of x only: no du columns
-    local_state = cstate.copy()
-    ta = np.zeros((size, d))
-    if contact is not None:
-        if anchors_follow:
-            contact_state_at(r, contact, local_state)
-            up = dim - 1
-            for i in range(n):
-                for a in range(up):
-                    for c in range(d):
-                        ta[i * dim + a, c] = tr[i * dim + a, c]
-    step_tangent_n(
-        r, v, tr, tv, n_steps, d, dt, method, law, held, inv_mass, external, gravity,
-        contact, local_state, ta, no_controls, work,
+    out_x = np.empty((1, d))
+    out_F = np.empty((1, d, d))
+    bad = np.empty(1, dtype=np.int64)
+    sampled_steps_jacobians_lanes(
+        x.reshape((1, d)), u.reshape((1, u.shape[0])), rv_from_x, x_from_rv, n_steps, dt,
+        method, law, rest, inv_mass, external, gravity, contact, cstate, anchors_follow,
+        actuated, n, dim, out_x, out_F, bad,
     )  # fmt: skip
-    F[:, :] = np.dot(x_from_rv, tangents)
-    x_next[:] = np.dot(x_from_rv, state.reshape(2 * size))
+    if bad[0] >= 0:
+        return bad[0]
+    x_next[:] = out_x[0]
+    F[:, :] = out_F[0]
     return -1
 
 

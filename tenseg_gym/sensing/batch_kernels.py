@@ -1,8 +1,8 @@
 """Compiled batch drivers of the sampled system's fused calls: the step + Jacobian and
 the cable-length readings + Jacobian of B estimates in one parallel call each.
 
-Each copy runs exactly the single calls (``kernel.sampled_step_jacobian``,
-``kernel.lengths_and_jacobian``), so row b equals ``TensegritySystem.f_and_F(X[b],
+Each copy runs exactly the arithmetic of the single calls (``kernel.sampled_step_jacobian``
+is ``kernel.sampled_steps_jacobians_lanes`` with one lane; ``kernel.lengths_and_jacobian``), so row b equals ``TensegritySystem.f_and_F(X[b],
 U[b])`` (``h_and_H``) bit for bit, whatever B and the thread count.
 """
 
@@ -11,7 +11,12 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from ..physics.kernel import lengths_and_jacobian, sampled_step_jacobian
+from ..physics.kernel import LANES, lengths_and_jacobian, sampled_steps_jacobians_lanes
+
+
+#: numbers in one lane group's tangents (n*dim x d per lane) the batched EKF step aims
+#: for: groups of estimates small enough to stay in cache
+GROUP_TANGENTS = 4096
 
 
 @njit(cache=True, parallel=True)
@@ -21,17 +26,22 @@ def sampled_steps_and_jacobians(
 ):  # fmt: skip
     """(x_next (B, d), F (B, d, d), bad (B,)) of X (B, d), U (B, k): row b as
     ``sampled_step_jacobian`` (bad[b] its return value: -1, or the first control that
-    leaves a rest length <= 0). ``cstate`` (n, dim + 1), the held contact state, is
+    leaves a rest length <= 0). The estimates run in lane groups side by side
+    (``kernel.sampled_steps_jacobians_lanes``, each lane the arithmetic of a lone one),
+    the groups spread over threads. ``cstate`` (n, dim + 1), the held contact state, is
     shared and only read (each step runs on a copy)."""
     batch, d = X.shape
     x_next = np.empty((batch, d))
     F = np.empty((batch, d, d))
     bad = np.empty(batch, dtype=np.int64)
-    for b in prange(batch):
-        work = np.empty((8, n, dim))
-        bad[b] = sampled_step_jacobian(
-            X[b], U[b], rv_from_x, x_from_rv, n_steps, dt, method, law, rest, inv_mass,
-            external, gravity, contact, cstate, anchors_follow, actuated, work, x_next[b], F[b],
+    lanes = max(1, min(LANES, GROUP_TANGENTS // max(1, n * dim * d)))
+    for g in prange((batch + lanes - 1) // lanes):
+        start = g * lanes
+        stop = min(batch, start + lanes)
+        sampled_steps_jacobians_lanes(
+            X[start:stop], U[start:stop], rv_from_x, x_from_rv, n_steps, dt, method, law, rest,
+            inv_mass, external, gravity, contact, cstate, anchors_follow, actuated, n, dim,
+            x_next[start:stop], F[start:stop], bad[start:stop],
         )  # fmt: skip
     return x_next, F, bad
 

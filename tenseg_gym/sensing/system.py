@@ -65,16 +65,27 @@ def _is_real(value) -> bool:
 @njit(cache=True)
 def apply_state_maps(r_flat, v_flat, x_from_r, x_from_v):
     """x (B, d) = r_flat x_from_r^T + v_flat x_from_v^T for r_flat, v_flat (B, n*dim) and
-    maps (d, n*dim), as loops, so that each row's numbers do not depend on B."""
+    maps (d, n*dim), as loops, so that each row's numbers do not depend on B: every row
+    sums its terms in the order c = 0, 1, ..., with the copies side by side (innermost,
+    in SIMD registers)."""
     batch, size = r_flat.shape
     d = x_from_r.shape[0]
-    out = np.zeros((batch, d))
-    for b in range(batch):
-        for row in range(d):
-            total = 0.0
-            for c in range(size):
-                total += x_from_r[row, c] * r_flat[b, c] + x_from_v[row, c] * v_flat[b, c]
-            out[b, row] = total
+    r_t = np.ascontiguousarray(r_flat.T)  # (size, B): the copies innermost
+    v_t = np.ascontiguousarray(v_flat.T)
+    total = np.empty(batch)
+    out = np.empty((batch, d))
+    for row in range(d):
+        for b in range(batch):
+            total[b] = 0.0
+        for c in range(size):
+            wr = x_from_r[row, c]
+            wv = x_from_v[row, c]
+            rc = r_t[c]
+            vc = v_t[c]
+            for b in range(batch):
+                total[b] += wr * rc[b] + wv * vc[b]
+        for b in range(batch):
+            out[b, row] = total[b]
     return out
 
 
