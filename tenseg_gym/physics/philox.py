@@ -65,18 +65,43 @@ def _mulhilo(a, b):
     return a_hi * b_hi + (u >> _S32) + (w >> _S32), a * b
 
 
+@njit(cache=True, inline="always")
+def _round(c0, c1, c2, c3, k0, k1):
+    hi0, lo0 = _mulhilo(_M0, c0)
+    hi1, lo1 = _mulhilo(_M1, c2)
+    return hi1 ^ c1 ^ k0, lo1, hi0 ^ c3 ^ k1, lo0
+
+
+@njit(cache=True, inline="always")
+def _rounds(c0, c1, c2, c3, k0, k1):
+    """The ten rounds, written out (straight-line code, so that a loop over copies around
+    it vectorises)."""
+    c0, c1, c2, c3 = _round(c0, c1, c2, c3, k0, k1)
+    k0, k1 = k0 + _W0, k1 + _W1
+    c0, c1, c2, c3 = _round(c0, c1, c2, c3, k0, k1)
+    k0, k1 = k0 + _W0, k1 + _W1
+    c0, c1, c2, c3 = _round(c0, c1, c2, c3, k0, k1)
+    k0, k1 = k0 + _W0, k1 + _W1
+    c0, c1, c2, c3 = _round(c0, c1, c2, c3, k0, k1)
+    k0, k1 = k0 + _W0, k1 + _W1
+    c0, c1, c2, c3 = _round(c0, c1, c2, c3, k0, k1)
+    k0, k1 = k0 + _W0, k1 + _W1
+    c0, c1, c2, c3 = _round(c0, c1, c2, c3, k0, k1)
+    k0, k1 = k0 + _W0, k1 + _W1
+    c0, c1, c2, c3 = _round(c0, c1, c2, c3, k0, k1)
+    k0, k1 = k0 + _W0, k1 + _W1
+    c0, c1, c2, c3 = _round(c0, c1, c2, c3, k0, k1)
+    k0, k1 = k0 + _W0, k1 + _W1
+    c0, c1, c2, c3 = _round(c0, c1, c2, c3, k0, k1)
+    k0, k1 = k0 + _W0, k1 + _W1
+    return _round(c0, c1, c2, c3, k0, k1)
+
+
 @njit(cache=True)
 def philox4x64(c0, c1, c2, c3, k0, k1):
     """Philox4x64-10 of the counter (c0, c1, c2, c3) under the key (k0, k1), all uint64:
     a tuple of four uint64 words."""
-    for r in range(10):
-        if r > 0:
-            k0 = k0 + _W0
-            k1 = k1 + _W1
-        hi0, lo0 = _mulhilo(_M0, c0)
-        hi1, lo1 = _mulhilo(_M1, c2)
-        c0, c1, c2, c3 = hi1 ^ c1 ^ k0, lo1, hi0 ^ c3 ^ k1, lo0
-    return c0, c1, c2, c3
+    return _rounds(c0, c1, c2, c3, k0, k1)
 
 
 @njit(cache=True, inline="always")
@@ -112,8 +137,8 @@ def fill_normals(k0, k1, step, stream, out):
 
 
 @njit(cache=True, inline="always")
-def _scaled_row(key, step, stream, offset, scale, row):
-    fill_normals(key[0], key[1], step, stream, row)
+def _scale_row(offset, scale, row):
+    """row = offset + scale * row in place (offset, scale (m,) or (1,))."""
     size = row.shape[0]
     if offset.shape[0] == size and scale.shape[0] == size:
         for i in range(size):
@@ -131,16 +156,67 @@ def _scaled_row(key, step, stream, offset, scale, row):
             row[i] = offset[i % offset.shape[0]] + scale[i % scale.shape[0]] * row[i]
 
 
+#: copies whose Philox blocks are computed side by side (in SIMD registers); then their
+#: Box-Muller transforms, one copy after another
+LANES = 16
+
+
+@njit(cache=True, inline="always")
+def _scaled_group(keys, steps, stream, offset, scale, out, start, stop):
+    """Rows start..stop-1 of :func:`scaled_normals_batch`: each row exactly
+    :func:`_scaled_row` of its own key and step."""
+    lanes = stop - start
+    size = out.shape[1]
+    k0 = np.empty(lanes, dtype=np.uint64)
+    k1 = np.empty(lanes, dtype=np.uint64)
+    c1 = np.empty(lanes, dtype=np.uint64)
+    for b in range(lanes):
+        k0[b] = keys[start + b, 0]
+        k1[b] = keys[start + b, 1]
+        c1[b] = np.uint64(steps[start + b])
+    words = np.empty((4, lanes), dtype=np.uint64)
+    c2 = np.uint64(stream)
+    zero = np.uint64(0)
+    for j in range((size + 3) // 4):
+        cj = np.uint64(j)
+        for b in range(lanes):  # the integer rounds, vectorised across the copies
+            w0, w1, w2, w3 = _rounds(cj, c1[b], c2, zero, k0[b], k1[b])
+            words[0, b] = w0
+            words[1, b] = w1
+            words[2, b] = w2
+            words[3, b] = w3
+        base = 4 * j
+        for b in range(lanes):  # as fill_normals writes block j
+            row = out[start + b]
+            z0, z1 = _normal_pair(words[0, b], words[1, b])
+            z2, z3 = _normal_pair(words[2, b], words[3, b])
+            row[base] = z0
+            if base + 1 < size:
+                row[base + 1] = z1
+            if base + 2 < size:
+                row[base + 2] = z2
+            if base + 3 < size:
+                row[base + 3] = z3
+    for b in range(lanes):
+        _scale_row(offset, scale, out[start + b])
+
+
 @njit(cache=True)
 def _scaled_normals_serial(keys, steps, stream, offset, scale, out):
-    for b in range(out.shape[0]):
-        _scaled_row(keys[b], steps[b], stream, offset, scale, out[b])
+    batch = out.shape[0]
+    for g in range((batch + LANES - 1) // LANES):
+        _scaled_group(
+            keys, steps, stream, offset, scale, out, g * LANES, min(batch, (g + 1) * LANES)
+        )
 
 
 @njit(cache=True, parallel=True)
 def _scaled_normals_parallel(keys, steps, stream, offset, scale, out):
-    for b in prange(out.shape[0]):
-        _scaled_row(keys[b], steps[b], stream, offset, scale, out[b])
+    batch = out.shape[0]
+    for g in prange((batch + LANES - 1) // LANES):
+        _scaled_group(
+            keys, steps, stream, offset, scale, out, g * LANES, min(batch, (g + 1) * LANES)
+        )
 
 
 #: draws of at least this many numbers in all are spread over the threads (the numbers
