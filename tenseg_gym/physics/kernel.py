@@ -48,6 +48,20 @@ RK4 is written once, as stages of the second-order system x' = y, y' = a(x, y)
 (:func:`_stage_point`, :func:`_rk4_combine`): the plain step applies it to (r, v) and
 the tangent step to (r, v) and to their tangents with the same helpers and the same
 arithmetic, so both advance the state to the same bits.
+
+**Lane layout.** The step, its tangents and the contact law are written once, for L
+systems side by side with the copy index last: r, v (n, dim, L), rest (m, L), cstate
+(n, dim + 1, L), tangents (n*dim, c, L) (:func:`step_lanes`, :func:`step_tangent_lanes`,
+:func:`sampled_steps_jacobians_lanes`). The loops over lanes are innermost, so LLVM runs
+them in SIMD registers; every lane gets the operations of a lone system in the same
+order (no fused multiply-add, no reassociation: no fastmath), so a copy's bits do not
+depend on L or on its place among the lanes. One system is one lane: :func:`step`,
+:func:`step_tangent_n`, :func:`sampled_step_jacobian` and :func:`accelerations` pass
+their (n, dim) arrays as (n, dim, 1) views (C-contiguous arrays required). The batched
+steppers transpose groups of :data:`LANES` copies into this layout and back. The
+functions use ``error_model="numpy"`` (a division by zero gives inf instead of raising;
+every such value is masked, e.g. the direction of a member of zero length), which lets
+the lane loops vectorise.
 """
 
 from __future__ import annotations
@@ -633,9 +647,7 @@ def _rk4_stage_lanes(
         r.reshape(rows), v.reshape(rows), h, dr.reshape(rows), dv.reshape(rows),
         r_out.reshape(rows), v_out.reshape(rows),
     )  # fmt: skip
-    _accelerations_lanes(
-        r_out, v_out, law, rest, inv_mass, external, gravity, contact, cstate, acc
-    )
+    _accelerations_lanes(r_out, v_out, law, rest, inv_mass, external, gravity, contact, cstate, acc)
 
 
 @njit(cache=True, error_model="numpy")
@@ -956,7 +968,9 @@ def _tangent_forcing(r, v, dr, dv, n_param, law, rest, inv_mass, actuated, scrat
             for e in range(dim):
                 for c in range(cols):
                     for b in range(lanes):
-                        force[a, c, b] += jd[k, a, e, b] * ddr[e, c, b] + jvel[k, a, e, b] * ddv[e, c, b]
+                        force[a, c, b] += (
+                            jd[k, a, e, b] * ddr[e, c, b] + jvel[k, a, e, b] * ddv[e, c, b]
+                        )
         wi = inv_mass[i]
         wj = inv_mass[j]
         for a in range(dim):
@@ -1037,7 +1051,9 @@ def step_tangent_lanes(
             if contact is not None:
                 _contact_tangent_forcing(r, v, tr, tv, cl, cs, ta, inv_mass, t1)
             # stage 2 at (r + h/2 v, v + h/2 k1); tangents (tr + h/2 tv, tv + h/2 t1)
-            _rk4_stage_lanes(r, v, half, v, k1, law, rest, inv_mass, external, g, cl, cs, rt, v2, k2)
+            _rk4_stage_lanes(
+                r, v, half, v, k1, law, rest, inv_mass, external, g, cl, cs, rt, v2, k2
+            )
             _stage_point(
                 tr.reshape(flat), tv.reshape(flat), half, tv.reshape(flat), t1.reshape(flat),
                 dr.reshape(flat), dv2.reshape(flat),
@@ -1046,7 +1062,9 @@ def step_tangent_lanes(
             if contact is not None:
                 _contact_tangent_forcing(rt, v2, dr, dv2, cl, cs, ta, inv_mass, t2)
             # stage 3 at (r + h/2 v2, v + h/2 k2); tangents (tr + h/2 dv2, tv + h/2 t2)
-            _rk4_stage_lanes(r, v, half, v2, k2, law, rest, inv_mass, external, g, cl, cs, rt, v3, k3)
+            _rk4_stage_lanes(
+                r, v, half, v2, k2, law, rest, inv_mass, external, g, cl, cs, rt, v3, k3
+            )
             _stage_point(
                 tr.reshape(flat), tv.reshape(flat), half, dv2.reshape(flat), t2.reshape(flat),
                 dr.reshape(flat), dv3.reshape(flat),

@@ -1,9 +1,11 @@
 """Compiled batch drivers of the sampled system's fused calls: the step + Jacobian and
 the cable-length readings + Jacobian of B estimates in one parallel call each.
 
-Each copy runs exactly the arithmetic of the single calls (``kernel.sampled_step_jacobian``
-is ``kernel.sampled_steps_jacobians_lanes`` with one lane; ``kernel.lengths_and_jacobian``), so row b equals ``TensegritySystem.f_and_F(X[b],
-U[b])`` (``h_and_H``) bit for bit, whatever B and the thread count.
+Each copy runs exactly the arithmetic of the single calls, so row b equals
+``TensegritySystem.f_and_F(X[b], U[b])`` (``h_and_H``) bit for bit, whatever B and the
+thread count: ``kernel.sampled_step_jacobian`` is ``kernel.sampled_steps_jacobians_lanes``
+with one lane, and the estimates here run in lane groups of the same function;
+``kernel.lengths_and_jacobian`` runs per copy.
 """
 
 from __future__ import annotations
@@ -12,7 +14,6 @@ import numpy as np
 from numba import njit, prange
 
 from ..physics.kernel import LANES, lengths_and_jacobian, sampled_steps_jacobians_lanes
-
 
 #: numbers in one lane group's tangents (n*dim x d per lane) the batched EKF step aims
 #: for: groups of estimates small enough to stay in cache
