@@ -164,7 +164,7 @@ LANES = 16
 @njit(cache=True, inline="always")
 def _scaled_group(keys, steps, stream, offset, scale, out, start, stop):
     """Rows start..stop-1 of :func:`scaled_normals_batch`: each row exactly
-    :func:`_scaled_row` of its own key and step."""
+    :func:`fill_normals` of its own key and step, then scaled (:func:`_scale_row`)."""
     lanes = stop - start
     size = out.shape[1]
     k0 = np.empty(lanes, dtype=np.uint64)
