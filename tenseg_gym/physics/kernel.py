@@ -48,6 +48,20 @@ RK4 is written once, as stages of the second-order system x' = y, y' = a(x, y)
 (:func:`_stage_point`, :func:`_rk4_combine`): the plain step applies it to (r, v) and
 the tangent step to (r, v) and to their tangents with the same helpers and the same
 arithmetic, so both advance the state to the same bits.
+
+**Lane layout.** The step, its tangents and the contact law are written once, for L
+systems side by side with the copy index last: r, v (n, dim, L), rest (m, L), cstate
+(n, dim + 1, L), tangents (n*dim, c, L) (:func:`step_lanes`, :func:`step_tangent_lanes`,
+:func:`sampled_steps_jacobians_lanes`). The loops over lanes are innermost, so LLVM runs
+them in SIMD registers; every lane gets the operations of a lone system in the same
+order (no fused multiply-add, no reassociation: no fastmath), so a copy's bits do not
+depend on L or on its place among the lanes. One system is one lane: :func:`step`,
+:func:`step_tangent_n`, :func:`sampled_step_jacobian` and :func:`accelerations` pass
+their (n, dim) arrays as (n, dim, 1) views (C-contiguous arrays required). The batched
+steppers transpose groups of :data:`LANES` copies into this layout and back. The
+functions use ``error_model="numpy"`` (a division by zero gives inf instead of raising;
+every such value is masked, e.g. the direction of a member of zero length), which lets
+the lane loops vectorise.
 """
 
 from __future__ import annotations
@@ -104,7 +118,7 @@ class ContactLaw(NamedTuple):
 # The member law
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _member_force(dl, dv, mu, rho, gamma, one_sided, axial, out):
     """Force on the j end of one member into ``out`` (dim,); returns False when slack."""
     dim = dl.shape[0]
@@ -130,7 +144,7 @@ def _member_force(dl, dv, mu, rho, gamma, one_sided, axial, out):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def member_forces(
     delta: np.ndarray, delta_dot: np.ndarray, law: MemberLaw, rest: np.ndarray
 ) -> np.ndarray:
@@ -149,107 +163,135 @@ def member_forces(
     return out
 
 
-@njit(cache=True, inline="always")
-def node_forces(r, v, law, rest, out):
-    """Net elastic node forces D^T f (n, dim) in N into ``out``, overwriting it.
+@njit(cache=True, inline="always", error_model="numpy")
+def _node_forces_lanes(r, v, law, rest, out):
+    """Net elastic node forces D^T f of L systems side by side, into ``out`` (n, dim, L)
+    N, overwriting it: r, v, out (n, dim, L) (copy b in lane b), rest (m, L).
 
     The same law as :func:`_member_force`, written out with scalars (this is the hot
-    loop of every simulation).
+    loop of every simulation) and the copies innermost, so that the lane loop runs in
+    SIMD registers: a slack member's force is computed and then replaced by zero (adding
+    +0.0 leaves every sum's bits as skipping it would).
     """
     pi, pj = law.pi, law.pj
     stiffness, damping = law.stiffness, law.damping
     one_sided, axial = law.one_sided, law.axial
-    n, dim = r.shape
+    n, dim, lanes = r.shape
     for i in range(n):
         for a in range(dim):
-            out[i, a] = 0.0
+            for b in range(lanes):
+                out[i, a, b] = 0.0
+    three = dim == 3
+    force = np.empty((3, lanes))  # one member's force on its j end, per lane
     for k in range(pi.shape[0]):
         i = pi[k]
         j = pj[k]
-        dx = r[j, 0] - r[i, 0]
-        dy = r[j, 1] - r[i, 1]
-        dz = r[j, 2] - r[i, 2] if dim == 3 else 0.0
-        length = np.sqrt(dx * dx + dy * dy + dz * dz)
-        stretch = length - rest[k]
-        if (one_sided[k] and stretch <= 0.0) or length == 0.0:
-            continue  # slack, or coincident nodes (no direction: no force)
-        vx = v[j, 0] - v[i, 0]
-        vy = v[j, 1] - v[i, 1]
-        vz = v[j, 2] - v[i, 2] if dim == 3 else 0.0
-        inv = 1.0 / length
-        ux, uy, uz = dx * inv, dy * inv, dz * inv
-        if axial:
-            scale = -stiffness[k] * stretch - damping[k] * (ux * vx + uy * vy + uz * vz)
-            fx, fy, fz = scale * ux, scale * uy, scale * uz
-        else:
-            spring = -stiffness[k] * stretch
-            gamma = damping[k]
-            fx = spring * ux - gamma * vx
-            fy = spring * uy - gamma * vy
-            fz = spring * uz - gamma * vz
-        out[j, 0] += fx
-        out[j, 1] += fy
-        out[i, 0] -= fx
-        out[i, 1] -= fy
-        if dim == 3:
-            out[j, 2] += fz
-            out[i, 2] -= fz
+        mu = stiffness[k]
+        gamma = damping[k]
+        cable = one_sided[k]
+        a2 = 2 if three else 1  # the z rows (read only in 3-D)
+        for b in range(lanes):
+            dx = r[j, 0, b] - r[i, 0, b]
+            dy = r[j, 1, b] - r[i, 1, b]
+            dz = r[j, a2, b] - r[i, a2, b] if three else 0.0
+            length = np.sqrt(dx * dx + dy * dy + dz * dz)
+            stretch = length - rest[k, b]
+            vx = v[j, 0, b] - v[i, 0, b]
+            vy = v[j, 1, b] - v[i, 1, b]
+            vz = v[j, a2, b] - v[i, a2, b] if three else 0.0
+            inv = 1.0 / length
+            ux, uy, uz = dx * inv, dy * inv, dz * inv
+            if axial:
+                scale = -mu * stretch - gamma * (ux * vx + uy * vy + uz * vz)
+                fx, fy, fz = scale * ux, scale * uy, scale * uz
+            else:
+                spring = -mu * stretch
+                fx = spring * ux - gamma * vx
+                fy = spring * uy - gamma * vy
+                fz = spring * uz - gamma * vz
+            # slack, or coincident nodes (no direction): no force
+            slack = (cable & (stretch <= 0.0)) | (length == 0.0)
+            force[0, b] = 0.0 if slack else fx
+            force[1, b] = 0.0 if slack else fy
+            force[2, b] = 0.0 if slack else fz
+        for a in range(dim):  # f on node j, -f on node i
+            fa = force[a]
+            oj = out[j, a]
+            for b in range(lanes):
+                oj[b] += fa[b]
+            oi = out[i, a]
+            for b in range(lanes):
+                oi[b] -= fa[b]
 
 
 # ---------------------------------------------------------------------------
-# The contact law (module docstring); one implementation, used by every stepper
+# The contact law (module docstring); one implementation, used by every stepper. Like
+# the member law it works on L systems side by side (arrays (n, dim, L), cstate
+# (n, dim + 1, L)); one system is L = 1.
 
 
-@njit(cache=True, inline="always")
-def _normal_force(r, v, contact, i, up):
-    """(p, p', N) of node i: penetration m, its rate m/s, normal force N (>= 0)."""
-    p = contact.height + contact.radius[i] - r[i, up]
+@njit(cache=True, inline="always", error_model="numpy")
+def _normal_force(r, v, contact, i, up, b):
+    """(p, p', N) of node i of lane b: penetration m, its rate m/s, normal force N (>= 0)."""
+    p = contact.height + contact.radius[i] - r[i, up, b]
     if p <= 0.0:
         return p, 0.0, 0.0
-    rate = -v[i, up]
+    rate = -v[i, up, b]
     normal = p * (contact.stiffness + contact.damping * rate)
     return p, rate, normal if normal > 0.0 else 0.0
 
 
-@njit(cache=True, inline="always")
-def _trial_force(r, v, contact, cstate, i):
-    """The tangential trial force T = -k_t (r_t - a_t) - d_t v_t of node i: (tx, ty) N
-    (ty = 0 in 2-D)."""
+@njit(cache=True, inline="always", error_model="numpy")
+def _trial_force(r, v, contact, cstate, i, b):
+    """The tangential trial force T = -k_t (r_t - a_t) - d_t v_t of node i of lane b:
+    (tx, ty) N (ty = 0 in 2-D)."""
     up = r.shape[1] - 1
     kt, dt_ = contact.tangential_stiffness, contact.tangential_damping
-    tx = -kt * (r[i, 0] - cstate[i, 0]) - dt_ * v[i, 0]
+    tx = -kt * (r[i, 0, b] - cstate[i, 0, b]) - dt_ * v[i, 0, b]
     ty = 0.0
     if up == 2:
-        ty = -kt * (r[i, 1] - cstate[i, 1]) - dt_ * v[i, 1]
+        ty = -kt * (r[i, 1, b] - cstate[i, 1, b]) - dt_ * v[i, 1, b]
     return tx, ty
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def _add_contact_forces_lanes(r, v, contact, cstate, out):
+    """Add the ground's node forces at (r, v) with contact state ``cstate`` into ``out``
+    (lanes)."""
+    n, dim, lanes = r.shape
+    up = dim - 1
+    for i in range(n):
+        for b in range(lanes):
+            p, rate, normal = _normal_force(r, v, contact, i, up, b)
+            if normal <= 0.0:
+                continue
+            out[i, up, b] += normal
+            stuck = cstate[i, dim, b] > 0.5
+            mu = contact.static_friction if stuck else contact.kinetic_friction
+            cap = mu * normal
+            tx, ty = _trial_force(r, v, contact, cstate, i, b)
+            size = np.sqrt(tx * tx + ty * ty)
+            if size > cap:
+                scale = cap / size
+                tx *= scale
+                ty *= scale
+            out[i, 0, b] += tx
+            if up == 2:
+                out[i, 1, b] += ty
+
+
+@njit(cache=True, error_model="numpy")
 def add_contact_forces(r, v, contact, cstate, out):
     """Add the ground's node forces (n, dim) N at (r, v) with contact state ``cstate``
     (n, dim + 1) into ``out``."""
     n, dim = r.shape
-    up = dim - 1
-    for i in range(n):
-        p, rate, normal = _normal_force(r, v, contact, i, up)
-        if normal <= 0.0:
-            continue
-        out[i, up] += normal
-        stuck = cstate[i, dim] > 0.5
-        mu = contact.static_friction if stuck else contact.kinetic_friction
-        cap = mu * normal
-        tx, ty = _trial_force(r, v, contact, cstate, i)
-        size = np.sqrt(tx * tx + ty * ty)
-        if size > cap:
-            scale = cap / size
-            tx *= scale
-            ty *= scale
-        out[i, 0] += tx
-        if up == 2:
-            out[i, 1] += ty
+    _add_contact_forces_lanes(
+        r.reshape((n, dim, 1)), v.reshape((n, dim, 1)), contact,
+        cstate.reshape((n, dim + 1, 1)), out.reshape((n, dim, 1)),
+    )  # fmt: skip
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def contact_forces(
     r: np.ndarray, v: np.ndarray, contact: ContactLaw, cstate: np.ndarray
 ) -> np.ndarray:
@@ -260,137 +302,177 @@ def contact_forces(
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
+def _contact_state_at_lanes(r, contact, cstate):
+    """:func:`contact_state_at` of L systems: r (n, dim, L), cstate (n, dim + 1, L)."""
+    n, dim, lanes = r.shape
+    up = dim - 1
+    for i in range(n):
+        for b in range(lanes):
+            for a in range(dim + 1):
+                cstate[i, a, b] = 0.0
+            for a in range(up):
+                cstate[i, a, b] = r[i, a, b]
+            if contact.height + contact.radius[i] - r[i, up, b] > 0.0:
+                cstate[i, dim, b] = 1.0
+
+
+@njit(cache=True, error_model="numpy")
 def contact_state_at(r: np.ndarray, contact: ContactLaw, cstate: np.ndarray) -> None:
     """The fresh contact state of positions r (n, dim) into cstate (n, dim + 1): every
     anchor at its node, the touching nodes (penetration > 0) stuck, the others free."""
     n, dim = r.shape
+    _contact_state_at_lanes(r.reshape((n, dim, 1)), contact, cstate.reshape((n, dim + 1, 1)))
+
+
+@njit(cache=True, error_model="numpy")
+def _update_contact_state_lanes(r, v, contact, cstate):
+    """The end-of-step update of the anchors and stuck flags (module docstring), in place
+    (lanes)."""
+    n, dim, lanes = r.shape
     up = dim - 1
+    kt, dt_ = contact.tangential_stiffness, contact.tangential_damping
     for i in range(n):
-        for a in range(dim + 1):
-            cstate[i, a] = 0.0
-        for a in range(up):
-            cstate[i, a] = r[i, a]
-        if contact.height + contact.radius[i] - r[i, up] > 0.0:
-            cstate[i, dim] = 1.0
+        for b in range(lanes):
+            p, rate, normal = _normal_force(r, v, contact, i, up, b)
+            if p <= 0.0:
+                for a in range(up):
+                    cstate[i, a, b] = r[i, a, b]
+                cstate[i, dim, b] = 0.0
+                continue
+            tx, ty = _trial_force(r, v, contact, cstate, i, b)
+            size = np.sqrt(tx * tx + ty * ty)
+            stuck = cstate[i, dim, b] > 0.5
+            if stuck:
+                stuck = size <= contact.static_friction * normal
+            else:
+                stuck = size <= contact.kinetic_friction * normal
+            if stuck:
+                cstate[i, dim, b] = 1.0
+                continue
+            cstate[i, dim, b] = 0.0
+            scale = contact.kinetic_friction * normal / size
+            cstate[i, 0, b] = r[i, 0, b] + (scale * tx + dt_ * v[i, 0, b]) / kt
+            if up == 2:
+                cstate[i, 1, b] = r[i, 1, b] + (scale * ty + dt_ * v[i, 1, b]) / kt
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def update_contact_state(
     r: np.ndarray, v: np.ndarray, contact: ContactLaw, cstate: np.ndarray
 ) -> None:
-    """The end-of-step update of the anchors and stuck flags (module docstring), in place."""
+    """The end-of-step update of the anchors and stuck flags (module docstring), in place:
+    r, v (n, dim), cstate (n, dim + 1)."""
     n, dim = r.shape
-    up = dim - 1
-    for i in range(n):
-        p, rate, normal = _normal_force(r, v, contact, i, up)
-        if p <= 0.0:
-            for a in range(up):
-                cstate[i, a] = r[i, a]
-            cstate[i, dim] = 0.0
-            continue
-        tx, ty = _trial_force(r, v, contact, cstate, i)
-        size = np.sqrt(tx * tx + ty * ty)
-        stuck = cstate[i, dim] > 0.5
-        if stuck:
-            stuck = size <= contact.static_friction * normal
-        else:
-            stuck = size <= contact.kinetic_friction * normal
-        if stuck:
-            cstate[i, dim] = 1.0
-            continue
-        cstate[i, dim] = 0.0
-        kt, dt_ = contact.tangential_stiffness, contact.tangential_damping
-        scale = contact.kinetic_friction * normal / size
-        cstate[i, 0] = r[i, 0] + (scale * tx + dt_ * v[i, 0]) / kt
-        if up == 2:
-            cstate[i, 1] = r[i, 1] + (scale * ty + dt_ * v[i, 1]) / kt
+    _update_contact_state_lanes(
+        r.reshape((n, dim, 1)), v.reshape((n, dim, 1)), contact, cstate.reshape((n, dim + 1, 1))
+    )
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _contact_tangent_forcing(r, v, dr, dv, contact, cstate, ta, inv_mass, out):
-    """Add the contact part of da/dr dr + da/dv dv + da/d anchor ta to out (n*dim, c):
-    the exact derivative of :func:`add_contact_forces` / m with the flags held."""
-    n, dim = r.shape
+    """Add the contact part of da/dr dr + da/dv dv + da/d anchor ta to out (n*dim, c, L):
+    the exact derivative of :func:`add_contact_forces` / m with the flags held (lanes:
+    r, v (n, dim, L), cstate (n, dim + 1, L), dr, dv, ta (n*dim, c, L))."""
+    n, dim, lanes = r.shape
     up = dim - 1
     cols = dr.shape[1]
     kt, dt_ = contact.tangential_stiffness, contact.tangential_damping
     for i in range(n):
-        p, rate, normal = _normal_force(r, v, contact, i, up)
-        if normal <= 0.0:
-            continue
         w = inv_mass[i]
-        stuck = cstate[i, dim] > 0.5
-        mu = contact.static_friction if stuck else contact.kinetic_friction
-        cap = mu * normal
-        tx, ty = _trial_force(r, v, contact, cstate, i)
-        size = np.sqrt(tx * tx + ty * ty)
         row = i * dim
-        dn_dp = contact.stiffness + contact.damping * rate
-        dn_drate = contact.damping * p
-        for c in range(cols):
-            d_normal = -dn_dp * dr[row + up, c] - dn_drate * dv[row + up, c]
-            out[row + up, c] += w * d_normal
-            dtx = -kt * (dr[row, c] - ta[row, c]) - dt_ * dv[row, c]
-            dty = 0.0
-            if up == 2:
-                dty = -kt * (dr[row + 1, c] - ta[row + 1, c]) - dt_ * dv[row + 1, c]
-            if size > cap:
-                ux, uy = tx / size, ty / size
-                along = ux * dtx + uy * dty
-                ratio = cap / size
-                dtx = mu * d_normal * ux + ratio * (dtx - ux * along)
-                dty = mu * d_normal * uy + ratio * (dty - uy * along)
-            out[row, c] += w * dtx
-            if up == 2:
-                out[row + 1, c] += w * dty
+        for b in range(lanes):
+            p, rate, normal = _normal_force(r, v, contact, i, up, b)
+            if normal <= 0.0:
+                continue
+            stuck = cstate[i, dim, b] > 0.5
+            mu = contact.static_friction if stuck else contact.kinetic_friction
+            cap = mu * normal
+            tx, ty = _trial_force(r, v, contact, cstate, i, b)
+            size = np.sqrt(tx * tx + ty * ty)
+            dn_dp = contact.stiffness + contact.damping * rate
+            dn_drate = contact.damping * p
+            for c in range(cols):
+                d_normal = -dn_dp * dr[row + up, c, b] - dn_drate * dv[row + up, c, b]
+                out[row + up, c, b] += w * d_normal
+                dtx = -kt * (dr[row, c, b] - ta[row, c, b]) - dt_ * dv[row, c, b]
+                dty = 0.0
+                if up == 2:
+                    dty = -kt * (dr[row + 1, c, b] - ta[row + 1, c, b]) - dt_ * dv[row + 1, c, b]
+                if size > cap:
+                    ux, uy = tx / size, ty / size
+                    along = ux * dtx + uy * dty
+                    ratio = cap / size
+                    dtx = mu * d_normal * ux + ratio * (dtx - ux * along)
+                    dty = mu * d_normal * uy + ratio * (dty - uy * along)
+                out[row, c, b] += w * dtx
+                if up == 2:
+                    out[row + 1, c, b] += w * dty
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _update_contact_tangents(r, v, tr, tv, contact, cstate, ta):
-    """Anchor tangents ta (n*dim, c) through :func:`update_contact_state`; call it just
-    before that update (it reads the old anchors and flags)."""
-    n, dim = r.shape
+    """Anchor tangents ta (n*dim, c, L) through :func:`update_contact_state`; call it just
+    before that update (it reads the old anchors and flags). Lanes as
+    :func:`_contact_tangent_forcing`."""
+    n, dim, lanes = r.shape
     up = dim - 1
     cols = tr.shape[1]
     kt, dt_ = contact.tangential_stiffness, contact.tangential_damping
     mu_s, mu_k = contact.static_friction, contact.kinetic_friction
     for i in range(n):
         row = i * dim
-        p, rate, normal = _normal_force(r, v, contact, i, up)
-        if p <= 0.0:
-            for a in range(up):
-                for c in range(cols):
-                    ta[row + a, c] = tr[row + a, c]
-            continue
-        tx, ty = _trial_force(r, v, contact, cstate, i)
-        size = np.sqrt(tx * tx + ty * ty)
-        stuck = cstate[i, dim] > 0.5
-        stuck = size <= (mu_s if stuck else mu_k) * normal
-        if stuck:
-            continue  # the anchor stays: so does its tangent
-        clipped = normal > 0.0
-        dn_dp = contact.stiffness + contact.damping * rate
-        dn_drate = contact.damping * p
-        ux, uy = tx / size, ty / size
-        for c in range(cols):
-            d_normal = 0.0
-            if clipped:
-                d_normal = -dn_dp * tr[row + up, c] - dn_drate * tv[row + up, c]
-            dtx = -kt * (tr[row, c] - ta[row, c]) - dt_ * tv[row, c]
-            dty = 0.0
-            if up == 2:
-                dty = -kt * (tr[row + 1, c] - ta[row + 1, c]) - dt_ * tv[row + 1, c]
-            along = ux * dtx + uy * dty
-            ratio = mu_k * normal / size
-            fx = mu_k * d_normal * ux + ratio * (dtx - ux * along)
-            fy = mu_k * d_normal * uy + ratio * (dty - uy * along)
-            ta[row, c] = tr[row, c] + (fx + dt_ * tv[row, c]) / kt
-            if up == 2:
-                ta[row + 1, c] = tr[row + 1, c] + (fy + dt_ * tv[row + 1, c]) / kt
+        for b in range(lanes):
+            p, rate, normal = _normal_force(r, v, contact, i, up, b)
+            if p <= 0.0:
+                for a in range(up):
+                    for c in range(cols):
+                        ta[row + a, c, b] = tr[row + a, c, b]
+                continue
+            tx, ty = _trial_force(r, v, contact, cstate, i, b)
+            size = np.sqrt(tx * tx + ty * ty)
+            stuck = cstate[i, dim, b] > 0.5
+            stuck = size <= (mu_s if stuck else mu_k) * normal
+            if stuck:
+                continue  # the anchor stays: so does its tangent
+            clipped = normal > 0.0
+            dn_dp = contact.stiffness + contact.damping * rate
+            dn_drate = contact.damping * p
+            ux, uy = tx / size, ty / size
+            for c in range(cols):
+                d_normal = 0.0
+                if clipped:
+                    d_normal = -dn_dp * tr[row + up, c, b] - dn_drate * tv[row + up, c, b]
+                dtx = -kt * (tr[row, c, b] - ta[row, c, b]) - dt_ * tv[row, c, b]
+                dty = 0.0
+                if up == 2:
+                    dty = -kt * (tr[row + 1, c, b] - ta[row + 1, c, b]) - dt_ * tv[row + 1, c, b]
+                along = ux * dtx + uy * dty
+                ratio = mu_k * normal / size
+                fx = mu_k * d_normal * ux + ratio * (dtx - ux * along)
+                fy = mu_k * d_normal * uy + ratio * (dty - uy * along)
+                ta[row, c, b] = tr[row, c, b] + (fx + dt_ * tv[row, c, b]) / kt
+                if up == 2:
+                    ta[row + 1, c, b] = tr[row + 1, c, b] + (fy + dt_ * tv[row + 1, c, b]) / kt
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
+def _accelerations_lanes(r, v, law, rest, inv_mass, external, gravity, contact, cstate, out):
+    """:func:`accelerations` of L systems side by side: r, v, external, out (n, dim, L),
+    rest (m, L), cstate (n, dim + 1, L)."""
+    _node_forces_lanes(r, v, law, rest, out)
+    if contact is not None:
+        _add_contact_forces_lanes(r, v, contact, cstate, out)
+    n, dim, lanes = r.shape
+    for i in range(n):
+        w = inv_mass[i]
+        for a in range(dim):
+            g = gravity[a]
+            for b in range(lanes):
+                out[i, a, b] = (out[i, a, b] + external[i, a, b]) * w + g
+
+
+@njit(cache=True, error_model="numpy")
 def accelerations(
     r: np.ndarray,
     v: np.ndarray,
@@ -407,18 +489,18 @@ def accelerations(
     H^-1 (D^T f + external + ground) + gravity.
 
     r (n, dim) m, v (n, dim) m/s, rest (m,) m, inv_mass (n,) 1/kg, external (n, dim) N,
-    gravity (dim,) m/s^2, contact state cstate (n, dim + 1) (module docstring).
+    gravity (dim,) m/s^2, contact state cstate (n, dim + 1) (module docstring); all
+    C-contiguous (one system: lane layout with L = 1).
     """
-    node_forces(r, v, law, rest, out)
-    if contact is not None:
-        add_contact_forces(r, v, contact, cstate, out)
     n, dim = r.shape
-    for i in range(n):
-        for a in range(dim):
-            out[i, a] = (out[i, a] + external[i, a]) * inv_mass[i] + gravity[a]
+    _accelerations_lanes(
+        r.reshape((n, dim, 1)), v.reshape((n, dim, 1)), law, rest.reshape((rest.shape[0], 1)),
+        inv_mass, external.reshape((n, dim, 1)), gravity, contact,
+        cstate.reshape((n, dim + 1, 1)), out.reshape((n, dim, 1)),
+    )  # fmt: skip
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def member_jacobians(
     delta: np.ndarray, delta_dot: np.ndarray, law: MemberLaw, rest: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -440,7 +522,7 @@ def member_jacobians(
     return jd, jv, jr
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def member_jacobians_into(
     delta: np.ndarray,
     delta_dot: np.ndarray,
@@ -450,47 +532,61 @@ def member_jacobians_into(
     jv: np.ndarray,
     jr: np.ndarray,
 ) -> None:
-    """:func:`member_jacobians` written into jd, jv (m, dim, dim) and jr (m, dim)."""
-    stiffness, damping, one_sided, axial = law.stiffness, law.damping, law.one_sided, law.axial
+    """:func:`member_jacobians` written into jd, jv (m, dim, dim) and jr (m, dim) (all
+    C-contiguous: :func:`_member_jacobians_lanes` with one lane)."""
     m, dim = delta.shape
-    jd[:, :, :] = 0.0
-    jv[:, :, :] = 0.0
-    jr[:, :] = 0.0
-    u = np.empty(dim)
+    _member_jacobians_lanes(
+        delta.reshape((m, dim, 1)), delta_dot.reshape((m, dim, 1)), law,
+        rest.reshape((m, 1)), jd.reshape((m, dim, dim, 1)), jv.reshape((m, dim, dim, 1)),
+        jr.reshape((m, dim, 1)), np.empty((dim + 4, 1)),
+    )  # fmt: skip
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _member_jacobians_lanes(delta, delta_dot, law, rest, jd, jv, jr, scratch):
+    """:func:`member_jacobians` of L systems side by side: delta, delta_dot (m, dim, L),
+    rest (m, L) into jd, jv (m, dim, dim, L) and jr (m, dim, L); ``scratch`` (dim + 4, L).
+    Slack members (and coincident nodes) get exact zeros."""
+    stiffness, damping, one_sided, axial = law.stiffness, law.damping, law.one_sided, law.axial
+    m, dim, lanes = delta.shape
+    u = scratch[:dim]
+    length, ratio, rate, slack = scratch[dim], scratch[dim + 1], scratch[dim + 2], scratch[dim + 3]
     for k in range(m):
-        # the sum of squares in index order from 0.0, as np.sum(delta[k] ** 2) adds it
-        # (same bits), without that expression's temporary array
-        length2 = 0.0
-        for a in range(dim):
-            length2 += delta[k, a] * delta[k, a]
-        length = np.sqrt(length2)
-        stretch = length - rest[k]
-        if (one_sided[k] and stretch <= 0.0) or length == 0.0:
-            continue
         mu = stiffness[k]
         gamma = damping[k]
-        for a in range(dim):
-            u[a] = delta[k, a] / length
-        ratio = rest[k] / length
-        rate = 0.0
-        for a in range(dim):
-            rate += u[a] * delta_dot[k, a]
-        for a in range(dim):
-            jr[k, a] = mu * u[a]
-            for b in range(dim):
-                eye = 1.0 if a == b else 0.0
-                jd[k, a, b] = -mu * ((1.0 - ratio) * eye + ratio * u[a] * u[b])
-                if axial:
-                    jv[k, a, b] = -gamma * u[a] * u[b]
-                else:
-                    jv[k, a, b] = -gamma * eye
-        if axial:
-            # projector P = I - u u^T; d(rate u)/d delta = u (P dv)^T / L + rate P / L
+        cable = one_sided[k]
+        for b in range(lanes):
+            # the sum of squares in index order from 0.0, as np.sum(delta[k] ** 2) adds it
+            length2 = 0.0
             for a in range(dim):
-                for b in range(dim):
-                    pdv_b = delta_dot[k, b] - rate * u[b]
-                    proj = (1.0 if a == b else 0.0) - u[a] * u[b]
-                    jd[k, a, b] -= gamma / length * (u[a] * pdv_b + rate * proj)
+                length2 += delta[k, a, b] * delta[k, a, b]
+            size = np.sqrt(length2)
+            stretch = size - rest[k, b]
+            slack[b] = 1.0 if (cable & (stretch <= 0.0)) | (size == 0.0) else 0.0
+            length[b] = size
+            ratio[b] = rest[k, b] / size
+            along = 0.0
+            for a in range(dim):
+                u[a, b] = delta[k, a, b] / size
+                along += u[a, b] * delta_dot[k, a, b]
+            rate[b] = along
+        for a in range(dim):
+            for b in range(lanes):
+                jr[k, a, b] = 0.0 if slack[b] > 0.0 else mu * u[a, b]
+            for c in range(dim):
+                eye = 1.0 if a == c else 0.0
+                for b in range(lanes):
+                    value = -mu * ((1.0 - ratio[b]) * eye + ratio[b] * u[a, b] * u[c, b])
+                    if axial:
+                        # projector P = I - u u^T; d(rate u)/d delta = u (P dv)^T / L + rate P / L
+                        pdv_c = delta_dot[k, c, b] - rate[b] * u[c, b]
+                        proj = eye - u[a, b] * u[c, b]
+                        value -= gamma / length[b] * (u[a, b] * pdv_c + rate[b] * proj)
+                        damp = -gamma * u[a, b] * u[c, b]
+                    else:
+                        damp = -gamma * eye
+                    jd[k, a, c, b] = 0.0 if slack[b] > 0.0 else value
+                    jv[k, a, c, b] = 0.0 if slack[b] > 0.0 else damp
 
 
 # ---------------------------------------------------------------------------
@@ -498,7 +594,7 @@ def member_jacobians_into(
 # state (r, v) (n, dim) and its tangents (d r / d p, d v / d p) (n*dim, c) alike.
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _stage_point(x, y, h, dx, dy, x_out, y_out):
     """An RK4 stage's argument: x_out = x + h dx, y_out = y + h dy (2-D arrays)."""
     rows, cols = x.shape
@@ -508,7 +604,7 @@ def _stage_point(x, y, h, dx, dy, x_out, y_out):
             y_out[i, a] = y[i, a] + h * dy[i, a]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _rk4_combine(x, y, dt, y2, y3, y4, a1, a2, a3, a4):
     """The RK4 update in place from the stage velocities y2..y4 and accelerations a1..a4:
     x += dt/6 (y + 2 y2 + 2 y3 + y4), y += dt/6 (a1 + 2 a2 + 2 a3 + a4)."""
@@ -520,7 +616,7 @@ def _rk4_combine(x, y, dt, y2, y3, y4, a1, a2, a3, a4):
             y[i, a] += sixth * (a1[i, a] + 2.0 * a2[i, a] + 2.0 * a3[i, a] + a4[i, a])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _euler_update(x, y, dt, acc):
     """Symplectic (semi-implicit) Euler in place: y += dt acc, then x += dt y (new y)."""
     rows, cols = x.shape
@@ -530,17 +626,77 @@ def _euler_update(x, y, dt, acc):
             x[i, a] += dt * y[i, a]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _rk4_stage(
     r, v, h, dr, dv, law, rest, inv_mass, external, gravity, contact, cstate, r_out, v_out, acc
 ):
-    """One RK4 stage of the state: (r_out, v_out) = (r + h dr, v + h dv) and its
+    """One RK4 stage of one system's state: (r_out, v_out) = (r + h dr, v + h dv) and its
     accelerations into ``acc`` (all (n, dim))."""
     _stage_point(r, v, h, dr, dv, r_out, v_out)
     accelerations(r_out, v_out, law, rest, inv_mass, external, gravity, contact, cstate, acc)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
+def _rk4_stage_lanes(
+    r, v, h, dr, dv, law, rest, inv_mass, external, gravity, contact, cstate, r_out, v_out, acc
+):
+    """:func:`_rk4_stage` of L systems (arrays (n, dim, L))."""
+    n, dim, lanes = r.shape
+    rows = (n * dim, lanes)
+    _stage_point(
+        r.reshape(rows), v.reshape(rows), h, dr.reshape(rows), dv.reshape(rows),
+        r_out.reshape(rows), v_out.reshape(rows),
+    )  # fmt: skip
+    _accelerations_lanes(r_out, v_out, law, rest, inv_mass, external, gravity, contact, cstate, acc)
+
+
+@njit(cache=True, error_model="numpy")
+def step_lanes(
+    r: np.ndarray,
+    v: np.ndarray,
+    dt: float,
+    method: int,
+    law: MemberLaw,
+    rest: np.ndarray,
+    inv_mass: np.ndarray,
+    external: np.ndarray,
+    gravity: np.ndarray,
+    contact: ContactLaw | None,
+    cstate: np.ndarray,
+    work: np.ndarray,
+) -> None:
+    """:func:`step` of L systems side by side, in place: the one implementation of a step.
+
+    Lane layout, copy b in the last index b: r, v, external (n, dim, L), rest (m, L),
+    cstate (n, dim + 1, L), work (8, n, dim, L), all C-contiguous. Each lane gets the
+    arithmetic of a lone system (L = 1), operation for operation, so its bits do not
+    depend on L or on its place among the lanes.
+    """
+    n, dim, lanes = r.shape
+    rows = (n * dim, lanes)
+    if method == SYMPLECTIC_EULER:
+        acc = work[0]
+        _accelerations_lanes(r, v, law, rest, inv_mass, external, gravity, contact, cstate, acc)
+        _euler_update(r.reshape(rows), v.reshape(rows), dt, acc.reshape(rows))
+    else:
+        k1, k2, k3, k4 = work[0], work[1], work[2], work[3]
+        rt, vt, v2, v3 = work[4], work[5], work[6], work[7]
+        half = 0.5 * dt
+        g, c, s = gravity, contact, cstate
+        _accelerations_lanes(r, v, law, rest, inv_mass, external, g, c, s, k1)
+        _rk4_stage_lanes(r, v, half, v, k1, law, rest, inv_mass, external, g, c, s, rt, v2, k2)
+        _rk4_stage_lanes(r, v, half, v2, k2, law, rest, inv_mass, external, g, c, s, rt, v3, k3)
+        _rk4_stage_lanes(r, v, dt, v3, k3, law, rest, inv_mass, external, g, c, s, rt, vt, k4)
+        _rk4_combine(
+            r.reshape(rows), v.reshape(rows), dt, v2.reshape(rows), v3.reshape(rows),
+            vt.reshape(rows), k1.reshape(rows), k2.reshape(rows), k3.reshape(rows),
+            k4.reshape(rows),
+        )  # fmt: skip
+    if contact is not None:
+        _update_contact_state_lanes(r, v, contact, cstate)
+
+
+@njit(cache=True, error_model="numpy")
 def step(
     r: np.ndarray,
     v: np.ndarray,
@@ -560,27 +716,18 @@ def step(
     ``work`` is an (8, n, dim) scratch array. Rest lengths rest (m,) m, external forces
     (n, dim) N and the contact state cstate (n, dim + 1) are held constant over the step;
     then cstate is updated in place (:func:`update_contact_state`). Four force
-    evaluations per RK4 step, one per symplectic Euler step.
+    evaluations per RK4 step, one per symplectic Euler step. All C-contiguous: this is
+    :func:`step_lanes` with one lane.
     """
-    if method == SYMPLECTIC_EULER:
-        acc = work[0]
-        accelerations(r, v, law, rest, inv_mass, external, gravity, contact, cstate, acc)
-        _euler_update(r, v, dt, acc)
-    else:
-        k1, k2, k3, k4 = work[0], work[1], work[2], work[3]
-        rt, vt, v2, v3 = work[4], work[5], work[6], work[7]
-        half = 0.5 * dt
-        g, c, s = gravity, contact, cstate
-        accelerations(r, v, law, rest, inv_mass, external, g, c, s, k1)
-        _rk4_stage(r, v, half, v, k1, law, rest, inv_mass, external, g, c, s, rt, v2, k2)
-        _rk4_stage(r, v, half, v2, k2, law, rest, inv_mass, external, g, c, s, rt, v3, k3)
-        _rk4_stage(r, v, dt, v3, k3, law, rest, inv_mass, external, g, c, s, rt, vt, k4)
-        _rk4_combine(r, v, dt, v2, v3, vt, k1, k2, k3, k4)
-    if contact is not None:
-        update_contact_state(r, v, contact, cstate)
+    n, dim = r.shape
+    step_lanes(
+        r.reshape((n, dim, 1)), v.reshape((n, dim, 1)), dt, method, law,
+        rest.reshape((rest.shape[0], 1)), inv_mass, external.reshape((n, dim, 1)), gravity,
+        contact, cstate.reshape((n, dim + 1, 1)), work.reshape((8, n, dim, 1)),
+    )  # fmt: skip
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def integrate(
     r0: np.ndarray,
     v0: np.ndarray,
@@ -632,7 +779,56 @@ def integrate(
     return r_hist, v_hist
 
 
-@njit(cache=True)
+#: copies stepped side by side in one lane group of the batched steppers (the SIMD
+#: width times a few: enough to fill the vector units, small enough to stay in cache)
+LANES = 32
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _step_group(
+    r, v, start, stop, n_substeps, dt, method, law, rest, inv_mass, external, gravity,
+    contact, cstate,
+):  # fmt: skip
+    """Copies start..stop-1 of the batch (B, n, dim) through ``n_substeps`` steps: into
+    the lane layout, :func:`step_lanes`, and back."""
+    _, n, dim = r.shape
+    m = rest.shape[1]
+    lanes = stop - start
+    rl = np.empty((n, dim, lanes))
+    vl = np.empty((n, dim, lanes))
+    restl = np.empty((m, lanes))
+    ext = np.empty((n, dim, lanes))
+    cl = np.empty((n, dim + 1, lanes))
+    work = np.empty((8, n, dim, lanes))
+    for b in range(lanes):
+        for i in range(n):
+            for a in range(dim):
+                rl[i, a, b] = r[start + b, i, a]
+                vl[i, a, b] = v[start + b, i, a]
+        for k in range(m):
+            restl[k, b] = rest[start + b, k]
+        if contact is not None:
+            for i in range(n):
+                for a in range(dim + 1):
+                    cl[i, a, b] = cstate[start + b, i, a]
+    for s in range(n_substeps):
+        for b in range(lanes):
+            for i in range(n):
+                for a in range(dim):
+                    ext[i, a, b] = external[start + b, s, i, a]
+        step_lanes(rl, vl, dt, method, law, restl, inv_mass, ext, gravity, contact, cl, work)
+    for b in range(lanes):
+        for i in range(n):
+            for a in range(dim):
+                r[start + b, i, a] = rl[i, a, b]
+                v[start + b, i, a] = vl[i, a, b]
+        if contact is not None:
+            for i in range(n):
+                for a in range(dim + 1):
+                    cstate[start + b, i, a] = cl[i, a, b]
+
+
+@njit(cache=True, error_model="numpy")
 def step_batch(
     r: np.ndarray,
     v: np.ndarray,
@@ -652,19 +848,21 @@ def step_batch(
     r, v (B, n, dim); rest (B, m) per-copy rest lengths in m; external (B, n_substeps,
     n, dim) node forces in N held over each substep (process noise, pushes); cstate
     (B, n, dim + 1) per-copy contact states, updated in place. Callers go through
-    :meth:`TensegrityModel.step_batch`, which builds ``rest`` from controls.
+    :meth:`TensegrityModel.step_batch`, which builds ``rest`` from controls. The copies
+    run in groups of :data:`LANES` side by side (:func:`step_lanes`); copy b's numbers
+    are those of a lone system, whatever B and its group.
     """
-    batch, n, dim = r.shape
-    work = np.empty((8, n, dim))
-    for b in range(batch):
-        for s in range(n_substeps):
-            step(
-                r[b], v[b], dt, method, law, rest[b], inv_mass, external[b, s], gravity,
-                contact, cstate[b], work,
-            )  # fmt: skip
+    batch = r.shape[0]
+    for g in range((batch + LANES - 1) // LANES):
+        start = g * LANES
+        stop = min(batch, start + LANES)
+        _step_group(
+            r, v, start, stop, n_substeps, dt, method, law, rest, inv_mass, external, gravity,
+            contact, cstate,
+        )  # fmt: skip
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, error_model="numpy")
 def step_batch_parallel(
     r: np.ndarray,
     v: np.ndarray,
@@ -679,19 +877,19 @@ def step_batch_parallel(
     contact: ContactLaw | None,
     cstate: np.ndarray,
 ) -> None:
-    """:func:`step_batch` with the copies spread over threads (numba prange).
+    """:func:`step_batch` with the lane groups spread over threads (numba prange).
 
-    Each copy runs exactly the same :func:`step` calls, so the numbers do not depend on
-    which function or how many threads stepped it. Worth it for B >= ~16.
+    Each copy runs exactly the same arithmetic, so the numbers do not depend on which
+    function or how many threads stepped it. Worth it for B >= ~16.
     """
-    batch, n, dim = r.shape
-    for b in prange(batch):
-        work = np.empty((8, n, dim))
-        for s in range(n_substeps):
-            step(
-                r[b], v[b], dt, method, law, rest[b], inv_mass, external[b, s], gravity,
-                contact, cstate[b], work,
-            )  # fmt: skip
+    batch = r.shape[0]
+    for g in prange((batch + LANES - 1) // LANES):
+        start = g * LANES
+        stop = min(batch, start + LANES)
+        _step_group(
+            r, v, start, stop, n_substeps, dt, method, law, rest, inv_mass, external, gravity,
+            contact, cstate,
+        )  # fmt: skip
 
 
 # ---------------------------------------------------------------------------
@@ -699,7 +897,7 @@ def step_batch_parallel(
 # sample instead of one per physics substep), with and without tangents.
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def step_n(
     r: np.ndarray,
     v: np.ndarray,
@@ -721,63 +919,184 @@ def step_n(
         step(r, v, dt, method, law, rest, inv_mass, external, gravity, contact, cstate, work)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _tangent_forcing(r, v, dr, dv, n_param, law, rest, inv_mass, actuated, scratch, out):
-    """out (n*dim, c) = da/dr dr + da/dv dv (+ da/du on the control columns), member by member.
+    """out (n*dim, c, L) = da/dr dr + da/dv dv (+ da/du on the control columns), member by
+    member, for L systems side by side: r, v (n, dim, L), dr, dv (n*dim, c, L), rest (m, L).
 
     From :func:`member_jacobians`: f acts +f on node j and -f on node i, delta = r_j - r_i,
     so each member adds H^-1 D^T (J d delta); ``scratch`` holds the work arrays
-    (delta, rate, jd, jv, jr, ddr, ddv, force) that step_tangent_n allocates once.
+    (delta, rate, jd, jv, jr, ddr, ddv, force, jacobian scratch) that
+    :func:`step_tangent_lanes` allocates once. A member slack in every lane adds nothing
+    and is skipped.
     """
     pi, pj = law.pi, law.pj
-    n, dim = r.shape
+    n, dim, lanes = r.shape
     m = pi.shape[0]
     cols = dr.shape[1]
-    delta, rate, jd, jvel, jrest, ddr, ddv, force = scratch
+    delta, rate, jd, jvel, jrest, ddr, ddv, force, jscratch = scratch
     for k in range(m):
         for a in range(dim):
-            delta[k, a] = r[pj[k], a] - r[pi[k], a]
-            rate[k, a] = v[pj[k], a] - v[pi[k], a]
-    member_jacobians_into(delta, rate, law, rest, jd, jvel, jrest)
-    out[:, :] = 0.0
+            for b in range(lanes):
+                delta[k, a, b] = r[pj[k], a, b] - r[pi[k], a, b]
+                rate[k, a, b] = v[pj[k], a, b] - v[pi[k], a, b]
+    _member_jacobians_lanes(delta, rate, law, rest, jd, jvel, jrest, jscratch)
+    for row in range(out.shape[0]):
+        for c in range(cols):
+            for b in range(lanes):
+                out[row, c, b] = 0.0
     for k in range(m):
         slack = True
         for a in range(dim):
-            for b in range(dim):
-                if jd[k, a, b] != 0.0 or jvel[k, a, b] != 0.0:
-                    slack = False
+            for e in range(dim):
+                for b in range(lanes):
+                    if jd[k, a, e, b] != 0.0 or jvel[k, a, e, b] != 0.0:
+                        slack = False
         if slack:
             continue
         i = pi[k]
         j = pj[k]
-        for b in range(dim):
+        for e in range(dim):
             for c in range(cols):
-                ddr[b, c] = dr[j * dim + b, c] - dr[i * dim + b, c]
-                ddv[b, c] = dv[j * dim + b, c] - dv[i * dim + b, c]
+                for b in range(lanes):
+                    ddr[e, c, b] = dr[j * dim + e, c, b] - dr[i * dim + e, c, b]
+                    ddv[e, c, b] = dv[j * dim + e, c, b] - dv[i * dim + e, c, b]
         for a in range(dim):
             for c in range(cols):
-                force[a, c] = 0.0
-            for b in range(dim):
-                cd = jd[k, a, b]
-                cv = jvel[k, a, b]
+                for b in range(lanes):
+                    force[a, c, b] = 0.0
+            for e in range(dim):
                 for c in range(cols):
-                    force[a, c] += cd * ddr[b, c] + cv * ddv[b, c]
+                    for b in range(lanes):
+                        force[a, c, b] += (
+                            jd[k, a, e, b] * ddr[e, c, b] + jvel[k, a, e, b] * ddv[e, c, b]
+                        )
         wi = inv_mass[i]
         wj = inv_mass[j]
         for a in range(dim):
             row_i = i * dim + a
             row_j = j * dim + a
             for c in range(cols):
-                out[row_j, c] += wj * force[a, c]
-                out[row_i, c] -= wi * force[a, c]
+                for b in range(lanes):
+                    out[row_j, c, b] += wj * force[a, c, b]
+                for b in range(lanes):
+                    out[row_i, c, b] -= wi * force[a, c, b]
     for c in range(actuated.shape[0]):
         k = actuated[c]
         for a in range(dim):
-            out[pj[k] * dim + a, n_param + c] += inv_mass[pj[k]] * jrest[k, a]
-            out[pi[k] * dim + a, n_param + c] -= inv_mass[pi[k]] * jrest[k, a]
+            for b in range(lanes):
+                out[pj[k] * dim + a, n_param + c, b] += inv_mass[pj[k]] * jrest[k, a, b]
+                out[pi[k] * dim + a, n_param + c, b] -= inv_mass[pi[k]] * jrest[k, a, b]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def step_tangent_lanes(
+    r: np.ndarray,
+    v: np.ndarray,
+    tr: np.ndarray,
+    tv: np.ndarray,
+    n_steps: int,
+    n_param: int,
+    dt: float,
+    method: int,
+    law: MemberLaw,
+    rest: np.ndarray,
+    inv_mass: np.ndarray,
+    external: np.ndarray,
+    gravity: np.ndarray,
+    contact: ContactLaw | None,
+    cstate: np.ndarray,
+    ta: np.ndarray,
+    actuated: np.ndarray,
+    work: np.ndarray,
+) -> None:
+    """:func:`step_tangent_n` of L systems side by side (the one implementation): r, v,
+    external (n, dim, L), rest (m, L), cstate (n, dim + 1, L), tangents tr, tv, ta
+    (n*dim, c, L), work (8, n, dim, L), all C-contiguous. The state advances through the
+    stages of :func:`step_lanes` (same bits)."""
+    n, dim, lanes = r.shape
+    size = n * dim
+    cols = tr.shape[1]
+    m = law.pi.shape[0]
+    # delta, rate, jr; member Jacobians; tangents of delta, delta_dot and of a member force
+    per_member = np.empty((3, m, dim, lanes))
+    jacobians = np.empty((2, m, dim, dim, lanes))
+    per_force = np.empty((3, dim, cols, lanes))
+    scratch = (
+        per_member[0], per_member[1], jacobians[0], jacobians[1], per_member[2],
+        per_force[0], per_force[1], per_force[2], np.empty((dim + 4, lanes)),
+    )  # fmt: skip
+    # tangent stages: forcing t1..t4, stage position tangent, stage velocity tangents
+    stages = np.empty((8, size, cols, lanes))
+    t1, t2, t3, t4 = stages[0], stages[1], stages[2], stages[3]
+    dr, dv2, dv3, dv4 = stages[4], stages[5], stages[6], stages[7]
+    k1, k2, k3, k4 = work[0], work[1], work[2], work[3]
+    rt, vt, v2, v3 = work[4], work[5], work[6], work[7]
+    flat = (size, cols * lanes)  # tangents as 2-D arrays for the generic integrator steps
+    rows = (size, lanes)
+    half = 0.5 * dt
+    g, cl, cs = gravity, contact, cstate
+    for _ in range(n_steps):
+        if method == SYMPLECTIC_EULER:
+            _tangent_forcing(r, v, tr, tv, n_param, law, rest, inv_mass, actuated, scratch, t1)
+            if contact is not None:
+                _contact_tangent_forcing(r, v, tr, tv, cl, cs, ta, inv_mass, t1)
+            _euler_update(tr.reshape(flat), tv.reshape(flat), dt, t1.reshape(flat))
+            _accelerations_lanes(r, v, law, rest, inv_mass, external, g, cl, cs, k1)
+            _euler_update(r.reshape(rows), v.reshape(rows), dt, k1.reshape(rows))
+        else:
+            # stage 1 at (r, v); tangents (tr, tv)
+            _accelerations_lanes(r, v, law, rest, inv_mass, external, g, cl, cs, k1)
+            _tangent_forcing(r, v, tr, tv, n_param, law, rest, inv_mass, actuated, scratch, t1)
+            if contact is not None:
+                _contact_tangent_forcing(r, v, tr, tv, cl, cs, ta, inv_mass, t1)
+            # stage 2 at (r + h/2 v, v + h/2 k1); tangents (tr + h/2 tv, tv + h/2 t1)
+            _rk4_stage_lanes(
+                r, v, half, v, k1, law, rest, inv_mass, external, g, cl, cs, rt, v2, k2
+            )
+            _stage_point(
+                tr.reshape(flat), tv.reshape(flat), half, tv.reshape(flat), t1.reshape(flat),
+                dr.reshape(flat), dv2.reshape(flat),
+            )  # fmt: skip
+            _tangent_forcing(rt, v2, dr, dv2, n_param, law, rest, inv_mass, actuated, scratch, t2)
+            if contact is not None:
+                _contact_tangent_forcing(rt, v2, dr, dv2, cl, cs, ta, inv_mass, t2)
+            # stage 3 at (r + h/2 v2, v + h/2 k2); tangents (tr + h/2 dv2, tv + h/2 t2)
+            _rk4_stage_lanes(
+                r, v, half, v2, k2, law, rest, inv_mass, external, g, cl, cs, rt, v3, k3
+            )
+            _stage_point(
+                tr.reshape(flat), tv.reshape(flat), half, dv2.reshape(flat), t2.reshape(flat),
+                dr.reshape(flat), dv3.reshape(flat),
+            )  # fmt: skip
+            _tangent_forcing(rt, v3, dr, dv3, n_param, law, rest, inv_mass, actuated, scratch, t3)
+            if contact is not None:
+                _contact_tangent_forcing(rt, v3, dr, dv3, cl, cs, ta, inv_mass, t3)
+            # stage 4 at (r + h v3, v + h k3); tangents (tr + h dv3, tv + h t3)
+            _rk4_stage_lanes(r, v, dt, v3, k3, law, rest, inv_mass, external, g, cl, cs, rt, vt, k4)
+            _stage_point(
+                tr.reshape(flat), tv.reshape(flat), dt, dv3.reshape(flat), t3.reshape(flat),
+                dr.reshape(flat), dv4.reshape(flat),
+            )  # fmt: skip
+            _tangent_forcing(rt, vt, dr, dv4, n_param, law, rest, inv_mass, actuated, scratch, t4)
+            if contact is not None:
+                _contact_tangent_forcing(rt, vt, dr, dv4, cl, cs, ta, inv_mass, t4)
+            _rk4_combine(
+                tr.reshape(flat), tv.reshape(flat), dt, dv2.reshape(flat), dv3.reshape(flat),
+                dv4.reshape(flat), t1.reshape(flat), t2.reshape(flat), t3.reshape(flat),
+                t4.reshape(flat),
+            )  # fmt: skip
+            _rk4_combine(
+                r.reshape(rows), v.reshape(rows), dt, v2.reshape(rows), v3.reshape(rows),
+                vt.reshape(rows), k1.reshape(rows), k2.reshape(rows), k3.reshape(rows),
+                k4.reshape(rows),
+            )  # fmt: skip
+        if contact is not None:
+            _update_contact_tangents(r, v, tr, tv, cl, cs, ta)
+            _update_contact_state_lanes(r, v, cl, cs)
+
+
+@njit(cache=True, error_model="numpy")
 def step_tangent_n(
     r: np.ndarray,
     v: np.ndarray,
@@ -813,66 +1132,18 @@ def step_tangent_n(
 
     The state stages are computed once and serve both the tangents and the state update,
     with the arithmetic of :func:`step` (same bits): per RK4 step, four force and four
-    Jacobian evaluations. ``work`` is an (8, n, dim) scratch array.
+    Jacobian evaluations. ``work`` is an (8, n, dim) scratch array; all arrays
+    C-contiguous (:func:`step_tangent_lanes` with one lane).
     """
     n, dim = r.shape
-    size = n * dim
-    cols = tr.shape[1]
-    m = law.pi.shape[0]
-    # delta, rate; member Jacobians; tangents of delta, delta_dot and of a member force
-    # (three allocations, viewed as the eight arrays of _tangent_forcing)
-    per_member = np.empty((3, m, dim))
-    jacobians = np.empty((2, m, dim, dim))
-    per_force = np.empty((3, dim, cols))
-    scratch = (
-        per_member[0], per_member[1], jacobians[0], jacobians[1], per_member[2],
-        per_force[0], per_force[1], per_force[2],
+    size, cols = tr.shape
+    step_tangent_lanes(
+        r.reshape((n, dim, 1)), v.reshape((n, dim, 1)), tr.reshape((size, cols, 1)),
+        tv.reshape((size, cols, 1)), n_steps, n_param, dt, method, law,
+        rest.reshape((rest.shape[0], 1)), inv_mass, external.reshape((n, dim, 1)), gravity,
+        contact, cstate.reshape((n, dim + 1, 1)), ta.reshape((size, cols, 1)), actuated,
+        work.reshape((8, n, dim, 1)),
     )  # fmt: skip
-    # tangent stages: forcing t1..t4, stage position tangent, stage velocity tangents
-    stages = np.empty((8, size, cols))
-    t1, t2, t3, t4 = stages[0], stages[1], stages[2], stages[3]
-    dr, dv2, dv3, dv4 = stages[4], stages[5], stages[6], stages[7]
-    k1, k2, k3, k4 = work[0], work[1], work[2], work[3]
-    rt, vt, v2, v3 = work[4], work[5], work[6], work[7]
-    half = 0.5 * dt
-    g, cl, cs = gravity, contact, cstate
-    for _ in range(n_steps):
-        if method == SYMPLECTIC_EULER:
-            _tangent_forcing(r, v, tr, tv, n_param, law, rest, inv_mass, actuated, scratch, t1)
-            if contact is not None:
-                _contact_tangent_forcing(r, v, tr, tv, cl, cs, ta, inv_mass, t1)
-            _euler_update(tr, tv, dt, t1)
-            accelerations(r, v, law, rest, inv_mass, external, g, cl, cs, k1)
-            _euler_update(r, v, dt, k1)
-        else:
-            # stage 1 at (r, v); tangents (tr, tv)
-            accelerations(r, v, law, rest, inv_mass, external, g, cl, cs, k1)
-            _tangent_forcing(r, v, tr, tv, n_param, law, rest, inv_mass, actuated, scratch, t1)
-            if contact is not None:
-                _contact_tangent_forcing(r, v, tr, tv, cl, cs, ta, inv_mass, t1)
-            # stage 2 at (r + h/2 v, v + h/2 k1); tangents (tr + h/2 tv, tv + h/2 t1)
-            _rk4_stage(r, v, half, v, k1, law, rest, inv_mass, external, g, cl, cs, rt, v2, k2)
-            _stage_point(tr, tv, half, tv, t1, dr, dv2)
-            _tangent_forcing(rt, v2, dr, dv2, n_param, law, rest, inv_mass, actuated, scratch, t2)
-            if contact is not None:
-                _contact_tangent_forcing(rt, v2, dr, dv2, cl, cs, ta, inv_mass, t2)
-            # stage 3 at (r + h/2 v2, v + h/2 k2); tangents (tr + h/2 dv2, tv + h/2 t2)
-            _rk4_stage(r, v, half, v2, k2, law, rest, inv_mass, external, g, cl, cs, rt, v3, k3)
-            _stage_point(tr, tv, half, dv2, t2, dr, dv3)
-            _tangent_forcing(rt, v3, dr, dv3, n_param, law, rest, inv_mass, actuated, scratch, t3)
-            if contact is not None:
-                _contact_tangent_forcing(rt, v3, dr, dv3, cl, cs, ta, inv_mass, t3)
-            # stage 4 at (r + h v3, v + h k3); tangents (tr + h dv3, tv + h t3)
-            _rk4_stage(r, v, dt, v3, k3, law, rest, inv_mass, external, g, cl, cs, rt, vt, k4)
-            _stage_point(tr, tv, dt, dv3, t3, dr, dv4)
-            _tangent_forcing(rt, vt, dr, dv4, n_param, law, rest, inv_mass, actuated, scratch, t4)
-            if contact is not None:
-                _contact_tangent_forcing(rt, vt, dr, dv4, cl, cs, ta, inv_mass, t4)
-            _rk4_combine(tr, tv, dt, dv2, dv3, dv4, t1, t2, t3, t4)
-            _rk4_combine(r, v, dt, v2, v3, vt, k1, k2, k3, k4)
-        if contact is not None:
-            _update_contact_tangents(r, v, tr, tv, cl, cs, ta)
-            update_contact_state(r, v, cl, cs)
 
 
 # ---------------------------------------------------------------------------
@@ -881,7 +1152,106 @@ def step_tangent_n(
 # passed in.
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def sampled_steps_jacobians_lanes(
+    X: np.ndarray,
+    U: np.ndarray,
+    rv_from_x: np.ndarray,
+    x_from_rv: np.ndarray,
+    n_steps: int,
+    dt: float,
+    method: int,
+    law: MemberLaw,
+    rest: np.ndarray,
+    inv_mass: np.ndarray,
+    external: np.ndarray,
+    gravity: np.ndarray,
+    contact: ContactLaw | None,
+    cstate: np.ndarray,
+    anchors_follow: bool,
+    actuated: np.ndarray,
+    n: int,
+    dim: int,
+    x_next: np.ndarray,
+    F: np.ndarray,
+    bad: np.ndarray,
+) -> None:
+    """:func:`sampled_step_jacobian` of L estimates side by side (the one implementation):
+    X (L, d), U (L, k) into x_next (L, d), F (L, d, d) and bad (L,) (-1, or the first
+    control that leaves its member a rest length <= 0: that row's x_next and F are then
+    meaningless). ``cstate`` (n, dim + 1), the held contact state, is only read."""
+    lanes, d = X.shape
+    size = n * dim
+    m = rest.shape[0]
+    state = np.empty((2, n, dim, lanes))  # r, v
+    r = state[0]
+    v = state[1]
+    for s in range(size):
+        for b in range(lanes):
+            acc_r = 0.0
+            acc_v = 0.0
+            for c in range(d):
+                acc_r += rv_from_x[s, c] * X[b, c]
+                acc_v += rv_from_x[size + s, c] * X[b, c]
+            r[s // dim, s % dim, b] = acc_r
+            v[s // dim, s % dim, b] = acc_v
+    held = np.empty((m, lanes))
+    for k in range(m):
+        for b in range(lanes):
+            held[k, b] = rest[k]
+    for b in range(lanes):
+        bad[b] = -1
+        for c in range(actuated.shape[0]):
+            held[actuated[c], b] += U[b, c]
+            if not held[actuated[c], b] > 0.0 and bad[b] < 0:
+                bad[b] = c
+    tangents = np.empty((2 * size, d, lanes))  # [d r / d x; d v / d x], stacked
+    for s in range(2 * size):
+        for c in range(d):
+            for b in range(lanes):
+                tangents[s, c, b] = rv_from_x[s, c]
+    tr = tangents[:size]
+    tv = tangents[size:]
+    no_controls = np.empty(0, dtype=actuated.dtype)  # tangents of x only: no du columns
+    local_state = np.empty((n, dim + 1, lanes))
+    for i in range(n):
+        for a in range(dim + 1):
+            for b in range(lanes):
+                local_state[i, a, b] = cstate[i, a]
+    ext = np.empty((n, dim, lanes))
+    for i in range(n):
+        for a in range(dim):
+            for b in range(lanes):
+                ext[i, a, b] = external[i, a]
+    ta = np.zeros((size, d, lanes))
+    if contact is not None:
+        if anchors_follow:
+            _contact_state_at_lanes(r, contact, local_state)
+            up = dim - 1
+            for i in range(n):
+                for a in range(up):
+                    for c in range(d):
+                        for b in range(lanes):
+                            ta[i * dim + a, c, b] = tr[i * dim + a, c, b]
+    work = np.empty((8, n, dim, lanes))
+    step_tangent_lanes(
+        r, v, tr, tv, n_steps, d, dt, method, law, held, inv_mass, ext, gravity,
+        contact, local_state, ta, no_controls, work,
+    )  # fmt: skip
+    column = np.empty((2 * size, d))
+    flat = np.empty(2 * size)
+    for b in range(lanes):
+        for s in range(2 * size):
+            for c in range(d):
+                column[s, c] = tangents[s, c, b]
+        for s in range(size):
+            flat[s] = r[s // dim, s % dim, b]
+            flat[size + s] = v[s // dim, s % dim, b]
+        F[b] = np.dot(x_from_rv, column)
+        x_next[b] = np.dot(x_from_rv, flat)
+
+
+@njit(cache=True, error_model="numpy")
 def sampled_step_jacobian(
     x: np.ndarray,
     u: np.ndarray,
@@ -914,51 +1284,27 @@ def sampled_step_jacobian(
     ``anchors_follow`` a function of x (:func:`contact_state_at`: anchors at the nodes'
     start positions, touching nodes stuck), differentiated with them. Writes x_next (d,)
     and F (d, d) and returns -1; returns the index c of the first control that leaves
-    its member a rest length <= 0 (writing nothing) instead.
+    its member a rest length <= 0 (writing nothing) instead. ``work`` (8, n, dim) only
+    gives n and dim. This is :func:`sampled_steps_jacobians_lanes` with one lane.
     """
     n, dim = work.shape[1], work.shape[2]
-    size = n * dim
     d = x.shape[0]
-    state = np.empty((2, n, dim))  # r, v; flat, the stacked [r; v]
-    r = state[0]
-    v = state[1]
-    for s in range(size):
-        acc_r = 0.0
-        acc_v = 0.0
-        for c in range(d):
-            acc_r += rv_from_x[s, c] * x[c]
-            acc_v += rv_from_x[size + s, c] * x[c]
-        r[s // dim, s % dim] = acc_r
-        v[s // dim, s % dim] = acc_v
-    held = rest.copy()
-    for c in range(actuated.shape[0]):
-        held[actuated[c]] += u[c]
-        if not held[actuated[c]] > 0.0:
-            return c
-    tangents = rv_from_x.copy()  # [d r / d x; d v / d x], stacked for one product
-    tr = tangents[:size]
-    tv = tangents[size:]
-    no_controls = np.empty(0, dtype=actuated.dtype)  # tangents of x only: no du columns
-    local_state = cstate.copy()
-    ta = np.zeros((size, d))
-    if contact is not None:
-        if anchors_follow:
-            contact_state_at(r, contact, local_state)
-            up = dim - 1
-            for i in range(n):
-                for a in range(up):
-                    for c in range(d):
-                        ta[i * dim + a, c] = tr[i * dim + a, c]
-    step_tangent_n(
-        r, v, tr, tv, n_steps, d, dt, method, law, held, inv_mass, external, gravity,
-        contact, local_state, ta, no_controls, work,
+    out_x = np.empty((1, d))
+    out_F = np.empty((1, d, d))
+    bad = np.empty(1, dtype=np.int64)
+    sampled_steps_jacobians_lanes(
+        x.reshape((1, d)), u.reshape((1, u.shape[0])), rv_from_x, x_from_rv, n_steps, dt,
+        method, law, rest, inv_mass, external, gravity, contact, cstate, anchors_follow,
+        actuated, n, dim, out_x, out_F, bad,
     )  # fmt: skip
-    F[:, :] = np.dot(x_from_rv, tangents)
-    x_next[:] = np.dot(x_from_rv, state.reshape(2 * size))
+    if bad[0] >= 0:
+        return bad[0]
+    x_next[:] = out_x[0]
+    F[:, :] = out_F[0]
     return -1
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def lengths_and_jacobian(x, difference_maps, y, H):
     """y_k = |D_k x| and H_k = (D_k x / y_k)^T D_k for difference_maps D (p, dim, d).
 
