@@ -2,14 +2,25 @@
 estimator in a shape env with its default sensor (cable lengths), as a user sees it.
 
     python benchmarks/shape_consistency.py --env TensegGym/X-v0 --estimator quotient-ekf
-        [--episodes 20] [--steps 250]
+        [--episodes 20] [--steps 250] [--seed0 0] [--diagnose]
 
-``gym.make(env, estimator=...)``, seeded resets 0..episodes-1, zero action; per step the
-shape NEES of ``info["estimate"]`` against ``info["state"]``
+``gym.make(env, estimator=...)``, seeded resets seed0..seed0+episodes-1, zero action; per
+step the shape NEES of ``info["estimate"]`` against ``info["state"]``
 (``tenseg_gym.sensing.shape_nees``: every node-pair distance and rate, dof the rank of the
 mapped covariance) and the world NEES e^T P^-1 e; ANEES per step over the episodes, its
-95 % band (``estimators.anees_band``) and the fraction of steps inside it.
-Target (issue 14): shape ANEES inside its band at >= 80 % of steps.
+95 % band (``estimators.anees_band``) and the fraction of steps inside it, too high and
+too low. Target (issue 14): shape ANEES inside its band at >= 80 % of steps.
+
+``--diagnose`` (a filter on the slice, ``quotient-ekf``) separates the filter from the
+metric. Every 5th step it draws ``--draws`` states from the filter's own Gaussian on the
+slice, N(x_hat, Pi P Pi^T) with Pi = I - N A from ``system.canonical`` (the orientation
+removed: the metric does not see it), and scores x_hat against them with the same
+``shape_nees``: the ANEES a filter would have whose posterior in x is exactly Gaussian with
+the covariance it reports. ``shape_nees`` maps P to the shape to first order, so where P
+is wide along directions in which the shape map is curved, that "own-Gaussian" ANEES is
+above the band although the filter is right by construction. It also prints the fraction
+of (episode, step) pairs at which a cable of the truth is slack. The means are printed in
+blocks of 10 steps.
 """
 
 from __future__ import annotations
@@ -24,27 +35,69 @@ from estimators import anees_band
 from tenseg_gym.sensing import shape_nees
 
 
+def _estimator_of(env: gym.Env):
+    """The env's ``EstimatorWrapper`` (the outermost wrapper with an ``estimator``)."""
+    wrapper = env
+    while not hasattr(wrapper, "estimator"):
+        wrapper = wrapper.env
+    return wrapper.estimator
+
+
+def _own_gaussian_nees(system, x_hat, P, rng, draws):
+    """Mean shape NEES of x_hat (dim_x,) against ``draws`` states from N(x_hat, Pi P Pi^T)."""
+    _, N, A = system.canonical(x_hat)
+    Pi = np.eye(x_hat.size) - N @ A
+    w, V = np.linalg.eigh(Pi @ P @ Pi.T)
+    root = V * np.sqrt(np.clip(w, 0.0, None))
+    samples = x_hat + rng.standard_normal((draws, x_hat.size)) @ root.T
+    return float(np.mean([shape_nees(system, x_hat, P, x)[0] for x in samples]))
+
+
+def _blocks(values: np.ndarray) -> str:
+    """Means of ``values`` (T,) over blocks of 10 steps, NaN ignored."""
+    return " ".join(f"{np.nanmean(values[k : k + 10]):.1f}" for k in range(0, values.size, 10))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", default="TensegGym/X-v0")
     parser.add_argument("--estimator", default="quotient-ekf")
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--steps", type=int, default=250)
+    parser.add_argument("--seed0", type=int, default=0)
+    parser.add_argument("--diagnose", action="store_true")
+    parser.add_argument("--draws", type=int, default=20)
     args = parser.parse_args()
+    if args.episodes < 1 or args.steps < 1 or args.draws < 1:
+        parser.error("--episodes, --steps and --draws must be >= 1")
     shape = np.zeros((args.episodes, args.steps))
     world = np.zeros_like(shape)
+    own = np.full_like(shape, np.nan)
+    slack = np.zeros_like(shape, dtype=bool)
+    rng = np.random.default_rng(12345)
     dof = 0
-    for seed in range(args.episodes):
+    for episode in range(args.episodes):
         env = gym.make(args.env, estimator=args.estimator)
         system = env.unwrapped.control_view().system
-        _, info = env.reset(seed=seed)
+        model = system.model
+        if args.diagnose and not hasattr(_estimator_of(env), "orbit_covariance"):
+            parser.error("--diagnose needs a filter on the slice (quotient-ekf)")
+        cables = model.one_sided
+        _, info = env.reset(seed=args.seed0 + episode)
         action = np.zeros(env.action_space.shape)
         for k in range(args.steps):
             _, _, _, _, info = env.step(action)
             x_hat, P, x = info["estimate"], info["covariance"], info["state"]
-            shape[seed, k], dof = shape_nees(system, x_hat, P, x)
+            shape[episode, k], dof = shape_nees(system, x_hat, P, x)
             e = x_hat - x
-            world[seed, k] = e @ np.linalg.solve(P, e)
+            world[episode, k] = e @ np.linalg.solve(P, e)
+            if args.diagnose:
+                r, _ = system.positions(x)
+                length = np.linalg.norm(r[model.pj] - r[model.pi], axis=1)
+                slack[episode, k] = bool(np.any(length[cables] < model.rest_length[cables]))
+                if k % 5 == 0:
+                    own[episode, k] = _own_gaussian_nees(system, x_hat, P, rng, args.draws)
+    first, last = args.seed0, args.seed0 + args.episodes - 1
     for name, values, n in (("shape", shape, dof), ("world", world, x.size)):
         a = values.mean(axis=0)
         lo, hi = anees_band(n, args.episodes)
@@ -52,8 +105,13 @@ def main() -> None:
         print(
             f"{args.env} {args.estimator} {name}: dof {n}, ANEES step 1 {a[0]:.3g}, median "
             f"{np.median(a):.3g}, last {a[-1]:.3g}; band {lo:.2f}-{hi:.2f}; inside at "
-            f"{inside:.0%} of {args.steps} steps ({args.episodes} episodes)"
+            f"{inside:.0%} of {args.steps} steps (above {np.mean(a > hi):.0%}, below "
+            f"{np.mean(a < lo):.0%}; {args.episodes} episodes, seeds {first}-{last})"
         )
+    if args.diagnose:
+        print(f"shape ANEES per 10 steps:        {_blocks(shape.mean(axis=0))}")
+        print(f"own-Gaussian ANEES per 10 steps: {_blocks(own.mean(axis=0))}")
+        print(f"a cable of the truth slack at {slack.mean():.1%} of episode steps")
 
 
 if __name__ == "__main__":

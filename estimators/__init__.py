@@ -28,6 +28,7 @@ from .metrics import (
     rmse,
 )
 from .observability import ModeObservability, ObservabilityResult, observability
+from .offsets import OffsetAugmented
 from .pcrb import PCRBResult, pcrb
 from .quotient_ekf import QuotientEKF, Symmetry
 from .registry import available_estimators, make_estimator, register_estimator
@@ -69,6 +70,7 @@ __all__ = [
     "NonlinearSystem",
     "NumbaCacheWarning",
     "ObservabilityResult",
+    "OffsetAugmented",
     "PCRBResult",
     "QuotientEKF",
     "SmootherLog",

@@ -171,14 +171,21 @@ class SensorSuite(Sensor):
                 y[:, a:b] = sensor.add_outliers(
                     y[:, a:b], uniform[:, a:b], uniform[:, p + a : p + b]
                 )
-        offset_std = np.ascontiguousarray(self.offset_std(model), dtype=np.float64)
-        if np.any(offset_std > 0):
-            offsets = np.empty((batch, p))
-            at_start = np.zeros(batch, dtype=np.int64)
-            scaled_normals_batch(keys, at_start, OFFSETS, zero, offset_std, offsets)
-            y = y + offsets
+        if np.any(self.offset_std(model) > 0):
+            y = y + self.episode_offsets(model, keys)
         sampled = np.array([self.sampled(model, int(k), dt) for k in steps]).reshape(batch, p)
         return np.where(sampled, y, np.nan)
+
+    def episode_offsets(self, model: TensegrityModel, keys: np.ndarray) -> np.ndarray:
+        """(B, p) the constant offsets (gyroscope biases) of the episodes under Philox keys
+        ``keys`` ((B, 2) uint64), in the readings' units: what :meth:`read` adds at every
+        step (stream ``OFFSETS`` at step 0; zeros where a member has none)."""
+        keys = np.ascontiguousarray(keys, dtype=np.uint64).reshape(-1, 2)
+        offset_std = np.ascontiguousarray(self.offset_std(model), dtype=np.float64)
+        offsets = np.empty((keys.shape[0], offset_std.size))
+        at_start = np.zeros(keys.shape[0], dtype=np.int64)
+        scaled_normals_batch(keys, at_start, OFFSETS, np.zeros(1), offset_std, offsets)
+        return offsets
 
     def _starts(self, model: TensegrityModel) -> list[int]:
         sizes = self._sizes(model)
