@@ -32,6 +32,7 @@ from .offsets import OffsetAugmented
 from .pcrb import PCRBResult, pcrb
 from .quotient_ekf import QuotientEKF, Symmetry
 from .registry import available_estimators, make_estimator, register_estimator
+from .second_order_quotient import InvariantMoments, SecondOrderQuotientEKF
 from .smoother import SmootherLog, smooth
 from .systems import (
     BatchedDynamics,
@@ -71,6 +72,8 @@ __all__ = [
     "NumbaCacheWarning",
     "ObservabilityResult",
     "OffsetAugmented",
+    "InvariantMoments",
+    "SecondOrderQuotientEKF",
     "PCRBResult",
     "QuotientEKF",
     "SmootherLog",

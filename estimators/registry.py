@@ -24,6 +24,9 @@ Built-ins and what they need:
 ``"quotient-ekf"`` -> :class:`~estimators.quotient_ekf.QuotientEKF`
     A NonlinearSystem that also implements
     :class:`~estimators.quotient_ekf.Symmetry` (``canonical(x)``).
+``"quotient-ekf-2"`` -> :class:`~estimators.second_order_quotient.SecondOrderQuotientEKF`
+    As "quotient-ekf", the system also implementing
+    :class:`~estimators.second_order_quotient.InvariantMoments`.
 ``"ukf"`` -> :class:`~estimators.ukf.UKF`
     As "ekf"; optional ``alpha``, ``beta``, ``kappa`` (default 1, 2, 0).
 
@@ -46,6 +49,7 @@ from .ekf import EKF
 from .kalman import SteadyStateKalman
 from .luenberger import Luenberger
 from .quotient_ekf import QuotientEKF
+from .second_order_quotient import SecondOrderQuotientEKF
 from .systems import LinearizableSystem, LinearSystem, NonlinearSystem, as_nonlinear
 from .ukf import UKF
 
@@ -184,6 +188,19 @@ def _make_quotient_ekf(
     return QuotientEKF(_nonlinear(system, dt), x0=x0, P0=P0, measurement_bound=bound)
 
 
+def _make_second_order_quotient_ekf(
+    system: Any,
+    *,
+    dt: float | None = None,
+    x0: ArrayLike | None = None,
+    P0: ArrayLike | None = None,
+    measurement_bound: ArrayLike | None = None,
+) -> Estimator:
+    bound = _bound(system, measurement_bound)
+    system = _nonlinear(system, dt)
+    return SecondOrderQuotientEKF(system, x0=x0, P0=P0, measurement_bound=bound)
+
+
 def _make_ukf(
     system: Any,
     *,
@@ -205,4 +222,5 @@ register_estimator("luenberger", _make_luenberger)
 register_estimator("kalman", _make_kalman)
 register_estimator("ekf", _make_ekf)
 register_estimator("quotient-ekf", _make_quotient_ekf)
+register_estimator("quotient-ekf-2", _make_second_order_quotient_ekf)
 register_estimator("ukf", _make_ukf)

@@ -18,7 +18,7 @@ from numpy.typing import ArrayLike
 
 from estimators import INVARIANT_RTOL, mapped_nees
 
-from ..physics.coordinates import flat_index
+from .pair_shape import pair_shape
 from .system import TensegritySystem
 
 __all__ = [
@@ -34,13 +34,6 @@ def node_pairs(n_nodes: int) -> tuple[np.ndarray, np.ndarray]:
     """(i, j) index arrays (P,) of every node pair i < j, P = n (n - 1) / 2, row-major."""
     i, j = np.triu_indices(int(n_nodes), k=1)
     return i, j
-
-
-def _node_maps(system: TensegritySystem) -> np.ndarray:
-    """(n, dim, n_z): the rows of ``position_map`` for each node and axis."""
-    model = system.model
-    index = flat_index(model.n_nodes, model.dim, model.ordering)
-    return model.position_map[index]
 
 
 def _check_states(system: TensegritySystem, x: ArrayLike) -> np.ndarray:
@@ -65,30 +58,7 @@ def shape_map(
     or two coincident nodes (no derivative).
     """
     x = _check_states(system, x)
-    n_z = system.n_z
-    nodes = _node_maps(system)
-    i, j = node_pairs(system.model.n_nodes)
-    D = nodes[j] - nodes[i]  # (P, dim, n_z)
-    delta = np.einsum("pan,...n->...pa", D, x[..., :n_z])
-    rate = np.einsum("pan,...n->...pa", D, x[..., n_z : 2 * n_z])
-    d = np.linalg.norm(delta, axis=-1)  # (..., P)
-    if np.any(d == 0.0):
-        where = np.argwhere(d == 0.0)[0]
-        p = int(where[-1])
-        raise ValueError(f"nodes {int(i[p])} and {int(j[p])} coincide: the shape has no derivative")
-    unit = delta / d[..., None]
-    d_dot = np.einsum("...pa,...pa->...p", unit, rate)
-    s = np.concatenate([d, d_dot], axis=-1)
-    if not jacobian:
-        return s, None
-    P = d.shape[-1]
-    J = np.zeros((*x.shape[:-1], 2 * P, system.dim_x))
-    along = np.einsum("...pa,pan->...pn", unit, D)  # (delta / d)^T D_p
-    bend = (rate - d_dot[..., None] * unit) / d[..., None]
-    J[..., :P, :n_z] = along
-    J[..., P:, :n_z] = np.einsum("...pa,pan->...pn", bend, D)
-    J[..., P:, n_z : 2 * n_z] = along
-    return s, J
+    return pair_shape(system.pair_maps, system.dim_x, x, jacobian)
 
 
 def rotation_directions(system: TensegritySystem, x: ArrayLike) -> np.ndarray:

@@ -54,6 +54,7 @@ from ..physics.coordinates import flat_index
 from ..physics.model import TensegrityModel
 from ..physics.stability import check_time_step
 from .batch_kernels import lengths_and_jacobians, sampled_steps_and_jacobians
+from .pair_shape import pair_difference_maps, pair_shape, pair_shape_moments
 from .rotation import best_rotation
 from .sensors import NodeDistanceSensor, Sensor
 
@@ -241,6 +242,7 @@ class TensegritySystem:
         self._v_from_tangent = np.ascontiguousarray(self._seed_tangent[size:])
         self._H_const: np.ndarray | None = None  # H of a sensor with a constant Jacobian
         self._blind: tuple[np.ndarray, bool] | None = None  # unseen rigid motions (canonical)
+        self._pair_maps: np.ndarray | None = None  # (P, dim, n_z), built on first use
         self._uses_control = bool(getattr(self.sensor, "uses_control", False))
         #: (dim_u,) the control of the last step (f, F, G, f_and_F, f_batch), m: what a
         #: sensor that reads the dynamics (an accelerometer) is read under by h and H
@@ -413,6 +415,33 @@ class TensegritySystem:
             blind_moves = bool(moves) and np.linalg.norm(H @ D[:, moves]) <= tol
             self._blind = (axes, blind_moves)
         return self._blind
+
+    # ------------------------------------------------------------- the shape
+    @property
+    def pair_maps(self) -> np.ndarray:
+        """(P, dim, n_z) the maps from z to r_j - r_i of every node pair i < j
+        (:func:`~tenseg_gym.sensing.pair_shape.pair_difference_maps`), built once."""
+        if self._pair_maps is None:
+            self._pair_maps = pair_difference_maps(self.model)
+            self._pair_maps.setflags(write=False)
+        return self._pair_maps
+
+    def invariant(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(s (2P,), ds/dx (2P, dim_x)): the shape of x (dim_x,), every node-pair distance
+        and rate (:func:`~tenseg_gym.sensing.shape_map`), unchanged by a rigid motion."""
+        s, J = pair_shape(self.pair_maps, self.dim_x, self._check_x(x))
+        return s, J
+
+    def invariant_moments(
+        self, x: np.ndarray, P: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(s, ds/dx, b (2P,), T (2P, 2P)) at x (dim_x,) for x ~ N(x, P (dim_x, dim_x)):
+        the shape, its Jacobian, and the second-order offset of its mean and term of its
+        covariance (``estimators.InvariantMoments``;
+        :func:`~tenseg_gym.sensing.pair_shape.pair_shape_moments`)."""
+        s, J = self.invariant(x)
+        b, T = pair_shape_moments(self.pair_maps, self.dim_x, x, np.asarray(P, dtype=float))
+        return s, J, b, T
 
     def canonical(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(x_c (dim_x,), N (dim_x, k), A (k, dim_x)): the ``estimators`` protocol
