@@ -48,7 +48,8 @@ def test_paper_style_luenberger_weights():
 
 def test_unknown_name_lists_choices():
     with pytest.raises(
-        ValueError, match="unknown estimator 'pf'.*ekf, kalman, luenberger, quotient-ekf, quotient-ekf-2, ukf"
+        ValueError,
+        match="unknown estimator 'pf'.*ekf, kalman, luenberger, quotient-ekf, quotient-ekf-2, ukf",
     ):
         make_estimator("pf", pendulum())
 
