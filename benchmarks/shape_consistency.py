@@ -2,7 +2,7 @@
 estimator in a shape env with its default sensor (cable lengths), as a user sees it.
 
     python benchmarks/shape_consistency.py --env TensegGym/X-v0 --estimator quotient-ekf
-        [--episodes 20] [--steps 250] [--seed0 0] [--diagnose]
+        [--episodes 20] [--steps 250] [--seed0 0] [--diagnose] [--modes]
 
 ``gym.make(env, estimator=...)``, seeded resets seed0..seed0+episodes-1, zero action; per
 step the shape NEES of ``info["estimate"]`` against ``info["state"]``
@@ -21,6 +21,10 @@ is wide along directions in which the shape map is curved, that "own-Gaussian" A
 above the band although the filter is right by construction. It also prints the fraction
 of (episode, step) pairs at which a cable of the truth is slack. The means are printed in
 blocks of 10 steps.
+
+``--modes`` prints, and runs nothing else, the non-rigid modes of the linearised step at
+the equilibrium (eigenvalues of F): frequency (Hz), decay rate (1/s) and |H v| of the unit
+eigenvector (how much the sensor sees it); the rigid modes (|rate| <= 1e-3 1/s) left out.
 """
 
 from __future__ import annotations
@@ -53,6 +57,24 @@ def _own_gaussian_nees(system, x_hat, P, rng, draws):
     return float(np.mean([shape_nees(system, x_hat, P, x)[0] for x in samples]))
 
 
+def _print_modes(env_id: str) -> None:
+    """The non-rigid modes of F at the equilibrium of ``env_id`` (module docstring)."""
+    view = gym.make(env_id).unwrapped.control_view()
+    system = view.system
+    F = system.F(view.x_eq, np.zeros(system.dim_u))
+    H = system.H(view.x_eq)
+    eig, vectors = np.linalg.eig(F)
+    rate = np.log(eig.astype(complex)) / system.dt
+    seen = np.linalg.norm(H @ (vectors / np.linalg.norm(vectors, axis=0)), axis=0)
+    rows = sorted(
+        {(round(abs(r.imag) / (2 * np.pi), 3), round(-r.real, 3), float(f"{o:.3g}")) for r, o in
+         zip(rate, seen, strict=True) if abs(r) > 1e-3}
+    )  # fmt: skip
+    print(f"{env_id}: non-rigid modes of F at the equilibrium (conjugate pairs once)")
+    for freq, decay, observed in rows:
+        print(f"  {freq:8.3f} Hz  decay {decay:8.3f} 1/s  |H v| {observed:.3g}")
+
+
 def _blocks(values: np.ndarray) -> str:
     """Means of ``values`` (T,) over blocks of 10 steps, NaN ignored."""
     return " ".join(f"{np.nanmean(values[k : k + 10]):.1f}" for k in range(0, values.size, 10))
@@ -67,7 +89,11 @@ def main() -> None:
     parser.add_argument("--seed0", type=int, default=0)
     parser.add_argument("--diagnose", action="store_true")
     parser.add_argument("--draws", type=int, default=20)
+    parser.add_argument("--modes", action="store_true")
     args = parser.parse_args()
+    if args.modes:
+        _print_modes(args.env)
+        return
     if args.episodes < 1 or args.steps < 1 or args.draws < 1:
         parser.error("--episodes, --steps and --draws must be >= 1")
     shape = np.zeros((args.episodes, args.steps))

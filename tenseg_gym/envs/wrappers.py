@@ -39,9 +39,10 @@ class EstimatorWrapper(gym.Wrapper):
     On reset it starts at the equilibrium state with the env's initial covariance and
     updates with the first reading. The estimator sees the same model, sample time,
     substeps and noise levels as the env: the filter's model is right, so its
-    covariance can be honest. A quotient filter (``"quotient-ekf"``) reports its
-    estimate in the body frame (aligned with the equilibrium): compare it with
-    ``info["state"]`` through the shape (``tenseg_gym.sensing.shape_nees``).
+    covariance can be honest. A quotient filter (``"quotient-ekf"``,
+    ``"quotient-ekf-2"``) reports its estimate in the body frame (aligned with the
+    equilibrium): compare it with ``info["state"]`` through the shape
+    (``tenseg_gym.sensing.shape_nees``).
 
     Observation: ``Box(-1e6, 1e6, (dim_x,) or (2 dim_x,), float64)``, the posterior
     estimate x[k|k] (and diag P[k|k]), followed by the env's task entries (a locomotion
