@@ -97,6 +97,6 @@ def pair_shape_moments(
     W = np.concatenate([W, W]).reshape(4 * pairs * dim, dim_x)
     C = (W @ P @ W.T).reshape(2 * pairs, 2 * dim, 2 * pairs, 2 * dim).transpose(0, 2, 1, 3)
     b = 0.5 * np.einsum("pab,pba->p", h, C[np.arange(2 * pairs), np.arange(2 * pairs)])
-    HC = np.einsum("pab,pqbc->pqac", h, C)  # h_p C_pq
-    T = 0.5 * np.einsum("pqac,qpca->pq", HC, HC)
+    HC = np.matmul(h[:, None], C)  # (2P, 2P, 2 dim, 2 dim): h_p C_pq
+    T = 0.5 * np.sum(HC * HC.transpose(1, 0, 3, 2), axis=(2, 3))  # tr(h_p C_pq h_q C_qp)
     return b, 0.5 * (T + T.T)
