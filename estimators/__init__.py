@@ -28,9 +28,11 @@ from .metrics import (
     rmse,
 )
 from .observability import ModeObservability, ObservabilityResult, observability
+from .offsets import OffsetAugmented
 from .pcrb import PCRBResult, pcrb
 from .quotient_ekf import QuotientEKF, Symmetry
 from .registry import available_estimators, make_estimator, register_estimator
+from .second_order_quotient import InvariantMoments, SecondOrderQuotientEKF
 from .smoother import SmootherLog, smooth
 from .systems import (
     BatchedDynamics,
@@ -69,6 +71,9 @@ __all__ = [
     "NonlinearSystem",
     "NumbaCacheWarning",
     "ObservabilityResult",
+    "OffsetAugmented",
+    "InvariantMoments",
+    "SecondOrderQuotientEKF",
     "PCRBResult",
     "QuotientEKF",
     "SmootherLog",

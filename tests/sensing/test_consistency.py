@@ -1,7 +1,8 @@
-"""Consistency under the unobservable rigid rotation (issue 14): the quotient EKF's shape
-ANEES lies in its 95 % band at >= 80 % of steps on X-v0 and Prism-v0 with cable lengths
-(seeded, zero action), and its update never gains information along the rotation; the
-plain EKF fails both."""
+"""Consistency under the unobservable rigid rotation (issue 14): the second-order quotient
+EKF's shape ANEES lies in its 95 % band at >= 80 % of steps on X-v0, Prism-v0 and
+Icosahedron-v0 with cable lengths (seeded, zero action), the first-order quotient EKF's on
+X-v0, and the quotient update never gains information along the rotation; the plain EKF
+fails both."""
 
 import gymnasium as gym
 import numpy as np
@@ -45,16 +46,28 @@ def test_x_quotient_ekf_is_consistent_in_shape_the_plain_ekf_is_not():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 14 open: quotient-ekf on Prism-v0 is inside the band at 71 % of steps "
-    "(seeds 0-19; 76 % for seeds 20-39), short of the issue's 80 %",
-)
-def test_prism_quotient_ekf_is_consistent_in_shape():
-    # full default episodes (250 steps): the first ~20 steps of the 2 cm / 5 cm/s reset
-    # are overconfident (the model's nonlinearity: slack cables), as for every filter here
-    anees, dof = _shape_anees("TensegGym/Prism-v0", "quotient-ekf", 20, 250)
+def test_x_second_order_quotient_ekf_is_consistent_in_shape():
+    anees, dof = _shape_anees("TensegGym/X-v0", "quotient-ekf-2", 20, 100)
+    assert dof == 10
+    assert _inside(anees, dof, 20) >= 0.8
+
+
+@pytest.mark.slow
+def test_prism_second_order_quotient_ekf_is_consistent_in_shape():
+    """The first-order quotient EKF is inside at 71 % of these steps: its P is centimetres
+    wide along the prism's weakly observable, undamped mechanism mode (2.8 Hz), along which
+    the pair distances curve by more than the bar lengths' tens of micrometres allow;
+    reporting the shape's second-order moments (quotient-ekf-2) fixes that."""
+    # full default episodes (250 steps)
+    anees, dof = _shape_anees("TensegGym/Prism-v0", "quotient-ekf-2", 20, 250)
     assert dof == 24  # 2 (3 n - 6) for n = 6
+    assert _inside(anees, dof, 20) >= 0.8
+
+
+@pytest.mark.slow
+def test_icosahedron_second_order_quotient_ekf_is_consistent_in_shape():
+    anees, dof = _shape_anees("TensegGym/Icosahedron-v0", "quotient-ekf-2", 20, 100)
+    assert dof == 60  # 2 (3 n - 6) for n = 12
     assert _inside(anees, dof, 20) >= 0.8
 
 
