@@ -57,6 +57,7 @@ __all__ = [
     "BatchFilter",
     "BatchLuenberger",
     "BatchSteadyStateKalman",
+    "ControlledMeasurement",
     "EstimatorArray",
     "FusedBatchDynamics",
     "FusedBatchMeasurement",
@@ -81,6 +82,19 @@ class FusedBatchMeasurement(Protocol):
     :class:`~estimators.systems.FusedMeasurement` of every row, bit for bit."""
 
     def h_and_H_batch(self, X: Array) -> tuple[Array, Array]: ...
+
+
+@runtime_checkable
+class ControlledMeasurement(Protocol):
+    """A system whose measurement function reads the control held over the last step
+    (an accelerometer's reading depends on the rest lengths): ``held_control`` (dim_u,)
+    is what ``h`` reads under (its ``f`` sets it), ``measurement_uses_control`` says
+    whether it matters, and ``h_and_H_batch(X, U)`` reads row b under ``U[b]``. A
+    :class:`BatchFilter` then keeps each copy's last control (zeros after a reset) and
+    reads each copy under its own."""
+
+    held_control: Array
+    measurement_uses_control: bool
 
 
 class BatchFilter(ABC):
@@ -108,6 +122,15 @@ class BatchFilter(ABC):
         self.P_post = None if P is None else np.zeros((self.num, *P.shape))
         self.slow: dict[int, Estimator] = {}  # copy -> its own single estimator
         self.updated = np.zeros(self.num, dtype=bool)  # updated since the last predict/reset
+        system = getattr(self.template, "system", None)
+        #: the system, when its measurement reads the held control (ControlledMeasurement)
+        self.controlled = (
+            system
+            if isinstance(system, ControlledMeasurement) and system.measurement_uses_control
+            else None
+        )
+        #: (B, dim_u) each copy's last control (zeros after a reset), for ``controlled``
+        self.u_held: Array | None = None
 
     # ---------------------------------------------------------------- driving
     def reset(self, idx: Array) -> None:
@@ -116,12 +139,18 @@ class BatchFilter(ABC):
         for b in idx:
             self.slow.pop(int(b), None)
         self.updated[idx] = False
+        if self.u_held is not None:
+            self.u_held[idx] = 0.0
         self._reset_fast(idx)
 
     def predict(self, idx: Array, U: Array) -> None:
         """Propagate copies ``idx`` (b,) with controls U (b, dim_u)."""
         idx = np.asarray(idx, dtype=np.int64)
         U = np.asarray(U, dtype=float)
+        if self.controlled is not None:
+            if self.u_held is None:
+                self.u_held = np.zeros((self.num, U.shape[1]))
+            self.u_held[idx] = U
         fast = self._fast_mask(idx)
         for pos in np.flatnonzero(~fast):
             self.slow[int(idx[pos])].predict(U[pos])
@@ -152,6 +181,8 @@ class BatchFilter(ABC):
         for pos in np.flatnonzero(~fast):
             b = int(idx[pos])
             est = self.slow[b]
+            if self.controlled is not None:  # the copies share the system: read under b's
+                est.system.held_control = self._held(np.array([b]))[0]
             est.update(Y[pos])
             self.x_post[b] = est.x_post
             if self.P_post is not None:
@@ -177,6 +208,12 @@ class BatchFilter(ABC):
         """(x, P) prior of the fast copy b (what its single estimator starts from)."""
 
     # ---------------------------------------------------------------- internals
+    def _held(self, idx: Array) -> Array:
+        """(b, dim_u) the last controls of copies idx (zeros before any predict)."""
+        if self.u_held is None:
+            return np.zeros((len(idx), self.controlled.held_control.shape[0]))
+        return self.u_held[idx].copy()
+
     def _fast_mask(self, idx: Array) -> Array:
         if not self.slow:
             return np.ones(idx.size, dtype=bool)
@@ -228,7 +265,10 @@ class BatchEKF(BatchFilter):
 
     def _update_fast(self, idx: Array, Y: Array) -> Array:
         x, P = self.x[idx], self.P[idx]
-        hx, H = self.system.h_and_H_batch(x)
+        if self.controlled is not None:
+            hx, H = self.system.h_and_H_batch(x, self._held(idx))
+        else:
+            hx, H = self.system.h_and_H_batch(x)
         x_post, P_post, ok = joseph_update_batch(x, P, Y - hx, H, self.R)
         self.x_post[idx[ok]] = x_post[ok]
         self.P_post[idx[ok]] = P_post[ok]

@@ -26,6 +26,12 @@ ROLL_INFO_KEYS = (
 )
 
 
+#: the locomotion envs' default sensor: cable lengths, an IMU on every bar and the end
+#: caps' contact switches as contact-aided pseudo-measurements
+#: (:func:`~tenseg_gym.sensing.suite.imu_contact_suite`)
+DEFAULT_ROLL_SENSOR = "imu+contact"
+
+
 @dataclass(frozen=True)
 class RollWeights:
     """reward = forward * v_goal - effort * mean(a^2) - energy * P_act / (M g v_ref).
@@ -74,7 +80,7 @@ class RollTask(ShapeTask):
             raise TypeError(f"cost must be RollWeights, got {type(cost).__name__}")
         super().__init__(
             structure,
-            sensor,
+            DEFAULT_ROLL_SENSOR if sensor is None else sensor,
             ground=Ground() if ground is None else ground,
             gravity=gravity,
             max_rest_change=max_rest_change,

@@ -106,7 +106,10 @@ class TensegrityShapeEnv(gym.Env):
     ## Information
 
     ``info``: ``state`` (true x), ``com`` (centre of mass, m), ``node_positions`` (n, dim),
-    ``measurement`` (the noisy reading), ``rest_length_change`` (the held command, m),
+    ``measurement`` (the noisy reading; a reading not sampled this step, as a multi-rate
+    suite's or a contact pseudo-measurement of a node off the ground, is held from its
+    last sample), ``sampled`` ((p,) bool, which readings are new this step: an estimator
+    takes the others as dropouts), ``rest_length_change`` (the held command, m),
     ``shape_error`` (e, m), ``terminated_by`` (None, "collapsed" or "diverged") and, after
     a step, the reward's parts (see Rewards). ``env.unwrapped.dt`` is the control period
     in s (``dt``: time per step, ``frame_skip`` physics substeps). For
@@ -187,7 +190,9 @@ class TensegrityShapeEnv(gym.Env):
         self._key, self._steps = key[None], np.zeros(1, dtype=np.int64)
         self._features = self.task.episode_features(self.np_random)[None]
         self._held = None
-        y = self.task.measure(self._r, self._v, self._key, self._steps, u=self._u)[0]
+        y = self.task.measure(
+            self._r, self._v, self._key, self._steps, u=self._u, contact_state=self._contact
+        )[0]
         obs, info = self._observe(y, None, float(self.task.shape_errors(self._r, self._v)[0][0]))
         if self.render_mode == "human":
             self.render()
@@ -212,7 +217,9 @@ class TensegrityShapeEnv(gym.Env):
             features=self._features, u_before=u_before,
         )  # fmt: skip
         self._steps += 1
-        y = task.measure(self._r, self._v, self._key, self._steps, u=self._u)[0]
+        y = task.measure(
+            self._r, self._v, self._key, self._steps, u=self._u, contact_state=self._contact
+        )[0]
         obs, info = self._observe(y, status[0], float(error[0]))
         info.update({name: float(value[0]) for name, value in terms.items()})
         if status[0] is not None:
@@ -272,21 +279,25 @@ class TensegrityShapeEnv(gym.Env):
     def _observe(self, y: np.ndarray, status: str | None, shape_error: float):
         r = self._r[0]
         x = self.task.states(self._r, self._v)[0]
+        # a reading not sampled this step (a NaN of y: a multi-rate suite's member, a
+        # contact pseudo-measurement of a free node) is observed as its last sample (zero
+        # before the first): observations and infos are never NaN; info["sampled"] says
+        # which readings are new (an estimator takes the others as dropouts)
+        held = np.zeros_like(y) if self._held is None else self._held
+        seen = np.where(np.isnan(y), held, y)
+        self._held = seen.copy()
         info = {
             "state": x,
             "com": self.task.model.com(r),
             "node_positions": r.copy(),
-            "measurement": y,
+            "measurement": seen.copy(),
+            "sampled": ~np.isnan(y),
             "rest_length_change": self._u[0].copy(),
             "shape_error": shape_error,
             "terminated_by": status,
         }
         if self.observation_mode == "measurement":
-            # a reading not sampled this step (NaN in info["measurement"]) is observed as
-            # its last sample (zero before the first): observations are never NaN
-            held = np.zeros_like(y) if self._held is None else self._held
-            obs = np.where(np.isnan(y), held, y)
-            self._held = obs.copy()
+            obs = seen
         else:
             obs = x
         obs = np.concatenate([np.asarray(obs, dtype=np.float64), self._features[0]])
@@ -335,10 +346,10 @@ class TensegrityShapeVectorEnv(VectorEnv):
     :class:`~tenseg_gym.envs.wrappers.EstimatorWrapper`; ``frame="body"`` rotates state
     observations as :class:`~tenseg_gym.envs.wrappers.BodyFrameObservation` does.
     A sensor suite reads as in the single env (same Philox key and step counter: held
-    readings in the observation, NaN for unsampled ones in ``info["measurement"]``); an
-    estimator on a sensor that reads the held control (an accelerometer: ``"imu"``,
-    ``"imu+uwb"``) is refused here (ValueError) until the batched filters carry a
-    control per copy in h. Gymnasium 1.x next-step autoreset by default: the step after
+    readings in the observation and ``info["measurement"]``, ``info["sampled"]`` False for
+    them); on a sensor that reads the held control (an accelerometer: ``"imu"``,
+    ``"imu+uwb"``, ``"imu+contact"``) each copy's filter reads under its own control
+    (``estimators.batch.ControlledMeasurement``). Gymnasium 1.x next-step autoreset by default: the step after
     an episode ends resets that copy, returns its first observation with reward 0 and
     ignores its action;
     ``autoreset_mode=AutoresetMode.SAME_STEP`` resets it in the step that ended it
@@ -394,16 +405,6 @@ class TensegrityShapeVectorEnv(VectorEnv):
         )
         self.num_envs = int(num_envs)
         self.task = self.task_class(structure, sensor, **task_options)
-        if estimator is not None and getattr(self.task.sensor, "uses_control", False):
-            # the copies' filters share one sampled system, whose measurement function
-            # reads under one held control (TensegritySystem.held_control): per-copy
-            # controls would give each copy another copy's h
-            raise ValueError(
-                f"estimator={estimator!r} with sensor {self.task.sensor!r}: the native vector "
-                "env cannot yet run estimators on a sensor that reads the held control (an "
-                "accelerometer, e.g. 'imu', 'imu+uwb'); use gym.make with the "
-                "EstimatorWrapper per copy (SyncVectorEnv), or no estimator"
-            )
         self.observation_mode = observation
         self.max_episode_steps = max_episode_steps
         self.render_mode = render_mode
@@ -484,7 +485,9 @@ class TensegrityShapeVectorEnv(VectorEnv):
                 features=self._features, u_before=u_before,
             )  # fmt: skip
             self._steps += 1
-            self._y = task.measure(self._r, self._v, self._keys, self._steps, u=self._u)
+            self._y = task.measure(
+                self._r, self._v, self._keys, self._steps, u=self._u, contact_state=self._contact
+            )
             self._hold(self._all)
             status[:] = step_status
         elif idx.size:
@@ -500,7 +503,9 @@ class TensegrityShapeVectorEnv(VectorEnv):
                 terms[name][idx] = values
             self._r[idx], self._v[idx], self._contact[idx] = r, v, contact
             self._steps[idx] += 1
-            self._y[idx] = task.measure(r, v, self._keys[idx], self._steps[idx], u=self._u[idx])
+            self._y[idx] = task.measure(
+                r, v, self._keys[idx], self._steps[idx], u=self._u[idx], contact_state=contact
+            )
             self._hold(idx)
             status[idx] = step_status
         if self.estimation is not None:
@@ -566,7 +571,10 @@ class TensegrityShapeVectorEnv(VectorEnv):
         self._u[idx] = 0.0
         self._steps[idx] = 0
         r, v = self._r[idx], self._v[idx]
-        self._y[idx] = self.task.measure(r, v, self._keys[idx], self._steps[idx], u=self._u[idx])
+        self._y[idx] = self.task.measure(
+            r, v, self._keys[idx], self._steps[idx], u=self._u[idx],
+            contact_state=self._contact[idx],
+        )  # fmt: skip
         self._held[idx] = 0.0  # nothing sampled yet in the new episodes
         self._hold(idx)
         self._errors[idx] = self.task.shape_errors(r, v)[0]
@@ -580,7 +588,8 @@ class TensegrityShapeVectorEnv(VectorEnv):
             "state": states,
             "com": model.com(self._r),
             "node_positions": self._r.copy(),
-            "measurement": self._y.copy(),
+            "measurement": self._held.copy(),
+            "sampled": ~np.isnan(self._y),
             "rest_length_change": self._u.copy(),
             "shape_error": self._errors.copy(),
             "terminated_by": status,
@@ -592,7 +601,7 @@ class TensegrityShapeVectorEnv(VectorEnv):
                 np.full(self.num_envs, None, dtype=object) if covariance is None else covariance
             )
         elif self.observation_mode == "measurement":
-            obs = self._held.copy()  # info["measurement"] keeps the NaN of unsampled readings
+            obs = self._held.copy()  # unsampled readings held (info["sampled"] False)
         else:
             obs = states.copy()
         features = self._features

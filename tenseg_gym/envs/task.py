@@ -453,6 +453,7 @@ class ShapeTask:
         keys: np.ndarray,
         steps: np.ndarray,
         u: np.ndarray | None = None,
+        contact_state: np.ndarray | None = None,
     ) -> np.ndarray:
         """(B, p) noisy readings of r, v (B, n, dim) after control step ``steps[b]`` (0 at
         reset) of the episode of copy b, whose noise key is ``keys[b]`` ((B, 2) uint64):
@@ -461,11 +462,14 @@ class ShapeTask:
         A :class:`SensorSuite` (or a sensor that needs more than white noise: an
         accelerometer, a biased gyroscope, ranges with outliers) is read by
         :meth:`SensorSuite.read` from the same key and step: copy b under the held
-        rest-length command u[b] ((B, k) m; None: zeros), with its episode's offsets,
+        rest-length command u[b] ((B, k) m; None: zeros) and its ground contact state
+        ``contact_state[b]`` ((B, n, dim + 1), the physics' own: what an accelerometer's
+        contact forces are evaluated with; None: fresh), with its episode's offsets,
         NaN for a member not sampled at that step.
         """
         if self._suite is not None:
-            return self._suite.read(self.model, r, v, keys, steps, self.dt, u=u)
+            held = contact_state if self.model.ground is not None else None
+            return self._suite.read(self.model, r, v, keys, steps, self.dt, u=u, contact_state=held)
         values = self.sensor.value(self.model, r, v)
         noise = np.empty(values.shape)
         scaled_normals_batch(keys, steps, READINGS, _ZERO, self._sensor_scale, noise)

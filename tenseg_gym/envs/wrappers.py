@@ -34,8 +34,9 @@ class EstimatorWrapper(gym.Wrapper):
 
     Per step the estimator predicts with the rest-length command the env held over the
     step (the env's ``rest_length_change`` property) and updates with the new reading,
-    ``info["measurement"]`` of the wrapped env: its observation, except that a
-    multi-rate suite's unsampled readings are NaN there (dropouts for the estimator).
+    ``info["measurement"]`` of the wrapped env, NaN (a dropout for the estimator) where
+    ``info["sampled"]`` is False (a multi-rate suite's unsampled readings, contact
+    pseudo-measurements of nodes off the ground).
     On reset it starts at the equilibrium state with the env's initial covariance and
     updates with the first reading. The estimator sees the same model, sample time,
     substeps and noise levels as the env: the filter's model is right, so its
@@ -88,6 +89,9 @@ class EstimatorWrapper(gym.Wrapper):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         observation, info = self.env.reset(seed=seed, options=options)
         self.estimator.reset(self.x_eq, self.P0)
+        # the first reading is taken under no rest-length change (an accelerometer's h
+        # reads the held control: not the last episode's)
+        self.system.held_control = np.zeros(self.system.dim_u)
         self.estimator.update(self._reading(observation, info))
         return self._observe(observation, info)
 
@@ -99,11 +103,13 @@ class EstimatorWrapper(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
     def _reading(self, observation: np.ndarray, info: dict) -> np.ndarray:
-        """The sensor reading: ``info["measurement"]`` (NaN where a multi-rate suite's
-        member was not sampled: a dropout), else the observation without its task
-        entries."""
+        """The sensor reading: ``info["measurement"]``, NaN where ``info["sampled"]`` is
+        False (a dropout), else the observation without its task entries."""
         if "measurement" in info:
-            return np.asarray(info["measurement"], dtype=np.float64)
+            y = np.asarray(info["measurement"], dtype=np.float64)
+            if "sampled" in info:
+                y = np.where(info["sampled"], y, np.nan)
+            return y
         return observation[: observation.shape[0] - self.n_features]
 
     def _observe(self, observation: np.ndarray, info: dict) -> tuple[np.ndarray, dict]:

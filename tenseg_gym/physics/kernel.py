@@ -390,6 +390,36 @@ def _update_contact_tangents(r, v, tr, tv, contact, cstate, ta):
                 ta[row + 1, c] = tr[row + 1, c] + (fy + dt_ * tv[row + 1, c]) / kt
 
 
+def contact_acceleration_jacobians(
+    r: np.ndarray,
+    v: np.ndarray,
+    contact: ContactLaw,
+    cstate: np.ndarray,
+    inv_mass: np.ndarray,
+    fresh: bool,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(d a / d r, d a / d v), each (n*dim, n*dim) (node-major rows and columns), 1/s^2
+    and 1/s: the ground's part of the node accelerations at (r, v) with the contact state
+    ``cstate`` and its flags held (:func:`_contact_tangent_forcing`, the derivative the
+    steppers use). ``fresh``: the anchors are the fresh ones of r (they move with r, as
+    :func:`contact_state_at` gives them), else held data."""
+    n, dim = r.shape
+    size = n * dim
+    eye = np.eye(size)
+    zero = np.zeros((size, size))
+    anchors = np.zeros((size, size))
+    if fresh:
+        tangential = np.arange(size) % dim != dim - 1
+        anchors[tangential] = eye[tangential]
+    d_r = np.zeros((size, size))
+    d_v = np.zeros((size, size))
+    r = np.ascontiguousarray(r, dtype=np.float64)
+    v = np.ascontiguousarray(v, dtype=np.float64)
+    _contact_tangent_forcing(r, v, eye, zero, contact, cstate, anchors, inv_mass, d_r)
+    _contact_tangent_forcing(r, v, zero, eye, contact, cstate, zero, inv_mass, d_v)
+    return d_r, d_v
+
+
 @njit(cache=True, inline="always")
 def accelerations(
     r: np.ndarray,

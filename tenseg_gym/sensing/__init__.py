@@ -2,6 +2,7 @@
 node positions and the state x), noisy rollouts, body frames, the rigid-motion-invariant
 shape of a state and the named estimators built for a tensegrity system."""
 
+from .contact import ContactSensor
 from .estimation import DESIGN_MARGIN, EstimationPlant, build_estimator, measurement_bound
 from .frames import best_rotation, body_frame_state
 from .inertial import Accelerometer, Gyroscope
@@ -17,15 +18,17 @@ from .sensors import (
     make_sensor,
 )
 from .shape import node_pairs, rotation_directions, sees_rotation, shape_map, shape_nees
-from .suite import SensorSuite, imu_suite, imu_uwb_suite
+from .suite import SensorSuite, imu_contact_suite, imu_suite, imu_uwb_suite
 from .system import TensegritySystem
 
 __all__ = [
     "Accelerometer",
+    "ContactSensor",
     "Gyroscope",
     "RangeSensor",
     "SensorSuite",
     "default_anchors",
+    "imu_contact_suite",
     "imu_suite",
     "imu_uwb_suite",
     "DESIGN_MARGIN",

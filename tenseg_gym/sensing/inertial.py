@@ -20,14 +20,17 @@ rotation of the whole structure, as a real body-mounted IMU's do not.
   (``bias_std``, rad/s), drawn by :meth:`Gyroscope.draw_offset` at reset.
 * :class:`Accelerometer` -- the specific force at each bar's midpoint, the acceleration
   (a_i + a_j) / 2 minus gravity, in (e1, e2, e3) (3 readings per bar in 3-D, 2 in 2-D),
-  m/s^2. The accelerations come from the model's dynamics at the state (member forces,
-  external forces, gravity), so they depend on the rest lengths: the reading is taken
+  m/s^2; or (``nodes=``) at chosen nodes (end caps), a_i minus gravity in the frame of
+  the node's bar. The accelerations come from the model's dynamics at the state (member
+  forces, external forces, gravity and, on the ground, the contact forces at the contact
+  state passed as ``contact_state=``), so they depend on the rest lengths: the reading is taken
   under the control ``u`` *held* when it is taken (the rest-length change of the last
   control step, zero before the first), passed as ``u=`` to :meth:`Accelerometer.value`
   (``uses_control = True``; the env and the sampled system pass it). A free structure
   falls with g, so its specific force is that of the members alone: rotation-invariant,
-  it sees no tilt. Supported (ground contact) and at rest it reads -g in the bar frame:
-  then the tilt of each bar is observable, its heading (rotation about g) is not.
+  it sees no tilt. Supported (ground contact) and at rest it reads -g in the bar frame
+  (the contact forces balance gravity): then the tilt of each bar is observable, its
+  heading (rotation about g) is not.
 
 Jacobians are analytic (chain rule through the frame; tested against finite differences).
 """
@@ -243,50 +246,116 @@ class Gyroscope(_BarSensor):
 
 
 class Accelerometer(_BarSensor):
-    """Specific force at each bar's midpoint in its bar frame (module docstring), m/s^2.
+    """Specific force at each mount in its bar frame (module docstring), m/s^2.
 
     Args:
-        bars: member indices of the bars to carry one (default every bar).
+        bars: member indices of the bars to carry one at their midpoint (default every
+            bar, when ``nodes`` is not given).
         noise_std: m/s^2, white noise per reading.
-        frame_nodes: as for :class:`Gyroscope`.
+        frame_nodes: as for :class:`Gyroscope` (one per mount).
+        nodes: node indices to carry one instead (an end cap's IMU): node i reads its own
+            specific force in the frame of the first bar ending at it, oriented from i
+            (e1 = (r_j - r_i) / L); a node on no bar is refused. Not with ``bars``.
 
-    ``value(model, r, v, u=None)``: u (k,) the held rest-length change, m (None: zero).
+    ``value(model, r, v, u=None, contact_state=None)``: u (k,) the held rest-length
+    change, m (None: zero); ``contact_state`` (..., n, dim + 1) the ground contact state
+    (anchors, stuck flags; :meth:`TensegrityModel.initial_contact_state`) the contact
+    forces are evaluated with, None: the fresh state of r (anchors at the nodes, touching
+    nodes stuck). With ground the specific force includes the contact forces: resting on
+    the ground, at rest, it reads -g (g up, +9.81 m/s^2 along z in the world).
+    ``jacobian`` is exact with the contact flags held (through the members and the
+    ground; with ``contact_state=None`` the fresh anchors move with r).
     """
 
     name = "accelerometer"
     uses_control = True
+    #: the reading depends on the ground's contact state (``contact_state=``)
+    uses_contact_state = True
 
     def __init__(
         self,
         bars: Sequence[int] | None = None,
         noise_std: float | Sequence[float] = 0.05,
         frame_nodes: Sequence[int] | None = None,
+        nodes: Sequence[int] | None = None,
     ) -> None:
         super().__init__(bars, noise_std, frame_nodes)
+        if nodes is not None and bars is not None:
+            raise ValueError("accelerometer: give bars or nodes, not both")
+        self.nodes = None if nodes is None else _indices(nodes, "nodes")
+
+    def _config(self) -> tuple:
+        return (self.bars, self.frame_nodes, getattr(self, "nodes", None))
+
+    def _build_resolve(self, model: TensegrityModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if getattr(self, "nodes", None) is None:
+            return super()._build_resolve(model)
+        chosen = np.array(self.nodes, dtype=int)
+        if chosen.size == 0:
+            raise ValueError(f"{self.name}: nodes must not be empty")
+        if np.any((chosen < 0) | (chosen >= model.n_nodes)):
+            raise ValueError(f"{self.name}: nodes must be node indices in 0..{model.n_nodes - 1}")
+        bars = np.flatnonzero(~model.one_sided)
+        i, j = [], []
+        for node in chosen:
+            on = [m for m in bars if node in (model.pi[m], model.pj[m])]
+            if not on:
+                raise ValueError(f"{self.name}: node {int(node)} is on no bar: no frame")
+            m = on[0]
+            i.append(int(node))
+            j.append(int(model.pj[m] if model.pi[m] == node else model.pi[m]))
+        i, j = np.array(i), np.array(j)
+        if self.frame_nodes is not None:
+            k = np.array(self.frame_nodes, dtype=int)
+            if k.shape != i.shape or np.any((k < 0) | (k >= model.n_nodes)):
+                raise ValueError(f"{self.name}: frame_nodes must give one node per mount")
+            if np.any((k == i) | (k == j)):
+                raise ValueError(f"{self.name}: a mount's frame node must not be on its bar")
+        else:
+            every = set(range(model.n_nodes))
+            k = np.array([min(every - {a, b}) for a, b in zip(i, j, strict=True)])
+        return i, j, k
+
+    def _weight(self) -> float:
+        """The weight of end i in the sensing point: 0.5 (bar midpoint) or 1 (node i)."""
+        return 0.5 if getattr(self, "nodes", None) is None else 1.0
 
     def dim(self, model: TensegrityModel) -> int:
         return len(self._resolve(model)[0]) * model.dim
 
-    def _accelerations(self, model, r, v, u) -> np.ndarray:
+    def _accelerations(self, model, r, v, u, contact_state=None) -> np.ndarray:
         """(..., n, dim) node accelerations minus gravity (specific force per node), from
-        ``model.accelerations`` (with a ground: its contact forces at the contact state
-        ``model.initial_contact_state`` gives r; the Jacobian sees the members only)."""
+        ``model.accelerations`` with the ground's contact forces at ``contact_state``
+        (..., n, dim + 1) (None: each configuration's fresh state)."""
         r, v = np.asarray(r, dtype=float), np.asarray(v, dtype=float)
         flat_r = np.ascontiguousarray(r.reshape(-1, model.n_nodes, model.dim))
         flat_v = np.ascontiguousarray(v.reshape(-1, model.n_nodes, model.dim))
-        out = np.stack(
-            [model.accelerations(rb, vb, u) for rb, vb in zip(flat_r, flat_v, strict=True)]
-        )
+        if contact_state is None:
+            states = [None] * flat_r.shape[0]
+        else:
+            states = np.asarray(contact_state, dtype=float).reshape(
+                -1, model.n_nodes, model.dim + 1
+            )
+            if states.shape[0] != flat_r.shape[0]:
+                raise ValueError(
+                    f"{self.name}: contact_state has {states.shape[0]} configurations for "
+                    f"{flat_r.shape[0]}"
+                )
+        out = np.stack([
+            model.accelerations(rb, vb, u, contact_state=cb)
+            for rb, vb, cb in zip(flat_r, flat_v, states, strict=True)
+        ])  # fmt: skip
         return (out - model.gravity).reshape(r.shape)
 
-    def value(self, model, r, v, u=None):
+    def value(self, model, r, v, u=None, contact_state=None):
         i, j, k = self._resolve(model)
         r = np.asarray(r, dtype=float)
-        accel = self._accelerations(model, r, v, u)
-        mid = 0.5 * (accel[..., i, :] + accel[..., j, :])
+        accel = self._accelerations(model, r, v, u, contact_state)
+        w = self._weight()
+        point = w * accel[..., i, :] + (1.0 - w) * accel[..., j, :]
         frame = self._frame_vectors(r[..., j, :] - r[..., i, :], r[..., k, :] - r[..., i, :])
         axes = [e for e in frame if e is not None]
-        out = np.stack([np.sum(mid * e, axis=-1) for e in axes], axis=-1)
+        out = np.stack([np.sum(point * e, axis=-1) for e in axes], axis=-1)
         return out.reshape(*out.shape[:-2], -1)
 
     def reading_bound(self, model: TensegrityModel) -> np.ndarray:
@@ -297,12 +366,10 @@ class Accelerometer(_BarSensor):
         )
         return np.full(self.dim(model), bound)
 
-    def jacobian(self, model, r, v, u=None):
-        i, j, k = self._resolve(model)
-        r, v = np.asarray(r, dtype=float), np.asarray(v, dtype=float)
+    def _acceleration_jacobians(self, model, r, v, u, contact_state):
+        """(da/dr, da/dv) (n, dim, n, dim) of the node accelerations at one configuration:
+        the members' part and, with ground, the contact forces' (flags held)."""
         n, dim = model.n_nodes, model.dim
-        accel = self._accelerations(model, r, v, u)
-        # node accelerations' Jacobians through the members: a_j += f / m_j, a_i -= f / m_i
         pi, pj = model.pi, model.pj
         jd, jv, _ = kernel.member_jacobians(
             r[pj] - r[pi], v[pj] - v[pi], model.law, model.rest_lengths(u)
@@ -317,12 +384,30 @@ class Accelerometer(_BarSensor):
                 da_dr[node, :, a] -= scale * jd[m]
                 da_dv[node, :, c] += scale * jv[m]
                 da_dv[node, :, a] -= scale * jv[m]
+        if model.contact is not None:
+            fresh = contact_state is None
+            state = model._contact_state(r, None if fresh else contact_state)
+            cr, cv = kernel.contact_acceleration_jacobians(
+                r, v, model.contact, state, model.inv_mass, fresh
+            )
+            da_dr += cr.reshape(n, dim, n, dim)
+            da_dv += cv.reshape(n, dim, n, dim)
+        return da_dr, da_dv
+
+    def jacobian(self, model, r, v, u=None, contact_state=None):
+        i, j, k = self._resolve(model)
+        r = np.ascontiguousarray(r, dtype=float)
+        v = np.ascontiguousarray(v, dtype=float)
+        n, dim = model.n_nodes, model.dim
+        accel = self._accelerations(model, r, v, u, contact_state)
+        da_dr, da_dv = self._acceleration_jacobians(model, r, v, u, contact_state)
+        w = self._weight()
         d_pos = np.zeros((len(i) * dim, n, dim))
         d_vel = np.zeros_like(d_pos)
         for b, (a, c, f) in enumerate(zip(i, j, k, strict=True)):
-            mid = 0.5 * (accel[a] + accel[c])
-            dmid_dr = 0.5 * (da_dr[a] + da_dr[c])  # (dim, n, dim)
-            dmid_dv = 0.5 * (da_dv[a] + da_dv[c])
+            point = w * accel[a] + (1.0 - w) * accel[c]
+            dpoint_dr = w * da_dr[a] + (1.0 - w) * da_dr[c]  # (dim, n, dim)
+            dpoint_dv = w * da_dv[a] + (1.0 - w) * da_dv[c]
             u_, e2, e3, du, de2_dd, de2_dn, de3_dd, de3_dn = self._frame_jacobians(
                 r[c] - r[a], r[f] - r[a]
             )
@@ -331,11 +416,19 @@ class Accelerometer(_BarSensor):
                 rows.append((e3, de3_dd, de3_dn))
             for q, (e, de_dd, de_dn) in enumerate(rows):
                 row = b * dim + q
-                d_pos[row] = np.einsum("a,anb->nb", e, dmid_dr)
-                d_vel[row] = np.einsum("a,anb->nb", e, dmid_dv)
-                g_delta = mid @ de_dd
-                g_n = mid @ de_dn
+                d_pos[row] = np.einsum("a,anb->nb", e, dpoint_dr)
+                d_vel[row] = np.einsum("a,anb->nb", e, dpoint_dv)
+                g_delta = point @ de_dd
+                g_n = point @ de_dn
                 d_pos[row, c] += g_delta
                 d_pos[row, a] -= g_delta + g_n
                 d_pos[row, f] += g_n
         return d_pos, d_vel
+
+    def __repr__(self) -> str:
+        where = (
+            f"nodes={self.nodes}"
+            if getattr(self, "nodes", None) is not None
+            else (f"bars={self.bars}")
+        )
+        return f"Accelerometer({where}, noise_std={self.noise_std.tolist()})"

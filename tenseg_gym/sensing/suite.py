@@ -9,8 +9,11 @@ dropout (``estimators.base``). :meth:`SensorSuite.sampled` gives that pattern.
 
 Members that need the held control (accelerometers, ``uses_control``) get ``u``; members
 with a constant per-episode offset (gyroscope bias, ``draw_offset``) get theirs drawn at
-reset. A member's reading may be of any kind that is a float: a boolean (contact) sensor
-reads 0.0 / 1.0 and declares no Jacobian by giving zeros.
+reset; members that read the ground's contact state (accelerometers on the ground,
+``uses_contact_state``) get it as ``contact_state=``. A member's reading may be of any
+kind that is a float: a member that ``reads_itself`` (the contact switches,
+:class:`~tenseg_gym.sensing.contact.ContactSensor`) gives its whole block from
+``read_block`` (no white noise), from the uniforms of stream ``OUTLIERS``.
 
 Noise in the envs and rollouts (:meth:`SensorSuite.read`): from the counter-based
 generator of :mod:`tenseg_gym.physics.philox`, under the copy's episode key at the
@@ -31,6 +34,7 @@ from scipy.special import ndtr
 
 from ..physics.model import TensegrityModel
 from ..physics.philox import OFFSETS, OUTLIERS, READINGS, scaled_normals_batch
+from .contact import ContactSensor
 from .inertial import Accelerometer, Gyroscope
 from .ranging import RangeSensor
 from .sensors import SENSOR_NAMES, SENSORS, CableLengthSensor, Sensor
@@ -70,6 +74,7 @@ class SensorSuite(Sensor):
         self.noise_std = None  # members' own noise (see the class docstring)
         self.sees_com = any(s.sees_com for s in sensors)
         self.uses_control = any(getattr(s, "uses_control", False) for s in sensors)
+        self.uses_contact_state = any(getattr(s, "uses_contact_state", False) for s in sensors)
         self.constant_jacobian = all(s.constant_jacobian for s in sensors)
 
     def _sizes(self, model: TensegrityModel) -> list[int]:
@@ -85,18 +90,25 @@ class SensorSuite(Sensor):
             ).copy()
         return np.concatenate([s.std(model) for s in self.sensors])
 
-    def _call(self, sensor: Sensor, method: str, model, r, v, u):
+    def _call(self, sensor: Sensor, method: str, model, r, v, u, contact_state=None):
+        options = {}
         if getattr(sensor, "uses_control", False):
-            return getattr(sensor, method)(model, r, v, u=u)
-        return getattr(sensor, method)(model, r, v)
+            options["u"] = u
+        if getattr(sensor, "uses_contact_state", False):
+            options["contact_state"] = contact_state
+        return getattr(sensor, method)(model, r, v, **options)
 
-    def value(self, model, r, v, u=None):
+    def value(self, model, r, v, u=None, contact_state=None):
+        """(..., p) the members' readings; ``u`` goes to the members that read the held
+        control, ``contact_state`` (..., n, dim + 1) to those that read the ground's
+        contact state (None: the fresh state of r)."""
         return np.concatenate(
-            [self._call(s, "value", model, r, v, u) for s in self.sensors], axis=-1
+            [self._call(s, "value", model, r, v, u, contact_state) for s in self.sensors],
+            axis=-1,
         )
 
-    def jacobian(self, model, r, v, u=None):
-        parts = [self._call(s, "jacobian", model, r, v, u) for s in self.sensors]
+    def jacobian(self, model, r, v, u=None, contact_state=None):
+        parts = [self._call(s, "jacobian", model, r, v, u, contact_state) for s in self.sensors]
         return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
 
     def reading_bound(self, model: TensegrityModel) -> np.ndarray:
@@ -138,17 +150,23 @@ class SensorSuite(Sensor):
         steps: np.ndarray,
         dt: float,
         u: np.ndarray | None = None,
+        contact_state: np.ndarray | None = None,
     ) -> np.ndarray:
         """(B, p) noisy readings of B copies r, v (B, n, dim) at episode steps ``steps``
         (B,) int (time step dt, s), copy b under its Philox key ``keys[b]`` ((B, 2)
-        uint64) and held control u[b] ((B, k) m; None: zeros): values, white noise,
+        uint64), held control u[b] ((B, k) m; None: zeros) and ground contact state
+        ``contact_state[b]`` ((B, n, dim + 1); None: fresh): values, white noise,
         outliers (members' own noise only, as :meth:`measure`), the episode's offsets,
         NaN where a member is not sampled (module docstring)."""
         keys = np.ascontiguousarray(keys, dtype=np.uint64).reshape(-1, 2)
         steps = np.asarray(steps, dtype=np.int64).reshape(-1)
         batch = keys.shape[0]
         y = np.array([
-            self.value(model, r[b], v[b], u=None if u is None else u[b]) for b in range(batch)
+            self.value(
+                model, r[b], v[b], u=None if u is None else u[b],
+                contact_state=None if contact_state is None else contact_state[b],
+            )
+            for b in range(batch)
         ]).reshape(batch, -1)  # fmt: skip
         p = y.shape[1]
         zero = np.zeros(1)
@@ -156,14 +174,14 @@ class SensorSuite(Sensor):
         scale = np.ascontiguousarray(self.std(model), dtype=np.float64)
         scaled_normals_batch(keys, steps, READINGS, zero, scale, noise)
         y = y + noise
+        blocks = list(zip(self.sensors, self._starts(model), self._sizes(model), strict=True))
         outliers = [
             (sensor, a, a + size)
-            for sensor, a, size in zip(
-                self.sensors, self._starts(model), self._sizes(model), strict=True
-            )
+            for sensor, a, size in blocks
             if self.noise_std is None and getattr(sensor, "outlier_rate", 0.0) > 0
         ]
-        if outliers:
+        own = [(s, a, a + size) for s, a, size in blocks if getattr(s, "reads_itself", False)]
+        if outliers or own:
             z = np.empty((batch, 2 * p))
             scaled_normals_batch(keys, steps, OUTLIERS, zero, np.ones(1), z)
             uniform = ndtr(z)
@@ -171,6 +189,8 @@ class SensorSuite(Sensor):
                 y[:, a:b] = sensor.add_outliers(
                     y[:, a:b], uniform[:, a:b], uniform[:, p + a : p + b]
                 )
+            for sensor, a, b in own:  # its block as it reads it (a contact switch)
+                y[:, a:b] = sensor.read_block(model, r, v, uniform[:, a:b])
         offset_std = np.ascontiguousarray(self.offset_std(model), dtype=np.float64)
         if np.any(offset_std > 0):
             offsets = np.empty((batch, p))
@@ -184,19 +204,27 @@ class SensorSuite(Sensor):
         sizes = self._sizes(model)
         return [int(v) for v in np.cumsum([0, *sizes[:-1]])]
 
-    def measure(self, model, r, v, rng=None, u=None, step=None, dt=None, offset=None):
+    def measure(
+        self, model, r, v, rng=None, u=None, step=None, dt=None, offset=None, contact_state=None
+    ):
         """A noisy reading (p,) of one configuration: each member's ``measure`` (its noise,
-        outliers), the suite's noise instead when ``noise_std`` is set, plus ``offset``
-        (p,); NaN where a member is not sampled at ``step`` (needs ``dt``)."""
+        outliers; a member that ``reads_itself`` its ``read_block``), the suite's noise
+        instead when ``noise_std`` is set, plus ``offset`` (p,); NaN where a member is not
+        sampled at ``step`` (needs ``dt``). ``u``, ``contact_state``: as :meth:`value`."""
         if self.noise_std is not None:  # the suite's noise replaces the members'
-            y = self.value(model, r, v, u=u)
+            y = self.value(model, r, v, u=u, contact_state=contact_state)
             if rng is not None:
                 y = y + self.std(model) * rng.standard_normal(y.shape)
         else:
             parts = []
             for sensor in self.sensors:
-                if getattr(sensor, "uses_control", False):
-                    part = sensor.value(model, r, v, u=u)
+                if getattr(sensor, "reads_itself", False):
+                    size = sensor.dim(model)
+                    draws = np.ones((1, size)) if rng is None else rng.uniform(size=(1, size))
+                    r_, v_ = np.asarray(r, dtype=float)[None], np.asarray(v, dtype=float)[None]
+                    part = sensor.read_block(model, r_, v_, draws)[0]
+                elif getattr(sensor, "uses_control", False):
+                    part = self._call(sensor, "value", model, r, v, u, contact_state)
                     if rng is not None:
                         part = part + sensor.std(model) * rng.standard_normal(part.shape)
                 else:
@@ -224,6 +252,7 @@ def as_suite(sensor: Sensor, model: TensegrityModel) -> SensorSuite | None:
         getattr(sensor, "uses_control", False)
         or bool(np.any(sensor.offset_std(model) > 0))
         or getattr(sensor, "outlier_rate", 0.0) > 0
+        or getattr(sensor, "reads_itself", False)
     )
     return SensorSuite([sensor]) if needs_more else None
 
@@ -243,9 +272,27 @@ def imu_uwb_suite(noise_std: float | None = None) -> SensorSuite:
     return SensorSuite([*imu.sensors, RangeSensor()])
 
 
+def imu_contact_suite(noise_std: float | None = None) -> SensorSuite:
+    """``"imu+contact"``, the locomotion envs' default: :func:`imu_suite` (cable lengths,
+    gyroscope and accelerometer on every bar) plus contact-aided pseudo-measurements of
+    every end cap (:class:`~tenseg_gym.sensing.contact.ContactSensor`, ``"aided"``: height
+    2 mm, tangential velocity 0.02 m/s, no flips), all read every step.
+
+    Noise (chosen, not measured on a robot): cable lengths 5 mm (``noise_std``, m),
+    gyroscopes 0.01 rad/s, accelerometers 0.05 m/s^2 (the sensors' defaults; a MEMS IMU of
+    SUPERball's class is quieter, these leave room for mounting and vibration)."""
+    imu = imu_suite(noise_std)
+    return SensorSuite([*imu.sensors, ContactSensor()])
+
+
 SENSOR_NAMES["imu"] = (
     "cable lengths (m) + a gyroscope (rad/s) and an accelerometer (m/s^2) on every bar"
 )
 SENSOR_NAMES["imu+uwb"] = "imu + ranges from every node to 4 fixed anchors (m), UWB"
+SENSOR_NAMES["imu+contact"] = (
+    "imu + contact-aided pseudo-measurements of every end cap (height m, tangential "
+    "velocity m/s), on the ground"
+)
 SENSORS["imu"] = (imu_suite, {})
+SENSORS["imu+contact"] = (imu_contact_suite, {})
 SENSORS["imu+uwb"] = (imu_uwb_suite, {})

@@ -24,7 +24,9 @@ that choice too (the anchors move with x); or the owner sets ``system.contact_st
 to a held (n, dim + 1) array (e.g. the contact state of the trajectory it advanced
 along), which f reads and never changes, and F treats as data. Over one sample the
 anchors then evolve inside f as the kernel's stick-slip law says. Q (below) is built
-from the members' linearisation only: the ground's springs are not in it.
+from the members' linearisation only: the ground's springs are not in it. A sensor that
+reads the contact forces (an accelerometer on the ground, ``uses_contact_state``) is read
+by h and H at the same contact state: the held one, or the fresh one of x.
 
 Process noise: random node forces, independent N(0, process_force_std^2) per node and
 axis, held over each physics substep (that is how the environments inject it). Q is
@@ -242,6 +244,7 @@ class TensegritySystem:
         self._H_const: np.ndarray | None = None  # H of a sensor with a constant Jacobian
         self._blind: tuple[np.ndarray, bool] | None = None  # unseen rigid motions (canonical)
         self._uses_control = bool(getattr(self.sensor, "uses_control", False))
+        self._uses_contact_state = bool(getattr(self.sensor, "uses_contact_state", False))
         #: (dim_u,) the control of the last step (f, F, G, f_and_F, f_batch), m: what a
         #: sensor that reads the dynamics (an accelerometer) is read under by h and H
         self.held_control = np.zeros(model.n_controls)
@@ -493,17 +496,25 @@ class TensegritySystem:
         r, v = self.positions(x)
         return self._read(r, v)
 
+    def _sensor_options(self, r: np.ndarray) -> dict:
+        """The keyword arguments of a sensor that reads the dynamics: the held control and,
+        on the ground, the contact state (``contact_state``: None, the fresh state of each
+        configuration, or the held one, broadcast over r's leading axes)."""
+        options = {}
+        if self._uses_control:
+            options["u"] = self.held_control
+        if self._uses_contact_state and self.contact_state is not None:
+            held = self._held_contact_state()
+            options["contact_state"] = np.broadcast_to(held, (*r.shape[:-2], *held.shape))
+        return options
+
     def _read(self, r: np.ndarray, v: np.ndarray) -> np.ndarray:
         """The sensor's noise-free reading of r, v (..., n, dim), under ``held_control``
-        when it reads the dynamics."""
-        if self._uses_control:
-            return self.sensor.value(self.model, r, v, u=self.held_control)
-        return self.sensor.value(self.model, r, v)
+        (and the contact state) when it reads the dynamics."""
+        return self.sensor.value(self.model, r, v, **self._sensor_options(r))
 
     def _sensor_jacobian(self, r: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        if self._uses_control:
-            return self.sensor.jacobian(self.model, r, v, u=self.held_control)
-        return self.sensor.jacobian(self.model, r, v)
+        return self.sensor.jacobian(self.model, r, v, **self._sensor_options(r))
 
     def H(self, x: np.ndarray) -> np.ndarray:
         """dh/dx (dim_y, dim_x)."""
@@ -597,13 +608,27 @@ class TensegritySystem:
             raise ValueError(f"copy {b}: the step of its estimate gave non-finite values")
         return x_next, F
 
-    def h_and_H_batch(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    @property
+    def measurement_uses_control(self) -> bool:
+        """True when h reads the held control (an accelerometer; the ``estimators.batch``
+        protocol ``ControlledMeasurement``)."""
+        return self._uses_control
+
+    def h_and_H_batch(
+        self, X: np.ndarray, U: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """(h (B, dim_y), H (B, dim_y, dim_x)) of B estimates X (B, dim_x)
         (``estimators.batch.FusedBatchMeasurement``): row b equals :meth:`h_and_H` (X[b])
-        bit for bit. Length sensors: one parallel compiled call; others: a loop."""
+        bit for bit, read under the held control U[b] ((B, dim_u) m, when the sensor
+        reads it; None: ``held_control``; it is left at the last row's). Length sensors:
+        one parallel compiled call; others: a loop."""
         X = np.ascontiguousarray(X, dtype=np.float64)
         if self._length_maps is None:
-            pairs = [self.h_and_H(x) for x in X]
+            pairs = []
+            for b, x in enumerate(X):
+                if U is not None and self._uses_control:
+                    self.held_control = np.array(U[b], dtype=float)
+                pairs.append(self.h_and_H(x))
             if not pairs:
                 return np.zeros((0, self.dim_y)), np.zeros((0, self.dim_y, self.dim_x))
             return np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs])

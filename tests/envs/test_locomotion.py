@@ -43,7 +43,21 @@ def test_observation_ends_with_the_goal_and_the_start_rests_on_the_ground():
     goal = info["goal_direction"]
     np.testing.assert_array_equal(obs[-3:], goal)
     assert goal[2] == 0 and abs(np.linalg.norm(goal) - 1) < 1e-12
-    assert obs.shape == (24 + 3,)
+    # the default suite: 24 cable lengths, 6 bars x (2 gyro + 3 accelerometer), 12 end
+    # caps x (height, v_x, v_y) contact pseudo-measurements; then the goal
+    assert obs.shape == (24 + 30 + 36 + 3,)
+    # settled on the ground, the three supporting end caps read "in contact": 0.0 each
+    contact = slice(24 + 30, 24 + 30 + 36)
+    settling = gym.make("TensegGym/IcosahedronRoll-v0")
+    settling.reset(seed=3)
+    for _ in range(5):
+        obs_s, *_, info_s = settling.step(np.zeros(24))
+    touching = settling.unwrapped.task.model.in_contact(info_s["node_positions"])
+    assert np.count_nonzero(touching) == 3
+    np.testing.assert_array_equal(info_s["sampled"][contact], np.repeat(touching, 3))
+    np.testing.assert_array_equal(obs_s[contact], 0.0)
+    cables = gym.make("TensegGym/IcosahedronRoll-v0", sensor="cable-lengths")
+    assert cables.reset(seed=3)[0].shape == (24 + 3,)
     # different seeds sample different goals; goal_direction fixes it
     assert not np.array_equal(
         goal, gym.make("TensegGym/IcosahedronRoll-v0").reset(seed=4)[1]["goal_direction"]

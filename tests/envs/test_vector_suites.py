@@ -1,8 +1,8 @@
 """Sensor suites in the envs: their noise comes from the copy's Philox key and step
 counter (white noise, range outliers, per-episode gyroscope biases), so the native vector
-env equals single envs bit for bit (held observations, NaN dropouts in
-info["measurement"]) across autoresets; an estimator on a sensor that reads the held
-control is refused by the vector env."""
+env equals single envs bit for bit (held observations and readings, the dropout pattern
+in info["sampled"]) across autoresets; an estimator on a sensor that reads the held
+control (an accelerometer) reads each copy under its own control."""
 
 import gymnasium as gym
 import numpy as np
@@ -41,6 +41,7 @@ def _compare(env_id, n, steps, episode, **kwargs):
         o, info = env.reset(seed=11 + i)
         np.testing.assert_array_equal(obs[i], o)
         np.testing.assert_array_equal(infos["measurement"][i], info["measurement"])
+        np.testing.assert_array_equal(infos["sampled"][i], info["sampled"])
     rng = np.random.default_rng(2)
     done = np.zeros(n, dtype=bool)
     dropouts = resets = 0
@@ -57,11 +58,12 @@ def _compare(env_id, n, steps, episode, **kwargs):
                 o, r, _, _, info = env.step(actions[i])
             np.testing.assert_array_equal(obs[i], o)
             assert rewards[i] == r
-            # NaN == NaN here: the dropout pattern must match too
             np.testing.assert_array_equal(infos["measurement"][i], info["measurement"])
+            np.testing.assert_array_equal(infos["sampled"][i], info["sampled"])  # dropouts
+            assert np.isfinite(info["measurement"]).all()  # held, never NaN
             if "estimate" in info:
                 np.testing.assert_array_equal(infos["estimate"][i], info["estimate"])
-            dropouts += int(np.isnan(info["measurement"]).sum())
+            dropouts += int(np.count_nonzero(~info["sampled"]))
         done = terminated | truncated
     envs.close()
     return dropouts, resets
@@ -83,13 +85,17 @@ def test_vector_estimator_on_a_multirate_suite_equals_the_wrapper():
     assert dropouts > 0
 
 
-@pytest.mark.parametrize("sensor", ["imu", "imu+uwb"])
-def test_vector_env_refuses_an_estimator_on_a_sensor_that_reads_the_control(sensor):
-    with pytest.raises(ValueError, match="held control"):
-        gym.make_vec(
-            "TensegGym/X-v0", num_envs=2, vectorization_mode="vector_entry_point",
-            sensor=sensor, estimator="ekf",
-        )  # fmt: skip
+@pytest.mark.parametrize("estimator", ["ekf", "ukf"])
+def test_vector_estimator_on_an_accelerometer_suite_equals_the_wrapper(estimator):
+    # each copy's filter reads its accelerometers under its own held control: random
+    # actions give the copies different controls, autoresets put them back to zero
+    dropouts, resets = _compare("TensegGym/X-v0", 2, 8, 5, sensor="imu", estimator=estimator)
+    assert dropouts == 0 and resets > 0
+
+
+def test_vector_estimator_on_the_roll_envs_default_suite_equals_the_wrapper():
+    dropouts, resets = _compare("TensegGym/PrismRoll-v0", 2, 8, 5, estimator="ekf")
+    assert dropouts > 0 and resets > 0  # contact pseudo-measurements of free end caps
 
 
 def test_suite_noise_comes_from_the_key_and_step():

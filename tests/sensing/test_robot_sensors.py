@@ -203,5 +203,7 @@ def test_env_with_a_suite_never_observes_nan_and_the_estimator_sees_dropouts():
     y, info = raw.reset(seed=0)
     y1, *_, info1 = raw.step(np.zeros(raw.action_space.shape))
     gyro = slice(CableLengthSensor().dim(base.task.model), None)
-    assert np.isnan(info1["measurement"][gyro]).all() and np.isfinite(y1).all()
+    assert not info1["sampled"][gyro].any() and info1["sampled"][: gyro.start].all()
+    assert np.isfinite(y1).all() and np.isfinite(info1["measurement"]).all()
     np.testing.assert_array_equal(y1[gyro], y[gyro])  # held from the last sample
+    np.testing.assert_array_equal(info1["measurement"], y1)
