@@ -349,9 +349,9 @@ class TensegrityShapeVectorEnv(VectorEnv):
     readings in the observation and ``info["measurement"]``, ``info["sampled"]`` False for
     them); on a sensor that reads the held control (an accelerometer: ``"imu"``,
     ``"imu+uwb"``, ``"imu+contact"``) each copy's filter reads under its own control
-    (``estimators.batch.ControlledMeasurement``). Gymnasium 1.x next-step autoreset by default: the step after
-    an episode ends resets that copy, returns its first observation with reward 0 and
-    ignores its action;
+    (``estimators.batch.ControlledMeasurement``). Gymnasium 1.x next-step autoreset by
+    default: the step after an episode ends resets that copy, returns its first
+    observation with reward 0 and ignores its action;
     ``autoreset_mode=AutoresetMode.SAME_STEP`` resets it in the step that ended it
     (its last observation in ``info["final_obs"]``, as Gymnasium's same-step mode, and
     what stable-baselines3 expects: ``agents.native_vec_env``). ``info`` holds

@@ -41,8 +41,14 @@ from collections.abc import Sequence
 import numpy as np
 
 from ..physics.model import TensegrityModel
-from .sensors import POSITION_BOUND_FACTOR, READING_BOUND_FACTOR, Sensor, _indices
-from .sensors import fastest_frequency, structure_size
+from .sensors import (
+    POSITION_BOUND_FACTOR,
+    READING_BOUND_FACTOR,
+    Sensor,
+    _indices,
+    fastest_frequency,
+    structure_size,
+)
 
 MODES = ("aided", "flag")
 
