@@ -29,10 +29,13 @@ from .studies.backends import BACKENDS
 from .studies.bench.config import (
     BUILTIN_ESTIMATORS,
     DEFAULTS,
+    GROUND_REGIMES,
     QUICK,
+    REGIME_CHOICES,
     REGIMES,
     SENSOR_CHOICES,
     STRUCTURES,
+    SUPERBALL,
 )
 
 DESCRIPTION = (
@@ -200,6 +203,15 @@ def _add_bench(commands) -> None:
         "(under a minute on 2 cores)",
     )
     bench.add_argument(
+        "--superball",
+        action="store_true",
+        help="the SUPERball preset (Caluwaerts et al., ICRA 2016): superball on the ground "
+        f"with {', '.join(SUPERBALL['sensors'])} (cable lengths, an IMU per bar, UWB "
+        f"ranges to 4 base stations), regime {', '.join(SUPERBALL['regimes'])}, "
+        f"{', '.join(SUPERBALL['estimators'])}, M = {SUPERBALL['seeds']}, "
+        f"T = {SUPERBALL['steps']}; position RMSE in world coordinates",
+    )
+    bench.add_argument(
         "--structures",
         type=_choice_list(STRUCTURES, "structure"),
         help=_list_help(
@@ -221,8 +233,12 @@ def _add_bench(commands) -> None:
     )
     bench.add_argument(
         "--regimes",
-        type=_choice_list(REGIMES, "regime"),
-        help=_list_help("regimes", REGIMES, ", ".join(REGIMES)),
+        type=_choice_list(REGIME_CHOICES, "regime"),
+        help=_list_help(
+            "regimes",
+            REGIME_CHOICES,
+            f"{', '.join(REGIMES)} (free structures), {', '.join(GROUND_REGIMES)} (on the ground)",
+        ),
     )
     bench.add_argument(
         "--estimators",

@@ -260,11 +260,16 @@ class Accelerometer(_BarSensor):
     ``value(model, r, v, u=None, contact_state=None)``: u (k,) the held rest-length
     change, m (None: zero); ``contact_state`` (..., n, dim + 1) the ground contact state
     (anchors, stuck flags; :meth:`TensegrityModel.initial_contact_state`) the contact
-    forces are evaluated with, None: the fresh state of r (anchors at the nodes, touching
-    nodes stuck). With ground the specific force includes the contact forces: resting on
-    the ground, at rest, it reads -g (g up, +9.81 m/s^2 along z in the world).
-    ``jacobian`` is exact with the contact flags held (through the members and the
-    ground; with ``contact_state=None`` the fresh anchors move with r).
+    forces are evaluated with: the physics' own, as the envs and rollouts read. None:
+    the anchors are unknown (an estimator's case: they are not in its state): each
+    touching node's normal force is the kernel's and its friction the quasi-static force
+    that holds it -- tangential acceleration 0 while its tangential load is within
+    mu_s N, else it slides against mu_k N. (The kernel's fresh state, anchors at the
+    nodes, would give a friction of the contact damper alone: several m/s^2 off for a
+    loaded resting robot.) With ground the specific force includes the contact forces:
+    resting on the ground, at rest, it reads -g (g up, +9.81 m/s^2 along z in the world).
+    ``jacobian`` is exact with the contact set and flags held (through the members and
+    the ground).
     """
 
     name = "accelerometer"
@@ -342,10 +347,37 @@ class Accelerometer(_BarSensor):
                     f"{flat_r.shape[0]}"
                 )
         out = np.stack([
-            model.accelerations(rb, vb, u, contact_state=cb)
+            self._stuck(model, rb, vb, model.accelerations(rb, vb, u))
+            if cb is None and model.contact is not None
+            else model.accelerations(rb, vb, u, contact_state=cb)
             for rb, vb, cb in zip(flat_r, flat_v, states, strict=True)
         ])  # fmt: skip
         return (out - model.gravity).reshape(r.shape)
+
+    @staticmethod
+    def _touching_loads(model, r, v, accel):
+        """For one configuration with the fresh contact state: (touching (n,) bool, N (n,)
+        normal forces N, a_o (n, dim - 1) the tangential accelerations without the ground's
+        tangential force, m/s^2)."""
+        normal, tangential = model.contact_forces(r, v)
+        return normal > 0.0, normal, accel[:, :-1] - tangential * model.inv_mass[:, None]
+
+    def _stuck(self, model, r, v, accel):
+        """Node accelerations (n, dim) with unknown anchors (``contact_state=None``): a
+        touching node's friction is the quasi-static force that holds it, so its
+        tangential acceleration is 0 while the load |m a_o| is within mu_s N, else it
+        slides under a_o (1 - mu_k N / |m a_o|) (the kernel's normal force either way)."""
+        touching, normal, free = self._touching_loads(model, r, v, accel)
+        out = accel.copy()
+        for node in np.flatnonzero(touching):
+            load = np.linalg.norm(free[node]) / model.inv_mass[node]
+            if load <= model.contact.static_friction * normal[node]:
+                out[node, :-1] = 0.0
+            else:
+                out[node, :-1] = free[node] * (
+                    1.0 - model.contact.kinetic_friction * normal[node] / load
+                )
+        return out
 
     def value(self, model, r, v, u=None, contact_state=None):
         i, j, k = self._resolve(model)
@@ -384,14 +416,43 @@ class Accelerometer(_BarSensor):
                 da_dr[node, :, a] -= scale * jd[m]
                 da_dv[node, :, c] += scale * jv[m]
                 da_dv[node, :, a] -= scale * jv[m]
-        if model.contact is not None:
-            fresh = contact_state is None
-            state = model._contact_state(r, None if fresh else contact_state)
-            cr, cv = kernel.contact_acceleration_jacobians(
-                r, v, model.contact, state, model.inv_mass, fresh
-            )
-            da_dr += cr.reshape(n, dim, n, dim)
-            da_dv += cv.reshape(n, dim, n, dim)
+        if model.contact is None:
+            return da_dr, da_dv
+        unknown = contact_state is None
+        state = model._contact_state(r, contact_state)
+        cr, cv = kernel.contact_acceleration_jacobians(
+            r, v, model.contact, state, model.inv_mass, unknown
+        )
+        cr, cv = cr.reshape(n, dim, n, dim), cv.reshape(n, dim, n, dim)
+        if not unknown:
+            return da_dr + cr, da_dv + cv
+        # unknown anchors (:meth:`_stuck`): the kernel's normal force, the quasi-static
+        # friction in place of its tangential one
+        da_dr[:, -1] += cr[:, -1]
+        da_dv[:, -1] += cv[:, -1]
+        accel = model.accelerations(r, v, u)
+        touching, normal, free = self._touching_loads(model, r, v, accel)
+        mu_s, mu_k = model.contact.static_friction, model.contact.kinetic_friction
+        for node in np.flatnonzero(touching):
+            mass = 1.0 / model.inv_mass[node]
+            load = np.linalg.norm(free[node]) * mass
+            if load <= mu_s * normal[node]:
+                da_dr[node, :-1] = 0.0
+                da_dv[node, :-1] = 0.0
+                continue
+            # a = a_o (1 - mu_k N / (m |a_o|)): a_o's derivative is the members' (held
+            # in da), N's the kernel's normal row times m
+            for d_a, d_c in ((da_dr, cr), (da_dv, cv)):
+                d_free = d_a[node, :-1].copy()
+                d_normal = mass * d_c[node, -1]
+                size = np.linalg.norm(free[node])
+                ratio = mu_k * normal[node] / (mass * size)
+                unit = free[node] / size
+                d_size = np.einsum("a,anb->nb", unit, d_free)
+                d_ratio = mu_k * d_normal / (mass * size) - ratio * d_size / size
+                d_a[node, :-1] = d_free * (1.0 - ratio) - np.einsum(
+                    "a,nb->anb", free[node], d_ratio
+                )
         return da_dr, da_dv
 
     def jacobian(self, model, r, v, u=None, contact_state=None):

@@ -27,6 +27,9 @@ class Rollout:
     r: np.ndarray
     v: np.ndarray
     u: np.ndarray
+    #: (T+1, n, dim + 1) the ground contact state after each step (row 0: the fresh
+    #: state of r0), carried from step to step as the envs carry it; None without ground
+    contact_state: np.ndarray | None = None
 
 
 def process_forces(system: TensegritySystem, keys: np.ndarray, steps: np.ndarray) -> np.ndarray:
@@ -69,16 +72,23 @@ def rollout(
     r = np.ascontiguousarray(model._positions(r0, "r0"))[None].copy()
     v = np.ascontiguousarray(model._positions(v0, "v0"))[None].copy()
     rs, vs = [r[0].copy()], [v[0].copy()]
+    contact = None
+    if model.ground is not None:  # carried over the steps (anchors, stuck flags)
+        contact = model.initial_contact_state(r[0])[None].copy()
+        cs = [contact[0].copy()]
     key = draw_key(rng)[None]
     for k in range(n_steps):
         forces = process_forces(system, key, np.array([k]))
         model.step_batch(
             r, v, model.check_control(u[k]), system.physics_dt, substeps=system.substeps,
-            forces=forces, integrator=system.integrator,
+            forces=forces, integrator=system.integrator, contact_state=contact,
         )  # fmt: skip
         rs.append(r[0].copy())
         vs.append(v[0].copy())
+        if contact is not None:
+            cs.append(contact[0].copy())
     r_all, v_all = np.array(rs), np.array(vs)
+    c_all = None if contact is None else np.array(cs)
     x = np.array([system.state(ri, vi) for ri, vi in zip(r_all, v_all, strict=True)])
     suite = as_suite(system.sensor, model)
     if suite is not None:
@@ -88,7 +98,7 @@ def rollout(
         held = np.vstack([np.zeros((1, system.dim_u)), u])
         steps = np.arange(n_steps + 1)
         keys = np.repeat(key, n_steps + 1, axis=0)
-        y = suite.read(model, r_all, v_all, keys, steps, system.dt, u=held)
+        y = suite.read(model, r_all, v_all, keys, steps, system.dt, u=held, contact_state=c_all)
     else:
         y = system.sensor.measure(model, r_all, v_all, rng)
-    return Rollout(x=x, y=y, r=r_all, v=v_all, u=u)
+    return Rollout(x=x, y=y, r=r_all, v=v_all, u=u, contact_state=c_all)

@@ -21,8 +21,9 @@ from tenseg_gym.sensing import (
 EPS = 1e-7
 
 
-def _grounded(name):
-    model = tg.TensegrityModel(tg.load_structure(name), gravity=9.81, ground=tg.Ground())
+def _grounded(name, ground=None):
+    ground = tg.Ground() if ground is None else ground
+    model = tg.TensegrityModel(tg.load_structure(name), gravity=9.81, ground=ground)
     return model, tg.find_equilibrium(model)
 
 
@@ -56,19 +57,32 @@ def _finite_differences(sensor, model, r, v, u, state):
 
 @pytest.mark.parametrize("structure", ["superball", "prism-robot"])
 @pytest.mark.parametrize("mount", ["bars", "nodes"])
-@pytest.mark.parametrize("held", [True, False])
-def test_accelerometer_on_the_ground_jacobian_matches_finite_differences(structure, mount, held):
-    model, r_eq = _grounded(structure)
+@pytest.mark.parametrize("anchors", ["held", "unknown", "unknown-sliding"])
+def test_accelerometer_on_the_ground_jacobian_matches_finite_differences(structure, mount, anchors):
+    # held: the physics' contact state; unknown (None, an estimator's case): quasi-static
+    # friction, holding the touching nodes, or (on ice, mu 0.02 / 0.01) letting them slide
+    ice = tg.Ground(static_friction=0.02, kinetic_friction=0.01)
+    model, r_eq = _grounded(structure, ice if anchors == "unknown-sliding" else None)
     r, v, state = _loaded_state(model, r_eq, 1)
     sensor = Accelerometer() if mount == "bars" else Accelerometer(nodes=range(model.n_nodes))
     u = 0.01 * np.random.default_rng(2).standard_normal(model.n_controls)
-    state = state if held else None  # None: the fresh state of r (anchors move with r)
+    state = state if anchors == "held" else None
+    if anchors != "held":  # which branch of the quasi-static friction the state is on
+        accel = model.accelerations(r, v, u)
+        touching, normal, free = sensor._touching_loads(model, r, v, accel)
+        load = np.linalg.norm(free[touching], axis=1) / model.inv_mass[touching]
+        sliding = load > model.contact.static_friction * normal[touching]
+        # both branches are exercised (prism-robot's light nodes slide under small loads)
+        assert sliding.any() if anchors == "unknown-sliding" else (~sliding).any()
     d_pos, d_vel = sensor.jacobian(model, r, v, u=u, contact_state=state)
     fd_pos, fd_vel = _finite_differences(sensor, model, r, v, u, state)
     scale = max(np.abs(fd_pos).max(), np.abs(fd_vel).max())
     assert scale > 1e4  # the ground's stiffness (1e5 N/m over node masses) is in it
-    np.testing.assert_allclose(d_pos, fd_pos, rtol=0, atol=1e-7 * scale)
-    np.testing.assert_allclose(d_vel, fd_vel, rtol=0, atol=1e-7 * scale)
+    # central differences' truncation error: larger on the sliding branch, whose
+    # mu_k N / |load| curves sharply at the small loads of ice
+    tol = (1e-6 if anchors == "unknown-sliding" else 1e-7) * scale
+    np.testing.assert_allclose(d_pos, fd_pos, rtol=0, atol=tol)
+    np.testing.assert_allclose(d_vel, fd_vel, rtol=0, atol=tol)
     # the members alone would miss it: the contact part is what makes it match
     free = tg.TensegrityModel(model.structure, gravity=9.81)
     members_only, _ = sensor.jacobian(free, r, v, u=u)

@@ -25,7 +25,17 @@ Sensors (``--sensors``), all with white noise of std ``--noise`` (m):
   accelerometer (0.05 m/s^2) on every bar, in the bar's frame
   (``tenseg_gym.sensing.inertial``);
 * ``imu+uwb`` -- imu plus ranges from every node to 4 fixed anchors (2 cm): the pose
-  becomes observable (the state then holds the centre of mass).
+  becomes observable (the state then holds the centre of mass);
+* ``imu+contact`` -- imu plus the end caps' contact switches as contact-aided
+  pseudo-measurements (``tenseg_gym.sensing.contact``; on the ground only).
+
+On the ground (``superball``, ``prism-robot``: gravity 9.81 m/s^2, ``tenseg_gym.Ground()``,
+the state holds the centre of mass) the regimes are ``near`` (resting on the lowest face,
+1 cm / 1 cm/s perturbations, lifted so that no node starts deeper than at rest) and
+``rolling`` (5 mm / 1 cm/s, driven by the open-loop ``ROLLING_COMMAND``, which the
+estimators know); not in the default run. ``--superball`` runs the setting of
+Caluwaerts et al. (ICRA 2016): superball with imu+uwb, rolling, UKF and EKF, reporting
+``rmse_world_position_mm``.
 
 Length readings cannot see a rigid rotation; node-distance *vectors* can. So with
 ``cable-lengths`` the rotation modes (marginally stable: eigenvalue 1) are undetectable.
@@ -77,6 +87,9 @@ x[k|k] (after the update with y_k; for luenberger, its estimate at t_k):
 * ``rmse_position_mm`` -- mm, RMS distance between estimated and true node positions
   relative to the centre of mass: sqrt(mean over runs, steps and nodes of
   ||r_hat_i - r_i||^2), both through ``model.position_map``;
+* ``rmse_world_position_mm`` -- mm, the same in world coordinates (the centre of mass
+  included: the error of a robot's position estimate), where the state holds the centre
+  of mass (sensors that see it, the robots on the ground); null otherwise;
 * ``rmse_shape`` -- the error of the rigid-motion-invariant shape
   (``tenseg_gym.sensing.shape_map``: every node-pair distance d_ij, m, and its rate,
   m/s): sqrt(mean over runs, steps and node pairs of (d_hat - d)^2 + (d_dot_hat -
@@ -167,20 +180,39 @@ import argparse
 import os
 from dataclasses import asdict, dataclass
 
-STRUCTURES = ("x-paper", "x", "prism", "icosahedron")
-#: the sensors a bench scenario can use (names from :data:`tenseg_gym.sensing.SENSOR_NAMES`)
-SENSOR_CHOICES = ("delta12", "cable-lengths", "all-distances", "imu", "imu+uwb")
+#: robots on the ground (gravity 9.81 m/s^2 down, ``tenseg_gym.Ground()``): SUPERball and
+#: the 3-bar prism robot of the locomotion envs
+GROUND_STRUCTURES = ("superball", "prism-robot")
+STRUCTURES = ("x-paper", "x", "prism", "icosahedron", *GROUND_STRUCTURES)
+#: the sensors a bench scenario can use (names from :data:`tenseg_gym.sensing.SENSOR_NAMES`;
+#: ``imu+contact`` on the ground only)
+SENSOR_CHOICES = ("delta12", "cable-lengths", "all-distances", "imu", "imu+uwb", "imu+contact")
+#: the regimes of the free structures
 REGIMES = ("linear", "near", "large")
+#: the regimes of the robots on the ground: at rest, and driven by ``ROLLING_COMMAND``
+GROUND_REGIMES = ("near", "rolling")
+#: every regime ``--regimes`` accepts; a cell is run only where its regime applies
+REGIME_CHOICES = ("linear", "near", "large", "rolling")
+#: the open-loop command of the ``rolling`` regime (``run.rolling_command``): every
+#: actuated cable contracts by up to ``amplitude`` of its rest length, 0.5 (1 - cos) in
+#: a wave that travels round the cables once per ``period_s``, faded in over ``ramp_s``
+ROLLING_COMMAND = {"amplitude": 0.5, "period_s": 1.0, "ramp_s": 0.5}
 BUILTIN_ESTIMATORS = ("luenberger", "kalman", "ekf", "ukf")
 #: estimators whose stored moments the RTS smoother (``--smooth``) can use
 SMOOTHABLE = ("ekf", "ukf")
 
 #: sample time in s per structure (10 RK4 substeps each)
-SAMPLE_TIME = {"x-paper": 0.1, "x": 0.02, "prism": 0.02, "icosahedron": 0.02}
+SAMPLE_TIME = {
+    "x-paper": 0.1, "x": 0.02, "prism": 0.02, "icosahedron": 0.02,
+    "superball": 0.02, "prism-robot": 0.02,
+}  # fmt: skip
 SUBSTEPS = 10
 PROCESS_FORCE_STD = 0.05  # N per node axis per substep
 #: (position std m, velocity std m/s) per node axis of the initial perturbation
-PERTURBATION = {"linear": (0.03, 0.03), "near": (0.01, 0.01), "large": (0.08, 0.08)}
+PERTURBATION = {
+    "linear": (0.03, 0.03), "near": (0.01, 0.01), "large": (0.08, 0.08),
+    "rolling": (0.005, 0.01),
+}  # fmt: skip
 DIVERGE_FACTOR = 10.0
 ANEES_INSIDE_RULE = 0.9
 
@@ -190,7 +222,24 @@ DEFAULT_SCENARIOS: dict[str, tuple[str, ...]] = {
     "prism": ("cable-lengths", "all-distances"),
 }
 #: sensors for a structure selected with --structures but no --sensors (not in the default run)
-EXTRA_SCENARIOS: dict[str, tuple[str, ...]] = {"icosahedron": ("all-distances",)}
+EXTRA_SCENARIOS: dict[str, tuple[str, ...]] = {
+    "icosahedron": ("all-distances",),
+    "superball": ("imu", "imu+uwb", "imu+contact"),
+    "prism-robot": ("imu", "imu+uwb", "imu+contact"),
+}
+#: ``--superball``: the setting of Caluwaerts et al., "State Estimation for Tensegrity
+#: Robots" (ICRA 2016): SUPERball (6 bars) on the ground, an IMU on each bar, UWB ranges
+#: to fixed base stations and the cable lengths, a UKF, while the robot moves under the
+#: rolling command; position RMSE in world coordinates
+SUPERBALL = {
+    "structures": ["superball"],
+    "sensors": ["imu+uwb"],
+    "regimes": ["rolling"],
+    "estimators": ["ukf", "ekf"],
+    "seeds": 4,
+    "steps": 100,
+    "noise": [0.005],
+}
 DEFAULTS = {"seeds": 10, "steps": 200, "noise": [0.005]}
 QUICK = {
     "structures": ["x-paper", "x"],
@@ -214,6 +263,7 @@ ROW_FIELDS = (
     "estimator",
     "rmse",
     "rmse_position_mm",
+    "rmse_world_position_mm",
     "rmse_tail",
     "rmse_shape",
     "rmse_bound",
@@ -299,10 +349,13 @@ class BenchConfig:
     address: str | None = None  # the Ray cluster (None: a local Ray instance)
 
     def cells(self) -> list[Cell]:
+        """The cells: every scenario in each selected regime that applies to it
+        (:func:`regimes_for`) and each noise level."""
         return [
             Cell(structure, sensor, regime, float(noise), self.steps)
             for structure, sensor in self.scenarios
             for regime in self.regimes
+            if regime in regimes_for(structure)
             for noise in self.noise
         ]
 
@@ -340,9 +393,20 @@ class BenchConfig:
         return data
 
 
+def regimes_for(structure: str) -> tuple[str, ...]:
+    """The regimes a structure runs in: ``GROUND_REGIMES`` on the ground, else
+    ``REGIMES``."""
+    return GROUND_REGIMES if structure in GROUND_STRUCTURES else REGIMES
+
+
 def resolve_config(args: argparse.Namespace) -> BenchConfig:
-    """Merge the preset (default or ``--quick``) with the selection flags."""
-    preset = QUICK if getattr(args, "quick", False) else DEFAULTS
+    """Merge the preset (default, ``--quick`` or ``--superball``) with the selection
+    flags."""
+    preset = DEFAULTS
+    if getattr(args, "quick", False):
+        preset = QUICK
+    elif getattr(args, "superball", False):
+        preset = SUPERBALL
     structures = args.structures or preset.get("structures")
     sensors = args.sensors or preset.get("sensors")
     if structures is None and sensors is None:
@@ -360,8 +424,8 @@ def resolve_config(args: argparse.Namespace) -> BenchConfig:
     noise = args.noise if args.noise else preset["noise"]
     return BenchConfig(
         scenarios=scenarios,
-        regimes=list(args.regimes or REGIMES),
-        estimators=list(args.estimators or BUILTIN_ESTIMATORS),
+        regimes=list(args.regimes or preset.get("regimes") or REGIME_CHOICES),
+        estimators=list(args.estimators or preset.get("estimators") or BUILTIN_ESTIMATORS),
         seeds=int(args.seeds or preset["seeds"]),
         steps=int(args.steps or preset["steps"]),
         noise=[float(v) for v in noise],
@@ -376,10 +440,14 @@ def resolve_config(args: argparse.Namespace) -> BenchConfig:
 def preset_name(args: argparse.Namespace) -> str:
     """``"default"`` or ``"quick"`` when that preset ran unchanged; ``"quick, modified"``
     or ``"custom"`` when a selection flag changed it."""
-    quick = getattr(args, "quick", False)
+    name = "default"
+    if getattr(args, "quick", False):
+        name = "quick"
+    elif getattr(args, "superball", False):
+        name = "superball"
     if any(getattr(args, flag, None) for flag in SELECTION_FLAGS):
-        return "quick, modified" if quick else "custom"
-    return "quick" if quick else "default"
+        return "custom" if name == "default" else f"{name}, modified"
+    return name
 
 
 def command_line(args: argparse.Namespace) -> str:
@@ -387,6 +455,8 @@ def command_line(args: argparse.Namespace) -> str:
     parts = ["tenseg", "bench"]
     if getattr(args, "quick", False):
         parts.append("--quick")
+    if getattr(args, "superball", False):
+        parts.append("--superball")
     if getattr(args, "smooth", False):
         parts.append("--smooth")
     for flag in ("structures", "sensors", "regimes", "estimators"):

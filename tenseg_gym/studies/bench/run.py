@@ -27,7 +27,7 @@ from estimators import (
     pcrb,
 )
 
-from ...physics import TensegrityModel, find_equilibrium, load_structure
+from ...physics import Ground, TensegrityModel, find_equilibrium, load_structure
 from ...sensing import (
     TensegritySystem,
     build_estimator,
@@ -42,8 +42,10 @@ from ..backends import open_backend
 from .config import (
     ANEES_INSIDE_RULE,
     DIVERGE_FACTOR,
+    GROUND_STRUCTURES,
     PERTURBATION,
     PROCESS_FORCE_STD,
+    ROLLING_COMMAND,
     ROW_FIELDS,
     SAMPLE_TIME,
     SMOOTHABLE,
@@ -63,6 +65,9 @@ class RunResult:
     sq_error: np.ndarray  # (T+1,) ||x_hat - x||^2
     sq_position: np.ndarray  # (T+1,) mean over nodes of ||r_hat_i - r_i||^2, m^2
     sq_shape: np.ndarray  # (T+1,) mean over node pairs of the squared shape error
+    #: (T+1,) mean over nodes of the squared world position error, m^2 (None when the
+    #: state has no centre of mass)
+    sq_world: np.ndarray | None
     nees: np.ndarray | None  # (T+1,)
     shape_nees: np.ndarray | None  # (T+1,) NEES of the shape (tenseg_gym.sensing.shape_nees)
     shape_dof: int  # its degrees of freedom (rank of the mapped covariance)
@@ -145,7 +150,13 @@ def _setup(cell: Cell) -> _Setup:
     if cell in _SETUPS:
         return _SETUPS[cell]
     structure = load_structure(cell.structure)
-    model = TensegrityModel(structure)
+    on_ground = cell.structure in GROUND_STRUCTURES
+    if on_ground:
+        model = TensegrityModel(structure, gravity=9.81, ground=Ground())
+    else:
+        model = TensegrityModel(structure)
+    if cell.regime == "rolling" and not on_ground:
+        raise ValueError(f"the rolling regime needs a robot on the ground, not {cell.structure}")
     system = TensegritySystem(
         model,
         SAMPLE_TIME[cell.structure],
@@ -154,9 +165,11 @@ def _setup(cell: Cell) -> _Setup:
         process_force_std=PROCESS_FORCE_STD,
     )
     if cell.regime == "linear":
+        if on_ground:
+            raise ValueError("the linear regime is for the free structures (no contact)")
         r_ref = np.array(structure.nodes, dtype=float)
     else:
-        r_ref = find_equilibrium(model)
+        r_ref = find_equilibrium(model)  # on the ground: resting on its lowest face
     zeros = np.zeros_like(r_ref)
     x_ref = system.state(r_ref, zeros)
     s_r, s_v = PERTURBATION[cell.regime]
@@ -217,17 +230,38 @@ def _estimator(setup: _Setup, name: str):
 
 
 # ------------------------------------------------------------------------- one run
+def rolling_command(model: TensegrityModel, steps: int, dt: float) -> np.ndarray:
+    """(steps, k) m: the open-loop rest-length changes of the ``rolling`` regime
+    (``ROLLING_COMMAND``): cable c (of k actuated) at time t = step dt contracts by
+    amplitude rho_c 0.5 (1 - cos(2 pi (t / period - c / k))), faded in linearly over the
+    ramp. It moves SUPERball about 0.3 m in 5 s, rocking it over its edges (not the
+    scripted gait's punctuated rolling: tenseg_gym does not import agents)."""
+    rho = model.rest_length[model.actuated]
+    k = rho.size
+    t = np.arange(steps)[:, None] * dt
+    phase = 2.0 * np.pi * (t / ROLLING_COMMAND["period_s"] - np.arange(k)[None, :] / k)
+    ramp = np.minimum(1.0, t / ROLLING_COMMAND["ramp_s"])
+    return -ROLLING_COMMAND["amplitude"] * rho[None, :] * 0.5 * (1.0 - np.cos(phase)) * ramp
+
+
 def _truth(setup: _Setup, cell: Cell, rng: np.random.Generator):
-    """True states x (T+1, dim_x), readings y (T+1, dim_y), positions r (T+1, n, dim)."""
+    """True states x (T+1, dim_x), readings y (T+1, dim_y), positions r (T+1, n, dim),
+    controls u (T, dim_u) m."""
     system, model = setup.system, setup.model
     s_r, s_v = setup.scales
     shape = setup.r_ref.shape
     r0 = setup.r_ref + s_r * rng.standard_normal(shape)
     v0 = s_v * rng.standard_normal(shape)
     T = cell.steps
+    controls = np.zeros((T, system.dim_u))
+    if model.ground is not None:  # lifted: no node starts deeper than at rest (as the envs)
+        extra = model.penetration(r0) - np.maximum(model.penetration(setup.r_ref), 0.0)
+        r0[:, -1] += max(0.0, float(extra.max()))
+        if cell.regime == "rolling":
+            controls = rolling_command(model, T, system.dt)
     if setup.linear is None:
-        out = rollout(system, r0, v0, T, rng)
-        return out.x, out.y, out.r
+        out = rollout(system, r0, v0, T, rng, controls=controls)
+        return out.x, out.y, out.r, controls
     lin = setup.linear
     x = np.empty((T + 1, lin.dim_x))
     x[0] = system.state(r0, v0)
@@ -244,7 +278,7 @@ def _truth(setup: _Setup, cell: Cell, rng: np.random.Generator):
     n_z = model.n_z
     r = (x[:, :n_z] @ model.position_map.T).reshape(T + 1, -1)
     r = np.array([model.unflatten(row) for row in r])
-    return x, y, r
+    return x, y, r, controls
 
 
 def _slack_fraction(model, r: np.ndarray) -> float | None:
@@ -268,9 +302,15 @@ def _shape_nees(setup: _Setup, estimate: np.ndarray, P: np.ndarray, truth: np.nd
 
 
 def _run_estimator(
-    est, setup: _Setup, x: np.ndarray, y: np.ndarray, smooth: bool = False
+    est,
+    setup: _Setup,
+    x: np.ndarray,
+    y: np.ndarray,
+    smooth: bool = False,
+    controls: np.ndarray | None = None,
 ) -> RunResult:
-    """Run one estimator over a truth trajectory and score it (and its RTS smoother)."""
+    """Run one estimator over a truth trajectory and score it (and its RTS smoother);
+    it predicts with the truth's controls (T, dim_u) m (None: zeros)."""
     T1, n = x.shape
     model = setup.model
     n_z = model.n_z
@@ -283,6 +323,8 @@ def _run_estimator(
     log = SmootherLog() if smooth and est.name in SMOOTHABLE else None
     has_cov = est.P_post is not None
     u = np.zeros(est.dim_u)
+    if controls is None:
+        controls = np.zeros((T1 - 1, est.dim_u))
     try:  # one untimed step first: us_per_step never includes compiling or loading kernels
         est.update(y[0])
         est.predict(u)
@@ -302,7 +344,7 @@ def _run_estimator(
                 log.after_update(est)
             if k + 1 < T1:
                 t2 = time.perf_counter()
-                est.predict(u)
+                est.predict(controls[k])
                 seconds += (t1 - t0) + (time.perf_counter() - t2)
                 timed += 1
                 if log is not None:
@@ -329,6 +371,13 @@ def _run_estimator(
         sq_shape = np.sum((errors @ setup.shape_jacobian.T) ** 2, axis=1)
     else:
         sq_shape = _shape_errors(setup.system, estimates, x)
+    sq_world = None
+    if setup.system.include_com:  # node positions in the world, centre of mass included
+        sq_world = np.full(T1, np.nan)
+        for k in np.flatnonzero(np.isfinite(estimates).all(axis=1)):
+            r_hat, _ = setup.system.positions(estimates[k])
+            r_true, _ = setup.system.positions(x[k])
+            sq_world[k] = np.sum((r_hat - r_true) ** 2) / model.n_nodes
     scale = math.sqrt(np.trace(setup.P0)) + float(np.linalg.norm(x - setup.x_ref, axis=1).max())
     diverged = failed or is_diverged(errors, DIVERGE_FACTOR * scale)
     sq_smoothed = sq_shape_smoothed = None
@@ -344,6 +393,7 @@ def _run_estimator(
         sq_error=sq,
         sq_position=sq_pos,
         sq_shape=sq_shape,
+        sq_world=sq_world,
         nees=nees if has_cov else None,
         shape_nees=shape if has_cov else None,
         shape_dof=shape_dof,
@@ -421,7 +471,7 @@ def run_task(task: Task) -> TaskResult:
     try:
         setup = _setup(cell)
         rng = np.random.default_rng([task.seed, zlib.crc32(cell.key().encode())])
-        x, y, r = _truth(setup, cell, rng)
+        x, y, r, controls = _truth(setup, cell, rng)
     except Exception as exc:  # noqa: BLE001 - a broken scenario becomes error rows
         message = f"scenario failed: {_short(exc)}"
         result.errors = {name: message for name in task.estimators}
@@ -439,7 +489,7 @@ def run_task(task: Task) -> TaskResult:
         except ValueError as exc:
             result.errors[name] = str(exc)
             continue
-        result.runs[name] = _run_estimator(est, setup, x, y, task.smooth)
+        result.runs[name] = _run_estimator(est, setup, x, y, task.smooth, controls)
     return result
 
 
@@ -460,6 +510,7 @@ def _clean(value: Any) -> Any:
 _ROW_UNITS = {
     "noise": ("noise_m", 1.0),
     "rmse_position": ("rmse_position_mm", 1e3),
+    "rmse_world_position": ("rmse_world_position_mm", 1e3),
     "rmse_position_bound": ("rmse_position_bound_mm", 1e3),
 }
 
@@ -510,6 +561,8 @@ def _aggregate_si(cell: Cell, estimator: str, results: Sequence[TaskResult]) -> 
     row["rmse"] = _clean(np.sqrt(np.mean([run.sq_error for run in ok])))
     row["rmse_position"] = _clean(np.sqrt(np.mean([run.sq_position for run in ok])))
     row["rmse_shape"] = _clean(np.sqrt(np.mean([run.sq_shape for run in ok])))
+    if ok[0].sq_world is not None:
+        row["rmse_world_position"] = _clean(np.sqrt(np.mean([run.sq_world for run in ok])))
     half = cell.steps // 2
     row["rmse_tail"] = _clean(np.sqrt(np.mean([run.sq_error[half:] for run in ok])))
     ok_bounds = [b for run, b in zip(runs, bounds, strict=True) if not run.diverged]
@@ -631,9 +684,12 @@ def compile_kernels(cells: Sequence[Cell], estimators: Sequence[str]) -> None:
     this process, before any timing and before the worker processes start (they inherit
     them): a 2-step run of the small X structure per (sensor, regime) of the cells (the
     kernels depend on argument types only, not on the structure's size)."""
-    pairs = sorted({(cell.sensor, cell.regime) for cell in cells})
-    for sensor, regime in pairs:
-        run_task(Task(0, Cell("x", sensor, regime, 0.005, 2), 0, tuple(estimators)))
+    pairs = sorted({
+        (cell.sensor, cell.regime, cell.structure in GROUND_STRUCTURES) for cell in cells
+    })  # fmt: skip
+    for sensor, regime, on_ground in pairs:  # the ground's kernels are another compilation
+        small = "prism-robot" if on_ground else "x"
+        run_task(Task(0, Cell(small, sensor, regime, 0.005, 2), 0, tuple(estimators)))
 
 
 def run_bench(config: BenchConfig, progress: bool = True) -> dict:
