@@ -213,7 +213,8 @@ class TensegrityRollEnv(TensegrityShapeEnv):
     1.684 m bars, 3.5 kg each, 24 actuated cables of 613 N/m pretensioned to 245 N), or
     a 3-bar prism robot (``TensegGym/PrismRoll-v0``). The agent changes the rest lengths
     of the actuated cables to roll it towards a goal direction on the ground, seeing
-    only noisy sensor readings (by default the cable lengths) and the goal. Rolling a
+    only noisy sensor readings (by default the robot's own: cable lengths, an IMU on
+    every bar and the end caps' contact switches) and the goal. Rolling a
     tensegrity is punctuated: shift the centre of mass over an edge of the support
     polygon, tip onto the next face, repeat. Dynamics: the node-distance model of the
     shape envs with gravity and ground contact (each node a sphere of the structure's
@@ -232,13 +233,29 @@ class TensegrityRollEnv(TensegrityShapeEnv):
 
     ## Observation Space
 
-    ``Box(-1e6, 1e6, (p + 3,), float64)``: the sensor's noisy readings (p = 24 cable
-    lengths in m for SUPERball, 9 for the prism; ``observation="measurement"``) or the
-    true state (``observation="state"``: x = [z, z_dot, r_C, v_C], minimal shape
-    coordinates and the centre of mass, m and m/s; the ground makes the pose matter),
-    followed by the goal direction (3,) (a horizontal unit vector (g_x, g_y, 0) in the
-    world frame). With ``estimator=...`` the state part is the estimate; with
-    ``frame="body"`` the state and the goal are both turned into the body frame.
+    ``Box(-1e6, 1e6, (p + 3,), float64)``: the sensor's noisy readings
+    (``observation="measurement"``) or the true state (``observation="state"``:
+    x = [z, z_dot, r_C, v_C], minimal shape coordinates and the centre of mass, m and
+    m/s; the ground makes the pose matter), followed by the goal direction (3,) (a
+    horizontal unit vector (g_x, g_y, 0) in the world frame). The default sensor ``"imu+contact"``
+    (:func:`~tenseg_gym.sensing.suite.imu_contact_suite`), all read every step:
+
+    | readings                  | SUPERball | prism | unit  | noise std      |
+    |---------------------------|-----------|-------|-------|----------------|
+    | cable lengths             | 24        | 9     | m     | 5 mm           |
+    | gyroscope per bar (2)     | 12        | 6     | rad/s | 0.01           |
+    | accelerometer per bar (3) | 18        | 9     | m/s^2 | 0.05           |
+    | contact per end cap (3)   | 36        | 18    | m, m/s| 2 mm, 0.02 m/s |
+
+    (p = 90 for SUPERball, 42 for the prism.) The accelerometers read the specific force
+    of the bar's midpoint in its frame, the contact forces included; a contact switch
+    reports an end cap on the ground as three pseudo-readings 0.0 (height above the
+    ground less its radius, and its two tangential velocities: it rests and does not
+    slide), off the ground as dropouts: held in the observation, ``info["sampled"]``
+    False (:class:`~tenseg_gym.sensing.contact.ContactSensor`). Noise figures are chosen,
+    not measured. ``sensor="cable-lengths"`` gives v0's observation (p = 24 / 9).
+    With ``estimator=...`` the state part is the estimate; with ``frame="body"`` the
+    state and the goal are both turned into the body frame.
 
     ## Rewards
 
@@ -285,7 +302,10 @@ class TensegrityRollEnv(TensegrityShapeEnv):
 
     ## Version History
 
-    * v0: initial version.
+    * v0: initial version (default sensor: cable lengths). Since the robot-sensor
+      update, still v0: the default sensor is ``"imu+contact"`` (cable lengths, an IMU
+      on every bar, contact switches); ``sensor="cable-lengths"`` keeps the original
+      observation, and ``info["sampled"]`` flags which readings are new.
     """
 
     task_class = RollTask

@@ -84,3 +84,43 @@ def test_no_spurious_information_along_the_rotation(structure):
         shrink[name] = worst
     assert shrink["quotient-ekf"] >= -1e-9
     assert shrink["ekf"] < -1e-3
+
+
+def _roll_shape_anees(env_id: str, estimator: str, episodes: int, steps: int):
+    """As :func:`_shape_anees` on a locomotion env with its default suite (imu+contact);
+    an episode whose filter fails (a ValueError from its covariance checks) counts as
+    outside the band from that step on (NaN)."""
+    values = np.full((episodes, steps), np.nan)
+    dof = 0
+    for seed in range(episodes):
+        env = gym.make(env_id, estimator=estimator)
+        system = env.unwrapped.control_view().system
+        env.reset(seed=seed)
+        action = np.zeros(env.action_space.shape)
+        for k in range(steps):
+            try:
+                _, _, terminated, _, info = env.step(action)
+            except ValueError:
+                break
+            assert not terminated
+            values[seed, k], dof = shape_nees(
+                system, info["estimate"], info["covariance"], info["state"]
+            )
+    return values.mean(axis=0), dof
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("env_id", "dof"), [("TensegGym/PrismRoll-v0", 24), ("TensegGym/IcosahedronRoll-v0", 60)]
+)
+@pytest.mark.xfail(
+    strict=True,
+    reason="issue 14 open on the ground: with imu+contact the EKF's shape ANEES is far "
+    "outside its band (inside at 0 % of 100 steps, seeds 0-19, median ~1e5 on "
+    "PrismRoll-v0; see README 'Sensors and consistency'): the estimator does not know the "
+    "contact anchors, whose stiff tangential springs (1e5 N/m) the accelerometers feel",
+)
+def test_roll_envs_ekf_is_consistent_in_shape_with_the_default_suite(env_id, dof):
+    anees, measured_dof = _roll_shape_anees(env_id, "ekf", 20, 100)
+    assert measured_dof == dof  # 2 (3 n - 6)
+    assert _inside(anees, dof, 20) >= 0.8

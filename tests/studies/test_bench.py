@@ -19,7 +19,7 @@ from tenseg_gym.cli import build_parser, main
 from tenseg_gym.studies.bench import Cell, Task, aggregate, render_table, run_task
 from tenseg_gym.studies.bench import config as bench_config
 from tenseg_gym.studies.bench.report import efficiency_text
-from tenseg_gym.studies.bench.run import _setup
+from tenseg_gym.studies.bench.run import _setup, rolling_command
 from tests.studies.test_backends import ray_probe
 
 REQUIRED = (
@@ -469,3 +469,40 @@ def test_plot_titles_say_what_the_numbers_are():
 
     title = scenario_title(Cell("x", "delta12", "large", 0.005, 200))
     assert title == "x, sensor delta12, regime large, noise 0.005 m, dt 0.02 s"
+
+
+def test_ground_scenarios_report_the_world_position_and_their_observability(tmp_path):
+    # a robot on the ground, resting and under the open-loop rolling command: the state
+    # holds the centre of mass, so the world position RMSE is reported; the tilt and the
+    # height are observable with an IMU on the ground, the heading and the horizontal
+    # position are not; the free-structure regimes do not apply to it
+    path = tmp_path / "ground.json"
+    argv = [
+        "bench", "--structures", "prism-robot", "--sensors", "imu,imu+uwb",
+        "--estimators", "ekf", "--seeds", "1", "--steps", "6", "--jobs", "1",
+        "--json", str(path),
+    ]  # fmt: skip
+    assert main(argv) == 0
+    rows = json.loads(path.read_text())["rows"]
+    assert [(r["sensor"], r["regime"]) for r in rows] == [
+        ("imu", "near"), ("imu", "rolling"), ("imu+uwb", "near"), ("imu+uwb", "rolling"),
+    ]  # fmt: skip
+    for row in rows:
+        assert row["error"] is None and row["rmse_world_position_mm"] > 0
+        assert row["dim_x"] == 2 * 15 + 6  # with the centre of mass
+    motions = {r["sensor"]: r["unobservable_motions"] for r in rows}
+    assert motions == {"imu": "rotation z, translation x, translation y", "imu+uwb": ""}
+
+
+def test_rolling_command_moves_superball_and_the_superball_preset():
+    model = _setup(Cell("superball", "imu+uwb", "rolling", 0.005, 2)).model
+    u = rolling_command(model, 100, 0.02)
+    rho = model.rest_length[model.actuated]
+    assert u.shape == (100, 24) and np.all(u <= 0) and np.all(u >= -0.5 * rho - 1e-12)
+    args = build_parser().parse_args(["bench", "--superball"])
+    config = bench_config.resolve_config(args)
+    assert config.preset == "superball"
+    assert [(c.structure, c.sensor, c.regime) for c in config.cells()] == [
+        ("superball", "imu+uwb", "rolling")
+    ]
+    assert config.estimators[0] == "ukf"
