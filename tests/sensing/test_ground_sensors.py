@@ -258,3 +258,23 @@ def test_roll_env_default_suite_and_the_cable_lengths_option():
         u=info["rest_length_change"], contact_state=env.unwrapped._contact[0],
     )  # fmt: skip
     assert np.abs(info["measurement"][acc] - values).max() < 6 * 0.05  # white noise only
+
+
+def test_rollout_carries_the_contact_state_and_reads_with_it():
+    model, r_eq = _grounded("prism-robot")
+    system = TensegritySystem(model, 0.02, make_sensor("imu+contact"), substeps=10)
+    r0 = r_eq + 0.002 * np.random.default_rng(0).standard_normal(r_eq.shape)
+    r0[:, -1] += max(0.0, float((model.penetration(r0) - model.penetration(r_eq)).max()))
+    out = tg.sensing.rollout(system, r0, np.zeros_like(r0), 8, np.random.default_rng(1))
+    # the same steps with the state carried by hand (no process noise in this system)
+    r, v = r0[None].copy(), np.zeros_like(r0)[None]
+    state = model.initial_contact_state(r0)[None].copy()
+    for k in range(8):
+        model.step_batch(r, v, None, system.physics_dt, substeps=10, contact_state=state)
+        np.testing.assert_array_equal(out.r[k + 1], r[0])
+        np.testing.assert_array_equal(out.contact_state[k + 1], state[0])
+    # the accelerometers were read with it (the physics' contact forces)
+    acc = system.sensor.sensors[2]
+    start = 9 + 6
+    held = acc.value(model, out.r[-1], out.v[-1], contact_state=out.contact_state[-1])
+    assert np.abs(out.y[-1, start : start + 9] - held).max() < 6 * 0.05
