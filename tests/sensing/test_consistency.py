@@ -116,9 +116,10 @@ def _roll_shape_anees(env_id: str, estimator: str, episodes: int, steps: int):
 @pytest.mark.xfail(
     strict=True,
     reason="issue 14 open on the ground: with imu+contact the EKF's shape ANEES is far "
-    "outside its band (inside at 0 % of 100 steps, seeds 0-19, median ~1e5 on "
-    "PrismRoll-v0; see README 'Sensors and consistency'): the estimator does not know the "
-    "contact anchors, whose stiff tangential springs (1e5 N/m) the accelerometers feel",
+    "outside its band (PrismRoll-v0, seeds 0-19, 100 steps: inside at 0 % of steps, median "
+    "1.7e7 against 21.1-27.1; IcosahedronRoll-v0 not measured in full; see README 'Sensors "
+    "and consistency'): the estimator does not know the contact anchors, whose stiff "
+    "tangential springs (1e5 N/m) the accelerometers feel",
 )
 def test_roll_envs_ekf_is_consistent_in_shape_with_the_default_suite(env_id, dof):
     anees, measured_dof = _roll_shape_anees(env_id, "ekf", 20, 100)
