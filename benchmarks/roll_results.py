@@ -2,16 +2,23 @@
 against the scripted gait, on TensegGym/IcosahedronRoll-v0.
 
     python benchmarks/roll_results.py [--env TensegGym/IcosahedronRoll-v0] [--steps 1000000]
-        [--seed 0] [--episodes 10] [--out out/roll] [--train]
+        [--seeds 0 [1 ...]] [--configs ekf readings state] [--episodes 10] [--out out/roll]
+        [--train]
 
-With ``--train`` each PPO configuration is trained by ``tenseg train``'s code (its
-hyperparameters for the env, ``agents/hyperparams/ppo.yaml``; the world frame) into
-OUT/<config>; without it the script only evaluates the run folders already there (a
-run stopped with Ctrl-C keeps what it learned and says how many steps it did). Every
-policy, the gait included, meets the same ``--episodes`` episodes (reset seeds 1000,
-1001, ...: random goal directions). Reports the mean forward speed of the centre of
-mass along the goal (m/s) and the return, with their spread across episodes, and each
-run's training budget. Writes OUT/results.json and OUT/results.md atomically.
+With ``--train`` each PPO configuration (``--configs``: ``ekf``, ``readings``,
+``state``; all by default) is trained for each training seed (``--seeds``) by ``tenseg
+train``'s code (its hyperparameters for the env, ``agents/hyperparams/ppo.yaml``; the
+world frame) into OUT/<config> (seed 0) or OUT/<config>-seed<N>; a folder that already
+holds a finished model is kept, not trained again, so the pieces can run as separate
+processes (e.g. ``--configs ekf`` and ``--configs readings state`` at once) and a last
+run without ``--train`` tabulates them all. Without ``--train`` the script only
+evaluates the run folders already there (a run stopped with Ctrl-C keeps what it
+learned and says how many steps it did). Every policy, the gait included, meets the
+same ``--episodes`` episodes (reset seeds 1000, 1001, ...: random goal directions).
+Reports, per configuration, the mean forward speed of the centre of mass along the goal
+(m/s) and the return with their spread across all its episodes (of every seed), each
+seed's mean speed, and the training budget. Writes OUT/results.json and OUT/results.md
+atomically.
 """
 
 from __future__ import annotations
@@ -19,24 +26,38 @@ from __future__ import annotations
 import argparse
 import json
 
+import numpy as np
+
 from tenseg_gym import outputs
 
+#: slug -> (row label, the observation settings given to ``train``)
 CONFIGS = {
-    "PPO, EKF estimate": ("ekf", {"observation": "measurement", "estimator": "ekf"}),
-    "PPO, raw readings": ("readings", {"observation": "measurement", "estimator": None}),
-    "PPO, true state": ("state", {"observation": "state", "estimator": None}),
+    "ekf": ("PPO, EKF estimate", {"observation": "measurement", "estimator": "ekf"}),
+    "readings": ("PPO, raw readings", {"observation": "measurement", "estimator": None}),
+    "state": ("PPO, true state", {"observation": "state", "estimator": None}),
 }
 
 
-def _row(label: str, result: dict, budget: str) -> dict:
+def run_folder(out, slug: str, seed: int):
+    """OUT/<slug> for seed 0 (the layout of one-seed tables), else OUT/<slug>-seed<N>."""
+    return out / (slug if seed == 0 else f"{slug}-seed{seed}")
+
+
+def _row(label: str, results: list[dict], budget: str, seeds: list[int] | None) -> dict:
+    """One table row from one evaluation per training seed (the gait: one, seeds None):
+    mean and spread over all their episodes, and each seed's mean speed."""
+    speeds = np.concatenate([r["forward_speeds"] for r in results])
+    returns = np.concatenate([r["returns"] for r in results])
     return {
         "policy": label,
         "budget": budget,
-        "forward_speed_mean": result["forward_speed_mean"],
-        "forward_speed_std": result["forward_speed_std"],
-        "return_mean": result["return_mean"],
-        "return_std": result["return_std"],
-        "episodes": result["episodes"],
+        "seeds": seeds,
+        "forward_speed_mean": float(np.mean(speeds)),
+        "forward_speed_std": float(np.std(speeds)),
+        "forward_speed_per_seed": [r["forward_speed_mean"] for r in results],
+        "return_mean": float(np.mean(returns)),
+        "return_std": float(np.std(returns)),
+        "episodes": int(speeds.size),
     }
 
 
@@ -44,7 +65,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", default="TensegGym/IcosahedronRoll-v0")
     parser.add_argument("--steps", type=int, default=1_000_000)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0], help="training seeds")
+    parser.add_argument("--configs", nargs="+", choices=list(CONFIGS), default=list(CONFIGS))
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--out", default="out/roll")
     parser.add_argument("--train", action="store_true", help="train the PPO runs first")
@@ -59,38 +81,55 @@ def main() -> None:
 
     rows = []
     policy, env, _ = make_policy_and_env(args.env, "roll")
-    rows.append(_row("scripted gait (true state)", evaluate(env, policy, args.episodes), "-"))
+    rows.append(
+        _row("scripted gait (true state)", [evaluate(env, policy, args.episodes)], "-", None)
+    )
     print(rows[-1], flush=True)
-    for label, (slug, settings) in CONFIGS.items():
-        folder = out / slug
-        if args.train and not (folder / "model.zip").is_file():
-            try:
-                train(args.env, folder, steps=args.steps, seed=args.seed, progress_bar=False,
-                      **settings)  # fmt: skip
-            except TrainingInterrupted:
-                pass  # kept: evaluated below with the steps it did
-        if not (folder / "config.json").is_file():
-            print(f"{label}: no run in {folder}; skipped", flush=True)
-            continue
-        config = json.loads((folder / "config.json").read_text())
-        done = config.get("steps_done", config["steps"])
-        budget = f"{done:,} steps, seed {config['seed']}" + (
-            "" if config.get("complete", True) else " (stopped early)"
-        )
-        policy, env, _ = make_policy_and_env(args.env, str(folder))
-        rows.append(_row(label, evaluate(env, policy, args.episodes), budget))
-        print(rows[-1], flush=True)
+    for slug in args.configs:
+        label, settings = CONFIGS[slug]
+        results, budgets, seeds = [], [], []
+        for seed in args.seeds:
+            folder = run_folder(out, slug, seed)
+            if args.train and not (folder / "model.zip").is_file():
+                try:
+                    train(args.env, folder, steps=args.steps, seed=seed, progress_bar=False,
+                          **settings)  # fmt: skip
+                except TrainingInterrupted:
+                    pass  # kept: evaluated below with the steps it did
+            if not (folder / "config.json").is_file():
+                print(f"{label}, seed {seed}: no run in {folder}; skipped", flush=True)
+                continue
+            config = json.loads((folder / "config.json").read_text())
+            done = config.get("steps_done", config["steps"])
+            budgets.append(
+                f"{done:,}" + ("" if config.get("complete", True) else " (stopped early)")
+            )
+            seeds.append(int(config["seed"]))
+            policy, env, _ = make_policy_and_env(args.env, str(folder))
+            results.append(evaluate(env, policy, args.episodes))
+            print(
+                f"{label}, seed {seeds[-1]}: {results[-1]['forward_speed_mean']:.3f} m/s",
+                flush=True,
+            )
+        if results:
+            budget = (
+                f"{' / '.join(dict.fromkeys(budgets))} steps, seed{'s' * (len(seeds) > 1)} "
+                + ", ".join(map(str, seeds))
+            )
+            rows.append(_row(label, results, budget, seeds))
+            print(rows[-1], flush=True)
     lines = [
         f"{args.env}, {args.episodes} episodes of 10 s (reset seeds 1000...), random goals",
         "",
-        "| policy | training | forward speed (m/s) | return |",
-        "|---|---|---|---|",
+        "| policy | training | forward speed (m/s) | per seed (m/s) | return |",
+        "|---|---|---|---|---|",
     ]
     for row in rows:
+        per_seed = ", ".join(f"{v:.3f}" for v in row["forward_speed_per_seed"])
         lines.append(
             f"| {row['policy']} | {row['budget']} | {row['forward_speed_mean']:.3f} +- "
-            f"{row['forward_speed_std']:.3f} | {row['return_mean']:.1f} +- "
-            f"{row['return_std']:.1f} |"
+            f"{row['forward_speed_std']:.3f} | {per_seed if row['seeds'] else '-'} | "
+            f"{row['return_mean']:.1f} +- {row['return_std']:.1f} |"
         )
     outputs.write_json(out / "results.json", {"env": args.env, "rows": rows}, indent=2)
     outputs.write_text(out / "results.md", "\n".join(lines) + "\n")

@@ -80,6 +80,15 @@ TensegGym/Icosahedron-v0:
 # The locomotion envs: rolling needs a non-linear policy (which cables to pull depends on
 # the face the robot rests on and on the goal), so both networks have two hidden layers;
 # the observation is the EKF's estimate in the world frame (on the ground, down matters).
+# IcosahedronRoll-v0 explores with gSDE (use_sde: state-dependent noise, redrawn every 8
+# steps, 0.16 s): the action is a target rest length that the motors slew to at their
+# rate limit, so white noise on it (any std above ~0.03) keeps every motor running at
+# full rate and the energy term costs ~0.33 a step, more than the gait's forward reward
+# (~0.32 a step); noise held for 8 steps lets the motors reach it and stop. Tuned on the
+# EKF estimate, 3e5 steps, seed 0 (README, "Robots on the ground: rolling"): this entry
+# 0.218 m/s and return -16.6 at 3e5 steps; white noise with log_std_init -1 (the
+# earlier entry) needed 1e6 steps for 0.219 m/s; gSDE with log_std_init -1 reached 0.10
+# (every 8 steps) and 0.12 m/s (every 16); white noise with log_std_init -2.5 0.05 m/s.
 TensegGym/IcosahedronRoll-v0:
   n_envs: 8
   n_timesteps: 1000000
@@ -94,7 +103,11 @@ TensegGym/IcosahedronRoll-v0:
   learning_rate: 3.0e-4
   ent_coef: 0.0
   clip_range: 0.2
-  policy_kwargs: {net_arch: {pi: [128, 128], vf: [128, 128]}, log_std_init: -1.0}
+  use_sde: true
+  sde_sample_freq: 8
+  policy_kwargs: {net_arch: {pi: [128, 128], vf: [128, 128]}, log_std_init: -2.0}
+
+# PrismRoll-v0 keeps white noise: not tuned with gSDE yet.
 
 TensegGym/PrismRoll-v0:
   n_envs: 8

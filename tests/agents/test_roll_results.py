@@ -1,0 +1,45 @@
+"""``benchmarks/roll_results.py``: the rolling table over configurations x training seeds,
+trained in pieces (separate invocations) and tabulated by a last run without --train."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+TINY = ["--env", "TensegGym/PrismRoll-v0", "--steps", "64", "--episodes", "2"]
+
+
+def _run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "roll_results.py"), *TINY, *args],
+        cwd=ROOT, check=True, capture_output=True, text=True, timeout=1200,
+    )  # fmt: skip
+
+
+@pytest.mark.slow
+def test_pieces_trained_apart_are_tabulated_together(tmp_path):
+    out = tmp_path / "roll"
+    _run("--train", "--configs", "state", "--seeds", "0", "1", "--out", str(out))
+    _run("--train", "--configs", "readings", "--out", str(out))
+    assert sorted(p.name for p in out.iterdir() if p.is_dir()) == [
+        "readings", "state", "state-seed1",
+    ]  # fmt: skip
+    stamp = (out / "state" / "model.zip").stat().st_mtime_ns
+    _run("--configs", "readings", "state", "--seeds", "0", "1", "--out", str(out))
+    assert (out / "state" / "model.zip").stat().st_mtime_ns == stamp  # not trained again
+    rows = {row["policy"]: row for row in json.loads((out / "results.json").read_text())["rows"]}
+    assert list(rows) == ["scripted gait (true state)", "PPO, raw readings", "PPO, true state"]
+    state = rows["PPO, true state"]
+    assert state["seeds"] == [0, 1] and state["episodes"] == 4
+    # the row's mean is over every episode of both seeds: the mean of the seeds' means
+    assert state["forward_speed_mean"] == pytest.approx(np.mean(state["forward_speed_per_seed"]))
+    assert rows["PPO, raw readings"]["seeds"] == [0]  # seed 1 has no run: skipped
+    done = json.loads((out / "state-seed1" / "config.json").read_text())["steps_done"]
+    assert state["budget"] == f"{done:,} steps, seeds 0, 1"  # one rollout at least
+    assert f"| PPO, true state | {done:,} steps, seeds 0, 1 |" in (out / "results.md").read_text()
