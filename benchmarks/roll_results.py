@@ -3,7 +3,7 @@ against the scripted gait, on TensegGym/IcosahedronRoll-v0.
 
     python benchmarks/roll_results.py [--env TensegGym/IcosahedronRoll-v0] [--steps 1000000]
         [--seeds 0 [1 ...]] [--configs ekf readings state] [--episodes 10] [--out out/roll]
-        [--train]
+        [--train] [--overrides JSON]
 
 With ``--train`` each PPO configuration (``--configs``: ``ekf``, ``readings``,
 ``state``; all by default) is trained for each training seed (``--seeds``) by ``tenseg
@@ -15,6 +15,9 @@ run without ``--train`` tabulates them all. Without ``--train`` the script only
 evaluates the run folders already there (a run stopped with Ctrl-C keeps what it
 learned and says how many steps it did). Every policy, the gait included, meets the
 same ``--episodes`` episodes (reset seeds 1000, 1001, ...: random goal directions).
+``--overrides`` replaces top-level hyperparameters of the file's entry (JSON, e.g.
+``'{"use_sde": false}'``; recorded in each run's config.json): the tuning runs of
+ppo.yaml's comment are ``--train --configs ekf --steps 300000 --overrides ...``.
 Reports, per configuration, the mean forward speed of the centre of mass along the goal
 (m/s) and the return with their spread across all its episodes (of every seed), each
 seed's mean speed, and the training budget. Writes OUT/results.json and OUT/results.md
@@ -61,6 +64,17 @@ def _row(label: str, results: list[dict], budget: str, seeds: list[int] | None) 
     }
 
 
+def _overrides(text: str) -> dict:
+    """``--overrides``: a JSON object (top-level hyperparameters of the entry)."""
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise argparse.ArgumentTypeError(f"not JSON ({exc})") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"must be a JSON object, got {text!r}")
+    return value
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", default="TensegGym/IcosahedronRoll-v0")
@@ -70,6 +84,9 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--out", default="out/roll")
     parser.add_argument("--train", action="store_true", help="train the PPO runs first")
+    parser.add_argument(
+        "--overrides", type=_overrides, default=None, help="JSON object of hyperparameters"
+    )
     args = parser.parse_args()
     try:  # before hours of training
         out = outputs.check_output_folder(args.out, "--out")
@@ -93,7 +110,7 @@ def main() -> None:
             if args.train and not (folder / "model.zip").is_file():
                 try:
                     train(args.env, folder, steps=args.steps, seed=seed, progress_bar=False,
-                          **settings)  # fmt: skip
+                          overrides=args.overrides, **settings)  # fmt: skip
                 except TrainingInterrupted:
                     pass  # kept: evaluated below with the steps it did
             if not (folder / "config.json").is_file():

@@ -26,10 +26,12 @@ def _run(*args: str) -> subprocess.CompletedProcess:
 def test_pieces_trained_apart_are_tabulated_together(tmp_path):
     out = tmp_path / "roll"
     _run("--train", "--configs", "state", "--seeds", "0", "1", "--out", str(out))
-    _run("--train", "--configs", "readings", "--out", str(out))
+    _run("--train", "--configs", "readings", "--overrides", '{"n_epochs": 1}', "--out", str(out))
     assert sorted(p.name for p in out.iterdir() if p.is_dir()) == [
         "readings", "state", "state-seed1",
     ]  # fmt: skip
+    readings = json.loads((out / "readings" / "config.json").read_text())
+    assert readings["overrides"] == {"n_epochs": 1} and readings["hyperparameters"]["n_epochs"] == 1
     stamp = (out / "state" / "model.zip").stat().st_mtime_ns
     _run("--configs", "readings", "state", "--seeds", "0", "1", "--out", str(out))
     assert (out / "state" / "model.zip").stat().st_mtime_ns == stamp  # not trained again
@@ -43,3 +45,17 @@ def test_pieces_trained_apart_are_tabulated_together(tmp_path):
     done = json.loads((out / "state-seed1" / "config.json").read_text())["steps_done"]
     assert state["budget"] == f"{done:,} steps, seeds 0, 1"  # one rollout at least
     assert f"| PPO, true state | {done:,} steps, seeds 0, 1 |" in (out / "results.md").read_text()
+
+
+@pytest.mark.parametrize(
+    ("text", "message"), [("[1]", "must be a JSON object"), ("{use_sde", "not JSON")]
+)
+def test_bad_overrides_are_refused_before_any_work(tmp_path, text, message):
+    run = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "roll_results.py"), "--overrides", text,
+         "--train", "--out", str(tmp_path / "roll")],
+        cwd=ROOT, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert run.returncode == 2
+    assert "--overrides" in run.stderr and message in run.stderr
+    assert not (tmp_path / "roll").exists()
