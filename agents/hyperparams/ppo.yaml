@@ -85,10 +85,11 @@ TensegGym/Icosahedron-v0:
 # rate limit, so white noise on it (any std above ~0.03) keeps every motor running at
 # full rate and the energy term costs ~0.33 a step, more than the gait's forward reward
 # (~0.32 a step); noise held for 8 steps lets the motors reach it and stop. Tuned on the
-# EKF estimate, 3e5 steps, seed 0 (README, "Robots on the ground: rolling"): this entry
-# 0.218 m/s and return -16.6 at 3e5 steps; white noise with log_std_init -1 (the
-# earlier entry) needed 1e6 steps for 0.219 m/s; gSDE with log_std_init -1 reached 0.10
-# (every 8 steps) and 0.12 m/s (every 16); white noise with log_std_init -2.5 0.05 m/s.
+# EKF estimate, 3e5 steps, seed 0, the 10 episodes of benchmarks/roll_results.py
+# (`--train --configs ekf --steps 300000 --overrides JSON`; README, "Robots on the
+# ground: rolling"): this entry 0.218 m/s, return -16.6; white noise with log_std_init
+# -1 (the earlier entry) needed 1e6 steps for 0.219 m/s, -19.4; gSDE with log_std_init
+# -1 0.102 m/s every 8 steps, 0.117 every 16; white noise, log_std_init -2.5: 0.047.
 TensegGym/IcosahedronRoll-v0:
   n_envs: 8
   n_timesteps: 1000000
