@@ -84,8 +84,8 @@ TensegGym/Icosahedron-v0:
 # steps, 0.16 s): the action is a target rest length that the motors slew to at their
 # rate limit, so white noise on it (any std above ~0.03) keeps every motor running at
 # full rate and the energy term costs ~0.35 a step (uniform random actions), more than
-# the gait's forward reward (~0.32 a step); noise held for 8 steps lets the motors reach it and stop. Tuned on the
-# EKF estimate, 3e5 steps, seed 0, the 10 episodes of benchmarks/roll_results.py
+# the gait's forward reward (~0.32 a step); noise held for 8 steps lets the motors
+# reach it and stop. Tuned on the EKF estimate, 3e5 steps, seed 0, the 10 episodes of benchmarks/roll_results.py
 # (`--train --configs ekf --steps 300000 --overrides JSON`; README, "Robots on the
 # ground: rolling"): this entry 0.218 m/s, return -16.6; white noise with log_std_init
 # -1 (the earlier entry) needed 1e6 steps for 0.219 m/s, -19.4; gSDE with log_std_init
