@@ -26,10 +26,13 @@ ROLL_INFO_KEYS = (
 )
 
 
-#: the locomotion envs' default sensor: cable lengths, an IMU on every bar and the end
-#: caps' contact switches as contact-aided pseudo-measurements
-#: (:func:`~tenseg_gym.sensing.suite.imu_contact_suite`)
-DEFAULT_ROLL_SENSOR = "imu+contact"
+#: the locomotion envs' default sensor: the cable lengths. The robot's own suite,
+#: ``"imu+contact"`` (cable lengths, an IMU on every bar and the end caps' contact switches
+#: as contact-aided pseudo-measurements, :func:`~tenseg_gym.sensing.suite.imu_contact_suite`),
+#: is one argument away; it is not the default while no estimator here is consistent on
+#: it (the filters do not know the contact anchors the accelerometers feel: README,
+#: "Sensors and consistency")
+DEFAULT_ROLL_SENSOR = "cable-lengths"
 
 
 @dataclass(frozen=True)
@@ -213,8 +216,9 @@ class TensegrityRollEnv(TensegrityShapeEnv):
     1.684 m bars, 3.5 kg each, 24 actuated cables of 613 N/m pretensioned to 245 N), or
     a 3-bar prism robot (``TensegGym/PrismRoll-v0``). The agent changes the rest lengths
     of the actuated cables to roll it towards a goal direction on the ground, seeing
-    only noisy sensor readings (by default the robot's own: cable lengths, an IMU on
-    every bar and the end caps' contact switches) and the goal. Rolling a
+    only noisy sensor readings (by default the cable lengths; ``sensor="imu+contact"``:
+    the robot's own, cable lengths, an IMU on every bar and the end caps' contact
+    switches) and the goal. Rolling a
     tensegrity is punctuated: shift the centre of mass over an edge of the support
     polygon, tip onto the next face, repeat. Dynamics: the node-distance model of the
     shape envs with gravity and ground contact (each node a sphere of the structure's
@@ -237,7 +241,9 @@ class TensegrityRollEnv(TensegrityShapeEnv):
     (``observation="measurement"``) or the true state (``observation="state"``:
     x = [z, z_dot, r_C, v_C], minimal shape coordinates and the centre of mass, m and
     m/s; the ground makes the pose matter), followed by the goal direction (3,) (a
-    horizontal unit vector (g_x, g_y, 0) in the world frame). The default sensor ``"imu+contact"``
+    horizontal unit vector (g_x, g_y, 0) in the world frame). The default sensor is
+    ``"cable-lengths"`` (p = 24 for SUPERball, 9 for the prism, m, noise std 5 mm). The
+    robot's suite ``sensor="imu+contact"``
     (:func:`~tenseg_gym.sensing.suite.imu_contact_suite`), all read every step:
 
     | readings                  | SUPERball | prism | unit  | noise std      |
@@ -253,7 +259,7 @@ class TensegrityRollEnv(TensegrityShapeEnv):
     ground less its radius, and its two tangential velocities: it rests and does not
     slide), off the ground as dropouts: held in the observation, ``info["sampled"]``
     False (:class:`~tenseg_gym.sensing.contact.ContactSensor`). Noise figures are chosen,
-    not measured. ``sensor="cable-lengths"`` gives v0's observation (p = 24 / 9).
+    not measured.
     With ``estimator=...`` the state part is the estimate; with ``frame="body"`` the
     state and the goal are both turned into the body frame.
 
@@ -303,9 +309,9 @@ class TensegrityRollEnv(TensegrityShapeEnv):
     ## Version History
 
     * v0: initial version (default sensor: cable lengths). Since the robot-sensor
-      update, still v0: the default sensor is ``"imu+contact"`` (cable lengths, an IMU
-      on every bar, contact switches); ``sensor="cable-lengths"`` keeps the original
-      observation, and ``info["sampled"]`` flags which readings are new.
+      update, still v0: ``sensor="imu+contact"`` (cable lengths, an IMU on every bar,
+      contact switches) is offered, and ``info["sampled"]`` flags which readings are
+      new.
     """
 
     task_class = RollTask

@@ -280,7 +280,7 @@ def imu_uwb_suite(noise_std: float | None = None) -> SensorSuite:
 
 
 def imu_contact_suite(noise_std: float | None = None) -> SensorSuite:
-    """``"imu+contact"``, the locomotion envs' default: :func:`imu_suite` (cable lengths,
+    """``"imu+contact"``, a rolling robot's own sensors: :func:`imu_suite` (cable lengths,
     gyroscope and accelerometer on every bar) plus contact-aided pseudo-measurements of
     every end cap (:class:`~tenseg_gym.sensing.contact.ContactSensor`, ``"aided"``: height
     2 mm, tangential velocity 0.02 m/s, no flips), all read every step.

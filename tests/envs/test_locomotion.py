@@ -38,17 +38,17 @@ def test_checkers_pass_with_estimator():
 
 
 def test_observation_ends_with_the_goal_and_the_start_rests_on_the_ground():
-    env = gym.make("TensegGym/IcosahedronRoll-v0")
+    env = gym.make("TensegGym/IcosahedronRoll-v0", sensor="imu+contact")
     obs, info = env.reset(seed=3)
     goal = info["goal_direction"]
     np.testing.assert_array_equal(obs[-3:], goal)
     assert goal[2] == 0 and abs(np.linalg.norm(goal) - 1) < 1e-12
-    # the default suite: 24 cable lengths, 6 bars x (2 gyro + 3 accelerometer), 12 end
+    # the robot's suite: 24 cable lengths, 6 bars x (2 gyro + 3 accelerometer), 12 end
     # caps x (height, v_x, v_y) contact pseudo-measurements; then the goal
     assert obs.shape == (24 + 30 + 36 + 3,)
     # settled on the ground, the three supporting end caps read "in contact": 0.0 each
     contact = slice(24 + 30, 24 + 30 + 36)
-    settling = gym.make("TensegGym/IcosahedronRoll-v0")
+    settling = gym.make("TensegGym/IcosahedronRoll-v0", sensor="imu+contact")
     settling.reset(seed=3)
     for _ in range(5):
         obs_s, *_, info_s = settling.step(np.zeros(24))
@@ -56,7 +56,7 @@ def test_observation_ends_with_the_goal_and_the_start_rests_on_the_ground():
     assert np.count_nonzero(touching) == 3
     np.testing.assert_array_equal(info_s["sampled"][contact], np.repeat(touching, 3))
     np.testing.assert_array_equal(obs_s[contact], 0.0)
-    cables = gym.make("TensegGym/IcosahedronRoll-v0", sensor="cable-lengths")
+    cables = gym.make("TensegGym/IcosahedronRoll-v0")  # the default: cable lengths
     assert cables.reset(seed=3)[0].shape == (24 + 3,)
     # different seeds sample different goals; goal_direction fixes it
     assert not np.array_equal(

@@ -93,8 +93,10 @@ def test_vector_estimator_on_an_accelerometer_suite_equals_the_wrapper(estimator
     assert dropouts == 0 and resets > 0
 
 
-def test_vector_estimator_on_the_roll_envs_default_suite_equals_the_wrapper():
-    dropouts, resets = _compare("TensegGym/PrismRoll-v0", 2, 8, 5, estimator="ekf")
+def test_vector_estimator_on_the_roll_envs_imu_contact_suite_equals_the_wrapper():
+    dropouts, resets = _compare(
+        "TensegGym/PrismRoll-v0", 2, 8, 5, sensor="imu+contact", estimator="ekf"
+    )
     assert dropouts > 0 and resets > 0  # contact pseudo-measurements of free end caps
 
 

@@ -100,13 +100,13 @@ def test_no_spurious_information_along_the_rotation(structure):
 
 
 def _roll_shape_anees(env_id: str, estimator: str, episodes: int, steps: int):
-    """As :func:`_shape_anees` on a locomotion env with its default suite (imu+contact);
+    """As :func:`_shape_anees` on a locomotion env with the robot's suite (imu+contact);
     an episode whose filter fails (a ValueError from its covariance checks) counts as
     outside the band from that step on (NaN)."""
     values = np.full((episodes, steps), np.nan)
     dof = 0
     for seed in range(episodes):
-        env = gym.make(env_id, estimator=estimator)
+        env = gym.make(env_id, sensor="imu+contact", estimator=estimator)
         system = env.unwrapped.control_view().system
         env.reset(seed=seed)
         action = np.zeros(env.action_space.shape)
@@ -134,7 +134,7 @@ def _roll_shape_anees(env_id: str, estimator: str, episodes: int, steps: int):
     "and consistency'): the estimator does not know the contact anchors, whose stiff "
     "tangential springs (1e5 N/m) the accelerometers feel",
 )
-def test_roll_envs_ekf_is_consistent_in_shape_with_the_default_suite(env_id, dof):
+def test_roll_envs_ekf_is_consistent_in_shape_with_the_robot_suite(env_id, dof):
     anees, measured_dof = _roll_shape_anees(env_id, "ekf", 20, 100)
     assert measured_dof == dof  # 2 (3 n - 6)
     assert _inside(anees, dof, 20) >= 0.8

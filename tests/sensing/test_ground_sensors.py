@@ -239,12 +239,12 @@ def test_contact_sensor_needs_a_ground_and_known_nodes():
         ContactSensor(nodes=[6]).dim(model)
 
 
-def test_roll_env_default_suite_and_the_cable_lengths_option():
-    env = gym.make("TensegGym/PrismRoll-v0")
+def test_roll_env_robot_suite_and_the_cable_lengths_default():
+    env = gym.make("TensegGym/PrismRoll-v0", sensor="imu+contact")
     sensor = env.unwrapped.task.sensor
     kinds = [type(s).__name__ for s in sensor.sensors]
     assert kinds == ["CableLengthSensor", "Gyroscope", "Accelerometer", "ContactSensor"]
-    plain = gym.make("TensegGym/PrismRoll-v0", sensor="cable-lengths")
+    plain = gym.make("TensegGym/PrismRoll-v0")
     assert plain.observation_space.shape == (9 + 3,)
     # the env reads its accelerometers with the physics' own contact state: settled, the
     # supporting end caps' specific force is g up (a fresh state would see no friction)
