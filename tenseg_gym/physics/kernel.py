@@ -119,29 +119,26 @@ class ContactLaw(NamedTuple):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _member_force(dl, dv, mu, rho, gamma, one_sided, axial, out):
-    """Force on the j end of one member into ``out`` (dim,); returns False when slack."""
-    dim = dl.shape[0]
-    length2 = 0.0
-    for a in range(dim):
-        length2 += dl[a] * dl[a]
-    length = np.sqrt(length2)
+def _member_force(dx, dy, dz, vx, vy, vz, mu, rho, gamma, cable, axial):
+    """(f_x, f_y, f_z) N, the force on the j end of one member (the member law, its one
+    implementation): member vector (dx, dy, dz) m, its rate (vx, vy, vz) m/s (dz = vz = 0
+    in 2-D), stiffness mu N/m, rest length rho m, damping gamma N s/m; zero when a cable
+    (``cable``) is slack or the nodes coincide (no direction). Scalars, so that the lane
+    loops that call it run in SIMD registers."""
+    length = np.sqrt(dx * dx + dy * dy + dz * dz)
     stretch = length - rho
-    if (one_sided and stretch <= 0.0) or length == 0.0:
-        for a in range(dim):
-            out[a] = 0.0
-        return False
-    rate = 0.0
-    for a in range(dim):
-        rate += dl[a] * dv[a]
-    rate /= length
-    for a in range(dim):
-        u = dl[a] / length
-        if axial:
-            out[a] = -mu * stretch * u - gamma * rate * u
-        else:
-            out[a] = -mu * stretch * u - gamma * dv[a]
-    return True
+    inv = 1.0 / length
+    ux, uy, uz = dx * inv, dy * inv, dz * inv
+    if axial:
+        scale = -mu * stretch - gamma * (ux * vx + uy * vy + uz * vz)
+        fx, fy, fz = scale * ux, scale * uy, scale * uz
+    else:
+        spring = -mu * stretch
+        fx = spring * ux - gamma * vx
+        fy = spring * uy - gamma * vy
+        fz = spring * uz - gamma * vz
+    slack = (cable & (stretch <= 0.0)) | (length == 0.0)
+    return (0.0 if slack else fx), (0.0 if slack else fy), (0.0 if slack else fz)
 
 
 @njit(cache=True, error_model="numpy")
@@ -155,11 +152,18 @@ def member_forces(
     """
     m, dim = delta.shape
     out = np.zeros((m, dim))
+    three = dim == 3
     for k in range(m):
-        _member_force(
-            delta[k], delta_dot[k], law.stiffness[k], rest[k], law.damping[k],
-            law.one_sided[k], law.axial, out[k],
+        dz = delta[k, 2] if three else 0.0
+        vz = delta_dot[k, 2] if three else 0.0
+        fx, fy, fz = _member_force(
+            delta[k, 0], delta[k, 1], dz, delta_dot[k, 0], delta_dot[k, 1], vz,
+            law.stiffness[k], rest[k], law.damping[k], law.one_sided[k], law.axial,
         )  # fmt: skip
+        out[k, 0] = fx
+        out[k, 1] = fy
+        if three:
+            out[k, 2] = fz
     return out
 
 
@@ -168,10 +172,10 @@ def _node_forces_lanes(r, v, law, rest, out):
     """Net elastic node forces D^T f of L systems side by side, into ``out`` (n, dim, L)
     N, overwriting it: r, v, out (n, dim, L) (copy b in lane b), rest (m, L).
 
-    The same law as :func:`_member_force`, written out with scalars (this is the hot
-    loop of every simulation) and the copies innermost, so that the lane loop runs in
-    SIMD registers: a slack member's force is computed and then replaced by zero (adding
-    +0.0 leaves every sum's bits as skipping it would).
+    The member law is :func:`_member_force` (scalars, inlined); this is the hot loop of
+    every simulation, with the copies innermost so that the lane loop runs in SIMD
+    registers: a slack member's force is computed and then replaced by zero (adding +0.0
+    leaves every sum's bits as skipping it would).
     """
     pi, pj = law.pi, law.pj
     stiffness, damping = law.stiffness, law.damping
@@ -194,26 +198,15 @@ def _node_forces_lanes(r, v, law, rest, out):
             dx = r[j, 0, b] - r[i, 0, b]
             dy = r[j, 1, b] - r[i, 1, b]
             dz = r[j, a2, b] - r[i, a2, b] if three else 0.0
-            length = np.sqrt(dx * dx + dy * dy + dz * dz)
-            stretch = length - rest[k, b]
             vx = v[j, 0, b] - v[i, 0, b]
             vy = v[j, 1, b] - v[i, 1, b]
             vz = v[j, a2, b] - v[i, a2, b] if three else 0.0
-            inv = 1.0 / length
-            ux, uy, uz = dx * inv, dy * inv, dz * inv
-            if axial:
-                scale = -mu * stretch - gamma * (ux * vx + uy * vy + uz * vz)
-                fx, fy, fz = scale * ux, scale * uy, scale * uz
-            else:
-                spring = -mu * stretch
-                fx = spring * ux - gamma * vx
-                fy = spring * uy - gamma * vy
-                fz = spring * uz - gamma * vz
-            # slack, or coincident nodes (no direction): no force
-            slack = (cable & (stretch <= 0.0)) | (length == 0.0)
-            force[0, b] = 0.0 if slack else fx
-            force[1, b] = 0.0 if slack else fy
-            force[2, b] = 0.0 if slack else fz
+            fx, fy, fz = _member_force(
+                dx, dy, dz, vx, vy, vz, mu, rest[k, b], gamma, cable, axial
+            )  # fmt: skip
+            force[0, b] = fx
+            force[1, b] = fy
+            force[2, b] = fz
         for a in range(dim):  # f on node j, -f on node i
             fa = force[a]
             oj = out[j, a]
