@@ -164,41 +164,23 @@ def _nonlinear(system: Any, dt: float | None) -> NonlinearSystem:
     return as_nonlinear(system, dt) if isinstance(system, LinearSystem) else system
 
 
-def _make_ekf(
-    system: Any,
-    *,
-    dt: float | None = None,
-    x0: ArrayLike | None = None,
-    P0: ArrayLike | None = None,
-    measurement_bound: ArrayLike | None = None,
-) -> Estimator:
-    bound = _bound(system, measurement_bound)
-    return EKF(_nonlinear(system, dt), x0=x0, P0=P0, measurement_bound=bound)
+def _extended_kalman_factory(cls: type) -> Factory:
+    """The factory of an EKF-family filter ``cls(system, x0=, P0=, measurement_bound=)``
+    (EKF, QuotientEKF, SecondOrderQuotientEKF): a LinearSystem is wrapped with
+    :func:`as_nonlinear` (``dt``), the bound defaults to the system's."""
 
+    def make(
+        system: Any,
+        *,
+        dt: float | None = None,
+        x0: ArrayLike | None = None,
+        P0: ArrayLike | None = None,
+        measurement_bound: ArrayLike | None = None,
+    ) -> Estimator:
+        bound = _bound(system, measurement_bound)
+        return cls(_nonlinear(system, dt), x0=x0, P0=P0, measurement_bound=bound)
 
-def _make_quotient_ekf(
-    system: Any,
-    *,
-    dt: float | None = None,
-    x0: ArrayLike | None = None,
-    P0: ArrayLike | None = None,
-    measurement_bound: ArrayLike | None = None,
-) -> Estimator:
-    bound = _bound(system, measurement_bound)
-    return QuotientEKF(_nonlinear(system, dt), x0=x0, P0=P0, measurement_bound=bound)
-
-
-def _make_second_order_quotient_ekf(
-    system: Any,
-    *,
-    dt: float | None = None,
-    x0: ArrayLike | None = None,
-    P0: ArrayLike | None = None,
-    measurement_bound: ArrayLike | None = None,
-) -> Estimator:
-    bound = _bound(system, measurement_bound)
-    system = _nonlinear(system, dt)
-    return SecondOrderQuotientEKF(system, x0=x0, P0=P0, measurement_bound=bound)
+    return make
 
 
 def _make_ukf(
@@ -220,7 +202,7 @@ def _make_ukf(
 
 register_estimator("luenberger", _make_luenberger)
 register_estimator("kalman", _make_kalman)
-register_estimator("ekf", _make_ekf)
-register_estimator("quotient-ekf", _make_quotient_ekf)
-register_estimator("quotient-ekf-2", _make_second_order_quotient_ekf)
+register_estimator("ekf", _extended_kalman_factory(EKF))
+register_estimator("quotient-ekf", _extended_kalman_factory(QuotientEKF))
+register_estimator("quotient-ekf-2", _extended_kalman_factory(SecondOrderQuotientEKF))
 register_estimator("ukf", _make_ukf)
