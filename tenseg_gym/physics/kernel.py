@@ -944,6 +944,31 @@ def step_n(
         step(r, v, dt, method, law, rest, inv_mass, external, gravity, contact, cstate, work)
 
 
+@njit(cache=True, inline="always", error_model="numpy")
+def _member_tangent_one_lane(k, i, j, dim, cols, dr, dv, jd, jvel, wi, wj, ddr, ddv, force, out):
+    """Member k's part of :func:`_tangent_forcing` for one lane (L = 1): the lane loop's
+    arithmetic, element by element in the same order, with the columns innermost."""
+    for e in range(dim):
+        for c in range(cols):
+            ddr[e, c, 0] = dr[j * dim + e, c, 0] - dr[i * dim + e, c, 0]
+            ddv[e, c, 0] = dv[j * dim + e, c, 0] - dv[i * dim + e, c, 0]
+    for a in range(dim):
+        for c in range(cols):
+            force[a, c, 0] = 0.0
+        for e in range(dim):
+            jde = jd[k, a, e, 0]
+            jve = jvel[k, a, e, 0]
+            for c in range(cols):
+                force[a, c, 0] += jde * ddr[e, c, 0] + jve * ddv[e, c, 0]
+    for a in range(dim):
+        row_i = i * dim + a
+        row_j = j * dim + a
+        for c in range(cols):
+            out[row_j, c, 0] += wj * force[a, c, 0]
+        for c in range(cols):
+            out[row_i, c, 0] -= wi * force[a, c, 0]
+
+
 @njit(cache=True, error_model="numpy")
 def _tangent_forcing(r, v, dr, dv, n_param, law, rest, inv_mass, actuated, scratch, out):
     """out (n*dim, c, L) = da/dr dr + da/dv dv (+ da/du on the control columns), member by
@@ -981,6 +1006,15 @@ def _tangent_forcing(r, v, dr, dv, n_param, law, rest, inv_mass, actuated, scrat
             continue
         i = pi[k]
         j = pj[k]
+        wi = inv_mass[i]
+        wj = inv_mass[j]
+        if lanes == 1:
+            # one system (the single EKF): the same arithmetic element by element, with
+            # the columns innermost (a lane loop of one would stop the compiler from
+            # vectorising)
+            _member_tangent_one_lane(k, i, j, dim, cols, dr, dv, jd, jvel, wi, wj, ddr, ddv,
+                                     force, out)  # fmt: skip
+            continue
         for e in range(dim):
             for c in range(cols):
                 for b in range(lanes):
@@ -996,8 +1030,6 @@ def _tangent_forcing(r, v, dr, dv, n_param, law, rest, inv_mass, actuated, scrat
                         force[a, c, b] += (
                             jd[k, a, e, b] * ddr[e, c, b] + jvel[k, a, e, b] * ddv[e, c, b]
                         )
-        wi = inv_mass[i]
-        wj = inv_mass[j]
         for a in range(dim):
             row_i = i * dim + a
             row_j = j * dim + a

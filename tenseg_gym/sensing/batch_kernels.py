@@ -15,27 +15,34 @@ from numba import njit, prange
 
 from ..physics.kernel import LANES, lengths_and_jacobian, sampled_steps_jacobians_lanes
 
-#: numbers in one lane group's tangents (n*dim x d per lane) the batched EKF step aims
-#: for: groups of estimates small enough to stay in cache
-GROUP_TANGENTS = 4096
+#: numbers in one lane group's tangents (n*dim x d per lane) the batched EKF step allows:
+#: groups wide enough for the lane loops to vectorise, yet bounded in memory (4096 left
+#: the 66-state icosahedron one lane a group, where the lane loops do not vectorise: 6.2 ms
+#: per estimate-step against 1.0 ms for 8 estimates in one group with this bound, timed
+#: side by side under load on this project's 2-core machine). The groups are also
+#: capped so that every thread gets one.
+GROUP_TANGENTS = 65536
 
 
 @njit(cache=True, parallel=True)
 def sampled_steps_and_jacobians(
     X, U, rv_from_x, x_from_rv, n_steps, dt, method, law, rest, inv_mass, external, gravity,
-    contact, cstate, anchors_follow, actuated, n, dim,
+    contact, cstate, anchors_follow, actuated, n, dim, threads,
 ):  # fmt: skip
     """(x_next (B, d), F (B, d, d), bad (B,)) of X (B, d), U (B, k): row b as
     ``sampled_step_jacobian`` (bad[b] its return value: -1, or the first control that
     leaves a rest length <= 0). The estimates run in lane groups side by side
     (``kernel.sampled_steps_jacobians_lanes``, each lane the arithmetic of a lone one),
     the groups spread over threads. ``cstate`` (n, dim + 1), the held contact state, is
-    shared and only read (each step runs on a copy)."""
+    shared and only read (each step runs on a copy). ``threads``: the thread count the
+    groups are spread over (numba's; a group per thread at least, when the batch allows:
+    the grouping changes no bits)."""
     batch, d = X.shape
     x_next = np.empty((batch, d))
     F = np.empty((batch, d, d))
     bad = np.empty(batch, dtype=np.int64)
-    lanes = max(1, min(LANES, GROUP_TANGENTS // max(1, n * dim * d)))
+    per_thread = (batch + threads - 1) // max(1, threads)
+    lanes = max(1, min(LANES, GROUP_TANGENTS // max(1, n * dim * d), per_thread))
     for g in prange((batch + lanes - 1) // lanes):
         start = g * lanes
         stop = min(batch, start + lanes)

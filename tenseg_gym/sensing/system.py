@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import numbers
 
+import numba
 import numpy as np
 import scipy.linalg
 from numba import njit
@@ -636,7 +637,7 @@ class TensegritySystem:
             X, U, self._rv_from_x, self._x_from_rv, self.substeps, self.physics_dt,
             self.method, model.law, model.rest_length, model.inv_mass, model.external_forces,
             model.gravity, model.contact, self._held_contact_state(), self.contact_state is None,
-            model.actuated, model.n_nodes, model.dim,
+            model.actuated, model.n_nodes, model.dim, numba.get_num_threads(),
         )  # fmt: skip
         for b in np.flatnonzero(bad >= 0):
             try:
