@@ -8,7 +8,11 @@ One small interface for ``tenseg bench`` and the agents' sweeps::
 
 ``function`` must be a module-level function (it is pickled by reference) and every
 item and result picklable. The results do not depend on the backend: each job is
-computed from its item alone (seeds travel in the items).
+computed from its item alone (seeds travel in the items), and with one BLAS thread
+(:func:`run_job`, threadpoolctl): OpenBLAS's threaded kernels round differently from its
+serial ones, and a Ray worker gets one thread where this process would take every core,
+so without the limit the same job gave other last digits under Ray (seen on a 2-core
+AMD EPYC).
 
 * ``"local"``: ``jobs == 1`` runs in this process, in order; ``jobs > 1`` a
   ``multiprocessing.Pool`` whose workers ignore SIGINT (Ctrl-C is the caller's).
@@ -71,6 +75,14 @@ class Backend(ABC):
         self.close()
 
 
+def run_job(function: Callable[[Any], Any], item: Any) -> Any:
+    """``function(item)`` with BLAS limited to one thread (every backend runs jobs so)."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        return function(item)
+
+
 class SerialBackend(Backend):
     """Every job in this process, in input order."""
 
@@ -78,7 +90,7 @@ class SerialBackend(Backend):
 
     def imap_unordered(self, function, items):
         for index, item in enumerate(items):
-            yield index, function(item)
+            yield index, run_job(function, item)
 
     def close(self) -> None:
         pass  # nothing runs outside the caller's loop
@@ -91,12 +103,12 @@ def _ignore_sigint() -> None:
 
 def _indexed(job: tuple[Callable[[Any], Any], int, Any]) -> tuple[int, Any]:
     function, index, item = job
-    return index, function(item)
+    return index, run_job(function, item)
 
 
 def _call(function: Callable[[Any], Any], item: Any) -> Any:
     """One Ray task: ``function(item)`` (any picklable callable, builtins too)."""
-    return function(item)
+    return run_job(function, item)
 
 
 class PoolBackend(Backend):
