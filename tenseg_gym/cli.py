@@ -332,16 +332,18 @@ def _add_agents(commands) -> None:
     )
     train.add_argument(
         "--frame",
-        choices=["world", "body"],
+        choices=["world", "body", "goal"],
         default=None,
-        help="frame of a state observation or estimate (default: the file's env_kwargs, "
-        "else body for a state or an estimate and world for readings)",
+        help="frame of a state observation or estimate (goal: locomotion envs, below the "
+        "centre of mass with x along the goal; default: the file's env_kwargs, else body "
+        "for a state or an estimate (goal on the locomotion envs) and world for readings)",
     )
     train.add_argument(
         "--steps",
         type=_positive_int,
         default=None,
-        help="environment steps to train (default: the file's n_timesteps)",
+        help="agent steps to train (decisions; env steps with an action hold in the "
+        "file's env_wrapper: steps x hold) (default: the file's n_timesteps)",
     )
     train.add_argument("--seed", type=_nonnegative_int, default=0, help="random seed")
     train.add_argument("--out", required=True, help="output folder (must be empty or new)")

@@ -31,6 +31,7 @@ _LAZY = {
     "ShapeTask": "task",
     "EstimatorWrapper": "wrappers",
     "BodyFrameObservation": "wrappers",
+    "GoalFrameObservation": "wrappers",
 }
 
 __all__ = ["ENV_IDS", "MAX_EPISODE_STEPS", "ROLL_ENV_IDS", "register_envs", *_LAZY]

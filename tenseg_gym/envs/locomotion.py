@@ -261,7 +261,10 @@ class TensegrityRollEnv(TensegrityShapeEnv):
     False (:class:`~tenseg_gym.sensing.contact.ContactSensor`). Noise figures are chosen,
     not measured.
     With ``estimator=...`` the state part is the estimate; with ``frame="body"`` the
-    state and the goal are both turned into the body frame.
+    state and the goal are both turned into the body frame; with ``frame="goal"``
+    (:class:`~tenseg_gym.envs.wrappers.GoalFrameObservation`) the state is seen from the
+    ground point below the centre of mass, z up, x along the goal, and the goal entries
+    are (1, 0, 0).
 
     ## Rewards
 
@@ -311,7 +314,8 @@ class TensegrityRollEnv(TensegrityShapeEnv):
     * v0: initial version (default sensor: cable lengths). Since the robot-sensor
       update, still v0: ``sensor="imu+contact"`` (cable lengths, an IMU on every bar,
       contact switches) is offered, and ``info["sampled"]`` flags which readings are
-      new.
+      new. Later, still v0: ``frame="goal"`` is offered (the default stays the world
+      frame; dynamics and reward unchanged).
     """
 
     task_class = RollTask

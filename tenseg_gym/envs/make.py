@@ -9,7 +9,7 @@ import gymnasium as gym
 from .locomotion import TensegrityRollEnv
 from .shape_control import TensegrityShapeEnv
 from .vector_estimation import FRAMES
-from .wrappers import BodyFrameObservation, EstimatorWrapper
+from .wrappers import BodyFrameObservation, EstimatorWrapper, GoalFrameObservation
 
 
 def make_shape_env(
@@ -22,7 +22,9 @@ def make_shape_env(
     """Entry point of the registered IDs: the env, wrapped in an
     :class:`~tenseg_gym.envs.wrappers.EstimatorWrapper` when ``estimator`` is given, then in a
     :class:`~tenseg_gym.envs.wrappers.BodyFrameObservation` when ``frame="body"`` (a state
-    observation, true or estimated, in the equilibrium-aligned frame)."""
+    observation, true or estimated, in the equilibrium-aligned frame), or in a
+    :class:`~tenseg_gym.envs.wrappers.GoalFrameObservation` when ``frame="goal"``
+    (locomotion envs: below the centre of mass, x along the goal)."""
     return _wrapped(
         TensegrityShapeEnv, estimator, include_covariance, estimator_options, frame, kwargs
     )
@@ -60,4 +62,6 @@ def _wrapped(
         env = EstimatorWrapper(
             env, estimator, include_covariance=include_covariance, **(estimator_options or {})
         )
+    if frame == "goal":
+        return GoalFrameObservation(env)
     return BodyFrameObservation(env) if frame == "body" else env

@@ -15,7 +15,12 @@ from ..sensing.frames import body_frame_rotation
 from ..sensing.sensors import Sensor
 from .rendering import StructureRenderer
 from .task import OBSERVATION_BOUND, ControlView, CostWeights, ShapeTask
-from .vector_estimation import VectorEstimation, body_frame_states, check_observation_options
+from .vector_estimation import (
+    VectorEstimation,
+    body_frame_states,
+    check_observation_options,
+    goal_frame_states,
+)
 
 OBSERVATIONS = ("measurement", "state")
 
@@ -344,7 +349,9 @@ class TensegrityShapeVectorEnv(VectorEnv):
     copies' filters advance in compiled batch calls (``estimators.batch``; the UKF runs
     one filter per copy) and each copy's estimate equals that of a single env with the
     :class:`~tenseg_gym.envs.wrappers.EstimatorWrapper`; ``frame="body"`` rotates state
-    observations as :class:`~tenseg_gym.envs.wrappers.BodyFrameObservation` does.
+    observations as :class:`~tenseg_gym.envs.wrappers.BodyFrameObservation` does, and
+    ``frame="goal"`` (locomotion envs) as
+    :class:`~tenseg_gym.envs.wrappers.GoalFrameObservation` does.
     A sensor suite reads as in the single env (same Philox key and step counter: held
     readings in the observation and ``info["measurement"]``, ``info["sampled"]`` False for
     them); on a sensor that reads the held control (an accelerometer: ``"imu"``,
@@ -409,7 +416,12 @@ class TensegrityShapeVectorEnv(VectorEnv):
         self.max_episode_steps = max_episode_steps
         self.render_mode = render_mode
         self.frame = frame
-        self._view = self.task.control_view() if estimator or frame == "body" else None
+        if frame == "goal" and self.task.n_features != 3:
+            raise ValueError(
+                "frame='goal' needs a locomotion env (a goal direction in the observation: "
+                "TensegGym/IcosahedronRoll-v0, PrismRoll-v0)"
+            )
+        self._view = self.task.control_view() if estimator or frame != "world" else None
         self.estimation: VectorEstimation | None = None
         if estimator is not None:
             self.estimation = VectorEstimation(
@@ -613,6 +625,9 @@ class TensegrityShapeVectorEnv(VectorEnv):
                     for x, f in zip(obs, features, strict=True)
                 ])  # fmt: skip
             obs = body_frame_states(self._view, obs)
+        elif self.frame == "goal":  # as GoalFrameObservation
+            obs = goal_frame_states(self._view, obs, features)
+            features = np.broadcast_to([1.0, 0.0, 0.0], features.shape)
         obs = np.concatenate([obs, features], axis=1)
         mask = np.ones(self.num_envs, dtype=bool)
         info.update({f"_{key}": mask.copy() for key in list(info)})

@@ -1,6 +1,7 @@
 """The estimator and the frame of a native vector env: what
-:class:`~tenseg_gym.envs.wrappers.EstimatorWrapper` and
-:class:`~tenseg_gym.envs.wrappers.BodyFrameObservation` do for one env, for all copies
+:class:`~tenseg_gym.envs.wrappers.EstimatorWrapper`,
+:class:`~tenseg_gym.envs.wrappers.BodyFrameObservation` and
+:class:`~tenseg_gym.envs.wrappers.GoalFrameObservation` do for one env, for all copies
 at once (``estimators.batch``: the copies' filters advance in compiled batch calls)."""
 
 from __future__ import annotations
@@ -13,10 +14,10 @@ from estimators import Estimator
 from estimators.batch import BatchFilter, batch_filter
 
 from ..sensing.estimation import build_estimator
-from ..sensing.frames import body_frame_state
+from ..sensing.frames import body_frame_state, goal_frame_state
 from .task import ControlView
 
-FRAMES = ("world", "body")
+FRAMES = ("world", "body", "goal")
 
 
 def check_observation_options(
@@ -38,6 +39,11 @@ def check_observation_options(
                 "frame='body' rotates a state: use observation='state' or an estimator "
                 "(raw readings have no frame)"
             )
+        if frame == "goal" and observation != "state":
+            raise ValueError(
+                "frame='goal' turns a state: use observation='state' or an estimator "
+                "(raw readings have no frame)"
+            )
         return
     if isinstance(estimator, Estimator):
         raise TypeError(
@@ -50,6 +56,8 @@ def check_observation_options(
         raise ValueError("an estimator needs observation='measurement'")
     if frame == "body" and include_covariance:
         raise ValueError("frame='body' does not rotate covariances: drop include_covariance")
+    if frame == "goal" and include_covariance:
+        raise ValueError("frame='goal' does not turn covariances: drop include_covariance")
 
 
 class VectorEstimation:
@@ -111,6 +119,12 @@ class VectorEstimation:
             diag = np.zeros_like(x) if P is None else np.diagonal(P, axis1=1, axis2=2)
             obs = np.concatenate([obs, diag], axis=1)
         return obs, x, P
+
+
+def goal_frame_states(view: ControlView, X: np.ndarray, goals: np.ndarray) -> np.ndarray:
+    """Each row of X (num, dim_x) in the goal frame of the same row of ``goals`` (num, 3),
+    as ``GoalFrameObservation`` gives one (:func:`tenseg_gym.sensing.frames.goal_frame_state`)."""
+    return np.array([goal_frame_state(view.system, x, g) for x, g in zip(X, goals, strict=True)])
 
 
 def body_frame_states(view: ControlView, X: np.ndarray) -> np.ndarray:

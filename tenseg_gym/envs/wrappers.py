@@ -12,7 +12,7 @@ from gymnasium import spaces
 from estimators import Estimator
 
 from ..sensing.estimation import build_estimator
-from ..sensing.frames import body_frame_rotation, body_frame_state
+from ..sensing.frames import body_frame_rotation, body_frame_state, goal_frame_state
 from .shape_control import TensegrityShapeEnv
 from .task import OBSERVATION_BOUND
 
@@ -172,6 +172,39 @@ class BodyFrameObservation(gym.ObservationWrapper):
         rotation = body_frame_rotation(self.system, x, self.r_eq)
         features = self.task.rotate_features(observation[dim_x:], rotation)
         return np.concatenate([body_frame_state(self.system, x, self.r_eq), features])
+
+
+class GoalFrameObservation(gym.ObservationWrapper):
+    """Give a locomotion env's state observation (the true state, or an
+    :class:`EstimatorWrapper`'s estimate) in the goal frame: origin on the ground below
+    the centre of mass, z up, x along the goal direction
+    (:func:`tenseg_gym.sensing.frames.goal_frame_state`); the goal entries become
+    (1, 0, 0). The observation space is unchanged ((dim_x + 3,) float64). The rolling task
+    looks the same from every heading and place, so a policy sees one task instead of
+    one per goal. ``info`` is left as is (world frame).
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        base = env.unwrapped
+        if not isinstance(base, TensegrityShapeEnv) or base.task.n_features != 3:
+            raise ValueError(
+                "frame='goal' needs a locomotion env (a goal direction in the observation: "
+                "TensegGym/IcosahedronRoll-v0, PrismRoll-v0)"
+            )
+        if not estimates_state(env):
+            raise ValueError(
+                "frame='goal' turns a state: use observation='state' or an estimator "
+                "(raw readings have no frame)"
+            )
+        if any(getattr(e, "include_covariance", False) for e in wrapper_chain(env)):
+            raise ValueError("frame='goal' does not turn covariances: drop include_covariance")
+        self.system = base.control_view().system
+
+    def observation(self, observation: np.ndarray) -> np.ndarray:
+        dim_x = self.system.dim_x
+        x, goal = observation[:dim_x], observation[dim_x:]
+        return np.concatenate([goal_frame_state(self.system, x, goal), [1.0, 0.0, 0.0]])
 
 
 def wrapper_chain(env: gym.Env):

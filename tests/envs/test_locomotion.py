@@ -179,6 +179,72 @@ def test_body_frame_turns_the_goal_with_the_state():
     assert abs(np.linalg.norm(obs[-3:]) - 1) < 1e-12
 
 
+def test_goal_frame_puts_the_robot_at_the_origin_facing_the_goal():
+    """frame="goal": the centre of mass above the origin, its velocity's goal component
+    along x, the goal (1, 0, 0); the same state turned about z and moved, with its goal
+    turned, gives the same observation."""
+    from tenseg_gym.sensing.frames import goal_frame_state
+
+    env = gym.make("TensegGym/IcosahedronRoll-v0", observation="state", frame="goal")
+    world = gym.make("TensegGym/IcosahedronRoll-v0", observation="state")
+    obs, _ = env.reset(seed=4)
+    wobs, _ = world.reset(seed=4)
+    system = world.unwrapped.control_view().system
+    x, goal = wobs[:-3], wobs[-3:]
+    np.testing.assert_array_equal(obs[-3:], [1.0, 0.0, 0.0])
+    r, v = system.positions(obs[:-3])
+    r_w, v_w = system.positions(x)
+    com, com_w = r.mean(axis=0), r_w.mean(axis=0)  # equal node masses
+    np.testing.assert_allclose(com, [0.0, 0.0, com_w[2]], atol=1e-12)
+    assert v.mean(axis=0)[0] == pytest.approx(v_w.mean(axis=0) @ goal, abs=1e-12)
+    c, s = np.cos(1.1), np.sin(1.1)
+    turn = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    moved = system.state(r_w @ turn.T + [3.0, -2.0, 0.0], v_w @ turn.T)
+    np.testing.assert_allclose(goal_frame_state(system, moved, turn @ goal), obs[:-3], atol=1e-12)
+    with pytest.raises(ValueError, match="locomotion env"):
+        gym.make("TensegGym/X-v0", observation="state", frame="goal")
+    with pytest.raises(ValueError, match="horizontal unit vector"):
+        goal_frame_state(system, x, np.array([0.6, 0.0, 0.8]))
+    with pytest.raises(ValueError, match="horizontal unit vector"):
+        goal_frame_state(system, x, np.array([2.0, 0.0, 0.0]))
+    planar = gym.make("TensegGym/X-v0", observation="state").unwrapped.control_view()
+    with pytest.raises(ValueError, match="3D structures"):
+        goal_frame_state(planar.system, planar.x_eq, goal)
+    with pytest.raises(ValueError, match="include_covariance"):
+        gym.make("TensegGym/IcosahedronRoll-v0", estimator="ekf", include_covariance=True,
+                 frame="goal")  # fmt: skip
+    with pytest.raises(ValueError, match="include_covariance"):
+        gym.make_vec(
+            "TensegGym/PrismRoll-v0", 2, vectorization_mode="vector_entry_point",
+            estimator="ekf", include_covariance=True, frame="goal",
+        )  # fmt: skip
+    with pytest.raises(ValueError, match="turns a state"):
+        gym.make("TensegGym/IcosahedronRoll-v0", frame="goal")
+    with pytest.raises(ValueError, match="locomotion env"):
+        gym.make_vec(
+            "TensegGym/X-v0", 2, vectorization_mode="vector_entry_point",
+            observation="state", frame="goal",
+        )  # fmt: skip
+
+
+def test_vector_env_in_the_goal_frame_equals_single_envs():
+    kwargs = {"estimator": "ekf", "frame": "goal", "max_episode_steps": 8}
+    envs = gym.make_vec(
+        "TensegGym/PrismRoll-v0", 2, vectorization_mode="vector_entry_point", **kwargs
+    )
+    singles = [gym.make("TensegGym/PrismRoll-v0", **kwargs) for _ in range(2)]
+    obs, _ = envs.reset(seed=6)
+    np.testing.assert_array_equal(obs, [env.reset(seed=6 + i)[0] for i, env in enumerate(singles)])
+    rng = np.random.default_rng(3)
+    for _ in range(8):  # to the time limit (the vector env resets after it)
+        actions = rng.uniform(-1, 1, (2, 9)).astype(np.float32)
+        obs, rewards, *_ = envs.step(actions)
+        for i, env in enumerate(singles):
+            o, r, *_ = env.step(actions[i])
+            np.testing.assert_array_equal(obs[i], o)
+            assert rewards[i] == r
+
+
 def test_rendering_shows_ground_contacts_and_goal():
     env = gym.make("TensegGym/PrismRoll-v0", render_mode="rgb_array", goal_direction=(1, 0))
     env.reset(seed=0)
@@ -205,6 +271,8 @@ def test_gait_refuses_what_it_cannot_plan_on():
         RollGait(gym.make("TensegGym/IcosahedronRoll-v0"))
     with pytest.raises(ValueError, match="world"):
         RollGait(gym.make("TensegGym/IcosahedronRoll-v0", observation="state", frame="body"))
+    with pytest.raises(ValueError, match="world"):
+        RollGait(gym.make("TensegGym/IcosahedronRoll-v0", observation="state", frame="goal"))
     with pytest.raises(ValueError, match="locomotion"):
         RollGait(gym.make("TensegGym/Prism-v0", observation="state"))
 
