@@ -27,7 +27,7 @@ import gymnasium as gym
 import numpy as np
 
 from tenseg_gym.envs.task import rate_limited_command
-from tenseg_gym.envs.wrappers import BodyFrameObservation, wrapper_chain
+from tenseg_gym.envs.wrappers import BodyFrameObservation, GoalFrameObservation, wrapper_chain
 
 from .policies import Policy, _state_view
 
@@ -56,7 +56,8 @@ class RollGait(Policy):
         pairs: bool = True,
     ) -> None:
         view = _state_view(env)
-        if any(isinstance(e, BodyFrameObservation) for e in wrapper_chain(env)):
+        turned = (BodyFrameObservation, GoalFrameObservation)
+        if any(isinstance(e, turned) for e in wrapper_chain(env)):
             raise ValueError("the roll gait plans under gravity: use frame='world'")
         task = env.unwrapped.task
         if task.n_features != 3:

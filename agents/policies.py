@@ -32,6 +32,7 @@ from tenseg_gym.envs.task import ControlView
 from tenseg_gym.envs.wrappers import estimates_state
 from tenseg_gym.sensing.frames import body_frame_state
 
+from .action_hold import check_steps
 from .run_folder import load_model, load_normalizer, read_config
 
 
@@ -167,12 +168,22 @@ class PDShapePolicy(Policy):
 class SB3Policy(Policy):
     """A trained stable-baselines3 model saved by ``tenseg train`` (deterministic actions),
     with its observation normaliser, if any. Loading runs no code from the folder
-    (:mod:`agents.run_folder`)."""
+    (:mod:`agents.run_folder`).
+
+    ``hold``: env steps per decision (a run trained with :mod:`agents.action_hold`, its
+    config's ``action_hold``): the model is asked every ``hold`` calls to :meth:`act`
+    (counted from :meth:`reset`), and its action repeated in between."""
 
     name = "sb3"
 
-    def __init__(self, model: Any, normalizer: Any = None) -> None:
+    def __init__(self, model: Any, normalizer: Any = None, hold: int = 1) -> None:
         self.model, self.normalizer = model, normalizer
+        self.hold = check_steps(hold)
+        self.reset()
+
+    def reset(self) -> None:
+        self._calls = 0
+        self._action: np.ndarray | None = None
 
     @classmethod
     def load(cls, folder: str | Path, env: gym.Env, trust_pickle: bool = False) -> SB3Policy:
@@ -183,11 +194,15 @@ class SB3Policy(Policy):
         """
         config = read_config(folder)
         model = load_model(folder, config, env)
-        return cls(model, load_normalizer(folder, config, trust_pickle))
+        normalizer = load_normalizer(folder, config, trust_pickle)
+        return cls(model, normalizer, hold=config.get("action_hold", 1))
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        obs = np.asarray(obs, dtype=np.float32)[None]
-        if self.normalizer is not None:
-            obs = self.normalizer.normalize_obs(obs)
-        action, _ = self.model.predict(obs, deterministic=True)
-        return np.clip(np.asarray(action[0], dtype=np.float32), -1.0, 1.0)
+        if self._action is None or self._calls % self.hold == 0:
+            obs = np.asarray(obs, dtype=np.float32)[None]
+            if self.normalizer is not None:
+                obs = self.normalizer.normalize_obs(obs)
+            action, _ = self.model.predict(obs, deterministic=True)
+            self._action = np.clip(np.asarray(action[0], dtype=np.float32), -1.0, 1.0)
+        self._calls += 1
+        return self._action.copy()

@@ -38,6 +38,8 @@ import yaml
 
 from tenseg_gym import outputs
 
+from .action_hold import check_steps, hold_steps_of
+
 MODEL = "model.zip"
 CONFIG = "config.json"
 NORMALIZATION = "normalization.json"
@@ -46,9 +48,9 @@ MONITOR = "monitor"
 #: RL Zoo's files (in the run folder's parameter subfolder)
 ZOO_CONFIG, ZOO_ARGS = "config.yml", "args.yml"
 #: keys of an RL Zoo entry that are not the algorithm's keyword arguments
-ZOO_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "env_kwargs")
+ZOO_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "env_wrapper")
 #: RL Zoo keys that change the env or the training in ways a rebuilt model cannot follow
-ZOO_UNSUPPORTED = ("frame_stack", "env_wrapper", "callback", "vec_env_wrapper", "monitor_kwargs")
+ZOO_UNSUPPORTED = ("frame_stack", "callback", "vec_env_wrapper", "monitor_kwargs")
 #: what ``tenseg train`` writes (``--overwrite`` removes these before a new run)
 RUN_FILES = (MODEL, CONFIG, NORMALIZATION, LEGACY_PICKLE)
 #: SB3 constructor arguments never taken from a folder's config (they write files or
@@ -201,6 +203,10 @@ def read_config(folder: str | Path) -> dict:
         raise RunFolderError(f"{path}: hyperparameters must be a JSON object")
     if not isinstance(config.get("env_kwargs", {}), dict):
         raise RunFolderError(f"{path}: env_kwargs must be a JSON object")
+    try:
+        check_steps(config.get("action_hold", 1))
+    except ValueError as exc:
+        raise RunFolderError(f"{path}: {exc}") from None
     return config
 
 
@@ -237,6 +243,10 @@ def _read_zoo_config(folder: Path, params: Path) -> dict:
                 f"{params / ZOO_CONFIG}: {key} is a Python expression ({value!r}); only "
                 "mappings are read (evaluating it would run code)"
             )
+    try:
+        hold = hold_steps_of(entry.get("env_wrapper"))
+    except ValueError as exc:
+        raise RunFolderError(f"{params / ZOO_CONFIG}: {exc}") from None
     kwargs = args.get("env_kwargs") or entry.get("env_kwargs") or {}
     if not isinstance(kwargs, dict):
         raise RunFolderError(f"{params / ZOO_CONFIG}: env_kwargs must be a mapping")
@@ -253,6 +263,7 @@ def _read_zoo_config(folder: Path, params: Path) -> dict:
         "policy": policy,
         "seed": args.get("seed"),
         "normalize": bool(entry.get("normalize", False)),
+        "action_hold": hold,
         "hyperparameters": {k: v for k, v in entry.items() if k not in ZOO_KEYS},
         "model_file": f"{params.name}.zip",
         "normalization_pickle": str(Path(params.name) / LEGACY_PICKLE),

@@ -20,6 +20,7 @@ settings (the same vectorised env, VecNormalize with the algorithm's gamma, and 
 from __future__ import annotations
 
 import contextlib
+import functools
 import platform
 import signal
 import sys
@@ -35,6 +36,7 @@ import tenseg_gym  # noqa: F401  (registers the envs)
 from tenseg_gym import outputs
 from tenseg_gym.envs.registration import ROLL_ENV_IDS
 
+from .action_hold import ActionHold, hold_steps_of, vec_action_hold
 from .native_vec_env import can_use_native, native_vec_env
 from .run_folder import (
     MONITOR,
@@ -48,6 +50,8 @@ from .run_folder import (
 ALGORITHMS = ("ppo", "sac")
 #: observation settings, as gym.make keyword arguments: what the policy observes
 OBSERVATION_KEYS = ("observation", "estimator", "frame")
+#: frames of a state observation (``gym.make(..., frame=...)``; ``"goal"``: locomotion envs)
+FRAMES = ("world", "body", "goal")
 
 
 def hyperparameter_file(algo: str) -> str:
@@ -80,26 +84,36 @@ def load_hyperparameters(
     keys :data:`ZOO_KEYS`), then ``overrides`` (top-level keys replace)."""
     entry = load_entry(algo, env_id)
     hp = {key: value for key, value in entry.items() if key not in ZOO_KEYS}
-    hp.update(overrides or {})
+    zoo = sorted(set(overrides or {}) & (set(ZOO_KEYS) - {"env_wrapper"}))
+    if zoo:
+        raise ValueError(
+            f"overrides: {', '.join(zoo)} are RL Zoo keys, not hyperparameters (give them as "
+            "train's own arguments: steps, n_envs, observation, estimator, frame)"
+        )
+    hp.update({k: v for k, v in (overrides or {}).items() if k != "env_wrapper"})
     return hp
 
 
 def default_frame(observation: str, estimator: str | None, env_id: str | None = None) -> str:
-    """``"body"`` for a state observation (true or estimated), ``"world"`` for readings
-    and for the locomotion envs (on the ground, which way is down matters: the body frame
-    would hide it)."""
+    """``"body"`` for a state observation (true or estimated), ``"world"`` for readings;
+    on the locomotion envs ``"goal"`` for a state (on the ground, which way is down
+    matters: the body frame would hide it, the goal frame keeps it)."""
+    state = observation == "state" or estimator is not None
     if env_id in ROLL_ENV_IDS:
-        return "world"
-    return "body" if observation == "state" or estimator is not None else "world"
+        return "goal" if state else "world"
+    return "body" if state else "world"
 
 
 def env_kwargs(observation: str, estimator: str | None, frame: str = "world") -> dict[str, Any]:
     """gym.make keyword arguments for an observation mode, an optional estimator and the
-    frame of a state observation (``"world"`` or ``"body"``)."""
+    frame of a state observation (``"world"``, ``"body"``, or ``"goal"`` on the locomotion
+    envs)."""
     if estimator is not None and observation != "measurement":
         raise ValueError("an estimator reads measurements: use observation='measurement'")
-    if frame not in ("world", "body"):
-        raise ValueError(f"frame must be 'world' or 'body', got {frame!r}")
+    if frame not in FRAMES:
+        raise ValueError(f"frame must be one of {FRAMES}, got {frame!r}")
+    if frame == "goal" and default_frame(observation, estimator) != "body":
+        raise ValueError("frame='goal' turns a state: use --observation state or --estimator")
     if frame == "body" and default_frame(observation, estimator) != "body":
         raise ValueError("frame='body' rotates a state: use --observation state or --estimator")
     out: dict[str, Any] = {"observation": observation}
@@ -135,6 +149,10 @@ def observation_settings(
     observation = observation or "measurement"
     frame = frame or default_frame(observation, estimator, env_id)
     env_kwargs(observation, estimator, frame)  # validates
+    if frame == "goal" and env_id is not None and env_id not in ROLL_ENV_IDS:
+        raise ValueError(
+            f"frame='goal' needs a locomotion env ({', '.join(ROLL_ENV_IDS)}), not {env_id}"
+        )
     return observation, estimator, frame
 
 
@@ -194,6 +212,21 @@ class _StopOnInterrupt:
             signal.signal(signal.SIGINT, previous)
 
 
+def _env_step_counter():
+    """An SB3 callback whose ``env_steps`` counts env steps: one per copy and agent step,
+    or its ``info["held_steps"]`` under an action hold (:mod:`agents.action_hold`)."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class EnvStepCounter(BaseCallback):
+        env_steps = 0
+
+        def _on_step(self) -> bool:
+            self.env_steps += sum(int(info.get("held_steps", 1)) for info in self.locals["infos"])
+            return True
+
+    return EnvStepCounter()
+
+
 class TrainingInterrupted(KeyboardInterrupt):
     """Ctrl-C during training, after the partial run was saved to ``folder``."""
 
@@ -233,11 +266,13 @@ def train(
 
     ``frame``: of a state observation, default :func:`default_frame` (the body frame
     for the true state and for an estimate, which makes the policy blind to the rigid
-    rotation that the cost ignores and that actuation cannot undo).
+    rotation that the cost ignores and that actuation cannot undo; on the locomotion envs
+    the goal frame).
     """
     import stable_baselines3
     import torch
     from stable_baselines3 import PPO, SAC
+    from stable_baselines3.common.callbacks import CallbackList
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
@@ -257,6 +292,8 @@ def train(
         )
     steps = int(entry["n_timesteps"] if steps is None else steps)
     count = int(n_envs or entry.get("n_envs", 1))
+    env_wrapper = (overrides or {}).get("env_wrapper", entry.get("env_wrapper"))
+    hold = hold_steps_of(env_wrapper)
     # everything above raises before anything is written
     out = outputs.check_output_folder(out, "--out", empty=not overwrite)
     torch.set_num_threads(1)
@@ -267,19 +304,30 @@ def train(
     if vectorization == "native":
         venv = VecMonitor(native_vec_env(env_id, count, kwargs), str(out / MONITOR / "native"))
         venv.seed(seed)
+        venv = vec_action_hold(venv, hold)
     else:
         venv = make_vec_env(
-            env_id, n_envs=count, seed=seed, env_kwargs=kwargs, monitor_dir=str(out / MONITOR)
+            env_id,
+            n_envs=count,
+            seed=seed,
+            env_kwargs=kwargs,
+            monitor_dir=str(out / MONITOR),
+            wrapper_class=None if hold == 1 else functools.partial(ActionHold, steps=hold),
         )
     if normalize is not None:
         venv = VecNormalize(venv, **normalize)
     algorithm = {"ppo": PPO, "sac": SAC}[algo]
     model = algorithm(policy, venv, seed=seed, device="cpu", verbose=0, **hp)
     stop = _StopOnInterrupt()
+    counter = _env_step_counter()
     interrupted = False
     try:
         with stop.catching_sigint():
-            model.learn(total_timesteps=steps, progress_bar=progress_bar, callback=stop.callback)
+            model.learn(
+                total_timesteps=steps,
+                progress_bar=progress_bar,
+                callback=CallbackList([stop.callback, counter]),
+            )
     except KeyboardInterrupt:
         interrupted = True  # keep what was trained: saved below, marked incomplete
     interrupted = interrupted or stop.requested
@@ -292,6 +340,8 @@ def train(
         "algo": algo,
         "policy": policy,
         "steps": steps,
+        "action_hold": hold,
+        "env_wrapper": env_wrapper,
         "seed": int(seed),
         "n_envs": count,
         "vectorization": vectorization,
@@ -309,6 +359,7 @@ def train(
         "observation_shape": list(venv.observation_space.shape),
         "complete": not interrupted,
         "steps_done": int(model.num_timesteps),
+        "env_steps_done": int(counter.env_steps),
     }
     normalizer = ObservationNormalizer.from_vec_normalize(venv) if normalize else None
     save_run(out, model, normalizer, config)

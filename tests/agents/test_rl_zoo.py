@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import gymnasium as gym
 import pytest
 import yaml
 
@@ -36,14 +37,16 @@ def test_every_env_has_a_full_rl_zoo_entry(algo):
         assert load_entry(algo, env_id) == entry
 
 
-def test_locomotion_envs_have_ppo_entries_in_the_world_frame():
+def test_locomotion_envs_have_ppo_entries_in_a_frame_that_keeps_down():
     table = yaml.safe_load((ROOT / "agents" / "hyperparams" / "ppo.yaml").read_text())
     for env_id in ROLL_ENV_IDS:
         entry = table[env_id]
         assert {"n_timesteps", "policy", "normalize", "policy_kwargs", "env_kwargs"} <= set(entry)
-        # on the ground the body frame would hide which way is down
-        assert entry["env_kwargs"]["frame"] == "world"
+        # on the ground the body frame would hide which way is down; the goal frame keeps it
+        assert entry["env_kwargs"]["frame"] in ("world", "goal")
         assert load_entry("ppo", env_id) == entry
+        gym.make(env_id, **entry["env_kwargs"]).close()  # gym.make takes them as RL Zoo does
+    assert table["TensegGym/IcosahedronRoll-v0"]["env_kwargs"]["frame"] == "goal"
 
 
 def _zoo_train(log_folder: Path, steps: int, seed: int) -> subprocess.Popen:
@@ -138,6 +141,22 @@ def test_rl_zoo_files_that_would_run_code_are_refused(tmp_path, text, message):
     with pytest.raises(RunFolderError, match=message):
         read_config(run)
     assert not marker.exists()
+
+
+def test_locomotion_defaults_turn_states_into_the_goal_frame():
+    from agents.train import env_kwargs, observation_settings
+
+    roll = "TensegGym/IcosahedronRoll-v0"
+    entry = load_entry("ppo", roll)
+    assert observation_settings(entry, env_id=roll) == ("measurement", "ekf", "goal")
+    assert observation_settings(entry, observation="state", env_id=roll) == (
+        "state", None, "goal",
+    )  # fmt: skip
+    assert observation_settings(entry, observation="measurement", env_id=roll) == (
+        "measurement", None, "world",
+    )  # fmt: skip
+    with pytest.raises(ValueError, match="frame='goal' turns a state"):
+        env_kwargs("measurement", None, "goal")
 
 
 def test_train_flags_override_the_files_observation(tmp_path, capsys):
