@@ -198,7 +198,7 @@ class SB3Policy(Policy):
         return cls(model, normalizer, hold=config.get("action_hold", 1))
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        if self._action is None or self._calls % self.hold == 0:
+        if self._calls % self.hold == 0:  # a decision (the first after reset included)
             obs = np.asarray(obs, dtype=np.float32)[None]
             if self.normalizer is not None:
                 obs = self.normalizer.normalize_obs(obs)

@@ -17,10 +17,9 @@ from ..physics.kernel import LANES, lengths_and_jacobian, sampled_steps_jacobian
 
 #: numbers in one lane group's tangents (n*dim x d per lane) the batched EKF step allows:
 #: groups wide enough for the lane loops to vectorise, yet bounded in memory (4096 left
-#: the 66-state icosahedron one lane a group, where the lane loops do not vectorise: 6.2 ms
-#: per estimate-step against 1.0 ms for 8 estimates in one group with this bound, timed
-#: side by side under load on this project's 2-core machine). The groups are also
-#: capped so that every thread gets one.
+#: the 66-state icosahedron one lane a group, where the lane loops do not vectorise: about
+#: 6x slower per estimate-step than 8 estimates in one group, in an ad-hoc timing). The
+#: groups are also capped so that every thread gets one.
 GROUP_TANGENTS = 65536
 
 
