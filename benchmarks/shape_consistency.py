@@ -3,6 +3,7 @@ estimator in a shape env with its default sensor (cable lengths), as a user sees
 
     python benchmarks/shape_consistency.py --env TensegGym/X-v0 --estimator quotient-ekf
         [--episodes 20] [--steps 250] [--seed0 0] [--diagnose] [--modes]
+        [--sensor NAME] [--reset-noise M] [--contact-anchors] [--contact-flags]
 
 ``gym.make(env, estimator=...)``, seeded resets seed0..seed0+episodes-1, zero action; per
 step the shape NEES of ``info["estimate"]`` against ``info["state"]``
@@ -10,6 +11,14 @@ step the shape NEES of ``info["estimate"]`` against ``info["state"]``
 mapped covariance) and the world NEES e^T P^-1 e; ANEES per step over the episodes, its
 95 % band (``estimators.anees_band``) and the fraction of steps inside it, too high and
 too low. Target (issue 14): shape ANEES inside its band at >= 80 % of steps.
+``--sensor`` and ``--reset-noise`` (the env's ``reset_noise_scale``, m) change the env,
+``--contact-anchors`` runs the filter with the contact anchors as states (the estimator
+option ``contact_anchors=True``, ground envs). A filter that fails (a ValueError from its
+covariance checks) leaves the rest of its episode out: the ANEES of a step is then over
+the filters still running, against the band of that many (printed when any failed).
+``--contact-flags`` (ground envs) also counts how often the physics' stuck/slip flags
+change per episode (``env.unwrapped.contact_state``) and, with ``--contact-anchors``, at
+what fraction of steps the filter's held flags differ from the truth's.
 
 ``--diagnose`` (a filter on the slice, ``quotient-ekf``) separates the filter from the
 metric. Every 5th step it draws ``--draws`` states from the filter's own Gaussian on the
@@ -39,12 +48,17 @@ from estimators import anees_band
 from tenseg_gym.sensing import shape_nees
 
 
-def _estimator_of(env: gym.Env):
+def _wrapper_of(env: gym.Env):
     """The env's ``EstimatorWrapper`` (the outermost wrapper with an ``estimator``)."""
     wrapper = env
     while not hasattr(wrapper, "estimator"):
         wrapper = wrapper.env
-    return wrapper.estimator
+    return wrapper
+
+
+def _estimator_of(env: gym.Env):
+    """The estimator of the env's ``EstimatorWrapper``."""
+    return _wrapper_of(env).estimator
 
 
 def _own_gaussian_nees(system, x_hat, P, rng, draws):
@@ -75,6 +89,23 @@ def _print_modes(env_id: str) -> None:
         print(f"  {freq:8.3f} Hz  decay {decay:8.3f} 1/s  |H v| {observed:.3g}")
 
 
+def _summary(values: np.ndarray, running: np.ndarray, dof: int):
+    """(ANEES per step (T,) over the filters still running (NaN where none), and the
+    fractions of steps inside, above and below the band of that many): values (M, T),
+    NaN after a filter failed; a step with no filter running counts as outside."""
+    with np.errstate(invalid="ignore"):
+        a = np.nansum(values, axis=0) / np.where(running > 0, running, np.nan)
+    inside = above = below = 0
+    for k, count in enumerate(running):
+        if count == 0:
+            continue
+        lo, hi = anees_band(dof, int(count))
+        inside += lo <= a[k] <= hi
+        above += a[k] > hi
+        below += a[k] < lo
+    return a, inside / a.size, above / a.size, below / a.size
+
+
 def _blocks(values: np.ndarray) -> str:
     """Means of ``values`` (T,) over blocks of 10 steps, NaN ignored."""
     return " ".join(f"{np.nanmean(values[k : k + 10]):.1f}" for k in range(0, values.size, 10))
@@ -90,20 +121,34 @@ def main() -> None:
     parser.add_argument("--diagnose", action="store_true")
     parser.add_argument("--draws", type=int, default=20)
     parser.add_argument("--modes", action="store_true")
+    parser.add_argument("--sensor", default=None, help="the env's sensor (default its own)")
+    parser.add_argument("--reset-noise", type=float, default=None, help="reset_noise_scale, m")
+    parser.add_argument("--contact-anchors", action="store_true")
+    parser.add_argument("--contact-flags", action="store_true")
     args = parser.parse_args()
     if args.modes:
         _print_modes(args.env)
         return
     if args.episodes < 1 or args.steps < 1 or args.draws < 1:
         parser.error("--episodes, --steps and --draws must be >= 1")
-    shape = np.zeros((args.episodes, args.steps))
-    world = np.zeros_like(shape)
+    options = {}
+    if args.sensor is not None:
+        options["sensor"] = args.sensor
+    if args.reset_noise is not None:
+        options["reset_noise_scale"] = args.reset_noise
+    if args.contact_anchors:
+        options["estimator_options"] = {"contact_anchors": True}
+    shape = np.full((args.episodes, args.steps), np.nan)
+    world = np.full_like(shape, np.nan)
+    failed = 0
+    flag_changes = np.zeros(args.episodes, dtype=int)
+    flag_mismatch: list[float] = []
     own = np.full_like(shape, np.nan)
     slack = np.zeros_like(shape, dtype=bool)
     rng = np.random.default_rng(12345)
     dof = 0
     for episode in range(args.episodes):
-        env = gym.make(args.env, estimator=args.estimator)
+        env = gym.make(args.env, estimator=args.estimator, **options)
         system = env.unwrapped.control_view().system
         model = system.model
         if args.diagnose and not hasattr(_estimator_of(env), "orbit_covariance"):
@@ -111,9 +156,23 @@ def main() -> None:
         cables = model.one_sided
         _, info = env.reset(seed=args.seed0 + episode)
         action = np.zeros(env.action_space.shape)
+        watch = args.contact_flags and env.unwrapped.contact_state is not None
+        flags = env.unwrapped.contact_state[:, -1] if watch else None
         for k in range(args.steps):
-            _, _, _, _, info = env.step(action)
+            try:
+                _, _, _, _, info = env.step(action)
+            except ValueError as exc:
+                failed += 1
+                print(f"episode {episode}: the filter failed at step {k + 1}: {exc}")
+                break
             x_hat, P, x = info["estimate"], info["covariance"], info["state"]
+            if watch:
+                now = env.unwrapped.contact_state[:, -1]
+                flag_changes[episode] += int(np.sum(now != flags))
+                flags = now
+                anchored = getattr(_wrapper_of(env), "anchors", None)
+                if anchored is not None:
+                    flag_mismatch.append(float(np.any(anchored.contact_flags != now)))
             shape[episode, k], dof = shape_nees(system, x_hat, P, x)
             e = x_hat - x
             world[episode, k] = e @ np.linalg.solve(P, e)
@@ -124,18 +183,33 @@ def main() -> None:
                 if k % 5 == 0:
                     own[episode, k] = _own_gaussian_nees(system, x_hat, P, rng, args.draws)
     first, last = args.seed0, args.seed0 + args.episodes - 1
-    for name, values, n in (("shape", shape, dof), ("world", world, x.size)):
-        a = values.mean(axis=0)
+    if failed:
+        print(f"{failed} of {args.episodes} filters failed (left out from their failure on)")
+    running = np.sum(~np.isnan(shape), axis=0)  # filters still running at each step
+    for name, values, n in (("shape", shape, dof), ("world", world, system.dim_x)):
+        a, inside, above, below = _summary(values, running, n)
         lo, hi = anees_band(n, args.episodes)
-        inside = np.mean((a >= lo) & (a <= hi))
         print(
             f"{args.env} {args.estimator} {name}: dof {n}, ANEES step 1 {a[0]:.3g}, median "
-            f"{np.median(a):.3g}, last {a[-1]:.3g}; band {lo:.2f}-{hi:.2f}; inside at "
-            f"{inside:.0%} of {args.steps} steps (above {np.mean(a > hi):.0%}, below "
-            f"{np.mean(a < lo):.0%}; {args.episodes} episodes, seeds {first}-{last})"
+            f"{np.nanmedian(a):.3g}, last {a[-1]:.3g}; band {lo:.2f}-{hi:.2f}; inside at "
+            f"{inside:.0%} of {args.steps} steps (above {above:.0%}, below "
+            f"{below:.0%}; {args.episodes} episodes, seeds {first}-{last})"
         )
+    if failed:
+        print(
+            f"(ANEES over the filters still running, {running.min()}-{running.max()} of "
+            f"{args.episodes}, each step against the band of that many)"
+        )
+    print(f"shape ANEES per 10 steps:        {_blocks(_summary(shape, running, dof)[0])}")
+    if args.contact_flags:
+        print(
+            f"the physics' stuck/slip flags changed {flag_changes.mean():.0f} times an episode "
+            f"({flag_changes.min()}-{flag_changes.max()}) in {args.steps} steps"
+        )
+        if flag_mismatch:
+            share = np.mean(flag_mismatch)
+            print(f"the filter's flags differed from the truth's at {share:.0%} of steps")
     if args.diagnose:
-        print(f"shape ANEES per 10 steps:        {_blocks(shape.mean(axis=0))}")
         print(f"own-Gaussian ANEES per 10 steps: {_blocks(own.mean(axis=0))}")
         print(f"a cable of the truth slack at {slack.mean():.1%} of episode steps")
 

@@ -30,8 +30,9 @@ ROLL_INFO_KEYS = (
 #: ``"imu+contact"`` (cable lengths, an IMU on every bar and the end caps' contact switches
 #: as contact-aided pseudo-measurements, :func:`~tenseg_gym.sensing.suite.imu_contact_suite`),
 #: is one argument away; it is not the default while no estimator here is consistent on
-#: it (the filters do not know the contact anchors the accelerometers feel: README,
-#: "Sensors and consistency")
+#: it at the envs' 5 mm reset noise (without the contact anchors a filter is far off; with
+#: them, ``contact_anchors=True``, consistent on IcosahedronRoll-v0 only from a 0.2 mm
+#: reset noise: README, "Sensors and consistency")
 DEFAULT_ROLL_SENSOR = "cable-lengths"
 
 

@@ -274,6 +274,17 @@ class TensegrityShapeEnv(gym.Env):
         return self._features[0].copy()
 
     @property
+    def contact_state(self) -> np.ndarray | None:
+        """(n, dim + 1) a copy of the physics' ground contact state (columns 0..dim-2 the
+        tangential anchors, m; column dim the stuck flag, 1.0 stuck), None without ground.
+        The truth, for diagnostics: an estimator does not see it."""
+        if self._u is None:
+            raise RuntimeError("call reset() first")
+        if self.task.model.ground is None:
+            return None
+        return self._contact[0].copy()
+
+    @property
     def rest_length_change(self) -> np.ndarray:
         """(k,) m, the rest-length command held over the last step (zeros after reset);
         what an estimator predicts with. Also ``info["rest_length_change"]``."""

@@ -54,6 +54,18 @@ def check_observation_options(
         raise TypeError(f"estimator must be a name or None, got {estimator!r}")
     if observation != "measurement":
         raise ValueError("an estimator needs observation='measurement'")
+    if (estimator_options or {}).get("contact_anchors"):
+        raise ValueError(
+            "contact_anchors is for single envs (gym.make, or gym.make_vec with "
+            "vectorization_mode='sync'): the native vector env's batched filters would need "
+            "each copy's own contact flags"
+        )
+    if (estimator_options or {}).get("sensor_offsets"):
+        raise ValueError(
+            "sensor_offsets is for single envs (gym.make, or gym.make_vec with "
+            "vectorization_mode='sync'): the native vector env's batched filters run on the "
+            "env's own system"
+        )
     if frame == "body" and include_covariance:
         raise ValueError("frame='body' does not rotate covariances: drop include_covariance")
     if frame == "goal" and include_covariance:

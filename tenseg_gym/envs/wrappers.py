@@ -9,12 +9,17 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from estimators import Estimator
+from estimators import Estimator, OffsetAugmented, make_estimator
 
-from ..sensing.estimation import build_estimator
+from ..sensing.anchors import ContactAnchorSystem
+from ..sensing.estimation import build_estimator, measurement_bound
 from ..sensing.frames import body_frame_rotation, body_frame_state, goal_frame_state
 from .shape_control import TensegrityShapeEnv
 from .task import OBSERVATION_BOUND
+
+#: the estimators ``contact_anchors=True`` and ``sensor_offsets=True`` run (by name, on
+#: the augmented system)
+ANCHORED_ESTIMATORS = ("ekf", "ukf", "quotient-ekf")
 
 
 class EstimatorWrapper(gym.Wrapper):
@@ -28,6 +33,22 @@ class EstimatorWrapper(gym.Wrapper):
             built for ``env.unwrapped.control_view().system``.
         include_covariance: append the diagonal of P to the observation (zeros for an
             estimator without covariance).
+        contact_anchors: on the ground, run the filter on a
+            :class:`~tenseg_gym.sensing.ContactAnchorSystem` (the stuck end caps' anchors
+            as extra states, their flags advanced along the estimate): the model an
+            accelerometer on the ground needs. ``"ekf"``, ``"ukf"`` or ``"quotient-ekf"``
+            (on the heading and the horizontal position,
+            :meth:`~tenseg_gym.sensing.ContactAnchorSystem.canonical`) by name only. The
+            observation, ``info["estimate"]`` and ``info["covariance"]`` stay those of the
+            env's state (the anchors marginalised out); ``info["contact_anchors"]`` adds
+            the anchors' estimate (n, dim - 1), m.
+        sensor_offsets: carry the sensor's constant per-episode offsets (a gyroscope's
+            bias, ``Gyroscope(bias_std=...)``) as extra states
+            (``estimators.OffsetAugmented`` on the readings whose ``offset_std`` is > 0,
+            prior N(0, offset_std^2)); names as for ``contact_anchors``, not both. The
+            observation and ``info["estimate"]``/``info["covariance"]`` stay the env's
+            state; ``info["sensor_offsets"]`` adds the offsets' estimate (k,) in the
+            readings' units.
         **options: passed to ``build_estimator`` / ``make_estimator``; ``P0`` replaces the
             initial covariance (default: the env's, that of its reset distribution) at
             every reset.
@@ -57,6 +78,8 @@ class EstimatorWrapper(gym.Wrapper):
         env: gym.Env,
         estimator: str | Estimator = "ekf",
         include_covariance: bool = False,
+        contact_anchors: bool = False,
+        sensor_offsets: bool = False,
         **options: Any,
     ) -> None:
         super().__init__(env)
@@ -70,7 +93,31 @@ class EstimatorWrapper(gym.Wrapper):
         self.system = view.system
         self.x_eq = view.x_eq
         self.P0 = np.asarray(options.pop("P0", view.initial_covariance), dtype=float)
-        if isinstance(estimator, Estimator):
+        self.anchors: ContactAnchorSystem | None = None
+        self.offsets: OffsetAugmented | None = None
+        if contact_anchors or sensor_offsets:
+            option = "contact_anchors" if contact_anchors else "sensor_offsets"
+            if contact_anchors and sensor_offsets:
+                raise ValueError("contact_anchors and sensor_offsets do not combine yet")
+            if estimator not in ANCHORED_ESTIMATORS:
+                raise ValueError(
+                    f"{option} runs {ANCHORED_ESTIMATORS} (by name), got {estimator!r}"
+                )
+            if contact_anchors:
+                if self.system.model.ground is None:
+                    raise ValueError(
+                        "contact_anchors=True needs an env on the ground (e.g. "
+                        "TensegGym/PrismRoll-v0, TensegGym/IcosahedronRoll-v0)"
+                    )
+                self.anchors = ContactAnchorSystem(self.system)
+            else:
+                self.offsets = self._offset_states()
+            x0, P0 = self._initial()
+            plant = self.anchors if self.anchors is not None else self.offsets
+            self.estimator = make_estimator(str(estimator), plant, x0=x0, P0=P0, **options)
+            if options.get("measurement_bound") is None:
+                self.estimator.measurement_bound = measurement_bound(self.system)
+        elif isinstance(estimator, Estimator):
             if (estimator.dim_x, estimator.dim_y) != (self.system.dim_x, self.system.dim_y):
                 raise ValueError(
                     f"estimator has dim_x={estimator.dim_x}, dim_y={estimator.dim_y}; the env "
@@ -87,9 +134,31 @@ class EstimatorWrapper(gym.Wrapper):
         bound = OBSERVATION_BOUND
         self.observation_space = spaces.Box(-bound, bound, (size,), dtype=np.float64)
 
+    def _offset_states(self) -> OffsetAugmented:
+        """The system with its readings' constant offsets as states (``sensor_offsets``)."""
+        std = self.system.sensor.offset_std(self.system.model)
+        rows = np.flatnonzero(std > 0)
+        if rows.size == 0:
+            raise ValueError(
+                f"sensor_offsets: {self.system.sensor.name} has no offsets (every offset_std "
+                "is 0: give a Gyroscope a bias_std)"
+            )
+        self._offset_std = std[rows]
+        return OffsetAugmented(self.system, rows)
+
+    def _initial(self) -> tuple[np.ndarray, np.ndarray]:
+        """(x0, P0) of the filter at an episode start: the env's, lifted to the extra
+        states (anchors at the nodes, and the flags of x_eq; offsets N(0, offset_std^2))."""
+        if self.anchors is not None:
+            return self.anchors.initial(self.x_eq, self.P0)
+        if self.offsets is not None:
+            P0 = self.offsets.initial_covariance(self.P0, self._offset_std)
+            return self.offsets.join(self.x_eq), P0
+        return self.x_eq, self.P0
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         observation, info = self.env.reset(seed=seed, options=options)
-        self.estimator.reset(self.x_eq, self.P0)
+        self.estimator.reset(*self._initial())
         # the first reading is taken under no rest-length change (an accelerometer's h
         # reads the held control: not the last episode's)
         self.system.held_control = np.zeros(self.system.dim_u)
@@ -98,7 +167,13 @@ class EstimatorWrapper(gym.Wrapper):
 
     def step(self, action):
         observation, reward, terminated, truncated, info = self.env.step(action)
-        self.estimator.predict(self.base.rest_length_change)
+        u = self.base.rest_length_change
+        if self.anchors is None:
+            self.estimator.predict(u)
+        else:  # the flags at the step's end, along the estimate it predicts from
+            flags = self.anchors.end_flags(self.estimator.x_post, u)
+            self.estimator.predict(u)
+            self.anchors.contact_flags = flags
         self.estimator.update(self._reading(observation, info))
         obs, info = self._observe(observation, info)
         return obs, reward, terminated, truncated, info
@@ -117,6 +192,13 @@ class EstimatorWrapper(gym.Wrapper):
         x = np.array(self.estimator.x_post, dtype=np.float64)
         P = self.estimator.P_post
         info = dict(info)
+        if self.anchors is not None or self.offsets is not None:  # the env's state
+            d = self.system.dim_x  # the extra states marginalised out
+            if self.anchors is not None:
+                info["contact_anchors"] = x[d:].reshape(self.anchors.n_nodes, -1).copy()
+            else:
+                info["sensor_offsets"] = x[d:].copy()
+            x, P = x[:d], None if P is None else np.asarray(P)[:d, :d]
         info["estimate"] = x.copy()
         info["covariance"] = None if P is None else np.array(P)
         if not np.all(np.isfinite(x)):

@@ -481,6 +481,31 @@ def contact_acceleration_jacobians(
     return d_r[..., 0], d_v[..., 0]
 
 
+def contact_anchor_jacobian(
+    r: np.ndarray, v: np.ndarray, contact: ContactLaw, cstate: np.ndarray, inv_mass: np.ndarray
+) -> np.ndarray:
+    """(n*dim, n*(dim - 1)) 1/s^2: d a / d anchor, the ground's part of the node
+    accelerations (node-major rows) differentiated with respect to the tangential anchors
+    of ``cstate`` (columns node-major over the tangential axes), flags held: +k_t / m on
+    a stuck node's own tangential rows while its trial force is within mu N, the
+    derivative of the capped force beyond (:func:`_contact_tangent_forcing` with the
+    anchors' tangents as the only seeds)."""
+    n, dim = r.shape
+    size = n * dim
+    up = dim - 1
+    seeds = np.zeros((size, n * up, 1))
+    for i in range(n):
+        for a in range(up):
+            seeds[i * dim + a, i * up + a, 0] = 1.0
+    zero = np.zeros((size, n * up, 1))
+    out = np.zeros((size, n * up, 1))
+    r = np.ascontiguousarray(np.asarray(r, dtype=np.float64)[..., None])
+    v = np.ascontiguousarray(np.asarray(v, dtype=np.float64)[..., None])
+    cstate = np.ascontiguousarray(np.asarray(cstate, dtype=np.float64)[..., None])
+    _contact_tangent_forcing(r, v, zero, zero, contact, cstate, seeds, inv_mass, out)
+    return out[..., 0]
+
+
 @njit(cache=True, inline="always", error_model="numpy")
 def _accelerations_lanes(r, v, law, rest, inv_mass, external, gravity, contact, cstate, out):
     """:func:`accelerations` of L systems side by side: r, v, external, out (n, dim, L),

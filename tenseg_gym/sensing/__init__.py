@@ -2,6 +2,7 @@
 node positions and the state x), noisy rollouts, body frames, the rigid-motion-invariant
 shape of a state and the named estimators built for a tensegrity system."""
 
+from .anchors import ContactAnchorSystem
 from .contact import ContactSensor
 from .estimation import DESIGN_MARGIN, EstimationPlant, build_estimator, measurement_bound
 from .frames import best_rotation, body_frame_state
@@ -23,6 +24,7 @@ from .system import TensegritySystem
 
 __all__ = [
     "Accelerometer",
+    "ContactAnchorSystem",
     "ContactSensor",
     "Gyroscope",
     "RangeSensor",

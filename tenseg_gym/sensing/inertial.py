@@ -455,6 +455,33 @@ class Accelerometer(_BarSensor):
                 )
         return da_dr, da_dv
 
+    def anchor_jacobian(self, model, r, v, u=None, contact_state=None):
+        """(p, n, dim - 1) m/s^2 per m: d reading / d tangential anchor of each node, at one
+        configuration r, v (n, dim) with the held ``contact_state`` (n, dim + 1) whose
+        anchors are differentiated (flags held; zeros without ground). For an estimator
+        that carries the anchors as states (:class:`~tenseg_gym.sensing.anchors.
+        ContactAnchorSystem`)."""
+        i, j, k = self._resolve(model)
+        n, dim = model.n_nodes, model.dim
+        out = np.zeros((len(i) * dim, n, dim - 1))
+        if model.contact is None:
+            return out
+        if contact_state is None:
+            raise ValueError(f"{self.name}: anchor_jacobian needs the contact_state")
+        r = np.ascontiguousarray(r, dtype=float)
+        v = np.ascontiguousarray(v, dtype=float)
+        state = model._contact_state(r, contact_state)
+        d_accel = kernel.contact_anchor_jacobian(r, v, model.contact, state, model.inv_mass)
+        d_accel = d_accel.reshape(n, dim, n, dim - 1)
+        w = self._weight()
+        frame = self._frame_vectors(r[j] - r[i], r[k] - r[i])
+        axes = [e for e in frame if e is not None]
+        for b, (a, c) in enumerate(zip(i, j, strict=True)):
+            point = w * d_accel[a] + (1.0 - w) * d_accel[c]  # (dim, n, dim - 1)
+            for q, e in enumerate(axes):
+                out[b * dim + q] = np.einsum("a,anb->nb", e[b], point)
+        return out
+
     def jacobian(self, model, r, v, u=None, contact_state=None):
         i, j, k = self._resolve(model)
         r = np.ascontiguousarray(r, dtype=float)

@@ -111,6 +111,22 @@ class SensorSuite(Sensor):
         parts = [self._call(s, "jacobian", model, r, v, u, contact_state) for s in self.sensors]
         return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
 
+    def anchor_jacobian(self, model, r, v, u=None, contact_state=None):
+        """(p, n, dim - 1): d reading / d tangential contact anchor (``contact_state``
+        held, its anchors differentiated): the members that read the contact state
+        (accelerometers) give theirs, the others zeros."""
+        parts = []
+        for sensor in self.sensors:
+            if hasattr(sensor, "anchor_jacobian"):
+                parts.append(self._call(sensor, "anchor_jacobian", model, r, v, u, contact_state))
+            elif getattr(sensor, "uses_contact_state", False):
+                raise ValueError(
+                    f"{sensor.name} reads the contact state but has no anchor_jacobian"
+                )
+            else:
+                parts.append(np.zeros((sensor.dim(model), model.n_nodes, model.dim - 1)))
+        return np.concatenate(parts)
+
     def reading_bound(self, model: TensegrityModel) -> np.ndarray:
         return np.concatenate([s.reading_bound(model) for s in self.sensors])
 

@@ -2,7 +2,9 @@
 EKF's shape ANEES lies in its 95 % band at >= 80 % of steps on X-v0, Prism-v0 and
 Icosahedron-v0 with cable lengths (seeded, zero action), the first-order quotient EKF's on
 X-v0, and the quotient update never gains information along the rotation; the plain EKF
-fails both."""
+fails both. On the ground (robot's suite, 0.2 mm reset noise) the contact anchors as
+states (ContactAnchorSystem) make the EKF consistent on IcosahedronRoll-v0 and centre it
+in its band on PrismRoll-v0, where the issue's 80 % is not met yet (strict xfail)."""
 
 import gymnasium as gym
 import numpy as np
@@ -13,13 +15,15 @@ from estimators import anees_band
 from tenseg_gym.sensing import shape_nees
 
 
-def _shape_anees(env_id: str, estimator: str, episodes: int, steps: int) -> tuple[np.ndarray, int]:
+def _shape_anees(
+    env_id: str, estimator: str, episodes: int, steps: int, **make: object
+) -> tuple[np.ndarray, int]:
     """(ANEES per step (steps,), dof) of the shape NEES of info["estimate"] against
-    info["state"] over seeded episodes, zero action."""
+    info["state"] over seeded episodes, zero action (``make``: more gym.make options)."""
     values = np.zeros((episodes, steps))
     dof = 0
     for seed in range(episodes):
-        env = gym.make(env_id, estimator=estimator)
+        env = gym.make(env_id, estimator=estimator, **make)
         system = env.unwrapped.control_view().system
         _, info = env.reset(seed=seed)
         action = np.zeros(env.action_space.shape)
@@ -122,17 +126,78 @@ def _roll_shape_anees(env_id: str, estimator: str, episodes: int, steps: int):
     return values.mean(axis=0), dof
 
 
+def _ground_shape_anees(env_id: str, anchors: bool, episodes: int = 20, steps: int = 100):
+    """:func:`_shape_anees` of the EKF on a locomotion env with the robot's suite
+    (imu+contact) and a 0.2 mm reset noise, with or without the contact anchors as
+    states; computed once per argument set (several tests read it)."""
+    key = (env_id, anchors, episodes, steps)
+    if key not in _GROUND_RUNS:
+        options = {"estimator_options": {"contact_anchors": True}} if anchors else {}
+        _GROUND_RUNS[key] = _shape_anees(
+            env_id, "ekf", episodes, steps, sensor="imu+contact", reset_noise_scale=2e-4,
+            **options,
+        )  # fmt: skip
+    return _GROUND_RUNS[key]
+
+
+_GROUND_RUNS: dict = {}
+
+
+@pytest.mark.slow
+def test_contact_anchors_bring_the_ground_ekf_to_its_band():
+    """With the anchors as states (``contact_anchors=True``) the EKF's accelerometer
+    model is the physics': on a resting PrismRoll-v0 (robot's suite, 0.2 mm reset noise,
+    seeds 0-19, 100 steps) its shape ANEES is centred in the band (measured: median 25.5
+    against 21.06-27.13, inside at 58 % of steps, 10-step means 19.7-27.5), where the
+    plain EKF's is 8.7e4 (the 80 % criterion: the strict xfail below)."""
+    anees, dof = _ground_shape_anees("TensegGym/PrismRoll-v0", True)
+    assert dof == 24
+    lo, hi = anees_band(dof, 20)
+    assert lo <= np.median(anees) <= hi
+    assert _inside(anees, dof, 20) >= 0.5
+    blocks = anees.reshape(10, 10).mean(axis=1)
+    assert np.all((blocks >= 0.8 * lo) & (blocks <= 1.2 * hi)), blocks
+    plain, _ = _ground_shape_anees("TensegGym/PrismRoll-v0", False)
+    assert np.median(plain) > 100 * hi
+
+
+@pytest.mark.slow
+def test_contact_anchors_make_the_icosahedron_robot_ekf_consistent():
+    """IcosahedronRoll-v0 (SUPERball, robot's suite, 0.2 mm reset noise, seeds 0-19, 100
+    steps): with the anchors the EKF's shape ANEES is inside its band at >= 80 % of
+    steps (measured 85 %, median 62.5 against 55.29-64.89; its end caps never slip at
+    rest, unlike the light prism's)."""
+    anees, dof = _ground_shape_anees("TensegGym/IcosahedronRoll-v0", True)
+    assert dof == 60
+    assert _inside(anees, dof, 20) >= 0.8
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason="issue 14 open on the ground: on PrismRoll-v0 the anchored EKF is inside its "
+    "band at 58 % of steps, not 80 %: the physics' stuck/slip flags change 49-81 times an "
+    "episode at rest and the filter's own flags differ from the truth's at 37 % of steps "
+    "(README, 'Sensors and consistency')",
+)
+def test_contact_anchors_make_the_prism_robot_ekf_consistent():
+    anees, dof = _ground_shape_anees("TensegGym/PrismRoll-v0", True)
+    assert _inside(anees, dof, 20) >= 0.8
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize(
     ("env_id", "dof"), [("TensegGym/PrismRoll-v0", 24), ("TensegGym/IcosahedronRoll-v0", 60)]
 )
 @pytest.mark.xfail(
     strict=True,
-    reason="issue 14 open on the ground: with imu+contact the EKF's shape ANEES is far "
+    reason="issue 14 open on the ground: with imu+contact the plain EKF's shape ANEES is far "
     "outside its band (PrismRoll-v0, seeds 0-19, 100 steps: inside at 0 % of steps, median "
     "1.7e7 against 21.1-27.1; IcosahedronRoll-v0 not measured in full; see README 'Sensors "
-    "and consistency'): the estimator does not know the contact anchors, whose stiff "
-    "tangential springs (1e5 N/m) the accelerometers feel",
+    "and consistency'): it does not know the contact anchors, whose stiff tangential "
+    "springs (1e5 N/m) the accelerometers feel. contact_anchors=True carries them "
+    "(test above), but at the envs' 5 mm reset noise (a 500 N kick on 0.15 kg end caps "
+    "resting 30 um deep) that filter fails too",
 )
 def test_roll_envs_ekf_is_consistent_in_shape_with_the_robot_suite(env_id, dof):
     anees, measured_dof = _roll_shape_anees(env_id, "ekf", 20, 100)

@@ -108,3 +108,62 @@ def test_bias_state_estimates_the_gyro_bias_the_plain_filter_is_biased():
     white = GYRO_NOISE / np.sqrt(steps // 2)  # rad/s: the time mean of white innovations
     assert np.sqrt(np.mean(np.square(mean_aug))) < 2 * white
     assert np.sqrt(np.mean(np.square(mean_plain))) > 10 * white
+
+
+def test_env_estimator_option_carries_the_gyro_bias():
+    """``gym.make(..., estimator_options={"sensor_offsets": True})``: the filter carries
+    the biases as states, the observation stays the env's state, ``info["sensor_offsets"]``
+    holds the estimate; over 5 seeded episodes of 100 steps the final bias errors are
+    chi-square consistent (sum of NEES below its 99.9 % quantile), and the difference of
+    the two bars' biases is learnt (error 5x below the prior; their common part reads as a
+    spin of the whole X, which cable lengths cannot see, and stays uncertain)."""
+    from scipy.stats import chi2
+
+    suite, _, view, rows = _x_with_biased_gyro()
+    plain = gym.make("TensegGym/X-v0", sensor=suite, estimator="quotient-ekf")
+    total, errors = 0.0, []
+    for seed in range(5):
+        env = gym.make(
+            "TensegGym/X-v0", sensor=suite, estimator="quotient-ekf",
+            estimator_options={"sensor_offsets": True},
+        )  # fmt: skip
+        assert env.observation_space == plain.observation_space
+        wrapper = env
+        while not hasattr(wrapper, "offsets"):
+            wrapper = wrapper.env
+        assert wrapper.estimator.dim_x == view.system.dim_x + rows.size
+        env.reset(seed=seed)
+        for _ in range(100):
+            obs, _, _, _, info = env.step(np.zeros(env.action_space.shape))
+        assert info["estimate"].shape == (view.system.dim_x,)
+        assert info["covariance"].shape == (view.system.dim_x,) * 2
+        np.testing.assert_array_equal(obs, info["estimate"])
+        truth = suite.episode_offsets(view.system.model, env.unwrapped._key)[0][rows]
+        error = info["sensor_offsets"] - truth
+        P = wrapper.estimator.P_post[view.system.dim_x :, view.system.dim_x :]
+        total += error @ np.linalg.solve(P, error)
+        errors.append(error)
+    assert total <= chi2.ppf(0.999, 5 * rows.size)
+    difference = np.array(errors) @ [1.0, -1.0]
+    assert np.sqrt(np.mean(difference**2)) < BIAS_STD / 5
+
+
+def test_env_sensor_offsets_refuses_what_it_cannot_run():
+    with pytest.raises(ValueError, match="has no offsets"):
+        gym.make("TensegGym/X-v0", estimator="ekf", estimator_options={"sensor_offsets": True})
+    suite, _, _, _ = _x_with_biased_gyro()
+    with pytest.raises(ValueError, match="do not combine"):
+        gym.make(
+            "TensegGym/X-v0", sensor=suite, estimator="ekf",
+            estimator_options={"sensor_offsets": True, "contact_anchors": True},
+        )  # fmt: skip
+    with pytest.raises(ValueError, match="sensor_offsets runs"):
+        gym.make(
+            "TensegGym/X-v0", sensor=suite, estimator="kalman",
+            estimator_options={"sensor_offsets": True},
+        )  # fmt: skip
+    with pytest.raises(ValueError, match="sensor_offsets is for single envs"):
+        gym.make_vec(
+            "TensegGym/X-v0", 2, vectorization_mode="vector_entry_point", sensor=suite,
+            estimator="ekf", estimator_options={"sensor_offsets": True},
+        )  # fmt: skip

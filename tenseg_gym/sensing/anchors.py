@@ -1,0 +1,364 @@
+"""The ground's contact anchors as filter states: a sampled system whose estimate knows
+where each stuck end cap is held.
+
+On the ground a stuck node is held by a stiff tangential spring to its anchor (k_t,
+:mod:`tenseg_gym.physics.contact`), and the anchor is state: the motion and what an
+accelerometer reads depend on it. A :class:`~tenseg_gym.sensing.TensegritySystem` does
+not carry it (f starts each sample from fresh anchors, h reads accelerometers with a
+quasi-static friction): on a settled PrismRoll-v0 the accelerometer model then misses
+the truth's reading at the true state by 1.6-3.4 m/s^2, 30-70 times the noise (README,
+"Sensors and consistency"), and no filter on the robot's suite (``imu+contact``) is
+consistent.
+:class:`ContactAnchorSystem` appends the anchors to the state,
+
+    x_a = [x, a],   a (n (dim - 1),) m, node-major over the tangential axes (x, y in 3-D),
+
+and advances them with the kernel's stick-slip law (the one implementation: the anchors
+and their tangents go through the same RK4 substeps as the physics, so F is exact away
+from the switching surfaces, with the flags held within a substep; a stuck anchor stays,
+a slipping one is dragged, a free node's anchor sits at the node). Accelerometers are
+read at the state's anchors, with their exact derivative d h / d a
+(``Accelerometer.anchor_jacobian``).
+
+The stuck flags are held data, not state: ``contact_flags`` (n,) (1.0 stuck, 0.0
+slipping or free) are the ones f and h start from; the owner advances them along the
+estimate (:meth:`ContactAnchorSystem.end_flags` of the posterior mean, before the
+predict), as the estimator wrapper does. At an episode start the anchors sit at the
+nodes (the physics' fresh contact state): :meth:`ContactAnchorSystem.initial` maps an
+(x0, P0) prior to (x_a0, P_a0) accordingly (a = the nodes' tangential positions, fully
+correlated with them) and sets the flags of x0.
+
+Process noise: the base system's Q on x, the base q_floor (m^2) on the anchors (a
+stuck anchor does not move; a slipping one, dragged by its node, gets the node's noise
+only through F: an approximation). Cost: dim_x grows by n (dim - 1) (12 on the prism, 24
+on the icosahedron); f and F are one compiled tangent step (``kernel.step_tangent_n``),
+h and H the sensors' own (plus the anchor columns of the accelerometers), and advancing
+the flags (:meth:`ContactAnchorSystem.end_flags`) one more plain step. Single filters
+only: the native vector env refuses it (each copy would need its own flags in the
+batched kernels).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..physics import kernel
+from .rotation import best_rotation
+from .system import TensegritySystem
+
+#: d/d heading of a point: the generator of turns about the vertical
+_TURN = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+
+
+class ContactAnchorSystem:
+    """A grounded :class:`TensegritySystem` with the tangential contact anchors as states
+    (module docstring). Implements ``estimators.NonlinearSystem`` and the fused
+    ``f_and_F`` / ``h_and_H`` the EKF uses.
+
+    Args:
+        system: the sampled system (its model must have a ground).
+
+    Attributes: ``base`` the system, ``dim_x`` = base dim_x + n (dim - 1), ``dim_u``,
+    ``dim_y``, ``dt``, ``Q``, ``R``, ``measurement_bound`` (the base's), ``contact_flags``
+    (n,) the held stuck flags.
+    """
+
+    def __init__(self, system: TensegritySystem) -> None:
+        if not isinstance(system, TensegritySystem):
+            raise TypeError(
+                f"ContactAnchorSystem needs a TensegritySystem, got {type(system).__name__}"
+            )
+        model = system.model
+        if model.ground is None:
+            raise ValueError(
+                "ContactAnchorSystem: the model has no ground: there are no contact anchors"
+            )
+        self.base = system
+        self.model = model
+        self.n_nodes, self.dim = model.n_nodes, model.dim
+        self.n_anchors = self.n_nodes * (self.dim - 1)
+        self.base_dim_x = system.dim_x
+        self.dim_x = system.dim_x + self.n_anchors
+        self.dim_u = system.dim_u
+        self.dim_y = system.dim_y
+        self.dt = system.dt
+        self.R = system.R
+        self.measurement_bound = system.measurement_bound
+        floor = system._q_floor
+        self.Q = np.zeros((self.dim_x, self.dim_x))
+        self.Q[: self.base_dim_x, : self.base_dim_x] = system.Q
+        self.Q[self.base_dim_x :, self.base_dim_x :] = floor * np.eye(self.n_anchors)
+        #: node-major flat rows of the tangential axes (the anchors' rows in r)
+        self._tangential = np.array(
+            [i * self.dim + a for i in range(self.n_nodes) for a in range(self.dim - 1)]
+        )
+        self._anchors_from_x = system._r_from_x[self._tangential]  # a = r_t at the start
+        sensor = system.sensor
+        self._uses_contact_state = bool(getattr(sensor, "uses_contact_state", False))
+        members = getattr(sensor, "sensors", [sensor])
+        for member in members:  # d h / d a must be known wherever h reads the anchors
+            if getattr(member, "uses_contact_state", False) and not hasattr(
+                member, "anchor_jacobian"
+            ):
+                raise ValueError(
+                    f"ContactAnchorSystem: {member.name} reads the contact state but has no "
+                    "anchor_jacobian (d reading / d anchor)"
+                )
+        self._flags = np.zeros(self.n_nodes)
+        self._blind: np.ndarray | None = None  # which ground motions the sensor cannot see
+
+    @property
+    def contact_flags(self) -> np.ndarray:
+        """(n,) the held stuck flags (1.0 stuck, 0.0 slipping or free) that f and h start
+        from; set them to a (n,) array of 0s and 1s (validated)."""
+        return self._flags
+
+    @contact_flags.setter
+    def contact_flags(self, flags: np.ndarray) -> None:
+        flags = np.asarray(flags, dtype=float)
+        if flags.shape != (self.n_nodes,) or not np.all((flags == 0.0) | (flags == 1.0)):
+            raise ValueError(
+                f"contact_flags must be ({self.n_nodes},) of 0.0 and 1.0, got shape {flags.shape}"
+            )
+        self._flags = flags.copy()
+
+    # ----------------------------------------------------------- state maps
+    def split(self, xa: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(x (base dim_x,), anchors (n, dim - 1) m) of x_a (dim_x,) (validated)."""
+        xa = np.asarray(xa, dtype=float)
+        if xa.shape != (self.dim_x,):
+            raise ValueError(f"x must have shape ({self.dim_x},), got {xa.shape}")
+        if not np.isfinite(xa).all():
+            raise ValueError("x must be finite")
+        return xa[: self.base_dim_x], xa[self.base_dim_x :].reshape(self.n_nodes, self.dim - 1)
+
+    def contact_state(self, xa: np.ndarray) -> np.ndarray:
+        """(n, dim + 1) the kernel's contact state of x_a: its anchors (columns 0..dim-2),
+        column dim-1 unused (0), the held flags (column dim)."""
+        _, anchors = self.split(xa)
+        state = np.zeros((self.n_nodes, self.dim + 1))
+        state[:, : self.dim - 1] = anchors
+        state[:, self.dim] = self._flags
+        return state
+
+    def initial(self, x0: np.ndarray, P0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(x_a0 (dim_x,), P_a0 (dim_x, dim_x)) of a prior (x0, P0) on the base state at an
+        episode start, where every anchor sits at its node: a = T x with T the tangential
+        rows of the position map, P_a0 = [I; T] P0 [I; T]^T + q_floor I. Sets
+        ``contact_flags`` to x0's (touching nodes stuck)."""
+        x0 = self.base._check_x(x0)
+        P0 = np.asarray(P0, dtype=float)
+        if P0.shape != (self.base_dim_x, self.base_dim_x):
+            raise ValueError(
+                f"P0 must have shape ({self.base_dim_x}, {self.base_dim_x}), got {P0.shape}"
+            )
+        r, _ = self.base.positions(x0)
+        self.contact_flags = self.model.initial_contact_state(r)[:, self.dim].copy()
+        lift = np.vstack([np.eye(self.base_dim_x), self._anchors_from_x])
+        Pa = lift @ P0 @ lift.T + self.base._q_floor * np.eye(self.dim_x)
+        return lift @ x0, 0.5 * (Pa + Pa.T)
+
+    # ------------------------------------------------------------- dynamics
+    def _step(self, xa, u, tangents):
+        x, anchors = self.split(xa)
+        model, base = self.model, self.base
+        u = model.check_control(u if u is not None else np.zeros(self.dim_u))
+        base.held_control = u
+        r, v = base.positions(x)
+        r, v = np.ascontiguousarray(r), np.ascontiguousarray(v)
+        state = self.contact_state(xa)
+        rest = model.rest_lengths(u)
+        if not tangents:
+            kernel.step_n(
+                r, v, base.substeps, base.physics_dt, base.method, model.law, rest,
+                model.inv_mass, model.external_forces, model.gravity, model.contact, state,
+                base._work,
+            )  # fmt: skip
+            return r, v, state, None
+        d, k = self.dim_x, self.dim_u
+        bx = self.base_dim_x
+        size = self.n_nodes * self.dim
+        tr = np.zeros((size, d + k))
+        tv = np.zeros((size, d + k))
+        ta = np.zeros((size, d + k))
+        tr[:, :bx] = base._r_from_tangent[:, :bx]
+        tr[:, d:] = base._r_from_tangent[:, bx:]
+        tv[:, :bx] = base._v_from_tangent[:, :bx]
+        tv[:, d:] = base._v_from_tangent[:, bx:]
+        ta[self._tangential, bx + np.arange(self.n_anchors)] = 1.0
+        kernel.step_tangent_n(
+            r, v, tr, tv, base.substeps, d, base.physics_dt, base.method, model.law, rest,
+            model.inv_mass, model.external_forces, model.gravity, model.contact, state, ta,
+            model.actuated, base._work,
+        )  # fmt: skip
+        jac = base._x_from_r @ tr + base._x_from_v @ tv
+        F = np.vstack([jac[:, :d], ta[self._tangential, :d]])
+        return r, v, state, F
+
+    def _next(self, r, v, state) -> np.ndarray:
+        x = self.base.states(r[None], v[None])[0]
+        return np.concatenate([x, state[:, : self.dim - 1].ravel()])
+
+    def f(self, xa: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """x_a at the next sample (dim_x,): the base step with the state's anchors and the
+        held flags; the anchors as the kernel's stick-slip law moves them."""
+        r, v, state, _ = self._step(xa, u, tangents=False)
+        return self._next(r, v, state)
+
+    def F(self, xa: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """df/dx_a (dim_x, dim_x), exact (tangents through the same substeps)."""
+        return self.f_and_F(xa, u)[1]
+
+    def f_and_F(self, xa: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(f (dim_x,), F (dim_x, dim_x)) from one tangent step."""
+        r, v, state, F = self._step(xa, u, tangents=True)
+        return self._next(r, v, state), F
+
+    def end_flags(self, xa: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """(n,) the stuck flags at the end of the sample started at x_a under u (what
+        ``contact_flags`` becomes when x_a is the estimate the filter predicts from)."""
+        _, _, state, _ = self._step(xa, u, tangents=False)
+        return state[:, self.dim].copy()
+
+    # ------------------------------------------------------------- symmetry
+    def canonical(self, xa: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(x_c (dim_x,), N (dim_x, k), A (k, dim_x)): the ``estimators`` protocol
+        ``Symmetry`` for the motions a level, isotropic ground cannot tell apart: a turn
+        about the vertical (heading) and a horizontal translation, of the nodes and their
+        anchors together (3-D only), those of them the sensor cannot see
+        (k = 3 for the robot's sensors: lengths, bar-frame IMUs, contact heights, a stuck
+        contact's claimed velocity 0 turned into itself; k = 0 with ranges to fixed
+        anchors, which see both). The physics is unchanged by them.
+
+        x_c: x_a turned about the vertical through its centre of mass by the best such
+        rotation onto the base system's reference (mass-weighted, :func:`~tenseg_gym.
+        sensing.rotation.best_rotation` about z), and moved horizontally to the
+        reference's centre of mass (height kept). N: the tangents at x_c (x units per rad,
+        per m); A: the orbit coordinates to first order, A N = I, reading the nodes only
+        (the heading as :meth:`TensegritySystem.canonical` reads a rotation; the
+        horizontal centre of mass).
+        """
+        x, anchors = self.split(xa)
+        base, model = self.base, self.model
+        if self.dim != 3:
+            raise ValueError("ContactAnchorSystem.canonical: 3-D structures only")
+        blind = self._blind_ground_motions()
+        if not blind.any():
+            return xa.copy(), np.zeros((self.dim_x, 0)), np.zeros((0, self.dim_x))
+        masses = model.masses
+        r, v = base.positions(x)
+        q_full, _ = base.positions(base.reference_state)
+        com = np.average(r, axis=0, weights=masses)
+        q_com = np.average(q_full, axis=0, weights=masses)
+        q = q_full - q_com
+        up = np.array([0.0, 0.0, 1.0])
+        R = best_rotation(r - com, q, masses, up) if blind[0] else np.eye(3)
+        p, v = (r - com) @ R.T, v @ R.T
+        held = np.zeros((self.n_nodes, 3))  # the anchors as points, about the centre
+        held[:, :2] = anchors - com[:2]
+        held = held @ R.T
+        centre = np.array([q_com[0], q_com[1], com[2]]) if blind[1] else com
+        x_c = base.states((p + centre)[None], v[None])[0]
+        anchors_c = held[:, :2] + centre[:2]
+        turn, *moves = self._ground_tangents(p, v, held)
+        mass = np.repeat(masses, 3)
+        heading = np.zeros(self.dim_x)
+        heading[: self.base_dim_x] = (mass * (q @ _TURN.T).ravel()) @ base._r_from_x
+        heading /= heading @ turn
+        tangents, readouts = [], []
+        if blind[0]:
+            tangents.append(turn)
+            readouts.append(heading)
+        if blind[1]:
+            for axis, move in enumerate(moves):
+                tangents.append(move)
+                readout = np.zeros(self.dim_x)
+                readout[2 * base.n_z + axis] = 1.0  # the centre of mass (x holds it)
+                readouts.append(readout)
+        xa_c = np.concatenate([x_c, anchors_c.ravel()])
+        return xa_c, np.stack(tangents, axis=1), np.stack(readouts)
+
+    def _ground_tangents(self, p: np.ndarray, v: np.ndarray, held: np.ndarray) -> list:
+        """[turn, move x, move y], each (dim_x,): the tangents of the heading (per rad)
+        and of the horizontal translations (per m) at nodes p (n, 3) about the centre of
+        mass (x units), velocities v (n, 3) and anchors ``held`` (n, 3) about it."""
+        base = self.base
+        turn = np.concatenate(
+            [base.states((p @ _TURN.T)[None], (v @ _TURN.T)[None])[0],
+             (held @ _TURN.T)[:, :2].ravel()]
+        )  # fmt: skip
+        out = [turn]
+        for axis in range(2):
+            shift = np.zeros_like(p)
+            shift[:, axis] = 1.0
+            move = np.zeros((self.n_nodes, 2))
+            move[:, axis] = 1.0
+            still = base.states(shift[None], np.zeros_like(v)[None])[0]
+            out.append(np.concatenate([still, move.ravel()]))
+        return out
+
+    def _blind_ground_motions(self) -> np.ndarray:
+        """(2,) bool: whether the sensor cannot see (heading, horizontal translation) of
+        the nodes with their anchors, to first order at the base system's reference (its
+        H, with the reference's flags, against the motions' tangents; relative tolerance
+        1e-7), found once."""
+        if self._blind is None:
+            base = self.base
+            r, v = base.positions(base.reference_state)
+            flags = self._flags
+            self._flags = self.model.initial_contact_state(r)[:, self.dim].copy()
+            H = self.H(np.concatenate([base.reference_state, r[:, : self.dim - 1].ravel()]))
+            self._flags = flags
+            com = np.average(r, axis=0, weights=self.model.masses)
+            held = np.zeros_like(r)
+            held[:, :2] = r[:, :2] - com[:2]
+            tol = 1e-7 * max(np.linalg.norm(H), 1e-300)
+            unseen = [
+                np.linalg.norm(H @ t) <= tol * np.linalg.norm(t)
+                for t in self._ground_tangents(r - com, v, held)
+            ]
+            self._blind = np.array([unseen[0], unseen[1] and unseen[2]])
+        return self._blind
+
+    # ---------------------------------------------------------- measurement
+    def _options(self, xa):
+        options = {}
+        if self.base._uses_control:
+            options["u"] = self.base.held_control
+        if self._uses_contact_state:
+            options["contact_state"] = self.contact_state(xa)
+        return options
+
+    def h(self, xa: np.ndarray) -> np.ndarray:
+        """The sensor's noise-free reading (dim_y,) of x_a, accelerometers at its anchors
+        (under the held control)."""
+        x, _ = self.split(xa)
+        r, v = self.base.positions(x)
+        return self.base.sensor.value(self.model, r, v, **self._options(xa))
+
+    def H(self, xa: np.ndarray) -> np.ndarray:
+        """dh/dx_a (dim_y, dim_x): the sensor's Jacobian in x and, for the members that
+        read the contact state, in the anchors."""
+        return self.h_and_H(xa)[1]
+
+    def h_and_H(self, xa: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(h (dim_y,), H (dim_y, dim_x)) from one evaluation of the sensor."""
+        x, _ = self.split(xa)
+        base, model = self.base, self.model
+        r, v = base.positions(x)
+        options = self._options(xa)
+        y = base.sensor.value(model, r, v, **options)
+        d_pos, d_vel = base.sensor.jacobian(model, r, v, **options)
+        p = d_pos.shape[0]
+        H = np.zeros((p, self.dim_x))
+        H[:, : self.base_dim_x] = (
+            d_pos.reshape(p, -1) @ base._r_from_x + d_vel.reshape(p, -1) @ base._v_from_x
+        )
+        if self._uses_contact_state and hasattr(base.sensor, "anchor_jacobian"):
+            H[:, self.base_dim_x :] = base.sensor.anchor_jacobian(model, r, v, **options).reshape(
+                p, -1
+            )
+        return y, H
+
+    def __repr__(self) -> str:
+        return f"ContactAnchorSystem({self.base!r}, dim_x={self.dim_x})"

@@ -1,0 +1,285 @@
+"""The contact anchors as filter states (``tenseg_gym.sensing.ContactAnchorSystem``):
+f is the physics (anchors included), F and H match finite differences, the prior puts
+every anchor at its node, and bad use is refused by name."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import tenseg_gym  # noqa: F401 - registers the envs
+from tenseg_gym.physics import kernel
+from tenseg_gym.sensing import Accelerometer, ContactAnchorSystem
+
+
+def _resting(env_id="TensegGym/PrismRoll-v0", sensor="imu+contact", steps=30, seed=0):
+    """(system, truth's x, r, v, contact state) after ``steps`` zero-action steps."""
+    env = gym.make(env_id, sensor=sensor, reset_noise_scale=2e-4)
+    base = env.unwrapped
+    env.reset(seed=seed)
+    for _ in range(steps):
+        env.step(np.zeros(env.action_space.shape))
+    system = base.control_view().system
+    x = system.state(base._r[0], base._v[0])
+    r, v = system.positions(x)
+    return system, x, r, v, base.contact_state
+
+
+def _anchored(system, x, contact):
+    plant = ContactAnchorSystem(system)
+    plant.contact_flags = contact[:, -1].copy()
+    return plant, np.concatenate([x, contact[:, :-2].ravel()])
+
+
+def test_f_is_the_physics_with_its_anchors():
+    """From the truth's own (r, v, contact state), f gives the kernel's step of them
+    (no process noise): state and anchors, and end_flags the kernel's flags."""
+    system, x, r, v, contact = _resting()
+    plant, xa = _anchored(system, x, contact)
+    model = system.model
+    u = np.full(system.dim_u, 0.01)
+    r1, v1, c1 = r.copy(), v.copy(), contact.copy()
+    kernel.step_n(
+        r1, v1, system.substeps, system.physics_dt, system.method, model.law,
+        model.rest_lengths(u), model.inv_mass, model.external_forces, model.gravity,
+        model.contact, c1, np.empty((8, model.n_nodes, model.dim)),
+    )  # fmt: skip
+    expected = np.concatenate([system.state(r1, v1), c1[:, :-2].ravel()])
+    np.testing.assert_allclose(plant.f(xa, u), expected, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(plant.end_flags(xa, u), c1[:, -1])
+    assert np.sum(contact[:, -1]) >= 3  # resting on (at least) three stuck end caps
+
+
+def test_F_and_H_match_finite_differences():
+    system, x, _, _, contact = _resting()
+    plant, xa = _anchored(system, x, contact)
+    u = np.zeros(system.dim_u)
+    f0, F = plant.f_and_F(xa, u)
+    np.testing.assert_array_equal(f0, plant.f(xa, u))
+    y0, H = plant.h_and_H(xa)
+    np.testing.assert_array_equal(y0, plant.h(xa))
+    scale = np.ones(plant.dim_x)
+    scale[: system.n_z] = 1e-7  # positions (m), velocities (m/s), anchors (m)
+    scale[system.n_z : 2 * system.n_z] = 1e-6
+    scale[plant.base_dim_x :] = 1e-8
+    scale[2 * system.n_z : plant.base_dim_x] = 1e-7
+    F_fd = np.zeros_like(F)
+    H_fd = np.zeros_like(H)
+    for c in range(plant.dim_x):
+        e = np.zeros(plant.dim_x)
+        e[c] = scale[c]
+        F_fd[:, c] = (plant.f(xa + e, u) - plant.f(xa - e, u)) / (2 * scale[c])
+        H_fd[:, c] = (plant.h(xa + e) - plant.h(xa - e)) / (2 * scale[c])
+    anchors = slice(plant.base_dim_x, None)
+    # the anchor columns are what this system adds; they are not small: H reads k_t / m
+    # (1e5 N/m on 0.15 kg end caps, through the bar frames), F moves the nodes with them
+    assert np.abs(H[:, anchors]).max() > 1e5
+    assert np.abs(F[:, anchors]).max() > 10.0
+    for exact, fd in ((F, F_fd), (H, H_fd)):  # column by column, to each column's scale
+        scale = np.abs(exact).max(axis=0, keepdims=True) + 1e-12
+        np.testing.assert_allclose(exact / scale, fd / scale, rtol=0, atol=1e-5)
+
+
+def test_accelerometer_anchor_jacobian_matches_finite_differences():
+    system, _, r, v, contact = _resting(sensor="cable-lengths")
+    model = system.model
+    sensor = Accelerometer(nodes=[0, 1, 2, 3])
+    J = sensor.anchor_jacobian(model, r, v, contact_state=contact)
+    up = model.dim - 1
+    fd = np.zeros_like(J)
+    for i in range(model.n_nodes):
+        for a in range(up):
+            plus, minus = contact.copy(), contact.copy()
+            plus[i, a] += 1e-8
+            minus[i, a] -= 1e-8
+            fd[:, i, a] = (
+                sensor.value(model, r, v, contact_state=plus)
+                - sensor.value(model, r, v, contact_state=minus)
+            ) / 2e-8
+    assert np.abs(J).max() > 1e3
+    np.testing.assert_allclose(J, fd, rtol=1e-5, atol=1e-4)
+
+
+def test_initial_prior_puts_the_anchors_at_the_nodes():
+    env = gym.make("TensegGym/PrismRoll-v0", sensor="imu+contact")
+    view = env.unwrapped.control_view()
+    plant = ContactAnchorSystem(view.system)
+    xa, Pa = plant.initial(view.x_eq, view.initial_covariance)
+    r, _ = view.system.positions(view.x_eq)
+    np.testing.assert_array_equal(plant.split(xa)[1], r[:, :-1])
+    touching = view.system.model.in_contact(r)
+    np.testing.assert_array_equal(plant.contact_flags, touching.astype(float))
+    # an anchor and its node's tangential position are one variable at the start
+    bx = view.system.dim_x
+    rows = plant._anchors_from_x
+    cross = Pa[bx:, :bx]
+    np.testing.assert_allclose(cross, rows @ view.initial_covariance, rtol=1e-12, atol=1e-18)
+    assert np.all(np.linalg.eigvalsh(Pa) > 0)
+
+
+def test_refuses_a_model_without_ground_and_bad_states():
+    env = gym.make("TensegGym/Prism-v0")
+    with pytest.raises(ValueError, match="no ground"):
+        ContactAnchorSystem(env.unwrapped.control_view().system)
+    with pytest.raises(TypeError, match="TensegritySystem"):
+        ContactAnchorSystem(object())
+    roll = gym.make("TensegGym/PrismRoll-v0")
+    plant = ContactAnchorSystem(roll.unwrapped.control_view().system)
+    with pytest.raises(ValueError, match=r"x must have shape \(48,\)"):
+        plant.f(np.zeros(3), np.zeros(plant.dim_u))
+    with pytest.raises(ValueError, match="finite"):
+        plant.h(np.full(plant.dim_x, np.nan))
+
+
+def test_estimator_wrapper_runs_the_anchored_filter_and_reports_the_state():
+    from gymnasium.utils.env_checker import check_env
+
+    kwargs = {"sensor": "imu+contact", "estimator": "ekf", "reset_noise_scale": 2e-4}
+    plain = gym.make("TensegGym/PrismRoll-v0", **kwargs)
+    env = gym.make("TensegGym/PrismRoll-v0", **kwargs, estimator_options={"contact_anchors": True})
+    assert env.observation_space == plain.observation_space  # the anchors are not observed
+    obs, info = env.reset(seed=1)
+    assert obs.shape == env.observation_space.shape
+    wrapper = env
+    while not hasattr(wrapper, "anchors"):
+        wrapper = wrapper.env
+    assert wrapper.estimator.dim_x == 48  # 36 + 6 nodes x 2 tangential axes
+    for _ in range(5):
+        obs, _, _, _, info = env.step(np.zeros(env.action_space.shape))
+    assert info["estimate"].shape == (36,) and info["covariance"].shape == (36, 36)
+    np.testing.assert_array_equal(obs[:36], info["estimate"])
+    assert info["contact_anchors"].shape == (6, 2)
+    check_env(env.unwrapped)
+    check_env(env, skip_render_check=True)
+
+
+def test_anchored_filter_knows_how_far_the_springs_are_stretched():
+    """What the accelerometers see of the anchors is the stuck end caps' spring offsets
+    a - r_t (micrometres): over 5 seeded episodes at step 30 their errors are
+    chi-square consistent with the filter's covariance (sum of NEES below its 99.9 %
+    quantile), the unobservable horizontal position aside."""
+    from scipy.stats import chi2
+
+    total, dof = 0.0, 0
+    for seed in range(5):
+        env = gym.make(
+            "TensegGym/PrismRoll-v0", sensor="imu+contact", estimator="ekf",
+            reset_noise_scale=2e-4, estimator_options={"contact_anchors": True},
+        )  # fmt: skip
+        wrapper = env
+        while not hasattr(wrapper, "anchors"):
+            wrapper = wrapper.env
+        plant, system = wrapper.anchors, wrapper.system
+        env.reset(seed=seed)
+        for _ in range(30):
+            _, _, _, _, info = env.step(np.zeros(env.action_space.shape))
+        truth = env.unwrapped.contact_state
+        stuck = np.flatnonzero((truth[:, -1] > 0.5) & (plant.contact_flags > 0.5))
+        assert stuck.size >= 1
+        rt, _ = system.positions(info["state"])
+        re, _ = system.positions(info["estimate"])
+        error = ((info["contact_anchors"] - re[:, :2]) - (truth[:, :2] - rt[:, :2]))[stuck]
+        # the offsets' covariance from P through d(a - r_t)/d x_a
+        rows = np.concatenate([2 * stuck, 2 * stuck + 1])
+        order = np.argsort(rows)
+        J = np.hstack([-plant._anchors_from_x, np.eye(plant.n_anchors)])[rows[order]]
+        P = wrapper.estimator.P_post
+        e = error.ravel()  # node-major: (node, axis)
+        total += e @ np.linalg.solve(J @ P @ J.T, e)
+        dof += e.size
+    assert total <= chi2.ppf(0.999, dof)
+
+
+def test_canonical_removes_what_the_robot_cannot_see_and_nothing_else():
+    """heading and horizontal position (k = 3) with the robot's suite: A N = I, A reads no
+    anchor, a turn and shift of nodes and anchors together maps to the same canonical
+    state, f commutes with it and h (at rest) does not change; with ranges to fixed
+    anchors (imu+uwb) the sensor sees both: k = 0."""
+    system, x, r, v, contact = _resting()
+    plant, xa = _anchored(system, x, contact)
+    x_c, N, A = plant.canonical(xa)
+    assert N.shape == (plant.dim_x, 3)
+    np.testing.assert_allclose(A @ N, np.eye(3), atol=1e-12)
+    assert np.all(A[:, plant.base_dim_x :] == 0.0)
+    angle = 0.4
+    turn = np.array(
+        [[np.cos(angle), -np.sin(angle), 0], [np.sin(angle), np.cos(angle), 0], [0, 0, 1]]
+    )
+    shift = np.array([0.3, -0.7, 0.0])
+    anchors3 = np.zeros((r.shape[0], 3))
+    anchors3[:, :2] = contact[:, :2]
+    moved = np.concatenate(
+        [system.state(r @ turn.T + shift, v @ turn.T), (anchors3 @ turn.T + shift)[:, :2].ravel()]
+    )
+    np.testing.assert_allclose(plant.canonical(moved)[0], x_c, atol=1e-12)
+    u = np.zeros(plant.dim_u)
+    np.testing.assert_allclose(
+        plant.canonical(plant.f(moved, u))[0], plant.canonical(plant.f(xa, u))[0], atol=1e-11
+    )
+    at_rest = np.concatenate([system.state(r, 0 * v), contact[:, :2].ravel()])
+    moved_rest = np.concatenate(
+        [system.state(r @ turn.T + shift, 0 * v), (anchors3 @ turn.T + shift)[:, :2].ravel()]
+    )
+    np.testing.assert_allclose(plant.h(moved_rest), plant.h(at_rest), atol=1e-9)
+    seen = ContactAnchorSystem(
+        gym.make("TensegGym/PrismRoll-v0", sensor="imu+uwb").unwrapped.control_view().system
+    )
+    xu = np.concatenate([seen.base.reference_state, np.zeros(seen.n_anchors)])
+    assert seen.canonical(xu)[1].shape == (seen.dim_x, 0)
+
+
+@pytest.mark.parametrize("estimator", ["ukf", "quotient-ekf"])
+def test_anchored_ukf_and_quotient_filters_run_in_the_env(estimator):
+    env = gym.make(
+        "TensegGym/PrismRoll-v0", sensor="imu+contact", estimator=estimator,
+        reset_noise_scale=2e-4, estimator_options={"contact_anchors": True},
+    )  # fmt: skip
+    env.reset(seed=0)
+    for _ in range(3):
+        obs, _, _, _, info = env.step(np.zeros(env.action_space.shape))
+    assert np.isfinite(obs).all() and info["covariance"].shape == (36, 36)
+    assert np.all(np.linalg.eigvalsh(info["covariance"]) > 0)
+
+
+def test_contact_flags_are_checked():
+    system, x, _, _, contact = _resting(steps=1)
+    plant = ContactAnchorSystem(system)
+    with pytest.raises(ValueError, match=r"contact_flags must be \(6,\) of 0.0 and 1.0"):
+        plant.contact_flags = np.zeros(5)
+    with pytest.raises(ValueError, match="contact_flags"):
+        plant.contact_flags = np.full(6, np.nan)
+
+
+@pytest.mark.parametrize(
+    ("env_id", "estimator", "match"),
+    [
+        ("TensegGym/Prism-v0", "ekf", "needs an env on the ground"),
+        ("TensegGym/PrismRoll-v0", "kalman", "contact_anchors runs"),
+        ("TensegGym/PrismRoll-v0", "quotient-ekf-2", "contact_anchors runs"),
+    ],
+)
+def test_contact_anchors_refuses_what_it_cannot_run(env_id, estimator, match):
+    with pytest.raises(ValueError, match=match):
+        gym.make(env_id, estimator=estimator, estimator_options={"contact_anchors": True})
+
+
+def test_native_vector_env_refuses_contact_anchors():
+    with pytest.raises(ValueError, match="contact_anchors is for single envs"):
+        gym.make_vec(
+            "TensegGym/PrismRoll-v0", 2, vectorization_mode="vector_entry_point",
+            estimator="ekf", estimator_options={"contact_anchors": True},
+        )  # fmt: skip
+
+
+def test_env_contact_state_is_a_copy_of_the_physics():
+    env = gym.make("TensegGym/PrismRoll-v0")
+    with pytest.raises(RuntimeError, match="reset"):
+        env.unwrapped.contact_state  # noqa: B018
+    env.reset(seed=0)
+    before = env.unwrapped.contact_state
+    assert before.shape == (6, 4) and before[:, -1].sum() >= 1  # an end cap stuck
+    state = env.unwrapped.contact_state
+    state[:] = 0.0
+    np.testing.assert_array_equal(env.unwrapped.contact_state, before)  # the copy changed
+    free = gym.make("TensegGym/Prism-v0")
+    free.reset(seed=0)
+    assert free.unwrapped.contact_state is None
