@@ -170,9 +170,9 @@ def main() -> None:
                 now = env.unwrapped.contact_state[:, -1]
                 flag_changes[episode] += int(np.sum(now != flags))
                 flags = now
-                anchored = getattr(_wrapper_of(env), "anchors", None)
-                if anchored is not None:
-                    flag_mismatch.append(float(np.any(anchored.contact_flags != now)))
+                plant = getattr(_estimator_of(env), "plant", None)  # an anchored filter's
+                if plant is not None:
+                    flag_mismatch.append(float(np.any(plant.contact_flags != now)))
             shape[episode, k], dof = shape_nees(system, x_hat, P, x)
             e = x_hat - x
             world[episode, k] = e @ np.linalg.solve(P, e)

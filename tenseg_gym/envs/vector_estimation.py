@@ -54,9 +54,9 @@ def check_observation_options(
         raise TypeError(f"estimator must be a name or None, got {estimator!r}")
     if observation != "measurement":
         raise ValueError("an estimator needs observation='measurement'")
-    if (estimator_options or {}).get("contact_anchors"):
+    if (estimator_options or {}).get("contact_anchors") or str(estimator).endswith("+anchors"):
         raise ValueError(
-            "contact_anchors is for single envs (gym.make, or gym.make_vec with "
+            "contact anchors are for single envs (gym.make, or gym.make_vec with "
             "vectorization_mode='sync'): the native vector env's batched filters would need "
             "each copy's own contact flags"
         )

@@ -11,7 +11,7 @@ from gymnasium import spaces
 
 from estimators import Estimator, OffsetAugmented, make_estimator
 
-from ..sensing.anchors import ContactAnchorSystem
+from ..sensing.anchors import ANCHORED_BASES, AnchoredFilter
 from ..sensing.estimation import build_estimator, measurement_bound
 from ..sensing.frames import body_frame_rotation, body_frame_state, goal_frame_state
 from .shape_control import TensegrityShapeEnv
@@ -19,7 +19,7 @@ from .task import OBSERVATION_BOUND
 
 #: the estimators ``contact_anchors=True`` and ``sensor_offsets=True`` run (by name, on
 #: the augmented system)
-ANCHORED_ESTIMATORS = ("ekf", "ukf", "quotient-ekf")
+ANCHORED_ESTIMATORS = ANCHORED_BASES
 
 
 class EstimatorWrapper(gym.Wrapper):
@@ -33,15 +33,15 @@ class EstimatorWrapper(gym.Wrapper):
             built for ``env.unwrapped.control_view().system``.
         include_covariance: append the diagonal of P to the observation (zeros for an
             estimator without covariance).
-        contact_anchors: on the ground, run the filter on a
-            :class:`~tenseg_gym.sensing.ContactAnchorSystem` (the stuck end caps' anchors
+        contact_anchors: on the ground, run ``estimator`` + ``"+anchors"``
+            (:class:`~tenseg_gym.sensing.anchors.AnchoredFilter`: the filter on a
+            :class:`~tenseg_gym.sensing.ContactAnchorSystem`, the stuck end caps' anchors
             as extra states, their flags advanced along the estimate): the model an
             accelerometer on the ground needs. ``"ekf"``, ``"ukf"`` or ``"quotient-ekf"``
-            (on the heading and the horizontal position,
-            :meth:`~tenseg_gym.sensing.ContactAnchorSystem.canonical`) by name only. The
-            observation, ``info["estimate"]`` and ``info["covariance"]`` stay those of the
-            env's state (the anchors marginalised out); ``info["contact_anchors"]`` adds
-            the anchors' estimate (n, dim - 1), m.
+            by name; the same as ``estimator="ekf+anchors"`` etc. The observation,
+            ``info["estimate"]`` and ``info["covariance"]`` stay those of the env's state
+            (the anchors marginalised out); with an anchored filter (either way)
+            ``info["contact_anchors"]`` adds the anchors' estimate (n, dim - 1), m.
         sensor_offsets: carry the sensor's constant per-episode offsets (a gyroscope's
             bias, ``Gyroscope(bias_std=...)``) as extra states
             (``estimators.OffsetAugmented`` on the readings whose ``offset_std`` is > 0,
@@ -93,7 +93,6 @@ class EstimatorWrapper(gym.Wrapper):
         self.system = view.system
         self.x_eq = view.x_eq
         self.P0 = np.asarray(options.pop("P0", view.initial_covariance), dtype=float)
-        self.anchors: ContactAnchorSystem | None = None
         self.offsets: OffsetAugmented | None = None
         if contact_anchors or sensor_offsets:
             option = "contact_anchors" if contact_anchors else "sensor_offsets"
@@ -103,18 +102,17 @@ class EstimatorWrapper(gym.Wrapper):
                 raise ValueError(
                     f"{option} runs {ANCHORED_ESTIMATORS} (by name), got {estimator!r}"
                 )
-            if contact_anchors:
-                if self.system.model.ground is None:
-                    raise ValueError(
-                        "contact_anchors=True needs an env on the ground (e.g. "
-                        "TensegGym/PrismRoll-v0, TensegGym/IcosahedronRoll-v0)"
-                    )
-                self.anchors = ContactAnchorSystem(self.system)
-            else:
-                self.offsets = self._offset_states()
+        if contact_anchors:
+            if self.system.model.ground is None:
+                raise ValueError(
+                    "contact_anchors=True needs an env on the ground (e.g. "
+                    "TensegGym/PrismRoll-v0, TensegGym/IcosahedronRoll-v0)"
+                )
+            estimator = f"{estimator}+anchors"
+        if sensor_offsets:
+            self.offsets = self._offset_states()
             x0, P0 = self._initial()
-            plant = self.anchors if self.anchors is not None else self.offsets
-            self.estimator = make_estimator(str(estimator), plant, x0=x0, P0=P0, **options)
+            self.estimator = make_estimator(str(estimator), self.offsets, x0=x0, P0=P0, **options)
             if options.get("measurement_bound") is None:
                 self.estimator.measurement_bound = measurement_bound(self.system)
         elif isinstance(estimator, Estimator):
@@ -147,10 +145,9 @@ class EstimatorWrapper(gym.Wrapper):
         return OffsetAugmented(self.system, rows)
 
     def _initial(self) -> tuple[np.ndarray, np.ndarray]:
-        """(x0, P0) of the filter at an episode start: the env's, lifted to the extra
-        states (anchors at the nodes, and the flags of x_eq; offsets N(0, offset_std^2))."""
-        if self.anchors is not None:
-            return self.anchors.initial(self.x_eq, self.P0)
+        """(x0, P0) of the filter at an episode start: the env's, lifted to the offset
+        states (N(0, offset_std^2)) when it carries them (an anchored filter lifts its
+        own)."""
         if self.offsets is not None:
             P0 = self.offsets.initial_covariance(self.P0, self._offset_std)
             return self.offsets.join(self.x_eq), P0
@@ -167,13 +164,7 @@ class EstimatorWrapper(gym.Wrapper):
 
     def step(self, action):
         observation, reward, terminated, truncated, info = self.env.step(action)
-        u = self.base.rest_length_change
-        if self.anchors is None:
-            self.estimator.predict(u)
-        else:  # the flags at the step's end, along the estimate it predicts from
-            flags = self.anchors.end_flags(self.estimator.x_post, u)
-            self.estimator.predict(u)
-            self.anchors.contact_flags = flags
+        self.estimator.predict(self.base.rest_length_change)
         self.estimator.update(self._reading(observation, info))
         obs, info = self._observe(observation, info)
         return obs, reward, terminated, truncated, info
@@ -192,12 +183,11 @@ class EstimatorWrapper(gym.Wrapper):
         x = np.array(self.estimator.x_post, dtype=np.float64)
         P = self.estimator.P_post
         info = dict(info)
-        if self.anchors is not None or self.offsets is not None:  # the env's state
-            d = self.system.dim_x  # the extra states marginalised out
-            if self.anchors is not None:
-                info["contact_anchors"] = x[d:].reshape(self.anchors.n_nodes, -1).copy()
-            else:
-                info["sensor_offsets"] = x[d:].copy()
+        if isinstance(self.estimator, AnchoredFilter):
+            info["contact_anchors"] = self.estimator.anchors
+        if self.offsets is not None:  # the env's state: the offsets marginalised out
+            d = self.system.dim_x
+            info["sensor_offsets"] = x[d:].copy()
             x, P = x[:d], None if P is None else np.asarray(P)[:d, :d]
         info["estimate"] = x.copy()
         info["covariance"] = None if P is None else np.array(P)

@@ -42,6 +42,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from estimators import Estimator, make_estimator, register_estimator
+
 from ..physics import kernel
 from .rotation import best_rotation
 from .system import TensegritySystem
@@ -362,3 +364,100 @@ class ContactAnchorSystem:
 
     def __repr__(self) -> str:
         return f"ContactAnchorSystem({self.base!r}, dim_x={self.dim_x})"
+
+
+#: the filters that run on a ContactAnchorSystem; each is registered as "<name>+anchors"
+ANCHORED_BASES = ("ekf", "ukf", "quotient-ekf")
+
+
+class AnchoredFilter(Estimator):
+    """A filter on the :class:`ContactAnchorSystem` of ``system`` that presents itself as
+    a filter on ``system``: ``x``, ``P``, ``x_post``, ``P_post`` are the base state's (the
+    anchors marginalised out: dim_x = ``system.dim_x``), ``anchors`` (n, dim - 1) m their
+    estimate. It owns the stuck flags: each predict first advances them along its
+    posterior mean (:meth:`ContactAnchorSystem.end_flags`), so that the update reads the
+    sensors with the flags of the step's end.
+
+    Registered as ``"ekf+anchors"``, ``"ukf+anchors"`` and ``"quotient-ekf+anchors"``
+    (``estimators.make_estimator``, ``tenseg_gym.sensing.build_estimator``, ``gym.make(...,
+    estimator=...)``, ``tenseg bench --estimators``).
+
+    Args:
+        base: the filter on the augmented state, one of :data:`ANCHORED_BASES`.
+        system: a grounded :class:`TensegritySystem`.
+        x0: (dim_x,) prior of the base state (default its reference state).
+        P0: (dim_x, dim_x) its covariance (required); the anchors start at the nodes.
+        **options: for ``estimators.make_estimator(base, ...)``.
+    """
+
+    def __init__(
+        self,
+        base: str,
+        system: TensegritySystem,
+        x0: np.ndarray | None = None,
+        P0: np.ndarray | None = None,
+        **options,
+    ) -> None:
+        if base not in ANCHORED_BASES:
+            raise ValueError(f"an anchored filter runs one of {ANCHORED_BASES}, got {base!r}")
+        if not isinstance(system, TensegritySystem):
+            raise TypeError(f"{base}+anchors needs a TensegritySystem, got {type(system).__name__}")
+        if system.model.ground is None:
+            raise ValueError(
+                f"{base}+anchors needs a model on the ground (an env such as "
+                "TensegGym/PrismRoll-v0 or TensegGym/IcosahedronRoll-v0): without ground "
+                "there are no contact anchors"
+            )
+        if P0 is None:
+            raise ValueError(f"{base}+anchors needs P0, the prior covariance of the state")
+        self.plant = ContactAnchorSystem(system)
+        x0 = system.reference_state if x0 is None else x0
+        xa0, Pa0 = self.plant.initial(x0, P0)
+        self.inner = make_estimator(base, self.plant, x0=xa0, P0=Pa0, **options)
+        self.name = f"{base}+anchors"
+        super().__init__(system.dim_x, system.dim_u, system.dim_y, system=system)
+        self.reset(x0, P0)
+
+    @property
+    def x(self) -> np.ndarray:
+        return self.inner.x[: self.dim_x]
+
+    @property
+    def P(self) -> np.ndarray | None:
+        P = self.inner.P
+        return None if P is None else P[: self.dim_x, : self.dim_x]
+
+    @property
+    def anchors(self) -> np.ndarray:
+        """(n, dim - 1) m, the posterior estimate of the tangential anchors."""
+        return self.plant.split(self.inner.x_post)[1].copy()
+
+    def _reset(self, x0: np.ndarray, P0: np.ndarray | None) -> None:
+        if P0 is None:
+            raise ValueError(f"{self.name}: reset needs P0")
+        self.inner.reset(*self.plant.initial(x0, P0))
+
+    def _predict(self, u: np.ndarray) -> None:
+        flags = self.plant.end_flags(self.inner.x_post, u)
+        self.inner.predict(u)
+        self.plant.contact_flags = flags
+
+    def _update(self, y: np.ndarray, rows: np.ndarray) -> None:
+        full = np.full(self.dim_y, np.nan)
+        full[rows] = y
+        self.inner.update(full)
+        self.y_res, self.S = self.inner.y_res, self.inner.S
+
+    def _skip_update(self) -> None:
+        self.inner.update(np.full(self.dim_y, np.nan))
+
+
+def _anchored_factory(base: str):
+    def factory(system, **kwargs) -> AnchoredFilter:
+        return AnchoredFilter(base, system, **kwargs)
+
+    return factory
+
+
+for _base in ANCHORED_BASES:
+    register_estimator(f"{_base}+anchors", _anchored_factory(_base))

@@ -47,11 +47,13 @@ def test_paper_style_luenberger_weights():
 
 
 def test_unknown_name_lists_choices():
-    with pytest.raises(
-        ValueError,
-        match="unknown estimator 'pf'.*ekf, kalman, luenberger, quotient-ekf, quotient-ekf-2, ukf",
-    ):
+    """The message lists every registered name, sorted (the built-ins, and whatever else
+    is registered: tenseg_gym adds its anchored filters when imported)."""
+    with pytest.raises(ValueError, match="unknown estimator 'pf'; choose one of: ") as caught:
         make_estimator("pf", pendulum())
+    listed = str(caught.value).split("choose one of: ")[1].split(", ")
+    assert listed == available_estimators()
+    assert {"ekf", "kalman", "luenberger", "quotient-ekf", "quotient-ekf-2", "ukf"} <= set(listed)
 
 
 def test_linearisation_point_required_and_register():

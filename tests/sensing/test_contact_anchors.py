@@ -7,8 +7,10 @@ import numpy as np
 import pytest
 
 import tenseg_gym  # noqa: F401 - registers the envs
+from estimators import available_estimators, make_estimator
 from tenseg_gym.physics import kernel
 from tenseg_gym.sensing import Accelerometer, ContactAnchorSystem
+from tenseg_gym.sensing.anchors import AnchoredFilter
 
 
 def _resting(env_id="TensegGym/PrismRoll-v0", sensor="imu+contact", steps=30, seed=0):
@@ -140,9 +142,11 @@ def test_estimator_wrapper_runs_the_anchored_filter_and_reports_the_state():
     obs, info = env.reset(seed=1)
     assert obs.shape == env.observation_space.shape
     wrapper = env
-    while not hasattr(wrapper, "anchors"):
+    while not hasattr(wrapper, "estimator"):
         wrapper = wrapper.env
-    assert wrapper.estimator.dim_x == 48  # 36 + 6 nodes x 2 tangential axes
+    assert wrapper.estimator.name == "ekf+anchors"
+    assert wrapper.estimator.dim_x == 36  # the env's state; the filter inside carries more:
+    assert wrapper.estimator.inner.dim_x == 48  # 36 + 6 nodes x 2 tangential axes
     for _ in range(5):
         obs, _, _, _, info = env.step(np.zeros(env.action_space.shape))
     assert info["estimate"].shape == (36,) and info["covariance"].shape == (36, 36)
@@ -166,9 +170,9 @@ def test_anchored_filter_knows_how_far_the_springs_are_stretched():
             reset_noise_scale=2e-4, estimator_options={"contact_anchors": True},
         )  # fmt: skip
         wrapper = env
-        while not hasattr(wrapper, "anchors"):
+        while not hasattr(wrapper, "estimator"):
             wrapper = wrapper.env
-        plant, system = wrapper.anchors, wrapper.system
+        plant, system = wrapper.estimator.plant, wrapper.system
         env.reset(seed=seed)
         for _ in range(30):
             _, _, _, _, info = env.step(np.zeros(env.action_space.shape))
@@ -182,7 +186,7 @@ def test_anchored_filter_knows_how_far_the_springs_are_stretched():
         rows = np.concatenate([2 * stuck, 2 * stuck + 1])
         order = np.argsort(rows)
         J = np.hstack([-plant._anchors_from_x, np.eye(plant.n_anchors)])[rows[order]]
-        P = wrapper.estimator.P_post
+        P = wrapper.estimator.inner.P_post  # the augmented covariance
         e = error.ravel()  # node-major: (node, axis)
         total += e @ np.linalg.solve(J @ P @ J.T, e)
         dof += e.size
@@ -263,11 +267,45 @@ def test_contact_anchors_refuses_what_it_cannot_run(env_id, estimator, match):
 
 
 def test_native_vector_env_refuses_contact_anchors():
-    with pytest.raises(ValueError, match="contact_anchors is for single envs"):
+    with pytest.raises(ValueError, match="contact anchors are for single envs"):
         gym.make_vec(
             "TensegGym/PrismRoll-v0", 2, vectorization_mode="vector_entry_point",
             estimator="ekf", estimator_options={"contact_anchors": True},
         )  # fmt: skip
+    with pytest.raises(ValueError, match="contact anchors are for single envs"):
+        gym.make_vec(
+            "TensegGym/PrismRoll-v0", 2, vectorization_mode="vector_entry_point",
+            estimator="ekf+anchors",
+        )  # fmt: skip
+
+
+def test_anchored_filters_are_estimators_by_name():
+    """``"ekf+anchors"`` (and ukf, quotient-ekf) are registered: the env option and the
+    name give the same filter, bit for bit; the filter refuses what it cannot run."""
+    assert {"ekf+anchors", "ukf+anchors", "quotient-ekf+anchors"} <= set(available_estimators())
+    kwargs = {"sensor": "imu+contact", "reset_noise_scale": 2e-4}
+    by_name = gym.make("TensegGym/PrismRoll-v0", estimator="ekf+anchors", **kwargs)
+    by_option = gym.make(
+        "TensegGym/PrismRoll-v0", estimator="ekf", estimator_options={"contact_anchors": True},
+        **kwargs,
+    )  # fmt: skip
+    for env in (by_name, by_option):
+        env.reset(seed=4)
+    for _ in range(5):
+        a, _, _, _, info_a = by_name.step(np.zeros(by_name.action_space.shape))
+        b, _, _, _, info_b = by_option.step(np.zeros(by_option.action_space.shape))
+        np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(info_a["contact_anchors"], info_b["contact_anchors"])
+    view = gym.make("TensegGym/PrismRoll-v0").unwrapped.control_view()
+    with pytest.raises(ValueError, match="needs P0"):
+        make_estimator("ekf+anchors", view.system, x0=view.x_eq)
+    with pytest.raises(ValueError, match="runs one of"):
+        AnchoredFilter("kalman", view.system, view.x_eq, view.initial_covariance)
+    free = gym.make("TensegGym/Prism-v0").unwrapped.control_view()
+    with pytest.raises(ValueError, match="on the ground"):
+        make_estimator("ekf+anchors", free.system, x0=free.x_eq, P0=free.initial_covariance)
+    with pytest.raises(ValueError, match="on the ground"):
+        gym.make("TensegGym/Prism-v0", estimator="ukf+anchors")
 
 
 def test_env_contact_state_is_a_copy_of_the_physics():
