@@ -151,7 +151,10 @@ def main() -> None:
         env = gym.make(args.env, estimator=args.estimator, **options)
         system = env.unwrapped.control_view().system
         model = system.model
-        if args.diagnose and not hasattr(_estimator_of(env), "orbit_covariance"):
+        estimator = _estimator_of(env)
+        if args.diagnose and not hasattr(
+            getattr(estimator, "inner", estimator), "orbit_covariance"
+        ):
             parser.error("--diagnose needs a filter on the slice (quotient-ekf)")
         cables = model.one_sided
         _, info = env.reset(seed=args.seed0 + episode)

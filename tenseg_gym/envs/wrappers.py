@@ -183,8 +183,6 @@ class EstimatorWrapper(gym.Wrapper):
         x = np.array(self.estimator.x_post, dtype=np.float64)
         P = self.estimator.P_post
         info = dict(info)
-        if isinstance(self.estimator, AnchoredFilter):
-            info["contact_anchors"] = self.estimator.anchors
         if self.offsets is not None:  # the env's state: the offsets marginalised out
             d = self.system.dim_x
             info["sensor_offsets"] = x[d:].copy()
@@ -193,6 +191,8 @@ class EstimatorWrapper(gym.Wrapper):
         info["covariance"] = None if P is None else np.array(P)
         if not np.all(np.isfinite(x)):
             raise RuntimeError(f"{self.estimator.name} produced a non-finite estimate")
+        if isinstance(self.estimator, AnchoredFilter):
+            info["contact_anchors"] = self.estimator.anchors
         if self.include_covariance:
             diag = np.zeros_like(x) if P is None else np.diag(P).copy()
             x = np.concatenate([x, diag])

@@ -376,7 +376,9 @@ class AnchoredFilter(Estimator):
     anchors marginalised out: dim_x = ``system.dim_x``), ``anchors`` (n, dim - 1) m their
     estimate. It owns the stuck flags: each predict first advances them along its
     posterior mean (:meth:`ContactAnchorSystem.end_flags`), so that the update reads the
-    sensors with the flags of the step's end.
+    sensors with the flags of the step's end. Readings beyond ``measurement_bound`` are
+    rejected by this filter (counted in ``rejected``); covariance repairs are the inner
+    filter's (``inner.repairs``); x and P are read-only views of the inner filter's.
 
     Registered as ``"ekf+anchors"``, ``"ukf+anchors"`` and ``"quotient-ekf+anchors"``
     (``estimators.make_estimator``, ``tenseg_gym.sensing.build_estimator``, ``gym.make(...,
@@ -411,11 +413,20 @@ class AnchoredFilter(Estimator):
         if P0 is None:
             raise ValueError(f"{base}+anchors needs P0, the prior covariance of the state")
         self.plant = ContactAnchorSystem(system)
-        x0 = system.reference_state if x0 is None else x0
+        self._reference = system.reference_state
+        x0 = self._reference if x0 is None else x0
         xa0, Pa0 = self.plant.initial(x0, P0)
-        self.inner = make_estimator(base, self.plant, x0=xa0, P0=Pa0, **options)
+        bound = options.pop("measurement_bound", None)
+        # readings beyond the bound are rejected (and counted) here, once: the inner
+        # filter takes no bound of its own
+        self.inner = make_estimator(
+            base, self.plant, x0=xa0, P0=Pa0, measurement_bound=np.inf, **options
+        )
         self.name = f"{base}+anchors"
-        super().__init__(system.dim_x, system.dim_u, system.dim_y, system=system)
+        self.inner.name = self.name  # its errors name this filter
+        super().__init__(
+            system.dim_x, system.dim_u, system.dim_y, measurement_bound=bound, system=system
+        )
         self.reset(x0, P0)
 
     @property
@@ -432,13 +443,20 @@ class AnchoredFilter(Estimator):
         """(n, dim - 1) m, the posterior estimate of the tangential anchors."""
         return self.plant.split(self.inner.x_post)[1].copy()
 
-    def _reset(self, x0: np.ndarray, P0: np.ndarray | None) -> None:
+    def reset(self, x0: np.ndarray | None = None, P0: np.ndarray | None = None) -> None:
+        """Restart from x0 (dim_x,) (default the system's reference state) and P0
+        (dim_x, dim_x) (required), the anchors at the nodes."""
         if P0 is None:
-            raise ValueError(f"{self.name}: reset needs P0")
+            raise ValueError(f"{self.name}: reset needs P0, the prior covariance of the state")
+        super().reset(self._reference if x0 is None else x0, P0)
+
+    def _reset(self, x0: np.ndarray, P0: np.ndarray | None) -> None:
         self.inner.reset(*self.plant.initial(x0, P0))
 
     def _predict(self, u: np.ndarray) -> None:
-        flags = self.plant.end_flags(self.inner.x_post, u)
+        # the flags at the end of this step, along the mean it starts from (the posterior
+        # after an update; the prior when two predicts follow each other)
+        flags = self.plant.end_flags(self.inner.x, u)
         self.inner.predict(u)
         self.plant.contact_flags = flags
 

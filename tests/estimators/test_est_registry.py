@@ -52,7 +52,7 @@ def test_unknown_name_lists_choices():
     with pytest.raises(ValueError, match="unknown estimator 'pf'; choose one of: ") as caught:
         make_estimator("pf", pendulum())
     listed = str(caught.value).split("choose one of: ")[1].split(", ")
-    assert listed == available_estimators()
+    assert listed == sorted(listed) == available_estimators()
     assert {"ekf", "kalman", "luenberger", "quotient-ekf", "quotient-ekf-2", "ukf"} <= set(listed)
 
 

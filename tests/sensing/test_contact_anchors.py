@@ -321,3 +321,47 @@ def test_env_contact_state_is_a_copy_of_the_physics():
     free = gym.make("TensegGym/Prism-v0")
     free.reset(seed=0)
     assert free.unwrapped.contact_state is None
+
+
+def test_anchored_filter_is_the_marginal_of_the_filter_it_runs():
+    """AnchoredFilter = an EKF on the ContactAnchorSystem with the flags advanced along its
+    mean, seen through the base state: x, P (after predict and after update), y_res, S,
+    rows equal those of that EKF run by hand, bit for bit, with dropouts (NaN) and a
+    reading beyond the bound (rejected and counted once, by the outer filter)."""
+    from estimators import EKF
+
+    system, x, r, v, contact = _resting(steps=20)
+    view_P0 = 1e-8 * np.eye(system.dim_x)
+    est = make_estimator("ekf+anchors", system, x0=x, P0=view_P0)
+    plant = ContactAnchorSystem(system)
+    xa0, Pa0 = plant.initial(x, view_P0)
+    ref = EKF(plant, x0=xa0, P0=Pa0)
+    d = system.dim_x
+    rng = np.random.default_rng(0)
+    u = np.zeros(system.dim_u)
+    for k in range(4):
+        flags = plant.end_flags(ref.x, u)
+        ref.predict(u)
+        plant.contact_flags = flags
+        est.predict(u)
+        np.testing.assert_array_equal(est.x, ref.x[:d])
+        np.testing.assert_array_equal(est.P, ref.P[:d, :d])
+        y = plant.h(ref.x) + 1e-3 * rng.standard_normal(system.dim_y)
+        y[[1, 5]] = np.nan  # dropouts
+        if k == 2:
+            y[0] = 1e9  # beyond the bound: rejected by est, a dropout for the reference
+        before = est.rejected
+        est.update(y)
+        ref.update(np.where(np.abs(y) > est.measurement_bound, np.nan, y))
+        assert est.rejected - before == (1 if k == 2 else 0)
+        assert ref.rejected == 0
+        np.testing.assert_array_equal(est.x_post, ref.x_post[:d])
+        np.testing.assert_array_equal(est.P_post, ref.P_post[:d, :d])
+        np.testing.assert_array_equal(est.y_res, ref.y_res)
+        np.testing.assert_array_equal(est.S, ref.S)
+        np.testing.assert_array_equal(est.rows, ref.rows)
+        np.testing.assert_array_equal(est.anchors, plant.split(ref.x_post)[1])
+    with pytest.raises(ValueError, match=r"ekf\+anchors: reset needs P0"):
+        est.reset(x)
+    est.reset(None, view_P0)  # default: the reference state
+    np.testing.assert_array_equal(est.x_post, system.reference_state)
