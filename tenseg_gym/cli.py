@@ -66,6 +66,10 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
             return text
         return f"{text} (default: %(default)s)"
 
+    def _split_lines(self, text: str, width: int) -> list[str]:
+        # wrap at spaces only: a choice such as "quotient-ekf+anchors" stays whole
+        return textwrap.wrap(" ".join(text.split()), width, break_on_hyphens=False)
+
 
 #: ``tenseg export --format`` -> the writer
 EXPORTERS = {"mjcf": to_mjcf, "ntrt": to_ntrt_yaml, "yaml": to_yaml}
