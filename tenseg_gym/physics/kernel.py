@@ -69,7 +69,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit, prange
+from numba import literally, njit, prange
 
 RK4 = 0
 SYMPLECTIC_EULER = 1
@@ -168,9 +168,11 @@ def member_forces(
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _node_forces_lanes(r, v, law, rest, out):
+def _node_forces_lanes(r, v, law, rest, out, lanes):
     """Net elastic node forces D^T f of L systems side by side, into ``out`` (n, dim, L)
-    N, overwriting it: r, v, out (n, dim, L) (copy b in lane b), rest (m, L).
+    N, overwriting it: r, v, out (n, dim, L) (copy b in lane b), rest (m, L); ``lanes``
+    = L (passed, not read from the shape, so that a caller compiled for a fixed L gives
+    LLVM a constant trip count: see :func:`_step_lanes_fixed`).
 
     The member law is :func:`_member_force` (scalars, inlined); this is the hot loop of
     every simulation, with the copies innermost so that the lane loop runs in SIMD
@@ -180,7 +182,7 @@ def _node_forces_lanes(r, v, law, rest, out):
     pi, pj = law.pi, law.pj
     stiffness, damping = law.stiffness, law.damping
     one_sided, axial = law.one_sided, law.axial
-    n, dim, lanes = r.shape
+    n, dim = r.shape[0], r.shape[1]
     for i in range(n):
         for a in range(dim):
             for b in range(lanes):
@@ -247,11 +249,11 @@ def _trial_force(r, v, contact, cstate, i, b):
     return tx, ty
 
 
-@njit(cache=True, error_model="numpy")
-def _add_contact_forces_lanes(r, v, contact, cstate, out):
+@njit(cache=True, inline="always", error_model="numpy")
+def _add_contact_forces_lanes(r, v, contact, cstate, out, lanes):
     """Add the ground's node forces at (r, v) with contact state ``cstate`` into ``out``
-    (lanes)."""
-    n, dim, lanes = r.shape
+    (``lanes`` lanes)."""
+    n, dim = r.shape[0], r.shape[1]
     up = dim - 1
     for i in range(n):
         for b in range(lanes):
@@ -280,7 +282,7 @@ def add_contact_forces(r, v, contact, cstate, out):
     n, dim = r.shape
     _add_contact_forces_lanes(
         r.reshape((n, dim, 1)), v.reshape((n, dim, 1)), contact,
-        cstate.reshape((n, dim + 1, 1)), out.reshape((n, dim, 1)),
+        cstate.reshape((n, dim + 1, 1)), out.reshape((n, dim, 1)), 1,
     )  # fmt: skip
 
 
@@ -318,11 +320,11 @@ def contact_state_at(r: np.ndarray, contact: ContactLaw, cstate: np.ndarray) -> 
     _contact_state_at_lanes(r.reshape((n, dim, 1)), contact, cstate.reshape((n, dim + 1, 1)))
 
 
-@njit(cache=True, error_model="numpy")
-def _update_contact_state_lanes(r, v, contact, cstate):
+@njit(cache=True, inline="always", error_model="numpy")
+def _update_contact_state_lanes(r, v, contact, cstate, lanes):
     """The end-of-step update of the anchors and stuck flags (module docstring), in place
-    (lanes)."""
-    n, dim, lanes = r.shape
+    (``lanes`` lanes)."""
+    n, dim = r.shape[0], r.shape[1]
     up = dim - 1
     kt, dt_ = contact.tangential_stiffness, contact.tangential_damping
     for i in range(n):
@@ -358,7 +360,7 @@ def update_contact_state(
     r, v (n, dim), cstate (n, dim + 1)."""
     n, dim = r.shape
     _update_contact_state_lanes(
-        r.reshape((n, dim, 1)), v.reshape((n, dim, 1)), contact, cstate.reshape((n, dim + 1, 1))
+        r.reshape((n, dim, 1)), v.reshape((n, dim, 1)), contact, cstate.reshape((n, dim + 1, 1)), 1
     )
 
 
@@ -507,13 +509,13 @@ def contact_anchor_jacobian(
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _accelerations_lanes(r, v, law, rest, inv_mass, external, gravity, contact, cstate, out):
-    """:func:`accelerations` of L systems side by side: r, v, external, out (n, dim, L),
-    rest (m, L), cstate (n, dim + 1, L)."""
-    _node_forces_lanes(r, v, law, rest, out)
+def _accelerations_lanes(r, v, law, rest, inv_mass, external, gravity, contact, cstate, out, lanes):
+    """:func:`accelerations` of L = ``lanes`` systems side by side: r, v, external, out
+    (n, dim, L), rest (m, L), cstate (n, dim + 1, L)."""
+    _node_forces_lanes(r, v, law, rest, out, lanes)
     if contact is not None:
-        _add_contact_forces_lanes(r, v, contact, cstate, out)
-    n, dim, lanes = r.shape
+        _add_contact_forces_lanes(r, v, contact, cstate, out, lanes)
+    n, dim = r.shape[0], r.shape[1]
     for i in range(n):
         w = inv_mass[i]
         for a in range(dim):
@@ -546,7 +548,7 @@ def accelerations(
     _accelerations_lanes(
         r.reshape((n, dim, 1)), v.reshape((n, dim, 1)), law, rest.reshape((rest.shape[0], 1)),
         inv_mass, external.reshape((n, dim, 1)), gravity, contact,
-        cstate.reshape((n, dim + 1, 1)), out.reshape((n, dim, 1)),
+        cstate.reshape((n, dim + 1, 1)), out.reshape((n, dim, 1)), 1,
     )  # fmt: skip
 
 
@@ -645,59 +647,90 @@ def _member_jacobians_lanes(delta, delta_dot, law, rest, jd, jv, jr, scratch):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _stage_point(x, y, h, dx, dy, x_out, y_out):
-    """An RK4 stage's argument: x_out = x + h dx, y_out = y + h dy (2-D arrays)."""
-    rows, cols = x.shape
+def _stage_point(x, y, h, dx, dy, x_out, y_out, lanes):
+    """An RK4 stage's argument: x_out = x + h dx, y_out = y + h dy (3-D arrays: states
+    (n, dim, L) or tangents (n*dim, c, L); indexed as they are, never reshaped: numba's
+    reshape is a helper call, and at L = 1 those calls cost more than the arithmetic)."""
+    rows, cols = x.shape[0], x.shape[1]
     for i in range(rows):
         for a in range(cols):
-            x_out[i, a] = x[i, a] + h * dx[i, a]
-            y_out[i, a] = y[i, a] + h * dy[i, a]
+            for b in range(lanes):
+                x_out[i, a, b] = x[i, a, b] + h * dx[i, a, b]
+                y_out[i, a, b] = y[i, a, b] + h * dy[i, a, b]
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _rk4_combine(x, y, dt, y2, y3, y4, a1, a2, a3, a4):
+def _rk4_combine(x, y, dt, y2, y3, y4, a1, a2, a3, a4, lanes):
     """The RK4 update in place from the stage velocities y2..y4 and accelerations a1..a4:
-    x += dt/6 (y + 2 y2 + 2 y3 + y4), y += dt/6 (a1 + 2 a2 + 2 a3 + a4)."""
+    x += dt/6 (y + 2 y2 + 2 y3 + y4), y += dt/6 (a1 + 2 a2 + 2 a3 + a4) (3-D arrays)."""
     sixth = dt / 6.0
-    rows, cols = x.shape
+    rows, cols = x.shape[0], x.shape[1]
     for i in range(rows):
         for a in range(cols):
-            x[i, a] += sixth * (y[i, a] + 2.0 * y2[i, a] + 2.0 * y3[i, a] + y4[i, a])
-            y[i, a] += sixth * (a1[i, a] + 2.0 * a2[i, a] + 2.0 * a3[i, a] + a4[i, a])
+            for b in range(lanes):
+                x[i, a, b] += sixth * (
+                    y[i, a, b] + 2.0 * y2[i, a, b] + 2.0 * y3[i, a, b] + y4[i, a, b]
+                )
+                y[i, a, b] += sixth * (
+                    a1[i, a, b] + 2.0 * a2[i, a, b] + 2.0 * a3[i, a, b] + a4[i, a, b]
+                )
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _euler_update(x, y, dt, acc):
-    """Symplectic (semi-implicit) Euler in place: y += dt acc, then x += dt y (new y)."""
-    rows, cols = x.shape
+def _euler_update(x, y, dt, acc, lanes):
+    """Symplectic (semi-implicit) Euler in place: y += dt acc, then x += dt y (new y)
+    (3-D arrays)."""
+    rows, cols = x.shape[0], x.shape[1]
     for i in range(rows):
         for a in range(cols):
-            y[i, a] += dt * acc[i, a]
-            x[i, a] += dt * y[i, a]
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _rk4_stage(
-    r, v, h, dr, dv, law, rest, inv_mass, external, gravity, contact, cstate, r_out, v_out, acc
-):
-    """One RK4 stage of one system's state: (r_out, v_out) = (r + h dr, v + h dv) and its
-    accelerations into ``acc`` (all (n, dim))."""
-    _stage_point(r, v, h, dr, dv, r_out, v_out)
-    accelerations(r_out, v_out, law, rest, inv_mass, external, gravity, contact, cstate, acc)
+            for b in range(lanes):
+                y[i, a, b] += dt * acc[i, a, b]
+                x[i, a, b] += dt * y[i, a, b]
 
 
 @njit(cache=True, inline="always", error_model="numpy")
 def _rk4_stage_lanes(
-    r, v, h, dr, dv, law, rest, inv_mass, external, gravity, contact, cstate, r_out, v_out, acc
-):
-    """:func:`_rk4_stage` of L systems (arrays (n, dim, L))."""
-    n, dim, lanes = r.shape
-    rows = (n * dim, lanes)
-    _stage_point(
-        r.reshape(rows), v.reshape(rows), h, dr.reshape(rows), dv.reshape(rows),
-        r_out.reshape(rows), v_out.reshape(rows),
-    )  # fmt: skip
-    _accelerations_lanes(r_out, v_out, law, rest, inv_mass, external, gravity, contact, cstate, acc)
+    r, v, h, dr, dv, law, rest, inv_mass, external, gravity, contact, cstate, r_out, v_out, acc,
+    lanes,
+):  # fmt: skip
+    """One RK4 stage of L = ``lanes`` systems: (r_out, v_out) = (r + h dr, v + h dv) and
+    its accelerations into ``acc`` (all (n, dim, L))."""
+    _stage_point(r, v, h, dr, dv, r_out, v_out, lanes)
+    _accelerations_lanes(
+        r_out, v_out, law, rest, inv_mass, external, gravity, contact, cstate, acc, lanes
+    )
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _step_lanes_body(
+    r, v, dt, method, law, rest, inv_mass, external, gravity, contact, cstate, work, lanes
+):  # fmt: skip
+    """The one implementation of a step, L = ``lanes`` systems side by side (arguments as
+    :func:`step_lanes`)."""
+    if method == SYMPLECTIC_EULER:
+        acc = work[0]
+        _accelerations_lanes(
+            r, v, law, rest, inv_mass, external, gravity, contact, cstate, acc, lanes
+        )
+        _euler_update(r, v, dt, acc, lanes)
+    else:
+        k1, k2, k3, k4 = work[0], work[1], work[2], work[3]
+        rt, vt, v2, v3 = work[4], work[5], work[6], work[7]
+        half = 0.5 * dt
+        g, c, s = gravity, contact, cstate
+        _accelerations_lanes(r, v, law, rest, inv_mass, external, g, c, s, k1, lanes)
+        _rk4_stage_lanes(
+            r, v, half, v, k1, law, rest, inv_mass, external, g, c, s, rt, v2, k2, lanes
+        )
+        _rk4_stage_lanes(
+            r, v, half, v2, k2, law, rest, inv_mass, external, g, c, s, rt, v3, k3, lanes
+        )
+        _rk4_stage_lanes(
+            r, v, dt, v3, k3, law, rest, inv_mass, external, g, c, s, rt, vt, k4, lanes
+        )
+        _rk4_combine(r, v, dt, v2, v3, vt, k1, k2, k3, k4, lanes)
+    if contact is not None:
+        _update_contact_state_lanes(r, v, contact, cstate, lanes)
 
 
 @njit(cache=True, error_model="numpy")
@@ -715,35 +748,34 @@ def step_lanes(
     cstate: np.ndarray,
     work: np.ndarray,
 ) -> None:
-    """:func:`step` of L systems side by side, in place: the one implementation of a step.
+    """:func:`step` of L systems side by side, in place.
 
     Lane layout, copy b in the last index b: r, v, external (n, dim, L), rest (m, L),
     cstate (n, dim + 1, L), work (8, n, dim, L), all C-contiguous. Each lane gets the
     arithmetic of a lone system (L = 1), operation for operation, so its bits do not
-    depend on L or on its place among the lanes.
+    depend on L or on its place among the lanes. L is read from r's shape (any L);
+    :func:`_step_lanes_fixed` is the same step compiled for one L.
     """
-    n, dim, lanes = r.shape
-    rows = (n * dim, lanes)
-    if method == SYMPLECTIC_EULER:
-        acc = work[0]
-        _accelerations_lanes(r, v, law, rest, inv_mass, external, gravity, contact, cstate, acc)
-        _euler_update(r.reshape(rows), v.reshape(rows), dt, acc.reshape(rows))
-    else:
-        k1, k2, k3, k4 = work[0], work[1], work[2], work[3]
-        rt, vt, v2, v3 = work[4], work[5], work[6], work[7]
-        half = 0.5 * dt
-        g, c, s = gravity, contact, cstate
-        _accelerations_lanes(r, v, law, rest, inv_mass, external, g, c, s, k1)
-        _rk4_stage_lanes(r, v, half, v, k1, law, rest, inv_mass, external, g, c, s, rt, v2, k2)
-        _rk4_stage_lanes(r, v, half, v2, k2, law, rest, inv_mass, external, g, c, s, rt, v3, k3)
-        _rk4_stage_lanes(r, v, dt, v3, k3, law, rest, inv_mass, external, g, c, s, rt, vt, k4)
-        _rk4_combine(
-            r.reshape(rows), v.reshape(rows), dt, v2.reshape(rows), v3.reshape(rows),
-            vt.reshape(rows), k1.reshape(rows), k2.reshape(rows), k3.reshape(rows),
-            k4.reshape(rows),
-        )  # fmt: skip
-    if contact is not None:
-        _update_contact_state_lanes(r, v, contact, cstate)
+    _step_lanes_body(
+        r, v, dt, method, law, rest, inv_mass, external, gravity, contact, cstate, work,
+        r.shape[2],
+    )  # fmt: skip
+
+
+@njit(cache=True, error_model="numpy")
+def _step_lanes_fixed(
+    r, v, dt, method, law, rest, inv_mass, external, gravity, contact, cstate, work, lanes
+):  # fmt: skip
+    """:func:`step_lanes` compiled for a lane count known when compiling: ``lanes`` must
+    be a constant at the call site (numba's ``literally``: one machine-code version per
+    count; used for L = 1). Every loop over the lanes then has a constant trip count, and
+    at L = 1 LLVM removes it: a lone system runs scalar code (with L read from the shape,
+    those loops' set-up cost a single env 2-3x its arithmetic). Not used for full groups
+    of :data:`LANES`: fully unrolled, they ran slower. Same arithmetic, same bits."""
+    literally(lanes)
+    _step_lanes_body(
+        r, v, dt, method, law, rest, inv_mass, external, gravity, contact, cstate, work, lanes
+    )
 
 
 @njit(cache=True, error_model="numpy")
@@ -770,10 +802,10 @@ def step(
     :func:`step_lanes` with one lane.
     """
     n, dim = r.shape
-    step_lanes(
+    _step_lanes_fixed(
         r.reshape((n, dim, 1)), v.reshape((n, dim, 1)), dt, method, law,
         rest.reshape((rest.shape[0], 1)), inv_mass, external.reshape((n, dim, 1)), gravity,
-        contact, cstate.reshape((n, dim + 1, 1)), work.reshape((8, n, dim, 1)),
+        contact, cstate.reshape((n, dim + 1, 1)), work.reshape((8, n, dim, 1)), 1,
     )  # fmt: skip
 
 
@@ -866,7 +898,12 @@ def _step_group(
             for i in range(n):
                 for a in range(dim):
                     ext[i, a, b] = external[start + b, s, i, a]
-        step_lanes(rl, vl, dt, method, law, restl, inv_mass, ext, gravity, contact, cl, work)
+        if lanes == 1:  # a lone system: compiled for one lane
+            _step_lanes_fixed(
+                rl, vl, dt, method, law, restl, inv_mass, ext, gravity, contact, cl, work, 1
+            )
+        else:
+            step_lanes(rl, vl, dt, method, law, restl, inv_mass, ext, gravity, contact, cl, work)
     for b in range(lanes):
         for i in range(n):
             for a in range(dim):
@@ -1114,8 +1151,6 @@ def step_tangent_lanes(
     dr, dv2, dv3, dv4 = stages[4], stages[5], stages[6], stages[7]
     k1, k2, k3, k4 = work[0], work[1], work[2], work[3]
     rt, vt, v2, v3 = work[4], work[5], work[6], work[7]
-    flat = (size, cols * lanes)  # tangents as 2-D arrays for the generic integrator steps
-    rows = (size, lanes)
     half = 0.5 * dt
     g, cl, cs = gravity, contact, cstate
     for _ in range(n_steps):
@@ -1123,59 +1158,44 @@ def step_tangent_lanes(
             _tangent_forcing(r, v, tr, tv, n_param, law, rest, inv_mass, actuated, scratch, t1)
             if contact is not None:
                 _contact_tangent_forcing(r, v, tr, tv, cl, cs, ta, inv_mass, t1)
-            _euler_update(tr.reshape(flat), tv.reshape(flat), dt, t1.reshape(flat))
-            _accelerations_lanes(r, v, law, rest, inv_mass, external, g, cl, cs, k1)
-            _euler_update(r.reshape(rows), v.reshape(rows), dt, k1.reshape(rows))
+            _euler_update(tr, tv, dt, t1, lanes)
+            _accelerations_lanes(r, v, law, rest, inv_mass, external, g, cl, cs, k1, lanes)
+            _euler_update(r, v, dt, k1, lanes)
         else:
             # stage 1 at (r, v); tangents (tr, tv)
-            _accelerations_lanes(r, v, law, rest, inv_mass, external, g, cl, cs, k1)
+            _accelerations_lanes(r, v, law, rest, inv_mass, external, g, cl, cs, k1, lanes)
             _tangent_forcing(r, v, tr, tv, n_param, law, rest, inv_mass, actuated, scratch, t1)
             if contact is not None:
                 _contact_tangent_forcing(r, v, tr, tv, cl, cs, ta, inv_mass, t1)
             # stage 2 at (r + h/2 v, v + h/2 k1); tangents (tr + h/2 tv, tv + h/2 t1)
             _rk4_stage_lanes(
-                r, v, half, v, k1, law, rest, inv_mass, external, g, cl, cs, rt, v2, k2
+                r, v, half, v, k1, law, rest, inv_mass, external, g, cl, cs, rt, v2, k2, lanes
             )
-            _stage_point(
-                tr.reshape(flat), tv.reshape(flat), half, tv.reshape(flat), t1.reshape(flat),
-                dr.reshape(flat), dv2.reshape(flat),
-            )  # fmt: skip
+            _stage_point(tr, tv, half, tv, t1, dr, dv2, lanes)
             _tangent_forcing(rt, v2, dr, dv2, n_param, law, rest, inv_mass, actuated, scratch, t2)
             if contact is not None:
                 _contact_tangent_forcing(rt, v2, dr, dv2, cl, cs, ta, inv_mass, t2)
             # stage 3 at (r + h/2 v2, v + h/2 k2); tangents (tr + h/2 dv2, tv + h/2 t2)
             _rk4_stage_lanes(
-                r, v, half, v2, k2, law, rest, inv_mass, external, g, cl, cs, rt, v3, k3
+                r, v, half, v2, k2, law, rest, inv_mass, external, g, cl, cs, rt, v3, k3, lanes
             )
-            _stage_point(
-                tr.reshape(flat), tv.reshape(flat), half, dv2.reshape(flat), t2.reshape(flat),
-                dr.reshape(flat), dv3.reshape(flat),
-            )  # fmt: skip
+            _stage_point(tr, tv, half, dv2, t2, dr, dv3, lanes)
             _tangent_forcing(rt, v3, dr, dv3, n_param, law, rest, inv_mass, actuated, scratch, t3)
             if contact is not None:
                 _contact_tangent_forcing(rt, v3, dr, dv3, cl, cs, ta, inv_mass, t3)
             # stage 4 at (r + h v3, v + h k3); tangents (tr + h dv3, tv + h t3)
-            _rk4_stage_lanes(r, v, dt, v3, k3, law, rest, inv_mass, external, g, cl, cs, rt, vt, k4)
-            _stage_point(
-                tr.reshape(flat), tv.reshape(flat), dt, dv3.reshape(flat), t3.reshape(flat),
-                dr.reshape(flat), dv4.reshape(flat),
-            )  # fmt: skip
+            _rk4_stage_lanes(
+                r, v, dt, v3, k3, law, rest, inv_mass, external, g, cl, cs, rt, vt, k4, lanes
+            )
+            _stage_point(tr, tv, dt, dv3, t3, dr, dv4, lanes)
             _tangent_forcing(rt, vt, dr, dv4, n_param, law, rest, inv_mass, actuated, scratch, t4)
             if contact is not None:
                 _contact_tangent_forcing(rt, vt, dr, dv4, cl, cs, ta, inv_mass, t4)
-            _rk4_combine(
-                tr.reshape(flat), tv.reshape(flat), dt, dv2.reshape(flat), dv3.reshape(flat),
-                dv4.reshape(flat), t1.reshape(flat), t2.reshape(flat), t3.reshape(flat),
-                t4.reshape(flat),
-            )  # fmt: skip
-            _rk4_combine(
-                r.reshape(rows), v.reshape(rows), dt, v2.reshape(rows), v3.reshape(rows),
-                vt.reshape(rows), k1.reshape(rows), k2.reshape(rows), k3.reshape(rows),
-                k4.reshape(rows),
-            )  # fmt: skip
+            _rk4_combine(tr, tv, dt, dv2, dv3, dv4, t1, t2, t3, t4, lanes)
+            _rk4_combine(r, v, dt, v2, v3, vt, k1, k2, k3, k4, lanes)
         if contact is not None:
             _update_contact_tangents(r, v, tr, tv, cl, cs, ta)
-            _update_contact_state_lanes(r, v, cl, cs)
+            _update_contact_state_lanes(r, v, cl, cs, lanes)
 
 
 @njit(cache=True, error_model="numpy")

@@ -91,3 +91,64 @@ def test_model_step_batch_rejects_bad_inputs():
         model.step_batch(r, np.zeros((3, model.n_nodes, model.dim)), None, 1e-3)
     with pytest.raises(ValueError, match="integrator"):
         model.step_batch(r, r.copy(), None, 1e-3, integrator="euler")
+
+
+@pytest.mark.parametrize("integrator", INTEGRATORS)
+def test_a_lone_system_compiled_for_one_lane_equals_it_among_lanes(integrator, rng):
+    """kernel.step (``_step_lanes_fixed``, L = 1 known when compiling) gives the bits of
+    the same system in lane 3 of step_lanes (L read from the shape), on the ground with
+    stick-slip contact; and a batch of 1 equals copy 32 of a batch of 33 (a full group of
+    LANES and a group of one)."""
+    s = tg.load_structure("prism")
+    states = [perturbed_state(s, rng, 0.05) for _ in range(5)]
+    r0 = np.stack([np.ascontiguousarray(r) for r, _ in states])
+    v0 = np.stack([np.ascontiguousarray(v) for _, v in states])
+    ground = tg.Ground(height=float(r0[3, :, 2].min()) + 0.002)  # its lowest nodes sink
+    model = tg.TensegrityModel(s, gravity=9.81, ground=ground)
+    assert model.in_contact(r0[3]).any()
+    rest = model.rest_lengths(0.01 * rng.standard_normal(model.n_controls))
+    method, dt, n, dim = INTEGRATORS[integrator], 1e-3, model.n_nodes, model.dim
+    ext = 0.5 * rng.standard_normal((5, n, dim))
+    nodes = (model.inv_mass,)
+    # a lone system, 20 steps
+    r, v = r0[3].copy(), v0[3].copy()
+    state = model.initial_contact_state(r)
+    for _ in range(20):
+        kernel.step(
+            r, v, dt, method, model.law, rest, *nodes, ext[3], model.gravity, model.contact,
+            state, np.empty((8, n, dim)),
+        )  # fmt: skip
+    # the five side by side (copies in the last index)
+    rl = np.ascontiguousarray(r0.transpose(1, 2, 0))
+    vl = np.ascontiguousarray(v0.transpose(1, 2, 0))
+    cl = np.ascontiguousarray(
+        np.stack([model.initial_contact_state(x) for x in r0]).transpose(1, 2, 0)
+    )
+    restl = np.ascontiguousarray(np.repeat(rest[:, None], 5, axis=1))
+    extl = np.ascontiguousarray(ext.transpose(1, 2, 0))
+    work = np.empty((8, n, dim, 5))
+    for _ in range(20):
+        kernel.step_lanes(
+            rl, vl, dt, method, model.law, restl, *nodes, extl, model.gravity, model.contact,
+            cl, work,
+        )  # fmt: skip
+    assert not np.array_equal(state, model.initial_contact_state(r0[3]))  # contact ran
+    np.testing.assert_array_equal(rl[..., 3], r)
+    np.testing.assert_array_equal(vl[..., 3], v)
+    np.testing.assert_array_equal(cl[..., 3], state)
+    # the batched stepper: a batch of one (its group compiled for one lane) and the same
+    # copy first in a batch of LANES + 1 (a full group, L read from the shape)
+    batch = kernel.LANES + 1
+    rb = np.repeat(r0[3][None], batch, axis=0)
+    rb[1:] += 1e-4 * rng.standard_normal(rb[1:].shape)
+    vb = np.repeat(v0[3][None], batch, axis=0)
+    u = 0.01 * rng.standard_normal((batch, model.n_controls))
+    outs = []
+    for rows in (slice(0, 1), slice(0, batch)):
+        r_b, v_b = rb[rows].copy(), vb[rows].copy()
+        cs = np.stack([model.initial_contact_state(x) for x in r_b])
+        model.step_batch(r_b, v_b, u[rows], dt, substeps=7, integrator=integrator, contact_state=cs)
+        outs.append((r_b[0], v_b[0], cs[0]))
+    assert not np.array_equal(outs[0][2], model.initial_contact_state(rb[0]))
+    for one, many in zip(outs[0], outs[1], strict=True):
+        np.testing.assert_array_equal(one, many)
