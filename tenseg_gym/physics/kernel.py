@@ -168,11 +168,13 @@ def member_forces(
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _node_forces_lanes(r, v, law, rest, out, lanes):
+def _node_forces_lanes(r, v, law, rest, out, lanes, force):
     """Net elastic node forces D^T f of L systems side by side, into ``out`` (n, dim, L)
     N, overwriting it: r, v, out (n, dim, L) (copy b in lane b), rest (m, L); ``lanes``
     = L (passed, not read from the shape, so that a caller compiled for a fixed L gives
-    LLVM a constant trip count: see :func:`_step_lanes_fixed`).
+    LLVM a constant trip count: see :func:`_step_lanes_fixed`); ``force`` a (3, L)
+    scratch array (one member's force on its j end, per lane), allocated by the caller
+    once per step rather than here on every force evaluation.
 
     The member law is :func:`_member_force` (scalars, inlined); this is the hot loop of
     every simulation, with the copies innermost so that the lane loop runs in SIMD
@@ -188,7 +190,6 @@ def _node_forces_lanes(r, v, law, rest, out, lanes):
             for b in range(lanes):
                 out[i, a, b] = 0.0
     three = dim == 3
-    force = np.empty((3, lanes))  # one member's force on its j end, per lane
     for k in range(pi.shape[0]):
         i = pi[k]
         j = pj[k]
@@ -210,13 +211,17 @@ def _node_forces_lanes(r, v, law, rest, out, lanes):
             force[1, b] = fy
             force[2, b] = fz
         for a in range(dim):  # f on node j, -f on node i
-            fa = force[a]
-            oj = out[j, a]
-            for b in range(lanes):
-                oj[b] += fa[b]
-            oi = out[i, a]
-            for b in range(lanes):
-                oi[b] -= fa[b]
+            if lanes == 1:  # a lone system (a constant when compiled for one lane):
+                out[j, a, 0] += force[a, 0]  # no views, each a reference count
+                out[i, a, 0] -= force[a, 0]
+            else:  # rows as views: these lane loops vectorise
+                fa = force[a]
+                oj = out[j, a]
+                for b in range(lanes):
+                    oj[b] += fa[b]
+                oi = out[i, a]
+                for b in range(lanes):
+                    oi[b] -= fa[b]
 
 
 # ---------------------------------------------------------------------------
@@ -509,10 +514,12 @@ def contact_anchor_jacobian(
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _accelerations_lanes(r, v, law, rest, inv_mass, external, gravity, contact, cstate, out, lanes):
+def _accelerations_lanes(
+    r, v, law, rest, inv_mass, external, gravity, contact, cstate, out, lanes, force
+):
     """:func:`accelerations` of L = ``lanes`` systems side by side: r, v, external, out
     (n, dim, L), rest (m, L), cstate (n, dim + 1, L)."""
-    _node_forces_lanes(r, v, law, rest, out, lanes)
+    _node_forces_lanes(r, v, law, rest, out, lanes, force)
     if contact is not None:
         _add_contact_forces_lanes(r, v, contact, cstate, out, lanes)
     n, dim = r.shape[0], r.shape[1]
@@ -548,7 +555,7 @@ def accelerations(
     _accelerations_lanes(
         r.reshape((n, dim, 1)), v.reshape((n, dim, 1)), law, rest.reshape((rest.shape[0], 1)),
         inv_mass, external.reshape((n, dim, 1)), gravity, contact,
-        cstate.reshape((n, dim + 1, 1)), out.reshape((n, dim, 1)), 1,
+        cstate.reshape((n, dim + 1, 1)), out.reshape((n, dim, 1)), 1, np.empty((3, 1)),
     )  # fmt: skip
 
 
@@ -691,13 +698,13 @@ def _euler_update(x, y, dt, acc, lanes):
 @njit(cache=True, inline="always", error_model="numpy")
 def _rk4_stage_lanes(
     r, v, h, dr, dv, law, rest, inv_mass, external, gravity, contact, cstate, r_out, v_out, acc,
-    lanes,
+    lanes, force,
 ):  # fmt: skip
     """One RK4 stage of L = ``lanes`` systems: (r_out, v_out) = (r + h dr, v + h dv) and
     its accelerations into ``acc`` (all (n, dim, L))."""
     _stage_point(r, v, h, dr, dv, r_out, v_out, lanes)
     _accelerations_lanes(
-        r_out, v_out, law, rest, inv_mass, external, gravity, contact, cstate, acc, lanes
+        r_out, v_out, law, rest, inv_mass, external, gravity, contact, cstate, acc, lanes, force
     )
 
 
@@ -707,10 +714,11 @@ def _step_lanes_body(
 ):  # fmt: skip
     """The one implementation of a step, L = ``lanes`` systems side by side (arguments as
     :func:`step_lanes`)."""
+    force = np.empty((3, lanes))  # the member loop's scratch, once per step
     if method == SYMPLECTIC_EULER:
         acc = work[0]
         _accelerations_lanes(
-            r, v, law, rest, inv_mass, external, gravity, contact, cstate, acc, lanes
+            r, v, law, rest, inv_mass, external, gravity, contact, cstate, acc, lanes, force
         )
         _euler_update(r, v, dt, acc, lanes)
     else:
@@ -718,15 +726,15 @@ def _step_lanes_body(
         rt, vt, v2, v3 = work[4], work[5], work[6], work[7]
         half = 0.5 * dt
         g, c, s = gravity, contact, cstate
-        _accelerations_lanes(r, v, law, rest, inv_mass, external, g, c, s, k1, lanes)
+        _accelerations_lanes(r, v, law, rest, inv_mass, external, g, c, s, k1, lanes, force)
         _rk4_stage_lanes(
-            r, v, half, v, k1, law, rest, inv_mass, external, g, c, s, rt, v2, k2, lanes
+            r, v, half, v, k1, law, rest, inv_mass, external, g, c, s, rt, v2, k2, lanes, force
         )
         _rk4_stage_lanes(
-            r, v, half, v2, k2, law, rest, inv_mass, external, g, c, s, rt, v3, k3, lanes
+            r, v, half, v2, k2, law, rest, inv_mass, external, g, c, s, rt, v3, k3, lanes, force
         )
         _rk4_stage_lanes(
-            r, v, dt, v3, k3, law, rest, inv_mass, external, g, c, s, rt, vt, k4, lanes
+            r, v, dt, v3, k3, law, rest, inv_mass, external, g, c, s, rt, vt, k4, lanes, force
         )
         _rk4_combine(r, v, dt, v2, v3, vt, k1, k2, k3, k4, lanes)
     if contact is not None:
@@ -842,9 +850,13 @@ def integrate(
     r = r0.copy()
     v = v0.copy()
     rest = rest0.copy()
-    work = np.empty((8, n, dim))
+    work = np.empty((8, n, dim, 1))
     r_hist[0] = r
     v_hist[0] = v
+    # one-lane views, made once (a numba reshape is a helper call)
+    r1, v1 = r.reshape((n, dim, 1)), v.reshape((n, dim, 1))
+    rest1, ext1 = rest.reshape((rest.shape[0], 1)), external.reshape((n, dim, 1))
+    state1 = cstate.reshape((n, dim + 1, 1))
     rows = controls.shape[0]
     last_row = -1
     for s in range(n_steps):
@@ -853,7 +865,9 @@ def integrate(
             for c in range(actuated.shape[0]):
                 rest[actuated[c]] = rest0[actuated[c]] + controls[row, c]
             last_row = row
-        step(r, v, dt, method, law, rest, inv_mass, external, gravity, contact, cstate, work)
+        _step_lanes_fixed(
+            r1, v1, dt, method, law, rest1, inv_mass, ext1, gravity, contact, state1, work, 1
+        )
         if (s + 1) % record_every == 0:
             idx = (s + 1) // record_every
             r_hist[idx] = r
@@ -1001,9 +1015,16 @@ def step_n(
     work: np.ndarray,
 ) -> None:
     """``n_steps`` calls of :func:`step` in place (constant rest lengths and forces; the
-    contact state cstate (n, dim + 1) advances with them)."""
+    contact state cstate (n, dim + 1) advances with them). The one-lane views are made
+    once, not per step (a numba reshape is a helper call)."""
+    n, dim = r.shape
+    r1, v1 = r.reshape((n, dim, 1)), v.reshape((n, dim, 1))
+    rest1, ext1 = rest.reshape((rest.shape[0], 1)), external.reshape((n, dim, 1))
+    state1, work1 = cstate.reshape((n, dim + 1, 1)), work.reshape((8, n, dim, 1))
     for _ in range(n_steps):
-        step(r, v, dt, method, law, rest, inv_mass, external, gravity, contact, cstate, work)
+        _step_lanes_fixed(
+            r1, v1, dt, method, law, rest1, inv_mass, ext1, gravity, contact, state1, work1, 1
+        )
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -1141,6 +1162,7 @@ def step_tangent_lanes(
     per_member = np.empty((3, m, dim, lanes))
     jacobians = np.empty((2, m, dim, dim, lanes))
     per_force = np.empty((3, dim, cols, lanes))
+    force = np.empty((3, lanes))  # the state's member loop scratch
     scratch = (
         per_member[0], per_member[1], jacobians[0], jacobians[1], per_member[2],
         per_force[0], per_force[1], per_force[2], np.empty((dim + 4, lanes)),
@@ -1159,17 +1181,33 @@ def step_tangent_lanes(
             if contact is not None:
                 _contact_tangent_forcing(r, v, tr, tv, cl, cs, ta, inv_mass, t1)
             _euler_update(tr, tv, dt, t1, lanes)
-            _accelerations_lanes(r, v, law, rest, inv_mass, external, g, cl, cs, k1, lanes)
+            _accelerations_lanes(r, v, law, rest, inv_mass, external, g, cl, cs, k1, lanes, force)
             _euler_update(r, v, dt, k1, lanes)
         else:
             # stage 1 at (r, v); tangents (tr, tv)
-            _accelerations_lanes(r, v, law, rest, inv_mass, external, g, cl, cs, k1, lanes)
+            _accelerations_lanes(r, v, law, rest, inv_mass, external, g, cl, cs, k1, lanes, force)
             _tangent_forcing(r, v, tr, tv, n_param, law, rest, inv_mass, actuated, scratch, t1)
             if contact is not None:
                 _contact_tangent_forcing(r, v, tr, tv, cl, cs, ta, inv_mass, t1)
             # stage 2 at (r + h/2 v, v + h/2 k1); tangents (tr + h/2 tv, tv + h/2 t1)
             _rk4_stage_lanes(
-                r, v, half, v, k1, law, rest, inv_mass, external, g, cl, cs, rt, v2, k2, lanes
+                r,
+                v,
+                half,
+                v,
+                k1,
+                law,
+                rest,
+                inv_mass,
+                external,
+                g,
+                cl,
+                cs,
+                rt,
+                v2,
+                k2,
+                lanes,
+                force,
             )
             _stage_point(tr, tv, half, tv, t1, dr, dv2, lanes)
             _tangent_forcing(rt, v2, dr, dv2, n_param, law, rest, inv_mass, actuated, scratch, t2)
@@ -1177,7 +1215,23 @@ def step_tangent_lanes(
                 _contact_tangent_forcing(rt, v2, dr, dv2, cl, cs, ta, inv_mass, t2)
             # stage 3 at (r + h/2 v2, v + h/2 k2); tangents (tr + h/2 dv2, tv + h/2 t2)
             _rk4_stage_lanes(
-                r, v, half, v2, k2, law, rest, inv_mass, external, g, cl, cs, rt, v3, k3, lanes
+                r,
+                v,
+                half,
+                v2,
+                k2,
+                law,
+                rest,
+                inv_mass,
+                external,
+                g,
+                cl,
+                cs,
+                rt,
+                v3,
+                k3,
+                lanes,
+                force,
             )
             _stage_point(tr, tv, half, dv2, t2, dr, dv3, lanes)
             _tangent_forcing(rt, v3, dr, dv3, n_param, law, rest, inv_mass, actuated, scratch, t3)
@@ -1185,7 +1239,7 @@ def step_tangent_lanes(
                 _contact_tangent_forcing(rt, v3, dr, dv3, cl, cs, ta, inv_mass, t3)
             # stage 4 at (r + h v3, v + h k3); tangents (tr + h dv3, tv + h t3)
             _rk4_stage_lanes(
-                r, v, dt, v3, k3, law, rest, inv_mass, external, g, cl, cs, rt, vt, k4, lanes
+                r, v, dt, v3, k3, law, rest, inv_mass, external, g, cl, cs, rt, vt, k4, lanes, force
             )
             _stage_point(tr, tv, dt, dv3, t3, dr, dv4, lanes)
             _tangent_forcing(rt, vt, dr, dv4, n_param, law, rest, inv_mass, actuated, scratch, t4)
