@@ -1191,48 +1191,18 @@ def step_tangent_lanes(
                 _contact_tangent_forcing(r, v, tr, tv, cl, cs, ta, inv_mass, t1)
             # stage 2 at (r + h/2 v, v + h/2 k1); tangents (tr + h/2 tv, tv + h/2 t1)
             _rk4_stage_lanes(
-                r,
-                v,
-                half,
-                v,
-                k1,
-                law,
-                rest,
-                inv_mass,
-                external,
-                g,
-                cl,
-                cs,
-                rt,
-                v2,
-                k2,
-                lanes,
-                force,
-            )
+                r, v, half, v, k1, law, rest, inv_mass, external, g, cl, cs, rt, v2, k2,
+                lanes, force,
+            )  # fmt: skip
             _stage_point(tr, tv, half, tv, t1, dr, dv2, lanes)
             _tangent_forcing(rt, v2, dr, dv2, n_param, law, rest, inv_mass, actuated, scratch, t2)
             if contact is not None:
                 _contact_tangent_forcing(rt, v2, dr, dv2, cl, cs, ta, inv_mass, t2)
             # stage 3 at (r + h/2 v2, v + h/2 k2); tangents (tr + h/2 dv2, tv + h/2 t2)
             _rk4_stage_lanes(
-                r,
-                v,
-                half,
-                v2,
-                k2,
-                law,
-                rest,
-                inv_mass,
-                external,
-                g,
-                cl,
-                cs,
-                rt,
-                v3,
-                k3,
-                lanes,
-                force,
-            )
+                r, v, half, v2, k2, law, rest, inv_mass, external, g, cl, cs, rt, v3, k3,
+                lanes, force,
+            )  # fmt: skip
             _stage_point(tr, tv, half, dv2, t2, dr, dv3, lanes)
             _tangent_forcing(rt, v3, dr, dv3, n_param, law, rest, inv_mass, actuated, scratch, t3)
             if contact is not None:

@@ -1,0 +1,155 @@
+"""The compiled step of one revision's kernel against another's, side by side in one
+process: ``TensegrityModel.step_batch``'s kernel (``kernel.step_batch``) at B = 1 (a lone
+system: a single env, ``simulate``, an EKF's f) and at B = 256 (the native vector env).
+
+    python benchmarks/kernel_revisions.py [--rev acfecdd] [--rev HEAD] [--rev worktree]
+                                          [--rounds 7] [--env X-v0 --env Icosahedron-v0]
+                                          [--json FILE]
+
+Each revision's ``tenseg_gym/physics/kernel.py`` (``git show REV:...``; ``worktree``: the
+file as it is on disk) is loaded as its own module, compiled in this process (no disk
+cache, so nothing from another revision is reused), and called with the current model's
+arrays (an older kernel without ground contact gets the arguments it takes, on the
+free-structure IDs only). Every round times each case with every revision in turn
+(interleaved), ``3000 / B`` calls of one control step (``frame_skip`` substeps of RK4)
+each; the report gives microseconds per copy-step, min and median over the rounds, and
+each revision's median over the first one's. Compiling takes about a minute per
+revision. The machine is shared: read the ratios, and rerun.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import importlib.util
+import inspect
+import os
+import statistics
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+import tenseg_gym  # noqa: F401  (registers the envs)
+from tenseg_gym import outputs
+from tenseg_gym.physics import kernel
+
+REPO = Path(__file__).resolve().parents[1]
+KERNEL = "tenseg_gym/physics/kernel.py"
+
+
+def _load(rev: str, folder: Path):
+    """The kernel module of revision ``rev``, compiled without the disk cache."""
+    if rev == "worktree":
+        source = (REPO / KERNEL).read_text()
+    else:
+        try:
+            source = subprocess.run(
+                ["git", "-C", str(REPO), "show", f"{rev}:{KERNEL}"],
+                check=True, capture_output=True, text=True,
+            ).stdout  # fmt: skip
+        except subprocess.CalledProcessError as error:
+            message = f"kernel_revisions: no {KERNEL} at {rev!r}: {error.stderr.strip()}"
+            raise SystemExit(message) from None
+    path = folder / f"kernel_{len(list(folder.iterdir()))}.py"
+    path.write_text(source.replace("cache=True", "cache=False"))
+    spec = importlib.util.spec_from_file_location(path.stem, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _cases(env_ids: list[str]) -> list[tuple[str, int, tuple, bool]]:
+    """(env, B, step_batch arguments, has ground) per env and batch size."""
+    cases = []
+    for env_id in env_ids:
+        env = gym.make(f"TensegGym/{env_id}")
+        env.reset(seed=0)
+        task = env.unwrapped.task
+        model = task.model
+        steps, dt = task.frame_skip, task.dt / task.frame_skip
+        rest0 = model.rest_lengths(np.zeros(model.n_controls))
+        for batch in (1, 256):
+            r = np.ascontiguousarray(np.repeat(task.r_eq[None], batch, axis=0))
+            states = np.zeros((batch, model.n_nodes, model.dim + 1))
+            if model.contact is not None:
+                states[:] = model.initial_contact_state(task.r_eq)
+            arguments = (
+                r, np.zeros_like(r), steps, dt, kernel.RK4, model.law,
+                np.ascontiguousarray(np.repeat(rest0[None], batch, axis=0)), model.inv_mass,
+                np.zeros((batch, steps, model.n_nodes, model.dim)), model.gravity,
+                model.contact, states,
+            )  # fmt: skip
+            cases.append((env_id, batch, arguments, model.contact is not None))
+        env.close()
+    return cases
+
+
+def _copy(arguments: tuple, count: int) -> list:
+    return [a.copy() if isinstance(a, np.ndarray) else a for a in arguments[:count]]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--rev", action="append", help="git revision, or 'worktree' (repeat)")
+    parser.add_argument("--env", action="append", help="env ID without TensegGym/ (repeat)")
+    parser.add_argument("--rounds", type=int, default=7)
+    parser.add_argument("--json", type=Path, metavar="FILE", help="write the figures to FILE")
+    args = parser.parse_args(argv)
+    if args.json is not None:
+        outputs.check_output_file(args.json, "--json")
+    if args.rounds < 1:
+        parser.error("--rounds must be >= 1")
+    revisions = args.rev or ["acfecdd", "worktree"]
+    env_ids = args.env or ["X-v0", "Icosahedron-v0"]
+    folder = tempfile.TemporaryDirectory()  # kept until the end: numba reads the sources
+    modules = [_load(rev, Path(folder.name)) for rev in revisions]
+    counts = [len(inspect.signature(m.step_batch.py_func).parameters) for m in modules]
+    cases = _cases(env_ids)
+    for env_id, _, _, ground in cases:
+        for rev, count in zip(revisions, counts, strict=True):
+            if ground and count < 12:
+                raise SystemExit(f"kernel_revisions: {rev} has no ground contact ({env_id})")
+    for module, count in zip(modules, counts, strict=True):  # compile outside the timing
+        for _, _, arguments, _ in cases:
+            module.step_batch(*_copy(arguments, count))
+    times: dict[tuple[str, int, int], list[float]] = {}
+    for _ in range(args.rounds):
+        for env_id, batch, arguments, _ in cases:
+            calls = max(3, 3000 // batch)
+            for k, (module, count) in enumerate(zip(modules, counts, strict=True)):
+                values = _copy(arguments, count)
+                start = time.perf_counter()
+                for _ in range(calls):
+                    module.step_batch(*values)
+                seconds = (time.perf_counter() - start) / calls / batch
+                times.setdefault((env_id, batch, k), []).append(seconds * 1e6)
+    stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    print(
+        f"us per copy-step, {args.rounds} interleaved rounds, min / median; {os.cpu_count()} "
+        f"CPUs, load {os.getloadavg()[0]:.1f}, {stamp}; revisions {', '.join(revisions)}"
+    )
+    report = []
+    for env_id, batch, _, _ in cases:
+        first = statistics.median(times[(env_id, batch, 0)])
+        cells = []
+        for k, rev in enumerate(revisions):
+            values = times[(env_id, batch, k)]
+            median = statistics.median(values)
+            cells.append(f"{rev}: {min(values):.2f} / {median:.2f} ({median / first:.2f}x)")
+            report.append(
+                {"env": env_id, "batch": batch, "revision": rev, "min_us": min(values),
+                 "median_us": median, "per_round_us": values}
+            )  # fmt: skip
+        print(f"  {env_id:16s} B={batch:<4d} " + "   ".join(cells))
+    if args.json is not None:
+        outputs.write_json(args.json, {"date": stamp, "rounds": args.rounds, "cases": report})
+    folder.cleanup()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
