@@ -1,6 +1,7 @@
 """The compiled step of one revision's kernel against another's, side by side in one
 process: ``TensegrityModel.step_batch``'s kernel (``kernel.step_batch``) at B = 1 (a lone
-system: a single env, ``simulate``, an EKF's f) and at B = 256 (the native vector env).
+system: a single env, ``simulate``, an EKF's f) and at B = 256 on one thread (the native
+vector env spreads the same lane groups over threads, ``step_batch_parallel``).
 
     python benchmarks/kernel_revisions.py [--rev acfecdd] [--rev HEAD] [--rev worktree]
                                           [--rounds 7] [--env X-v0 --env Icosahedron-v0]
@@ -13,7 +14,9 @@ arrays (an older kernel without ground contact gets the arguments it takes, on t
 free-structure IDs only). Every round times each case with every revision in turn
 (interleaved), ``3000 / B`` calls of one control step (``frame_skip`` substeps of RK4)
 each; the report gives microseconds per copy-step, min and median over the rounds, and
-each revision's median over the first one's. Compiling takes about a minute per
+each revision's median over the first one's. Older kernels get the leading arguments
+their ``step_batch`` takes (this works while the signatures share that prefix and
+``MemberLaw`` keeps the fields they read, as at acfecdd). Compiling takes about a minute per
 revision. The machine is shared: read the ratios, and rerun.
 """
 
@@ -62,6 +65,17 @@ def _load(rev: str, folder: Path):
     return module
 
 
+def _commit(rev: str) -> str:
+    """The full hash of git revision ``rev`` (so that saved figures name their code)."""
+    try:
+        return subprocess.run(
+            ["git", "-C", str(REPO), "rev-parse", "--verify", f"{rev}^{{commit}}"],
+            check=True, capture_output=True, text=True,
+        ).stdout.strip()  # fmt: skip
+    except subprocess.CalledProcessError:
+        raise SystemExit(f"kernel_revisions: {rev!r} is not a git revision") from None
+
+
 def _cases(env_ids: list[str]) -> list[tuple[str, int, tuple, bool]]:
     """(env, B, step_batch arguments, has ground) per env and batch size."""
     cases = []
@@ -104,8 +118,17 @@ def main(argv: list[str] | None = None) -> int:
     if args.rounds < 1:
         parser.error("--rounds must be >= 1")
     revisions = args.rev or ["acfecdd", "worktree"]
-    env_ids = args.env or ["X-v0", "Icosahedron-v0"]
+    commits = [rev if rev == "worktree" else _commit(rev) for rev in revisions]
+    env_ids = list(dict.fromkeys(args.env or ["X-v0", "Icosahedron-v0"]))
     folder = tempfile.TemporaryDirectory()  # kept until the end: numba reads the sources
+    try:
+        return _run(args, revisions, commits, env_ids, folder)
+    finally:
+        folder.cleanup()
+
+
+def _run(args, revisions: list[str], commits: list[str], env_ids: list[str], folder) -> int:
+    """Load, compile and time the revisions (``main``'s body)."""
     modules = [_load(rev, Path(folder.name)) for rev in revisions]
     counts = [len(inspect.signature(m.step_batch.py_func).parameters) for m in modules]
     cases = _cases(env_ids)
@@ -141,13 +164,13 @@ def main(argv: list[str] | None = None) -> int:
             median = statistics.median(values)
             cells.append(f"{rev}: {min(values):.2f} / {median:.2f} ({median / first:.2f}x)")
             report.append(
-                {"env": env_id, "batch": batch, "revision": rev, "min_us": min(values),
+                {"env": env_id, "batch": batch, "revision": rev, "commit": commits[k],
+                 "min_us": min(values),
                  "median_us": median, "per_round_us": values}
             )  # fmt: skip
         print(f"  {env_id:16s} B={batch:<4d} " + "   ".join(cells))
     if args.json is not None:
         outputs.write_json(args.json, {"date": stamp, "rounds": args.rounds, "cases": report})
-    folder.cleanup()
     return 0
 
 

@@ -97,8 +97,9 @@ def test_model_step_batch_rejects_bad_inputs():
 def test_a_lone_system_compiled_for_one_lane_equals_it_among_lanes(integrator, rng):
     """kernel.step (``_step_lanes_fixed``, L = 1 known when compiling) gives the bits of
     the same system in lane 3 of step_lanes (L read from the shape), on the ground with
-    stick-slip contact; and a batch of 1 equals copy 32 of a batch of 33 (a full group of
-    LANES and a group of one)."""
+    stick-slip contact (each of the five lanes against its lone run); and a batch of one
+    (its group compiled for one lane) equals copy 0 of a batch of LANES + 1 (in a full
+    group, L read from the shape)."""
     s = tg.load_structure("prism")
     states = [perturbed_state(s, rng, 0.05) for _ in range(5)]
     r0 = np.stack([np.ascontiguousarray(r) for r, _ in states])
@@ -110,14 +111,17 @@ def test_a_lone_system_compiled_for_one_lane_equals_it_among_lanes(integrator, r
     method, dt, n, dim = INTEGRATORS[integrator], 1e-3, model.n_nodes, model.dim
     ext = 0.5 * rng.standard_normal((5, n, dim))
     nodes = (model.inv_mass,)
-    # a lone system, 20 steps
-    r, v = r0[3].copy(), v0[3].copy()
-    state = model.initial_contact_state(r)
-    for _ in range(20):
-        kernel.step(
-            r, v, dt, method, model.law, rest, *nodes, ext[3], model.gravity, model.contact,
-            state, np.empty((8, n, dim)),
-        )  # fmt: skip
+    # each a lone system, 20 steps
+    lone = []
+    for c in range(5):
+        r, v = r0[c].copy(), v0[c].copy()
+        state = model.initial_contact_state(r)
+        for _ in range(20):
+            kernel.step(
+                r, v, dt, method, model.law, rest, *nodes, ext[c], model.gravity,
+                model.contact, state, np.empty((8, n, dim)),
+            )  # fmt: skip
+        lone.append((r, v, state))
     # the five side by side (copies in the last index)
     rl = np.ascontiguousarray(r0.transpose(1, 2, 0))
     vl = np.ascontiguousarray(v0.transpose(1, 2, 0))
@@ -132,10 +136,11 @@ def test_a_lone_system_compiled_for_one_lane_equals_it_among_lanes(integrator, r
             rl, vl, dt, method, model.law, restl, *nodes, extl, model.gravity, model.contact,
             cl, work,
         )  # fmt: skip
-    assert not np.array_equal(state, model.initial_contact_state(r0[3]))  # contact ran
-    np.testing.assert_array_equal(rl[..., 3], r)
-    np.testing.assert_array_equal(vl[..., 3], v)
-    np.testing.assert_array_equal(cl[..., 3], state)
+    assert not np.array_equal(lone[3][2], model.initial_contact_state(r0[3]))  # contact ran
+    for c, (r, v, state) in enumerate(lone):
+        np.testing.assert_array_equal(rl[..., c], r)
+        np.testing.assert_array_equal(vl[..., c], v)
+        np.testing.assert_array_equal(cl[..., c], state)
     # the batched stepper: a batch of one (its group compiled for one lane) and the same
     # copy first in a batch of LANES + 1 (a full group, L read from the shape)
     batch = kernel.LANES + 1

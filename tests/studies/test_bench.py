@@ -331,8 +331,8 @@ def _interrupted_bench(path, options: list[str], wait: float, timeout: float) ->
 
 @pytest.mark.slow
 def test_ctrl_c_with_the_ray_backend_keeps_the_finished_runs(tmp_path):
-    """SIGINT to ``tenseg bench --backend ray`` (its own local Ray instance): the Ray
-    tasks are cancelled and Ray shut down, exit 130, no traceback, finished runs kept."""
+    """SIGINT to ``tenseg bench --backend ray`` (its own local Ray instance): Ray shut
+    down with the tasks still queued, exit 130, no traceback, finished runs kept."""
     pytest.importorskip("ray", reason="the ray extra (pip install -e '.[ray]') is not installed")
     # wait: Ray's start-up (~10 s here) and some of the short runs
     data, _ = _interrupted_bench(tmp_path / "partial.json", ["--backend", "ray"], 40.0, 120)
