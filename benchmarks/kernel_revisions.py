@@ -14,7 +14,10 @@ arrays (an older kernel without ground contact gets the arguments it takes, on t
 free-structure IDs only). Every round times each case with every revision in turn
 (interleaved), ``3000 / B`` calls of one control step (``frame_skip`` substeps of RK4)
 each; the report gives microseconds per copy-step, min and median over the rounds, and
-each revision's median over the first one's. Older kernels get the leading arguments
+each revision's median over the first one's (timed by
+``timing.interleaved_rounds``). The JSON names each revision's code: its commit (for
+``worktree``, HEAD's, and whether kernel.py differs from it) and the kernel source's
+sha256. Older kernels get the leading arguments
 their ``step_batch`` takes (this works while the signatures share that prefix and
 ``MemberLaw`` keeps the fields they read, as at acfecdd). Compiling takes about a minute per
 revision. The machine is shared: read the ratios, and rerun.
@@ -24,54 +27,71 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import hashlib
 import importlib.util
 import inspect
 import os
 import statistics
 import subprocess
 import tempfile
-import time
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+import timing
 
 import tenseg_gym  # noqa: F401  (registers the envs)
 from tenseg_gym import outputs
+from tenseg_gym.envs.registration import ENV_IDS, ROLL_ENV_IDS
 from tenseg_gym.physics import kernel
 
 REPO = Path(__file__).resolve().parents[1]
 KERNEL = "tenseg_gym/physics/kernel.py"
 
 
-def _load(rev: str, folder: Path):
-    """The kernel module of revision ``rev``, compiled without the disk cache."""
+def _source(rev: str) -> str:
+    """The text of ``kernel.py`` at revision ``rev`` (``worktree``: as it is on disk)."""
     if rev == "worktree":
-        source = (REPO / KERNEL).read_text()
-    else:
-        try:
-            source = subprocess.run(
-                ["git", "-C", str(REPO), "show", f"{rev}:{KERNEL}"],
-                check=True, capture_output=True, text=True,
-            ).stdout  # fmt: skip
-        except subprocess.CalledProcessError as error:
-            message = f"kernel_revisions: no {KERNEL} at {rev!r}: {error.stderr.strip()}"
-            raise SystemExit(message) from None
+        return (REPO / KERNEL).read_text()
+    try:
+        return subprocess.run(
+            ["git", "-C", str(REPO), "show", f"{rev}:{KERNEL}"],
+            check=True, capture_output=True, text=True,
+        ).stdout  # fmt: skip
+    except subprocess.CalledProcessError as error:
+        message = f"kernel_revisions: no {KERNEL} at {rev!r}: {error.stderr.strip()}"
+        raise SystemExit(message) from None
+
+
+def _load(rev: str, source: str, folder: Path):
+    """The kernel module of revision ``rev`` from its ``source``, compiled without the disk
+    cache; a clear exit if it has no ``step_batch`` to time."""
     path = folder / f"kernel_{len(list(folder.iterdir()))}.py"
     path.write_text(source.replace("cache=True", "cache=False"))
     spec = importlib.util.spec_from_file_location(path.stem, path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
+    if not hasattr(module, "step_batch"):
+        raise SystemExit(f"kernel_revisions: {KERNEL} at {rev!r} has no step_batch to time")
     return module
 
 
-def _commit(rev: str) -> str:
-    """The full hash of git revision ``rev`` (so that saved figures name their code)."""
+def _git(*arguments: str) -> str:
+    return subprocess.run(
+        ["git", "-C", str(REPO), *arguments], check=True, capture_output=True, text=True
+    ).stdout.strip()
+
+
+def _provenance(rev: str, source: str) -> dict[str, object]:
+    """What code a revision's figures come from: its full commit hash (for ``worktree``,
+    HEAD's, and whether kernel.py differs from it), and the sha256 of the kernel source."""
+    digest = hashlib.sha256(source.encode()).hexdigest()
     try:
-        return subprocess.run(
-            ["git", "-C", str(REPO), "rev-parse", "--verify", f"{rev}^{{commit}}"],
-            check=True, capture_output=True, text=True,
-        ).stdout.strip()  # fmt: skip
+        if rev == "worktree":
+            head = _git("rev-parse", "--verify", "HEAD^{commit}")
+            changed = bool(_git("status", "--porcelain", "--", KERNEL))
+            return {"commit": head, "kernel_changed_since_commit": changed, "sha256": digest}
+        return {"commit": _git("rev-parse", "--verify", f"{rev}^{{commit}}"), "sha256": digest}
     except subprocess.CalledProcessError:
         raise SystemExit(f"kernel_revisions: {rev!r} is not a git revision") from None
 
@@ -114,42 +134,50 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", type=Path, metavar="FILE", help="write the figures to FILE")
     args = parser.parse_args(argv)
     if args.json is not None:
-        outputs.check_output_file(args.json, "--json")
+        try:
+            outputs.check_output_file(args.json, "--json")
+        except outputs.OutputPathError as exc:
+            parser.error(str(exc))
     if args.rounds < 1:
         parser.error("--rounds must be >= 1")
     revisions = args.rev or ["acfecdd", "worktree"]
-    commits = [rev if rev == "worktree" else _commit(rev) for rev in revisions]
     env_ids = list(dict.fromkeys(args.env or ["X-v0", "Icosahedron-v0"]))
+    known = sorted(name.removeprefix("TensegGym/") for name in {**ENV_IDS, **ROLL_ENV_IDS})
+    for env_id in env_ids:
+        if env_id not in known:
+            parser.error(f"--env {env_id!r} is not one of {', '.join(known)}")
+    sources = [_source(rev) for rev in revisions]
+    provenance = [_provenance(rev, text) for rev, text in zip(revisions, sources, strict=True)]
     folder = tempfile.TemporaryDirectory()  # kept until the end: numba reads the sources
     try:
-        return _run(args, revisions, commits, env_ids, folder)
+        return _run(args, revisions, sources, provenance, env_ids, folder)
     finally:
         folder.cleanup()
 
 
-def _run(args, revisions: list[str], commits: list[str], env_ids: list[str], folder) -> int:
+def _run(args, revisions, sources, provenance, env_ids: list[str], folder) -> int:
     """Load, compile and time the revisions (``main``'s body)."""
-    modules = [_load(rev, Path(folder.name)) for rev in revisions]
+    loaded = zip(revisions, sources, strict=True)
+    modules = [_load(rev, text, Path(folder.name)) for rev, text in loaded]
     counts = [len(inspect.signature(m.step_batch.py_func).parameters) for m in modules]
     cases = _cases(env_ids)
     for env_id, _, _, ground in cases:
         for rev, count in zip(revisions, counts, strict=True):
             if ground and count < 12:
                 raise SystemExit(f"kernel_revisions: {rev} has no ground contact ({env_id})")
-    for module, count in zip(modules, counts, strict=True):  # compile outside the timing
-        for _, _, arguments, _ in cases:
-            module.step_batch(*_copy(arguments, count))
+    timed = []  # (case, revision) -> a call of one control step on its own arrays
+    for _, batch, arguments, _ in cases:
+        for module, count in zip(modules, counts, strict=True):
+            values = _copy(arguments, count)
+            step = module.step_batch  # compiled by the warm-up call, outside the timing
+            timed.append((lambda step=step, values=values: step(*values), max(3, 3000 // batch)))
+    seconds = timing.interleaved_rounds(timed, args.rounds)
     times: dict[tuple[str, int, int], list[float]] = {}
-    for _ in range(args.rounds):
-        for env_id, batch, arguments, _ in cases:
-            calls = max(3, 3000 // batch)
-            for k, (module, count) in enumerate(zip(modules, counts, strict=True)):
-                values = _copy(arguments, count)
-                start = time.perf_counter()
-                for _ in range(calls):
-                    module.step_batch(*values)
-                seconds = (time.perf_counter() - start) / calls / batch
-                times.setdefault((env_id, batch, k), []).append(seconds * 1e6)
+    index = 0
+    for env_id, batch, _, _ in cases:
+        for k in range(len(modules)):
+            times[(env_id, batch, k)] = [t / batch * 1e6 for t in seconds[index]]
+            index += 1
     stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     print(
         f"us per copy-step, {args.rounds} interleaved rounds, min / median; {os.cpu_count()} "
@@ -164,7 +192,7 @@ def _run(args, revisions: list[str], commits: list[str], env_ids: list[str], fol
             median = statistics.median(values)
             cells.append(f"{rev}: {min(values):.2f} / {median:.2f} ({median / first:.2f}x)")
             report.append(
-                {"env": env_id, "batch": batch, "revision": rev, "commit": commits[k],
+                {"env": env_id, "batch": batch, "revision": rev, **provenance[k],
                  "min_us": min(values),
                  "median_us": median, "per_round_us": values}
             )  # fmt: skip

@@ -53,6 +53,8 @@ Run from the repository root::
 from __future__ import annotations
 
 import argparse
+import datetime
+import os
 import platform
 import sys
 from collections.abc import Callable
@@ -516,11 +518,13 @@ def main(argv: list[str] | None = None) -> int:
         ks = ks if args.kmax in ks or args.quick else [*ks, args.kmax]
     joints_3d = ["slide", "free"] if args.joint == "both" else [args.joint]
 
+    stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     print("tenseg-gym physics benchmark")
     print(
         f"python {platform.python_version()}, numpy {np.__version__}, "
         f"mujoco {mujoco.__version__ if mujoco else 'not installed (pip install .[bench])'}, "
-        f"{platform.processor() or platform.machine()}"
+        f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
+        f"load {os.getloadavg()[0]:.1f} at the start, {stamp}"
     )
     print(
         "Both sides: point masses, RK4, dt = 1e-3 s, no gravity, axial damping "
@@ -529,6 +533,8 @@ def main(argv: list[str] | None = None) -> int:
     )
 
     report: dict[str, Any] = {
+        "date": stamp,
+        "load_at_start": os.getloadavg()[0],
         "dt": DT,
         "integrator": "rk4",
         "damping": "axial",

@@ -1,5 +1,5 @@
 """Timing helpers shared by the benchmark scripts (``physics.py``, ``envs.py``,
-``estimator_speed.py``, ``startup.py``).
+``estimator_speed.py``, ``startup.py``, ``kernel_revisions.py``).
 
 Every figure is a best, not a mean: on a shared machine the fastest repetition is the
 one least disturbed by other load. Three ways to get one:
@@ -9,7 +9,8 @@ one least disturbed by other load. Three ways to get one:
   numba's compilation or cache load is not timed);
 * :func:`interleaved`: seconds per call of several cases timed in rounds, every case
   once per round, best round per case: load hits all cases alike, so their ratios are
-  steadier than their absolute times;
+  steadier than their absolute times (:func:`interleaved_rounds` keeps every round,
+  for a median and a spread);
 * :func:`best_of`: the smallest of ``repeats`` measurements (durations measured
   elsewhere, e.g. in a fresh process).
 
@@ -76,22 +77,31 @@ def repeat_calls(call: Callable[[], object]) -> Callable[[int], None]:
     return run
 
 
-def interleaved(cases: Sequence[tuple[Callable[[], object], int]], rounds: int) -> list[float]:
-    """Best seconds per call of each case ``(fn, number)``, timed in interleaved rounds.
+def interleaved_rounds(
+    cases: Sequence[tuple[Callable[[], object], int]], rounds: int
+) -> list[list[float]]:
+    """Seconds per call of each case ``(fn, number)`` in every one of ``rounds``
+    interleaved rounds: one list per case, one entry per round (for a spread).
 
-    Each case is called once first (warm-up); then each of ``rounds`` rounds times
-    ``number`` calls of every case in turn, and each case keeps its best round.
+    Each case is called once first (warm-up); then each round times ``number`` calls of
+    every case in turn.
     """
     for fn, _ in cases:
         fn()
-    best = [math.inf] * len(cases)
+    times: list[list[float]] = [[] for _ in cases]
     for _ in range(rounds):
         for index, (fn, number) in enumerate(cases):
             begin = time.perf_counter()
             for _ in range(number):
                 fn()
-            best[index] = min(best[index], (time.perf_counter() - begin) / number)
-    return best
+            times[index].append((time.perf_counter() - begin) / number)
+    return times
+
+
+def interleaved(cases: Sequence[tuple[Callable[[], object], int]], rounds: int) -> list[float]:
+    """Best seconds per call of each case ``(fn, number)``, timed in interleaved rounds
+    (:func:`interleaved_rounds`): each case keeps its best round."""
+    return [min(times) for times in interleaved_rounds(cases, rounds)]
 
 
 def best_of(measure: Callable[[], float], repeats: int) -> float:

@@ -36,7 +36,7 @@ from .physics import (
 )
 
 estimators._numba_cache.announce_compilation(
-    "tenseg-gym: compiling kernels, first run only, about 30 s (cached on disk afterwards; "
+    "tenseg-gym: compiling kernels, first run only, about 2 min (cached on disk afterwards; "
     "`tenseg warmup` compiles all of them up front)",
     ("tenseg_gym", "estimators"),
 )

@@ -118,13 +118,15 @@ class ContactLaw(NamedTuple):
 # The member law
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def _member_force(dx, dy, dz, vx, vy, vz, mu, rho, gamma, cable, axial):
     """(f_x, f_y, f_z) N, the force on the j end of one member (the member law, its one
     implementation): member vector (dx, dy, dz) m, its rate (vx, vy, vz) m/s (dz = vz = 0
     in 2-D), stiffness mu N/m, rest length rho m, damping gamma N s/m; zero when a cable
     (``cable``) is slack or the nodes coincide (no direction). Scalars, so that the lane
-    loops that call it run in SIMD registers."""
+    loops that call it run in SIMD registers. A plain compiled function, which LLVM
+    inlines into its callers (same machine code as numba's ``inline="always"``, which
+    re-types every inlined copy: the kernel's first compilation took minutes with it)."""
     length = np.sqrt(dx * dx + dy * dy + dz * dz)
     stretch = length - rho
     inv = 1.0 / length
@@ -179,7 +181,9 @@ def _node_forces_lanes(r, v, law, rest, out, lanes, force):
     The member law is :func:`_member_force` (scalars, inlined); this is the hot loop of
     every simulation, with the copies innermost so that the lane loop runs in SIMD
     registers: a slack member's force is computed and then replaced by zero (adding +0.0
-    leaves every sum's bits as skipping it would).
+    leaves every sum's bits as skipping it would). A lone system (L = 1 known when
+    compiling) adds each member's force to its two nodes at once, scalars in registers,
+    without the scratch: the same additions in the same order, so the same bits.
     """
     pi, pj = law.pi, law.pj
     stiffness, damping = law.stiffness, law.damping
@@ -190,38 +194,53 @@ def _node_forces_lanes(r, v, law, rest, out, lanes, force):
             for b in range(lanes):
                 out[i, a, b] = 0.0
     three = dim == 3
+    a2 = 2 if three else 1  # the z rows (read only in 3-D)
     for k in range(pi.shape[0]):
         i = pi[k]
         j = pj[k]
         mu = stiffness[k]
         gamma = damping[k]
         cable = one_sided[k]
-        a2 = 2 if three else 1  # the z rows (read only in 3-D)
+        if lanes == 1:  # a lone system (a constant when compiled for one lane): scalars
+            fx, fy, fz = _lane_member_force(
+                r, v, i, j, 0, three, a2, mu, rest[k, 0], gamma, cable, axial
+            )  # fmt: skip
+            out[j, 0, 0] += fx
+            out[i, 0, 0] -= fx
+            out[j, 1, 0] += fy
+            out[i, 1, 0] -= fy
+            if three:
+                out[j, 2, 0] += fz
+                out[i, 2, 0] -= fz
+            continue
         for b in range(lanes):
-            dx = r[j, 0, b] - r[i, 0, b]
-            dy = r[j, 1, b] - r[i, 1, b]
-            dz = r[j, a2, b] - r[i, a2, b] if three else 0.0
-            vx = v[j, 0, b] - v[i, 0, b]
-            vy = v[j, 1, b] - v[i, 1, b]
-            vz = v[j, a2, b] - v[i, a2, b] if three else 0.0
-            fx, fy, fz = _member_force(
-                dx, dy, dz, vx, vy, vz, mu, rest[k, b], gamma, cable, axial
+            fx, fy, fz = _lane_member_force(
+                r, v, i, j, b, three, a2, mu, rest[k, b], gamma, cable, axial
             )  # fmt: skip
             force[0, b] = fx
             force[1, b] = fy
             force[2, b] = fz
-        for a in range(dim):  # f on node j, -f on node i
-            if lanes == 1:  # a lone system (a constant when compiled for one lane):
-                out[j, a, 0] += force[a, 0]  # no views, each a reference count
-                out[i, a, 0] -= force[a, 0]
-            else:  # rows as views: these lane loops vectorise
-                fa = force[a]
-                oj = out[j, a]
-                for b in range(lanes):
-                    oj[b] += fa[b]
-                oi = out[i, a]
-                for b in range(lanes):
-                    oi[b] -= fa[b]
+        for a in range(dim):  # f on node j, -f on node i; rows as views: these vectorise
+            fa = force[a]
+            oj = out[j, a]
+            for b in range(lanes):
+                oj[b] += fa[b]
+            oi = out[i, a]
+            for b in range(lanes):
+                oi[b] -= fa[b]
+
+
+@njit(cache=True, error_model="numpy")
+def _lane_member_force(r, v, i, j, b, three, a2, mu, rho, gamma, cable, axial):
+    """:func:`_member_force` of member (i, j) in lane b of r, v (n, dim, L) (``a2`` the z
+    row, read only when ``three``)."""
+    dx = r[j, 0, b] - r[i, 0, b]
+    dy = r[j, 1, b] - r[i, 1, b]
+    dz = r[j, a2, b] - r[i, a2, b] if three else 0.0
+    vx = v[j, 0, b] - v[i, 0, b]
+    vy = v[j, 1, b] - v[i, 1, b]
+    vz = v[j, a2, b] - v[i, a2, b] if three else 0.0
+    return _member_force(dx, dy, dz, vx, vy, vz, mu, rho, gamma, cable, axial)
 
 
 # ---------------------------------------------------------------------------
@@ -696,47 +715,36 @@ def _euler_update(x, y, dt, acc, lanes):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _rk4_stage_lanes(
-    r, v, h, dr, dv, law, rest, inv_mass, external, gravity, contact, cstate, r_out, v_out, acc,
-    lanes, force,
-):  # fmt: skip
-    """One RK4 stage of L = ``lanes`` systems: (r_out, v_out) = (r + h dr, v + h dv) and
-    its accelerations into ``acc`` (all (n, dim, L))."""
-    _stage_point(r, v, h, dr, dv, r_out, v_out, lanes)
-    _accelerations_lanes(
-        r_out, v_out, law, rest, inv_mass, external, gravity, contact, cstate, acc, lanes, force
-    )
-
-
-@njit(cache=True, inline="always", error_model="numpy")
 def _step_lanes_body(
     r, v, dt, method, law, rest, inv_mass, external, gravity, contact, cstate, work, lanes
 ):  # fmt: skip
-    """The one implementation of a step, L = ``lanes`` systems side by side (arguments as
-    :func:`step_lanes`)."""
+    """The one implementation of a plain step (state only), L = ``lanes`` systems side by
+    side (arguments as :func:`step_lanes`). The tangent step
+    (:func:`step_tangent_lanes`) runs the same stage loop for its state, each stage
+    beside its tangents' stage (same bits)."""
     force = np.empty((3, lanes))  # the member loop's scratch, once per step
-    if method == SYMPLECTIC_EULER:
-        acc = work[0]
+    # the stages in one loop, so that the member loop is compiled once (numba inlines
+    # every call: four written-out stages made four copies, and compiling took minutes).
+    # work: k1..k4 = work[0..3] (accelerations), work[4] the stage positions, work[6],
+    # work[7], work[5] the velocities of stages 2, 3, 4
+    stages = 1 if method == SYMPLECTIC_EULER else 4
+    half = 0.5 * dt
+    for s in range(stages):
+        if s == 0:  # at (r, v)
+            x_s, y_s = r, v
+        else:  # at (r + h y_{s-1}, v + h k_{s-1}), h = dt/2, dt/2, dt
+            y_before = v if s == 1 else work[4 + s]
+            y_s = work[5] if s == 3 else work[5 + s]
+            x_s = work[4]
+            _stage_point(r, v, dt if s == 3 else half, y_before, work[s - 1], x_s, y_s, lanes)
         _accelerations_lanes(
-            r, v, law, rest, inv_mass, external, gravity, contact, cstate, acc, lanes, force
-        )
-        _euler_update(r, v, dt, acc, lanes)
+            x_s, y_s, law, rest, inv_mass, external, gravity, contact, cstate, work[s], lanes,
+            force,
+        )  # fmt: skip
+    if method == SYMPLECTIC_EULER:
+        _euler_update(r, v, dt, work[0], lanes)
     else:
-        k1, k2, k3, k4 = work[0], work[1], work[2], work[3]
-        rt, vt, v2, v3 = work[4], work[5], work[6], work[7]
-        half = 0.5 * dt
-        g, c, s = gravity, contact, cstate
-        _accelerations_lanes(r, v, law, rest, inv_mass, external, g, c, s, k1, lanes, force)
-        _rk4_stage_lanes(
-            r, v, half, v, k1, law, rest, inv_mass, external, g, c, s, rt, v2, k2, lanes, force
-        )
-        _rk4_stage_lanes(
-            r, v, half, v2, k2, law, rest, inv_mass, external, g, c, s, rt, v3, k3, lanes, force
-        )
-        _rk4_stage_lanes(
-            r, v, dt, v3, k3, law, rest, inv_mass, external, g, c, s, rt, vt, k4, lanes, force
-        )
-        _rk4_combine(r, v, dt, v2, v3, vt, k1, k2, k3, k4, lanes)
+        _rk4_combine(r, v, dt, work[6], work[7], work[5], work[0], work[1], work[2], work[3], lanes)
     if contact is not None:
         _update_contact_state_lanes(r, v, contact, cstate, lanes)
 
@@ -807,7 +815,7 @@ def step(
     (n, dim) N and the contact state cstate (n, dim + 1) are held constant over the step;
     then cstate is updated in place (:func:`update_contact_state`). Four force
     evaluations per RK4 step, one per symplectic Euler step. All C-contiguous: this is
-    :func:`step_lanes` with one lane.
+    :func:`step_lanes` with one lane, compiled for one lane (:func:`_step_lanes_fixed`).
     """
     n, dim = r.shape
     _step_lanes_fixed(
@@ -886,7 +894,8 @@ def _step_group(
     contact, cstate,
 ):  # fmt: skip
     """Copies start..stop-1 of the batch (B, n, dim) through ``n_substeps`` steps: into
-    the lane layout, :func:`step_lanes`, and back."""
+    the lane layout, :func:`step_lanes` (a group of one: :func:`_step_lanes_fixed`, compiled
+    for one lane), and back."""
     _, n, dim = r.shape
     m = rest.shape[1]
     lanes = stop - start
@@ -950,7 +959,7 @@ def step_batch(
     n, dim) node forces in N held over each substep (process noise, pushes); cstate
     (B, n, dim + 1) per-copy contact states, updated in place. Callers go through
     :meth:`TensegrityModel.step_batch`, which builds ``rest`` from controls. The copies
-    run in groups of :data:`LANES` side by side (:func:`step_lanes`); copy b's numbers
+    run in groups of :data:`LANES` side by side (:func:`_step_group`); copy b's numbers
     are those of a lone system, whatever B and its group.
     """
     batch = r.shape[0]
@@ -1168,55 +1177,45 @@ def step_tangent_lanes(
         per_force[0], per_force[1], per_force[2], np.empty((dim + 4, lanes)),
     )  # fmt: skip
     # tangent stages: forcing t1..t4, stage position tangent, stage velocity tangents
-    stages = np.empty((8, size, cols, lanes))
-    t1, t2, t3, t4 = stages[0], stages[1], stages[2], stages[3]
-    dr, dv2, dv3, dv4 = stages[4], stages[5], stages[6], stages[7]
-    k1, k2, k3, k4 = work[0], work[1], work[2], work[3]
-    rt, vt, v2, v3 = work[4], work[5], work[6], work[7]
+    tangents = np.empty((8, size, cols, lanes))
     half = 0.5 * dt
-    g, cl, cs = gravity, contact, cstate
+    count = 1 if method == SYMPLECTIC_EULER else 4
+    cl, cs = contact, cstate
     for _ in range(n_steps):
-        if method == SYMPLECTIC_EULER:
-            _tangent_forcing(r, v, tr, tv, n_param, law, rest, inv_mass, actuated, scratch, t1)
-            if contact is not None:
-                _contact_tangent_forcing(r, v, tr, tv, cl, cs, ta, inv_mass, t1)
-            _euler_update(tr, tv, dt, t1, lanes)
-            _accelerations_lanes(r, v, law, rest, inv_mass, external, g, cl, cs, k1, lanes, force)
-            _euler_update(r, v, dt, k1, lanes)
-        else:
-            # stage 1 at (r, v); tangents (tr, tv)
-            _accelerations_lanes(r, v, law, rest, inv_mass, external, g, cl, cs, k1, lanes, force)
-            _tangent_forcing(r, v, tr, tv, n_param, law, rest, inv_mass, actuated, scratch, t1)
-            if contact is not None:
-                _contact_tangent_forcing(r, v, tr, tv, cl, cs, ta, inv_mass, t1)
-            # stage 2 at (r + h/2 v, v + h/2 k1); tangents (tr + h/2 tv, tv + h/2 t1)
-            _rk4_stage_lanes(
-                r, v, half, v, k1, law, rest, inv_mass, external, g, cl, cs, rt, v2, k2,
-                lanes, force,
+        # the stages in one loop, as in _step_lanes_body (one inlined copy of the member
+        # loop): state stage s at (x_s, y_s) into work (as there); its tangents at
+        # (p_s, q_s) = (tr + h q_{s-1}, tv + h t_{s-1}), forcing t_s = tangents[s], p_s
+        # in tangents[4], q_2..q_4 in tangents[5..7]
+        for stage in range(count):
+            if stage == 0:  # at (r, v), tangents (tr, tv)
+                x_s, y_s, p_s, q_s = r, v, tr, tv
+            else:
+                h = dt if stage == 3 else half
+                y_before = v if stage == 1 else work[4 + stage]
+                y_s = work[5] if stage == 3 else work[5 + stage]
+                x_s = work[4]
+                _stage_point(r, v, h, y_before, work[stage - 1], x_s, y_s, lanes)
+                q_before = tv if stage == 1 else tangents[3 + stage]
+                p_s, q_s = tangents[4], tangents[4 + stage]
+                _stage_point(tr, tv, h, q_before, tangents[stage - 1], p_s, q_s, lanes)
+            _accelerations_lanes(
+                x_s, y_s, law, rest, inv_mass, external, gravity, cl, cs, work[stage], lanes,
+                force,
             )  # fmt: skip
-            _stage_point(tr, tv, half, tv, t1, dr, dv2, lanes)
-            _tangent_forcing(rt, v2, dr, dv2, n_param, law, rest, inv_mass, actuated, scratch, t2)
-            if contact is not None:
-                _contact_tangent_forcing(rt, v2, dr, dv2, cl, cs, ta, inv_mass, t2)
-            # stage 3 at (r + h/2 v2, v + h/2 k2); tangents (tr + h/2 dv2, tv + h/2 t2)
-            _rk4_stage_lanes(
-                r, v, half, v2, k2, law, rest, inv_mass, external, g, cl, cs, rt, v3, k3,
-                lanes, force,
-            )  # fmt: skip
-            _stage_point(tr, tv, half, dv2, t2, dr, dv3, lanes)
-            _tangent_forcing(rt, v3, dr, dv3, n_param, law, rest, inv_mass, actuated, scratch, t3)
-            if contact is not None:
-                _contact_tangent_forcing(rt, v3, dr, dv3, cl, cs, ta, inv_mass, t3)
-            # stage 4 at (r + h v3, v + h k3); tangents (tr + h dv3, tv + h t3)
-            _rk4_stage_lanes(
-                r, v, dt, v3, k3, law, rest, inv_mass, external, g, cl, cs, rt, vt, k4, lanes, force
+            forcing = tangents[stage]
+            _tangent_forcing(
+                x_s, y_s, p_s, q_s, n_param, law, rest, inv_mass, actuated, scratch, forcing
             )
-            _stage_point(tr, tv, dt, dv3, t3, dr, dv4, lanes)
-            _tangent_forcing(rt, vt, dr, dv4, n_param, law, rest, inv_mass, actuated, scratch, t4)
             if contact is not None:
-                _contact_tangent_forcing(rt, vt, dr, dv4, cl, cs, ta, inv_mass, t4)
-            _rk4_combine(tr, tv, dt, dv2, dv3, dv4, t1, t2, t3, t4, lanes)
-            _rk4_combine(r, v, dt, v2, v3, vt, k1, k2, k3, k4, lanes)
+                _contact_tangent_forcing(x_s, y_s, p_s, q_s, cl, cs, ta, inv_mass, forcing)
+        if method == SYMPLECTIC_EULER:
+            _euler_update(tr, tv, dt, tangents[0], lanes)
+            _euler_update(r, v, dt, work[0], lanes)
+        else:
+            t1, t2, t3, t4 = tangents[0], tangents[1], tangents[2], tangents[3]
+            _rk4_combine(tr, tv, dt, tangents[5], tangents[6], tangents[7], t1, t2, t3, t4, lanes)
+            k1, k2, k3, k4 = work[0], work[1], work[2], work[3]
+            _rk4_combine(r, v, dt, work[6], work[7], work[5], k1, k2, k3, k4, lanes)
         if contact is not None:
             _update_contact_tangents(r, v, tr, tv, cl, cs, ta)
             _update_contact_state_lanes(r, v, cl, cs, lanes)

@@ -28,9 +28,10 @@ AMD EPYC).
   :class:`BackendError` saying how to install it.
 
 Ctrl-C: the KeyboardInterrupt reaches the caller's loop; leaving the ``with`` block stops
-what is still running (``Pool.terminate``; a local Ray instance is shut down, on a
-joined cluster our tasks get ``ray.cancel(force=True)``), so the caller keeps the
-results it had received.
+what is still running (``Pool.terminate``; a Ray this backend initialised, local or a
+joined cluster, is shut down: the driver's job ends and Ray stops its tasks; in a Ray
+the caller initialised, our tasks get ``ray.cancel(force=True)`` and Ray keeps
+running), so the caller keeps the results it had received.
 """
 
 from __future__ import annotations
@@ -209,16 +210,20 @@ class RayBackend(Backend):
 
     def close(self) -> None:
         pending, self._pending = self._pending, []
-        if self._owned and self.ray.is_initialized():
-            # our own local instance: shutting it down ends its tasks. Cancelling the
-            # thousands still queued one by one first raced the replies of the running
-            # ones: Ray aborted ("Tried to complete task that was not pending", exit 1
-            # instead of 130 on Ctrl-C; test_ctrl_c_with_the_ray_backend_keeps_the_...)
-            self.ray.shutdown()
+        if self._owned:
+            # a Ray we initialised (a local instance, or a cluster we joined as a
+            # driver): shutting down ends this driver's job, and Ray stops its tasks.
+            # Cancelling the thousands still queued one by one first raced the replies
+            # of the running ones: Ray aborted ("Tried to complete task that was not
+            # pending", exit 1 instead of 130 on Ctrl-C;
+            # test_ctrl_c_with_the_ray_backend_keeps_the_finished_runs)
+            if self.ray.is_initialized():
+                self.ray.shutdown()
             self._owned = False
             return
-        for ref in pending:  # a cluster we joined keeps running: stop our tasks there
-            self.ray.cancel(ref, force=True)
+        if self.ray.is_initialized():  # the caller's Ray keeps running: stop our tasks
+            for ref in pending:
+                self.ray.cancel(ref, force=True)
 
 
 def open_backend(name: str = "local", *, jobs: int = 1, address: str | None = None) -> Backend:

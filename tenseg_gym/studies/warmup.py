@@ -30,9 +30,9 @@ from ..physics.simulate import INTEGRATORS
 from .bench.config import BUILTIN_ESTIMATORS, Cell, Task
 from .bench.run import run_task
 
-#: s, a cold `tenseg warmup` (measured: 32-35 s of CPU time; more wall time on a busy
-#: machine); quoted by --help and the notice
-ABOUT_SECONDS = 35
+#: s, a cold `tenseg warmup` (measured 2026-12-21: 147 s of CPU time, 173 s wall; more
+#: wall time on a busy machine); quoted by --help and the notice
+ABOUT_SECONDS = 150
 
 
 def _physics() -> None:

@@ -157,3 +157,49 @@ def test_a_lone_system_compiled_for_one_lane_equals_it_among_lanes(integrator, r
     assert not np.array_equal(outs[0][2], model.initial_contact_state(rb[0]))
     for one, many in zip(outs[0], outs[1], strict=True):
         np.testing.assert_array_equal(one, many)
+
+
+@pytest.mark.parametrize("integrator", INTEGRATORS)
+def test_a_lone_planar_system_with_slack_cables_equals_it_among_lanes(integrator, rng):
+    """The one-lane member loop in 2-D (no z rows), with slack cables: kernel.step
+    gives the bits of each of three planar X systems stepped side by side in step_lanes,
+    the middle one with its cables shortened by 30 % (all taut) and the others lengthened
+    by 20 % (slack)."""
+    s = tg.load_structure("x")
+    model = tg.TensegrityModel(s)
+    n, dim = model.n_nodes, model.dim
+    assert dim == 2
+    method, dt = INTEGRATORS[integrator], 1e-3
+    states = [perturbed_state(s, rng, 0.02) for _ in range(3)]
+    cables = model.one_sided
+    rests = [model.rest_lengths(np.zeros(model.n_controls)) for _ in range(3)]
+    for c, factor in enumerate((1.2, 0.7, 1.2)):
+        rests[c] = np.where(cables, factor * rests[c], rests[c])
+    ext = 0.5 * rng.standard_normal((3, n, dim))
+    lone = []
+    for c in range(3):
+        r, v = states[c][0].copy(), states[c][1].copy()
+        delta = r[model.pj] - r[model.pi]
+        forces = kernel.member_forces(delta, np.zeros_like(delta), model.law, rests[c])
+        slack = cables & ~forces.any(axis=1)
+        assert slack.any() if c != 1 else not slack.any()  # slack cables do occur
+        state = model.initial_contact_state(r)
+        for _ in range(15):
+            kernel.step(
+                r, v, dt, method, model.law, rests[c], model.inv_mass, ext[c], model.gravity,
+                None, state, np.empty((8, n, dim)),
+            )  # fmt: skip
+        lone.append((r, v))
+    rl = np.ascontiguousarray(np.stack([x for x, _ in states], axis=-1))
+    vl = np.ascontiguousarray(np.stack([y for _, y in states], axis=-1))
+    restl = np.ascontiguousarray(np.stack(rests, axis=-1))
+    extl = np.ascontiguousarray(ext.transpose(1, 2, 0))
+    cl = np.zeros((n, dim + 1, 3))
+    for _ in range(15):
+        kernel.step_lanes(
+            rl, vl, dt, method, model.law, restl, model.inv_mass, extl, model.gravity, None,
+            cl, np.empty((8, n, dim, 3)),
+        )  # fmt: skip
+    for c, (r, v) in enumerate(lone):
+        np.testing.assert_array_equal(rl[..., c], r)
+        np.testing.assert_array_equal(vl[..., c], v)
