@@ -1,11 +1,14 @@
 """The compiled step of one revision's kernel against another's, side by side in one
 process: ``TensegrityModel.step_batch``'s kernel (``kernel.step_batch``) at B = 1 (a lone
 system: a single env, ``simulate``, an EKF's f) and at B = 256 on one thread (the native
-vector env spreads the same lane groups over threads, ``step_batch_parallel``).
+vector env spreads the same lane groups over threads, ``step_batch_parallel``); with
+``--ekf``, the single env's EKF prediction instead: ``kernel.sampled_step_jacobian``, one
+control step's f(x, u) and its Jacobian F of one estimate (revisions since ground
+contact, whose signature it has).
 
     python benchmarks/kernel_revisions.py [--rev acfecdd] [--rev HEAD] [--rev worktree]
                                           [--rounds 7] [--env X-v0 --env Icosahedron-v0]
-                                          [--json FILE]
+                                          [--ekf] [--json FILE]
 
 Each revision's ``tenseg_gym/physics/kernel.py`` (``git show REV:...``; ``worktree``: the
 file as it is on disk) is loaded as its own module, compiled in this process (no disk
@@ -92,8 +95,8 @@ def _provenance(rev: str, source: str) -> dict[str, object]:
             changed = bool(_git("status", "--porcelain", "--", KERNEL))
             return {"commit": head, "kernel_changed_since_commit": changed, "sha256": digest}
         return {"commit": _git("rev-parse", "--verify", f"{rev}^{{commit}}"), "sha256": digest}
-    except subprocess.CalledProcessError:
-        raise SystemExit(f"kernel_revisions: {rev!r} is not a git revision") from None
+    except (subprocess.CalledProcessError, FileNotFoundError) as error:
+        raise SystemExit(f"kernel_revisions: cannot read the commit of {rev!r}: {error}") from None
 
 
 def _cases(env_ids: list[str]) -> list[tuple[str, int, tuple, bool]]:
@@ -122,6 +125,34 @@ def _cases(env_ids: list[str]) -> list[tuple[str, int, tuple, bool]]:
     return cases
 
 
+#: parameters of ``sampled_step_jacobian`` (the EKF's f and F of one estimate) since
+#: ground contact (2026-12-15); an older signature is not timed with --ekf
+EKF_PARAMETERS = 19
+
+
+def _ekf_cases(env_ids: list[str]) -> list[tuple[str, str, tuple, bool]]:
+    """(env, "ekf", sampled_step_jacobian arguments, has ground) per env: one control
+    step's f(x, u) and F = df/dx at the reference state, as the single env's EKF calls it
+    (``TensegritySystem.f_and_F``)."""
+    cases = []
+    for env_id in env_ids:
+        env = gym.make(f"TensegGym/{env_id}", estimator="ekf")
+        env.reset(seed=0)
+        system = env.unwrapped.task.system
+        model = system.model
+        arguments = (
+            system.reference_state.copy(), np.zeros(model.n_controls), system._rv_from_x,
+            system._x_from_rv, system.substeps, system.physics_dt, system.method, model.law,
+            model.rest_length, model.inv_mass, model.external_forces, model.gravity,
+            model.contact, system._held_contact_state(), system.contact_state is None,
+            model.actuated, system._work, np.empty(system.dim_x),
+            np.empty((system.dim_x, system.dim_x)),
+        )  # fmt: skip
+        cases.append((env_id, "ekf", arguments, model.contact is not None))
+        env.close()
+    return cases
+
+
 def _copy(arguments: tuple, count: int) -> list:
     return [a.copy() if isinstance(a, np.ndarray) else a for a in arguments[:count]]
 
@@ -131,6 +162,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rev", action="append", help="git revision, or 'worktree' (repeat)")
     parser.add_argument("--env", action="append", help="env ID without TensegGym/ (repeat)")
     parser.add_argument("--rounds", type=int, default=7)
+    parser.add_argument(
+        "--ekf", action="store_true",
+        help="time the EKF's f and F of one estimate (sampled_step_jacobian) instead",
+    )  # fmt: skip
     parser.add_argument("--json", type=Path, metavar="FILE", help="write the figures to FILE")
     args = parser.parse_args(argv)
     if args.json is not None:
@@ -159,28 +194,41 @@ def _run(args, revisions, sources, provenance, env_ids: list[str], folder) -> in
     """Load, compile and time the revisions (``main``'s body)."""
     loaded = zip(revisions, sources, strict=True)
     modules = [_load(rev, text, Path(folder.name)) for rev, text in loaded]
-    counts = [len(inspect.signature(m.step_batch.py_func).parameters) for m in modules]
-    cases = _cases(env_ids)
+    name = "sampled_step_jacobian" if args.ekf else "step_batch"
+    counts = []
+    for rev, module in zip(revisions, modules, strict=True):
+        function = getattr(module, name, None)
+        count = -1 if function is None else len(inspect.signature(function.py_func).parameters)
+        if args.ekf and count != EKF_PARAMETERS:
+            raise SystemExit(f"kernel_revisions: {rev}'s {name} has another signature (--ekf)")
+        counts.append(count)
+    cases = _ekf_cases(env_ids) if args.ekf else _cases(env_ids)
     for env_id, _, _, ground in cases:
         for rev, count in zip(revisions, counts, strict=True):
             if ground and count < 12:
                 raise SystemExit(f"kernel_revisions: {rev} has no ground contact ({env_id})")
-    timed = []  # (case, revision) -> a call of one control step on its own arrays
+    # each (case, revision) steps its own copy of the arrays through the warm-up call
+    # (which compiles it, outside the timing) and every round; from rest at equilibrium
+    # and without noise, the state stays there
+    timed = []
     for _, batch, arguments, _ in cases:
+        calls = 300 if batch == "ekf" else max(3, 3000 // batch)
         for module, count in zip(modules, counts, strict=True):
             values = _copy(arguments, count)
-            step = module.step_batch  # compiled by the warm-up call, outside the timing
-            timed.append((lambda step=step, values=values: step(*values), max(3, 3000 // batch)))
+            call = getattr(module, name)
+            timed.append((lambda call=call, values=values: call(*values), calls))
     seconds = timing.interleaved_rounds(timed, args.rounds)
     times: dict[tuple[str, int, int], list[float]] = {}
     index = 0
     for env_id, batch, _, _ in cases:
         for k in range(len(modules)):
-            times[(env_id, batch, k)] = [t / batch * 1e6 for t in seconds[index]]
+            per = 1 if batch == "ekf" else batch
+            times[(env_id, batch, k)] = [t / per * 1e6 for t in seconds[index]]
             index += 1
     stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     print(
-        f"us per copy-step, {args.rounds} interleaved rounds, min / median; {os.cpu_count()} "
+        f"us per {'f and F of one estimate' if args.ekf else 'copy-step'}, {args.rounds} "
+        f"interleaved rounds, min / median; {os.cpu_count()} "
         f"CPUs, load {os.getloadavg()[0]:.1f}, {stamp}; revisions {', '.join(revisions)}"
     )
     report = []
@@ -196,9 +244,12 @@ def _run(args, revisions, sources, provenance, env_ids: list[str], folder) -> in
                  "min_us": min(values),
                  "median_us": median, "per_round_us": values}
             )  # fmt: skip
-        print(f"  {env_id:16s} B={batch:<4d} " + "   ".join(cells))
+        label = "EKF   " if batch == "ekf" else f"B={batch:<4d}"
+        print(f"  {env_id:16s} {label} " + "   ".join(cells))
     if args.json is not None:
-        outputs.write_json(args.json, {"date": stamp, "rounds": args.rounds, "cases": report})
+        outputs.write_json(
+            args.json, {"date": stamp, "rounds": args.rounds, "timed": name, "cases": report}
+        )
     return 0
 
 

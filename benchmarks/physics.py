@@ -519,12 +519,13 @@ def main(argv: list[str] | None = None) -> int:
     joints_3d = ["slide", "free"] if args.joint == "both" else [args.joint]
 
     stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None  # not on Windows
     print("tenseg-gym physics benchmark")
     print(
         f"python {platform.python_version()}, numpy {np.__version__}, "
         f"mujoco {mujoco.__version__ if mujoco else 'not installed (pip install .[bench])'}, "
         f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
-        f"load {os.getloadavg()[0]:.1f} at the start, {stamp}"
+        f"load {'n/a' if load is None else f'{load:.1f}'} at the start, {stamp}"
     )
     print(
         "Both sides: point masses, RK4, dt = 1e-3 s, no gravity, axial damping "
@@ -534,7 +535,7 @@ def main(argv: list[str] | None = None) -> int:
 
     report: dict[str, Any] = {
         "date": stamp,
-        "load_at_start": os.getloadavg()[0],
+        "load_at_start": load,
         "dt": DT,
         "integrator": "rk4",
         "damping": "axial",
