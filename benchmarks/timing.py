@@ -1,8 +1,8 @@
 """Timing helpers shared by the benchmark scripts (``physics.py``, ``envs.py``,
 ``estimator_speed.py``, ``startup.py``, ``kernel_revisions.py``).
 
-Every figure is a best, not a mean: on a shared machine the fastest repetition is the
-one least disturbed by other load. Three ways to get one:
+Figures are bests (or medians with their spread), never means: on a shared machine the
+fastest repetition is the one least disturbed by other load. Three ways to get one:
 
 * :func:`best_rate`: items per second of ``run(n)`` (n steps), n calibrated so that one
   timing lasts about ``min_seconds``, best of ``repeats`` timings, after a warm-up (so
