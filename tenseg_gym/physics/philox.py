@@ -24,12 +24,34 @@ uniform ``(w >> 11) * 2**-53`` in [0, 1) (NumPy's ``random()`` map); from a pair
 (u1, u2), with ``s = 1 - u1`` in (0, 1], ``sqrt(-2 ln s) (cos 2 pi u2, sin 2 pi u2)``
 are two independent standard normals. The uniforms are 53-bit, so the tails are cut at
 sqrt(-2 ln 2**-53) = 8.57 sigma (probability 1e-17 per draw).
+
+The logarithm, cosine and sine are evaluated here, with IEEE-754 +, -, *, / and sqrt and
+integer operations only, not by the C library: glibc's log, sin and cos have FMA and
+non-FMA variants chosen by the CPU, and other systems ship other libms, so draws through
+libm could differ in the last bit between machines. These do not (numba compiles without
+fast-math, so nothing is fused or reordered), and a loop of them over the copies
+vectorises. Accuracy (tested against mpmath): ln within 1 ulp; each normal z within 2
+ulp of max(1, |z|) of the exact transform of the same uniforms (an ulp of 1 is 2.2e-16).
+
+- ln s: s = 2**e m with m in [sqrt(2)/2, sqrt(2)) read from the bits of s, f = m - 1
+  (exact), t = f / (2 + f) and ln m = 2 atanh t = f - (f^2/2 - t (f^2/2 + R(t^2))), with R
+  the atanh series sum_k 2 t^(2k) / (2k + 1), k = 1..10 (|t| <= 0.172: the first term
+  left out changes ln m by less than 2**-60 of it); e ln 2 in two parts (the high part has 33
+  significant bits, so e times it is exact).
+- cos and sin of 2 pi u2: u2 = k 2**-53 with k a 53-bit integer, split exactly by
+  integer operations into a quadrant q and t in [-1/2, 1/2) with u2 = (q + t) / 4 (mod
+  1); cos and sin of pi t / 2 are their Taylor series to t^18 and t^17 (|pi t / 2| <=
+  pi / 4: the first term left out is below 2**-63), then rotated by q quarter turns
+  (swaps and sign changes, exact). Unlike ``cos(2 pi u2)`` in floating point, this has no
+  rounding of the angle, so it is accurate near the zeros of cos and sin too.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from llvmlite import ir
+from numba import njit, prange, types
+from numba.extending import intrinsic
 
 #: counter word 2 of the node-force noise of a control step
 FORCES = 0
@@ -49,7 +71,44 @@ _LOW32 = np.uint64(0xFFFFFFFF)
 _S32 = np.uint64(32)
 _S11 = np.uint64(11)
 _TWO_M53 = 1.0 / 9007199254740992.0
-_TWO_PI = 2.0 * np.pi
+_TWO_M51 = 4.0 * _TWO_M53
+
+# ln s (see the module docstring): the atanh series' coefficients 2 / (2k + 1), k = 1..10,
+# and ln 2 = _LN2_HI + _LN2_LO (_LN2_HI = 0x1.62e42fee00000p-1, 33 significant bits)
+_ATANH_SERIES = tuple(2.0 / (2 * k + 1) for k in range(1, 11))
+_LN2_HI = 0.6931471803691238
+_LN2_LO = 1.9082149292705877e-10
+_SQRT2 = 1.4142135623730951
+_MANTISSA = np.int64((1 << 52) - 1)
+_EXPONENT_ONE = np.int64(1023 << 52)
+# sin(pi t / 2) = t sum_k S_k t^(2k), k = 0..8, and cos(pi t / 2) = sum_k C_k t^(2k), k = 0..9:
+# (-1)^k (pi/2)^(2k+1) / (2k+1)! and (-1)^k (pi/2)^(2k) / (2k)!, rounded from 40 digits
+# (mpmath; tests/physics/test_philox.py recomputes them)
+_SIN_SERIES = (
+    1.5707963267948966,
+    -0.6459640975062463,
+    0.07969262624616705,
+    -0.004681754135318688,
+    0.00016044118478735983,
+    -3.598843235212085e-06,
+    5.692172921967927e-08,
+    -6.688035109811468e-10,
+    6.0669357311061955e-12,
+)
+_COS_SERIES = (
+    1.0,
+    -1.2337005501361697,
+    0.25366950790104803,
+    -0.02086348076335296,
+    0.0009192602748394266,
+    -2.5202042373060607e-05,
+    4.710874778818172e-07,
+    -6.386603083791852e-09,
+    6.565963114979473e-11,
+    -5.294400200734623e-13,
+)
+_HALF_QUADRANT = np.int64(1 << 50)
+_QUADRANT_MASK = np.int64((1 << 51) - 1)
 
 
 @njit(cache=True, inline="always")
@@ -104,16 +163,87 @@ def philox4x64(c0, c1, c2, c3, k0, k1):
     return _rounds(c0, c1, c2, c3, k0, k1)
 
 
+@intrinsic
+def _float_bits(typingctx, x):
+    """The bits of a float64 as an int64 (a reinterpretation, no conversion)."""
+    if x != types.float64:
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.IntType(64))
+
+    return types.int64(types.float64), codegen
+
+
+@intrinsic
+def _bits_float(typingctx, x):
+    """The float64 whose bits are the int64 x."""
+    if x != types.int64:
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.DoubleType())
+
+    return types.float64(types.int64), codegen
+
+
 @njit(cache=True, inline="always")
+def _horner(x, coefficients):
+    """sum_i coefficients[i] x^i by Horner's rule, from the last coefficient down (a
+    tuple of float64)."""
+    total = coefficients[-1]
+    for i in range(len(coefficients) - 2, -1, -1):
+        total = coefficients[i] + x * total
+    return total
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _log_unit(s):
+    """ln s for a float64 s in [2**-53, 1] (a normal number), in plain IEEE arithmetic
+    (module docstring)."""
+    bits = _float_bits(s)
+    e = (bits >> 52) - 1023
+    m = _bits_float((bits & _MANTISSA) | _EXPONENT_ONE)  # in [1, 2)
+    high = m > _SQRT2
+    m = m * 0.5 if high else m
+    e = e + 1 if high else e
+    f = m - 1.0
+    t = f / (2.0 + f)
+    z = t * t
+    r = z * _horner(z, _ATANH_SERIES)
+    half_f2 = 0.5 * f * f
+    ef = np.float64(e)
+    return ef * _LN2_HI + (f - (half_f2 - (t * (half_f2 + r) + ef * _LN2_LO)))
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _cos_sin_turn(k):
+    """(cos, sin) of the angle 2 pi k 2**-53 for an int64 k in [0, 2**53), in plain IEEE
+    arithmetic (module docstring)."""
+    shifted = k + _HALF_QUADRANT
+    quadrant = (shifted >> 51) & 3
+    t = ((shifted & _QUADRANT_MASK) - _HALF_QUADRANT) * _TWO_M51  # in [-1/2, 1/2)
+    t2 = t * t
+    sin_t = t * _horner(t2, _SIN_SERIES)
+    cos_t = _horner(t2, _COS_SERIES)
+    odd = (quadrant & 1) == 1
+    cos_a = sin_t if odd else cos_t
+    sin_a = cos_t if odd else sin_t
+    cos_a = -cos_a if (quadrant == 1 or quadrant == 2) else cos_a
+    sin_a = -sin_a if quadrant >= 2 else sin_a
+    return cos_a, sin_a
+
+
+@njit(cache=True, inline="always", error_model="numpy")
 def _normal_pair(w1, w2):
     # w >> 11 < 2**53 converts exactly through int64 (a cheaper conversion than uint64's)
     s = 1.0 - np.int64(w1 >> _S11) * _TWO_M53
-    radius = np.sqrt(-2.0 * np.log(s))
-    angle = _TWO_PI * (np.int64(w2 >> _S11) * _TWO_M53)
-    return radius * np.cos(angle), radius * np.sin(angle)
+    radius = np.sqrt(-2.0 * _log_unit(s))
+    cos_a, sin_a = _cos_sin_turn(np.int64(w2 >> _S11))
+    return radius * cos_a, radius * sin_a
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def fill_normals(k0, k1, step, stream, out):
     """Standard normals into the 1-D float64 ``out`` from counters (j, step, stream, 0)
     under the key (k0, k1) (uint64), four per block j (the last block's extra ones are
@@ -156,12 +286,12 @@ def _scale_row(offset, scale, row):
             row[i] = offset[i % offset.shape[0]] + scale[i % scale.shape[0]] * row[i]
 
 
-#: copies whose Philox blocks are computed side by side (in SIMD registers); then their
-#: Box-Muller transforms, one copy after another
+#: copies whose Philox blocks and normal transforms are computed side by side (in SIMD
+#: registers)
 LANES = 16
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _scaled_group(keys, steps, stream, offset, scale, out, start, stop):
     """Rows start..stop-1 of :func:`scaled_normals_batch`: each row exactly
     :func:`fill_normals` of its own key and step, then scaled (:func:`_scale_row`)."""
@@ -175,6 +305,7 @@ def _scaled_group(keys, steps, stream, offset, scale, out, start, stop):
         k1[b] = keys[start + b, 1]
         c1[b] = np.uint64(steps[start + b])
     words = np.empty((4, lanes), dtype=np.uint64)
+    block = np.empty((4, lanes))
     c2 = np.uint64(stream)
     zero = np.uint64(0)
     for j in range((size + 3) // 4):
@@ -185,23 +316,19 @@ def _scaled_group(keys, steps, stream, offset, scale, out, start, stop):
             words[1, b] = w1
             words[2, b] = w2
             words[3, b] = w3
+        for b in range(lanes):  # the transforms, vectorised across the copies
+            block[0, b], block[1, b] = _normal_pair(words[0, b], words[1, b])
+            block[2, b], block[3, b] = _normal_pair(words[2, b], words[3, b])
         base = 4 * j
         for b in range(lanes):  # as fill_normals writes block j
             row = out[start + b]
-            z0, z1 = _normal_pair(words[0, b], words[1, b])
-            z2, z3 = _normal_pair(words[2, b], words[3, b])
-            row[base] = z0
-            if base + 1 < size:
-                row[base + 1] = z1
-            if base + 2 < size:
-                row[base + 2] = z2
-            if base + 3 < size:
-                row[base + 3] = z3
+            for i in range(min(4, size - base)):
+                row[base + i] = block[i, b]
     for b in range(lanes):
         _scale_row(offset, scale, out[start + b])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _scaled_normals_serial(keys, steps, stream, offset, scale, out):
     batch = out.shape[0]
     for g in range((batch + LANES - 1) // LANES):
@@ -210,7 +337,7 @@ def _scaled_normals_serial(keys, steps, stream, offset, scale, out):
         )
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, error_model="numpy")
 def _scaled_normals_parallel(keys, steps, stream, offset, scale, out):
     batch = out.shape[0]
     for g in prange((batch + LANES - 1) // LANES):

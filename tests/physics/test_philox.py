@@ -1,8 +1,11 @@
 """The compiled Philox4x64-10 generator against NumPy's ``np.random.Philox`` bit stream,
-its normal transform against the same formula on NumPy's uniforms, and its statistics."""
+its normal transform against the same formula on NumPy's uniforms (libm) and against
+mpmath, the transform's freedom from libm, and its statistics."""
 
+import mpmath
 import numpy as np
 import pytest
+from numba import njit
 from scipy import stats
 
 from tenseg_gym.physics import philox
@@ -52,6 +55,100 @@ def test_normals_are_box_muller_of_the_numpy_stream():
     got = philox.normals(np.array(key, dtype=np.uint64), step, stream, size)
     # the uniforms are bit-exact; log/cos/sin of two libms may differ in the last ulp
     np.testing.assert_allclose(got, expected[:size], rtol=1e-14, atol=1e-15)
+
+
+def _exact_normals(words: np.ndarray) -> np.ndarray:
+    """Box-Muller of the uint64 words (pairs), evaluated in mpmath at 40 digits."""
+    u = [mpmath.mpf(int(w) >> 11) / 2**53 for w in words]
+    out = []
+    with mpmath.workdps(40):
+        for u1, u2 in zip(u[0::2], u[1::2], strict=True):
+            radius = mpmath.sqrt(-2 * mpmath.log(1 - u1))
+            out += [
+                radius * mpmath.cos(2 * mpmath.pi * u2),
+                radius * mpmath.sin(2 * mpmath.pi * u2),
+            ]
+    return np.array([float(x) for x in out])
+
+
+def _words_of_uniforms(k: list[int]) -> np.ndarray:
+    """uint64 words whose uniforms are k * 2**-53 (k 53-bit integers)."""
+    return np.array([(int(v) << 11) | 0x5A5 for v in k], dtype=np.uint64)
+
+
+def test_normals_are_the_exact_transform_of_their_uniforms():
+    """Against mpmath: random words, and the edges (s = 1 and s = 2**-53; angles at and
+    next to every quarter turn, where cos(2 pi u) in floating point loses its digits)."""
+    rng = np.random.default_rng(5)
+    edges = [0, 1, 2, 2**52, 2**53 - 2, 2**53 - 1]
+    quarter = [q * 2**51 + d for q in range(4) for d in (-1, 0, 1)]
+    k1 = edges + [int(v) for v in rng.integers(0, 2**53, size=len(quarter) - len(edges))]
+    k2 = [k % 2**53 for k in quarter]
+    pairs = np.empty(2 * len(k1), dtype=np.uint64)
+    pairs[0::2], pairs[1::2] = _words_of_uniforms(k1), _words_of_uniforms(k2)
+    random = rng.integers(0, 2**64, size=4000, dtype=np.uint64, endpoint=False)
+    for words in (pairs, random):
+        got = np.array(
+            [
+                x
+                for a, b in zip(words[0::2], words[1::2], strict=True)
+                for x in philox._normal_pair(a, b)
+            ]
+        )
+        exact = _exact_normals(words)
+        # within 2 ulp of the radius (an ulp of a normal of size 5 is 8.9e-16)
+        np.testing.assert_array_less(np.abs(got - exact), 2 * np.spacing(np.abs(exact) + 1.0))
+
+
+def test_log_is_within_one_ulp():
+    rng = np.random.default_rng(6)
+    s = np.concatenate(
+        [np.arange(1, 300) * 2.0**-53, 1.0 - np.arange(0, 300) * 2.0**-53, rng.random(1500)]
+    )
+    s = s[s > 0]
+    with mpmath.workdps(40):
+        for x in s:
+            got = philox._log_unit(x)
+            exact = mpmath.log(mpmath.mpf(float(x)))
+            assert abs(mpmath.mpf(got) - exact) <= np.spacing(abs(float(exact))), x
+
+
+def test_transform_coefficients_are_the_series_of_sin_cos_and_atanh():
+    with mpmath.workdps(40):
+        a = mpmath.pi / 2
+        sin_series = [(-1) ** k * a ** (2 * k + 1) / mpmath.factorial(2 * k + 1) for k in range(9)]
+        cos_series = [(-1) ** k * a ** (2 * k) / mpmath.factorial(2 * k) for k in range(10)]
+        assert philox._SIN_SERIES == tuple(float(c) for c in sin_series)
+        assert philox._COS_SERIES == tuple(float(c) for c in cos_series)
+        # the terms left out are below 2**-63 of the sum at |t| = 1/2 and |z| = 0.0295
+        assert a**19 / 2**19 / mpmath.factorial(19) < 2.0**-63
+        assert a**20 / 2**20 / mpmath.factorial(20) < 2.0**-63
+        assert philox._LN2_HI + philox._LN2_LO == float(mpmath.log(2))
+        assert abs(mpmath.mpf(philox._LN2_HI) + philox._LN2_LO - mpmath.log(2)) < 2.0**-80
+        assert int(philox._LN2_HI * 2**33) == philox._LN2_HI * 2**33  # 33 bits: e * hi exact
+
+
+@pytest.mark.parametrize(
+    "function", ["fill_normals", "_scaled_normals_serial", "_scaled_normals_parallel"]
+)
+def test_normals_call_no_libm_and_fuse_nothing(function):
+    """The same bits on every machine: the compiled draws call no log, sin or cos (libm's
+    differ between CPUs and systems) and carry no fast-math flag that would let LLVM fuse
+    or reorder (contract, reassoc, fast)."""
+    cached = getattr(philox, function)
+    # compiled afresh with the same options (numba cannot show a cached function's IR)
+    options = {k: v for k, v in cached.targetoptions.items() if k not in ("cache", "nopython")}
+    dispatcher = njit(**options)(cached.py_func)
+    key = np.array([[1, 2]], dtype=np.uint64)
+    if function == "fill_normals":
+        dispatcher(np.uint64(1), np.uint64(2), 0, 0, np.empty(5))
+    else:
+        dispatcher(key, np.zeros(1, np.int64), 0, np.zeros(1), np.ones(1), np.empty((1, 5)))
+    for ir in dispatcher.inspect_llvm().values():
+        for name in ("log", "sin", "cos", "sincos"):
+            assert f"@{name}(" not in ir and f"@llvm.{name}." not in ir, name
+        for flag in (" contract ", " reassoc ", " fast ", " afn "):
+            assert flag not in ir, flag
 
 
 def test_batch_rows_depend_only_on_their_own_key_and_step():
