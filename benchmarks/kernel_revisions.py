@@ -4,26 +4,30 @@ system: a single env, ``simulate``, an EKF's f) and at B = 256 on one thread (th
 vector env spreads the same lane groups over threads, ``step_batch_parallel``); with
 ``--ekf``, the single env's EKF prediction instead: ``kernel.sampled_step_jacobian``, one
 control step's f(x, u) and its Jacobian F of one estimate (revisions since ground
-contact, whose signature it has).
+contact, whose signature it has); with ``--draws``, the envs' noise draws instead:
+``philox.py``'s batched normals (``_scaled_normals_serial`` and ``_parallel``) for 256
+copies x each env's node forces of one control step (substeps x nodes x axes numbers a
+copy), in ns per normal.
 
     python benchmarks/kernel_revisions.py [--rev acfecdd] [--rev HEAD] [--rev worktree]
                                           [--rounds 7] [--env X-v0 --env Icosahedron-v0]
-                                          [--ekf] [--json FILE]
+                                          [--ekf | --draws] [--json FILE]
 
-Each revision's ``tenseg_gym/physics/kernel.py`` (``git show REV:...``; ``worktree``: the
-file as it is on disk) is loaded as its own module, compiled in this process (no disk
-cache, so nothing from another revision is reused), and called with the current model's
-arrays (an older kernel without ground contact gets the arguments it takes, on the
-free-structure IDs only). Every round times each case with every revision in turn
-(interleaved), ``3000 / B`` calls of one control step (``frame_skip`` substeps of RK4)
-each; the report gives microseconds per copy-step, min and median over the rounds, and
-each revision's median over the first one's (timed by
+Each revision's ``tenseg_gym/physics/kernel.py`` (``philox.py`` with ``--draws``; ``git
+show REV:...``; ``worktree``: the file as it is on disk) is loaded as its own module,
+compiled in this process (no disk cache, so nothing from another revision is reused),
+and called with the current model's arrays (an older kernel without ground contact gets
+the arguments it takes, on the free-structure IDs only). Every round times each case
+with every revision in turn (interleaved), ``3000 / B`` calls of one control step
+(``frame_skip`` substeps of RK4; 20 draws with ``--draws``) each; the report gives
+microseconds per copy-step (ns per normal with ``--draws``), min and median over the
+rounds, and each revision's median over the first one's (timed by
 ``timing.interleaved_rounds``). The JSON names each revision's code: its commit (for
-``worktree``, HEAD's, and whether kernel.py differs from it) and the kernel source's
-sha256. Older kernels get the leading arguments
-their ``step_batch`` takes (this works while the signatures share that prefix and
-``MemberLaw`` keeps the fields they read, as at acfecdd). Compiling takes about a minute per
-revision. The machine is shared: read the ratios, and rerun.
+``worktree``, HEAD's, and whether the timed file differs from it) and the timed
+source's sha256. Older kernels get the leading arguments their ``step_batch`` takes
+(this works while the signatures share that prefix and ``MemberLaw`` keeps the fields
+they read, as at acfecdd). Compiling takes about a minute per revision. The machine is
+shared: read the ratios, and rerun.
 """
 
 from __future__ import annotations
@@ -50,32 +54,35 @@ from tenseg_gym.physics import kernel
 
 REPO = Path(__file__).resolve().parents[1]
 KERNEL = "tenseg_gym/physics/kernel.py"
+PHILOX = "tenseg_gym/physics/philox.py"
+#: the batch of --draws (the native vector env's 256 copies)
+DRAW_COPIES = 256
 
 
-def _source(rev: str) -> str:
-    """The text of ``kernel.py`` at revision ``rev`` (``worktree``: as it is on disk)."""
+def _source(rev: str, file: str = KERNEL) -> str:
+    """The text of ``file`` at revision ``rev`` (``worktree``: as it is on disk)."""
     if rev == "worktree":
-        return (REPO / KERNEL).read_text()
+        return (REPO / file).read_text()
     try:
         return subprocess.run(
-            ["git", "-C", str(REPO), "show", f"{rev}:{KERNEL}"],
+            ["git", "-C", str(REPO), "show", f"{rev}:{file}"],
             check=True, capture_output=True, text=True,
         ).stdout  # fmt: skip
     except subprocess.CalledProcessError as error:
-        message = f"kernel_revisions: no {KERNEL} at {rev!r}: {error.stderr.strip()}"
+        message = f"kernel_revisions: no {file} at {rev!r}: {error.stderr.strip()}"
         raise SystemExit(message) from None
 
 
-def _load(rev: str, source: str, folder: Path):
-    """The kernel module of revision ``rev`` from its ``source``, compiled without the disk
-    cache; a clear exit if it has no ``step_batch`` to time."""
-    path = folder / f"kernel_{len(list(folder.iterdir()))}.py"
+def _load(rev: str, source: str, folder: Path, file: str = KERNEL, needs: str = "step_batch"):
+    """The module of ``file`` at revision ``rev`` from its ``source``, compiled without the
+    disk cache; a clear exit if it has no ``needs`` to time."""
+    path = folder / f"{Path(file).stem}_{len(list(folder.iterdir()))}.py"
     path.write_text(source.replace("cache=True", "cache=False"))
     spec = importlib.util.spec_from_file_location(path.stem, path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    if not hasattr(module, "step_batch"):
-        raise SystemExit(f"kernel_revisions: {KERNEL} at {rev!r} has no step_batch to time")
+    if not hasattr(module, needs):
+        raise SystemExit(f"kernel_revisions: {file} at {rev!r} has no {needs} to time")
     return module
 
 
@@ -85,15 +92,15 @@ def _git(*arguments: str) -> str:
     ).stdout.strip()
 
 
-def _provenance(rev: str, source: str) -> dict[str, object]:
+def _provenance(rev: str, source: str, file: str = KERNEL) -> dict[str, object]:
     """What code a revision's figures come from: its full commit hash (for ``worktree``,
-    HEAD's, and whether kernel.py differs from it), and the sha256 of the kernel source."""
+    HEAD's, and whether ``file`` differs from it), and the sha256 of the timed source."""
     digest = hashlib.sha256(source.encode()).hexdigest()
     try:
         if rev == "worktree":
             head = _git("rev-parse", "--verify", "HEAD^{commit}")
-            changed = bool(_git("status", "--porcelain", "--", KERNEL))
-            return {"commit": head, "kernel_changed_since_commit": changed, "sha256": digest}
+            changed = bool(_git("status", "--porcelain", "--", file))
+            return {"commit": head, "file_changed_since_commit": changed, "sha256": digest}
         return {"commit": _git("rev-parse", "--verify", f"{rev}^{{commit}}"), "sha256": digest}
     except (subprocess.CalledProcessError, FileNotFoundError) as error:
         raise SystemExit(f"kernel_revisions: cannot read the commit of {rev!r}: {error}") from None
@@ -153,6 +160,74 @@ def _ekf_cases(env_ids: list[str]) -> list[tuple[str, str, tuple, bool]]:
     return cases
 
 
+def _draw_cases(env_ids: list[str]) -> list[tuple[str, int, tuple]]:
+    """(env, numbers a copy, arguments of the batched draw) per env: DRAW_COPIES copies'
+    node forces of one control step (as ``sensing.rollout.process_forces`` draws them)."""
+    cases = []
+    for env_id in env_ids:
+        env = gym.make(f"TensegGym/{env_id}")
+        task = env.unwrapped.task
+        size = task.frame_skip * task.model.n_nodes * task.model.dim
+        env.close()
+        rng = np.random.default_rng(0)
+        keys = rng.integers(0, 2**64, size=(DRAW_COPIES, 2), dtype=np.uint64, endpoint=False)
+        arguments = (
+            keys, np.zeros(DRAW_COPIES, dtype=np.int64), 0, np.zeros(1), np.ones(1),
+            np.empty((DRAW_COPIES, size)),
+        )  # fmt: skip
+        cases.append((env_id, size, arguments))
+    return cases
+
+
+def _run_draws(args, revisions, sources, provenance, env_ids: list[str], folder) -> int:
+    """--draws: load each revision's philox.py and time its batched draws."""
+    modules = [
+        _load(rev, text, Path(folder.name), PHILOX, "_scaled_normals_serial")
+        for rev, text in zip(revisions, sources, strict=True)
+    ]
+    cases = _draw_cases(env_ids)
+    paths = ("_scaled_normals_serial", "_scaled_normals_parallel")
+    timed, rows = [], []
+    for env_id, size, arguments in cases:
+        for path in paths:
+            for k, module in enumerate(modules):
+                call = getattr(module, path, None)
+                if call is None:
+                    raise SystemExit(f"kernel_revisions: {revisions[k]} has no {path}")
+                values = _copy(arguments, len(arguments))
+                timed.append((lambda call=call, values=values: call(*values), 20))
+                rows.append((env_id, size, path, k))
+    seconds = timing.interleaved_rounds(timed, args.rounds)
+    stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    print(
+        f"ns per normal, {DRAW_COPIES} copies, {args.rounds} interleaved rounds, min / median;"
+        f" {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}, {stamp}; revisions "
+        f"{', '.join(revisions)}"
+    )
+    report, first = [], {}
+    cells: dict[tuple[str, str], list[str]] = {}
+    for (env_id, size, path, k), values in zip(rows, seconds, strict=True):
+        ns = [t / (DRAW_COPIES * size) * 1e9 for t in values]
+        median = statistics.median(ns)
+        first.setdefault((env_id, path), median)
+        ratio = median / first[(env_id, path)]
+        cells.setdefault((env_id, path), []).append(
+            f"{revisions[k]}: {min(ns):.2f} / {median:.2f} ({ratio:.2f}x)"
+        )
+        report.append(
+            {"env": env_id, "numbers_per_copy": size, "path": path, "revision": revisions[k],
+             **provenance[k], "min_ns": min(ns), "median_ns": median, "per_round_ns": ns}
+        )  # fmt: skip
+    for (env_id, path), texts in cells.items():
+        label = "serial  " if path.endswith("serial") else "parallel"
+        print(f"  {env_id:16s} {label} " + "   ".join(texts))
+    if args.json is not None:
+        outputs.write_json(
+            args.json, {"date": stamp, "rounds": args.rounds, "timed": "draws", "cases": report}
+        )
+    return 0
+
+
 def _copy(arguments: tuple, count: int) -> list:
     return [a.copy() if isinstance(a, np.ndarray) else a for a in arguments[:count]]
 
@@ -166,8 +241,14 @@ def main(argv: list[str] | None = None) -> int:
         "--ekf", action="store_true",
         help="time the EKF's f and F of one estimate (sampled_step_jacobian) instead",
     )  # fmt: skip
+    parser.add_argument(
+        "--draws", action="store_true",
+        help="time the noise draws (philox.py's batched normals) instead",
+    )  # fmt: skip
     parser.add_argument("--json", type=Path, metavar="FILE", help="write the figures to FILE")
     args = parser.parse_args(argv)
+    if args.ekf and args.draws:
+        parser.error("--ekf and --draws time different things: give one")
     if args.json is not None:
         try:
             outputs.check_output_file(args.json, "--json")
@@ -181,11 +262,15 @@ def main(argv: list[str] | None = None) -> int:
     for env_id in env_ids:
         if env_id not in known:
             parser.error(f"--env {env_id!r} is not one of {', '.join(known)}")
-    sources = [_source(rev) for rev in revisions]
-    provenance = [_provenance(rev, text) for rev, text in zip(revisions, sources, strict=True)]
+    file = PHILOX if args.draws else KERNEL
+    sources = [_source(rev, file) for rev in revisions]
+    provenance = [
+        _provenance(rev, text, file) for rev, text in zip(revisions, sources, strict=True)
+    ]
     folder = tempfile.TemporaryDirectory()  # kept until the end: numba reads the sources
     try:
-        return _run(args, revisions, sources, provenance, env_ids, folder)
+        run = _run_draws if args.draws else _run
+        return run(args, revisions, sources, provenance, env_ids, folder)
     finally:
         folder.cleanup()
 

@@ -380,8 +380,8 @@ def _add_agents(commands) -> None:
     evaluate.add_argument(
         "--policy",
         required=True,
-        help="lqg (LQR on the EKF estimate) | lqr-state | pd | zero | random | a "
-        "`tenseg train --out` folder | an RL Zoo run folder",
+        help="lqg (LQR on the EKF estimate) | lqr-state | pd | zero | random | roll (the "
+        "scripted gait, roll envs) | a `tenseg train --out` folder | an RL Zoo run folder",
     )
     evaluate.add_argument(
         "--estimator",

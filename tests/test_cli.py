@@ -56,6 +56,14 @@ def test_help_lists_every_choice_and_every_default(command, capsys):
             assert "default" in action.help, f"{command} {flag}"
 
 
+def test_eval_help_names_every_scripted_policy(capsys):
+    from agents.evaluate import NAMED
+
+    text = _help(["eval"], capsys)
+    for name in NAMED:
+        assert f" {name} " in text, name
+
+
 def test_bench_list_flags_name_their_choices(capsys):
     text = _help(["bench"], capsys)
     for choice in ("x-paper", "icosahedron", "delta12", "cable-lengths", "linear", "large",

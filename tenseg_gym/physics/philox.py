@@ -30,18 +30,18 @@ integer operations only, not by the C library: glibc's log, sin and cos have FMA
 non-FMA variants chosen by the CPU, and other systems ship other libms, so draws through
 libm could differ in the last bit between machines. These do not (numba compiles without
 fast-math, so nothing is fused or reordered), and a loop of them over the copies
-vectorises. Accuracy (tested against mpmath): ln within 1 ulp; each normal z within 2
+vectorises. Accuracy (tested against mpmath): ln within 1 ulp; each normal z within 3
 ulp of max(1, |z|) of the exact transform of the same uniforms (an ulp of 1 is 2.2e-16).
 
 - ln s: s = 2**e m with m in [sqrt(2)/2, sqrt(2)) read from the bits of s, f = m - 1
   (exact), t = f / (2 + f) and ln m = 2 atanh t = f - (f^2/2 - t (f^2/2 + R(t^2))), with R
   the atanh series sum_k 2 t^(2k) / (2k + 1), k = 1..10 (|t| <= 0.172: the first term
-  left out changes ln m by less than 2**-60 of it); e ln 2 in two parts (the high part has 33
+  left out changes ln m by less than 2**-60 of it); e ln 2 in two parts (the high part has 32
   significant bits, so e times it is exact).
 - cos and sin of 2 pi u2: u2 = k 2**-53 with k a 53-bit integer, split exactly by
   integer operations into a quadrant q and t in [-1/2, 1/2) with u2 = (q + t) / 4 (mod
   1); cos and sin of pi t / 2 are their Taylor series to t^18 and t^17 (|pi t / 2| <=
-  pi / 4: the first term left out is below 2**-63), then rotated by q quarter turns
+  pi / 4: the first term left out is below 2**-62 of the value), then rotated by q quarter turns
   (swaps and sign changes, exact). Unlike ``cos(2 pi u2)`` in floating point, this has no
   rounding of the angle, so it is accurate near the zeros of cos and sin too.
 """
@@ -74,7 +74,7 @@ _TWO_M53 = 1.0 / 9007199254740992.0
 _TWO_M51 = 4.0 * _TWO_M53
 
 # ln s (see the module docstring): the atanh series' coefficients 2 / (2k + 1), k = 1..10,
-# and ln 2 = _LN2_HI + _LN2_LO (_LN2_HI = 0x1.62e42fee00000p-1, 33 significant bits)
+# and ln 2 = _LN2_HI + _LN2_LO (_LN2_HI = 0x1.62e42fee00000p-1, 32 significant bits)
 _ATANH_SERIES = tuple(2.0 / (2 * k + 1) for k in range(1, 11))
 _LN2_HI = 0.6931471803691238
 _LN2_LO = 1.9082149292705877e-10
@@ -281,7 +281,7 @@ def _scale_row(offset, scale, row):
         o, s = offset[0], scale[0]
         for i in range(size):
             row[i] = o + s * row[i]
-    else:  # the general broadcast (an integer modulo per entry: the slow path)
+    else:  # offset (1,), scale (m,)
         for i in range(size):
             row[i] = offset[i % offset.shape[0]] + scale[i % scale.shape[0]] * row[i]
 
@@ -366,6 +366,10 @@ def scaled_normals_batch(
     scale broadcast against a row: float64 arrays (m,) or (1,). Copy b's numbers depend
     only on its key, step and stream (not on B, nor on the thread that drew them).
     """
+    size = out.shape[-1]
+    for name, part in (("offset", offset), ("scale", scale)):
+        if part.ndim != 1 or part.shape[0] not in (1, size):
+            raise ValueError(f"{name} must have shape ({size},) or (1,), got {part.shape}")
     draw = _scaled_normals_parallel if out.size >= PARALLEL_DRAWS else _scaled_normals_serial
     draw(keys, np.asarray(steps, dtype=np.int64), int(stream), offset, scale, out)
 

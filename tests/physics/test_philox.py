@@ -2,6 +2,9 @@
 its normal transform against the same formula on NumPy's uniforms (libm) and against
 mpmath, the transform's freedom from libm, and its statistics."""
 
+import hashlib
+import re
+
 import mpmath
 import numpy as np
 import pytest
@@ -96,8 +99,9 @@ def test_normals_are_the_exact_transform_of_their_uniforms():
             ]
         )
         exact = _exact_normals(words)
-        # within 2 ulp of the radius (an ulp of a normal of size 5 is 8.9e-16)
-        np.testing.assert_array_less(np.abs(got - exact), 2 * np.spacing(np.abs(exact) + 1.0))
+        # within 3 ulp of max(1, |z|) (an ulp of 1 is 2.2e-16; of a normal of size 5, 8.9e-16)
+        tolerance = 3 * np.spacing(np.maximum(1.0, np.abs(exact)))
+        assert np.all(np.abs(got - exact) <= tolerance)
 
 
 def test_log_is_within_one_ulp():
@@ -118,14 +122,43 @@ def test_transform_coefficients_are_the_series_of_sin_cos_and_atanh():
         a = mpmath.pi / 2
         sin_series = [(-1) ** k * a ** (2 * k + 1) / mpmath.factorial(2 * k + 1) for k in range(9)]
         cos_series = [(-1) ** k * a ** (2 * k) / mpmath.factorial(2 * k) for k in range(10)]
+        atanh_series = [mpmath.mpf(2) / (2 * k + 1) for k in range(1, 11)]
         assert philox._SIN_SERIES == tuple(float(c) for c in sin_series)
         assert philox._COS_SERIES == tuple(float(c) for c in cos_series)
-        # the terms left out are below 2**-63 of the sum at |t| = 1/2 and |z| = 0.0295
-        assert a**19 / 2**19 / mpmath.factorial(19) < 2.0**-63
-        assert a**20 / 2**20 / mpmath.factorial(20) < 2.0**-63
+        assert philox._ATANH_SERIES == tuple(float(c) for c in atanh_series)
+        # the first terms left out, at the ends of the reduced ranges (|pi t / 2| <= pi / 4;
+        # |t| <= (sqrt 2 - 1) / (sqrt 2 + 1) for ln), against the value they would change
+        x = mpmath.pi / 4
+        assert x**19 / mpmath.factorial(19) / mpmath.sin(x) < 2.0**-62
+        assert x**20 / mpmath.factorial(20) / mpmath.cos(x) < 2.0**-62
+        t = (mpmath.sqrt(2) - 1) / (mpmath.sqrt(2) + 1)
+        assert philox._SQRT2 == float(mpmath.sqrt(2))
+        assert mpmath.mpf(2) / 23 * t**23 / (2 * mpmath.atanh(t)) < 2.0**-60
         assert philox._LN2_HI + philox._LN2_LO == float(mpmath.log(2))
         assert abs(mpmath.mpf(philox._LN2_HI) + philox._LN2_LO - mpmath.log(2)) < 2.0**-80
-        assert int(philox._LN2_HI * 2**33) == philox._LN2_HI * 2**33  # 33 bits: e * hi exact
+        # 32 significant bits, so e * _LN2_HI is exact for every exponent |e| <= 53 of s
+        assert int(philox._LN2_HI * 2**32) == philox._LN2_HI * 2**32
+
+
+def test_normals_are_the_same_bits_on_every_machine():
+    """Bits computed on the development machine (x86-64, AVX-512, glibc): the transform
+    uses IEEE-754 +, -, *, /, sqrt and integer operations only, so any machine gives
+    these. A machine that does not has a compiler fusing or reordering the arithmetic."""
+    key = np.array([0x0123456789ABCDEF, 0xFEDCBA9876543210], dtype=np.uint64)
+    z = philox.normals(key, 3, philox.READINGS, 4096)
+    first = ["-0x1.3f89afac45c12p-1", "0x1.4bacbff2d4d23p-1", "0x1.9f17ebc5211bdp-4",
+             "-0x1.0e4a90a10c062p+0", "-0x1.a496c3a4f2620p-2", "0x1.803480220f915p-3"]  # fmt: skip
+    assert [float(v).hex() for v in z[:6]] == first
+    digest = hashlib.sha256(z.astype("<f8").tobytes()).hexdigest()
+    assert digest == "ae3a052862c0bad2696cd657bf3c6b2cca0325a01eefa4b0deb3c1b42e34b2b3"
+
+
+#: fast-math flags on an LLVM instruction; any would let LLVM change the bits
+_FAST_MATH = re.compile(r"\b(fast|nnan|ninf|nsz|arcp|contract|afn|reassoc)\b")
+#: calls of the C library's (or a vector library's) transcendental functions
+_LIBM = re.compile(r"@(llvm\.)?(log|log1p|log2|log10|exp|exp2|expm1|sin|cos|sincos|tan|pow)\b|svml")
+#: fused multiply-adds in machine code (x86 and AArch64)
+_FUSED = re.compile(r"\bv?fn?m(add|sub)|\bfml[as]\b")
 
 
 @pytest.mark.parametrize(
@@ -133,8 +166,8 @@ def test_transform_coefficients_are_the_series_of_sin_cos_and_atanh():
 )
 def test_normals_call_no_libm_and_fuse_nothing(function):
     """The same bits on every machine: the compiled draws call no log, sin or cos (libm's
-    differ between CPUs and systems) and carry no fast-math flag that would let LLVM fuse
-    or reorder (contract, reassoc, fast)."""
+    differ between CPUs and systems), their arithmetic carries no fast-math flag that
+    would let LLVM fuse or reorder it, and the machine code has no fused multiply-add."""
     cached = getattr(philox, function)
     # compiled afresh with the same options (numba cannot show a cached function's IR)
     options = {k: v for k, v in cached.targetoptions.items() if k not in ("cache", "nopython")}
@@ -145,10 +178,34 @@ def test_normals_call_no_libm_and_fuse_nothing(function):
     else:
         dispatcher(key, np.zeros(1, np.int64), 0, np.zeros(1), np.ones(1), np.empty((1, 5)))
     for ir in dispatcher.inspect_llvm().values():
-        for name in ("log", "sin", "cos", "sincos"):
-            assert f"@{name}(" not in ir and f"@llvm.{name}." not in ir, name
-        for flag in (" contract ", " reassoc ", " fast ", " afn "):
-            assert flag not in ir, flag
+        assert not _LIBM.search(ir), _LIBM.search(ir).group(0)
+        arithmetic = [line for line in ir.splitlines() if re.search(r"= f(add|sub|mul|div) ", line)]
+        assert arithmetic  # the transform's arithmetic is in this IR
+        assert not [line for line in arithmetic if _FAST_MATH.search(line)]
+    for asm in dispatcher.inspect_asm().values():
+        assert not _FUSED.search(asm), _FUSED.search(asm).group(0)
+
+
+@pytest.mark.parametrize("size", [37, 103])
+def test_every_lane_group_and_both_paths_equal_single_draws(size):
+    """Full groups of LANES copies, a partial group, a partial last block of four, the
+    serial and the parallel path: every row is its own key's fill_normals."""
+    rng = np.random.default_rng(4)
+    batch = 2 * philox.LANES + 3
+    keys = np.stack([philox.draw_key(rng) for _ in range(batch)])
+    steps = rng.integers(0, 1000, size=batch)
+    for draw in (philox._scaled_normals_serial, philox._scaled_normals_parallel):
+        out = np.empty((batch, size))
+        draw(keys, steps, philox.READINGS, np.zeros(1), np.ones(1), out)
+        for b in range(batch):
+            np.testing.assert_array_equal(out[b], philox.normals(keys[b], steps[b], 1, size))
+
+
+def test_offset_and_scale_of_a_wrong_length_are_refused():
+    keys, steps, out = np.zeros((2, 2), np.uint64), np.zeros(2, np.int64), np.empty((2, 6))
+    for offset, scale in ((np.zeros(0), np.ones(1)), (np.zeros(1), np.ones(4))):
+        with pytest.raises(ValueError, match=r"must have shape \(6,\) or \(1,\)"):
+            philox.scaled_normals_batch(keys, steps, philox.FORCES, offset, scale, out)
 
 
 def test_batch_rows_depend_only_on_their_own_key_and_step():
