@@ -50,7 +50,7 @@ import timing
 import tenseg_gym  # noqa: F401  (registers the envs)
 from tenseg_gym import outputs
 from tenseg_gym.envs.registration import ENV_IDS, ROLL_ENV_IDS
-from tenseg_gym.physics import kernel
+from tenseg_gym.physics import kernel, philox
 
 REPO = Path(__file__).resolve().parents[1]
 KERNEL = "tenseg_gym/physics/kernel.py"
@@ -170,7 +170,7 @@ def _draw_cases(env_ids: list[str]) -> list[tuple[str, int, tuple]]:
         size = task.frame_skip * task.model.n_nodes * task.model.dim
         env.close()
         rng = np.random.default_rng(0)
-        keys = rng.integers(0, 2**64, size=(DRAW_COPIES, 2), dtype=np.uint64, endpoint=False)
+        keys = np.stack([philox.draw_key(rng) for _ in range(DRAW_COPIES)])
         arguments = (
             keys, np.zeros(DRAW_COPIES, dtype=np.int64), 0, np.zeros(1), np.ones(1),
             np.empty((DRAW_COPIES, size)),
