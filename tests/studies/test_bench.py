@@ -478,3 +478,49 @@ def test_rolling_command_moves_superball_and_the_superball_preset():
         ("superball", "imu+uwb", "rolling")
     ]
     assert config.estimators[0] == "ukf"
+
+
+def _load_script(name: str):
+    """A script of ``benchmarks/`` (not a package) as a module."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_readme_table_script_puts_each_cell_on_one_line_in_its_anees_sense(quick, tmp_path):
+    """``benchmarks/bench_markdown.py`` (the README's table): one line per cell with each
+    estimator's RMSE as the JSON has it, and the EKF's ANEES in world coordinates where
+    the sensor sees the pose, of the shape (marked ``s``) where it does not."""
+    module = _load_script("bench_markdown")
+    rows = [dict(row) for row in quick["rows"]]
+    cell_of = lambda row: (row["structure"], row["sensor"], row["regime"])  # noqa: E731
+    shape_cell = cell_of(rows[0])
+    for row in rows:  # one cell as a shape-only sensor reports it
+        if cell_of(row) == shape_cell:
+            row.update(anees_sense="shape", shape_anees=1234.5, shape_anees_band=[7.4, 13.0])
+            row.update(shape_anees_inside_fraction=0.25)
+    names = ["luenberger", "kalman", "ekf", "ukf"]
+    lines = module.markdown_table(rows, names).splitlines()
+    assert len(lines) == 2 + len({cell_of(row) for row in rows})
+    table = {}
+    for line in lines[2:]:
+        parts = [part.strip() for part in line.strip("|").split("|")]
+        table[tuple(parts[:3])] = parts
+    for row in rows:
+        parts = table[cell_of(row)]
+        assert parts[3 + names.index(row["estimator"])] == f"{row['rmse_position_mm']:.2f}"
+        if row["estimator"] != "ekf":
+            continue
+        if cell_of(row) == shape_cell:
+            assert parts[-1] == "1e+03 s (7.4-13), 25 %"
+        else:
+            assert parts[-1].startswith(f"{row['anees']:.3g} (")
+            assert parts[-1].endswith(f"), {100 * row['anees_inside_fraction']:.0f} %")
+    bad = tmp_path / "not.json"
+    bad.write_text("{}")
+    assert module.main([str(bad)]) == 2

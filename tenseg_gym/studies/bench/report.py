@@ -74,7 +74,7 @@ COLUMNS: tuple[tuple[str, str, str, bool], ...] = (
 )
 
 
-def _compact(value: float | None) -> str:
+def compact_ratio(value: float | None) -> str:
     """A ratio in at most 5 characters: 3 significant digits below 1000, else 8e+06."""
     if value is None:
         return "-"
@@ -103,7 +103,7 @@ WIDE_LEGEND = (
 
 
 def _band_text(band: Sequence[float] | None) -> str:
-    return "-" if band is None else f"{_compact(band[0])}-{_compact(band[1])}"
+    return "-" if band is None else f"{compact_ratio(band[0])}-{compact_ratio(band[1])}"
 
 
 def _inside_text(row: dict) -> str:
@@ -143,14 +143,14 @@ def _cells(row: dict, note: str) -> dict[str, str]:
         "world": _fmt(row.get("rmse_world_position_mm"), ".2f"),
         "tail": _fmt(row["rmse_tail"], ".4f"),
         "efficiency": efficiency_text(row),
-        "anees": _compact(row["anees"]),
+        "anees": compact_ratio(row["anees"]),
         "band": _band_text(row["anees_band"]),
         "inside": _inside_text(row),
-        "shape_anees": _compact(row.get("shape_anees")),
+        "shape_anees": compact_ratio(row.get("shape_anees")),
         "shape_band": _band_text(row.get("shape_anees_band")),
         "shape_inside": _fmt(row.get("shape_anees_inside_fraction"), ".2f"),
         "smoothed": _fmt(row.get("rmse_smoothed"), ".4f"),
-        "nis": _compact(nis),
+        "nis": compact_ratio(nis),
         "diverged": _fmt(row["diverged_fraction"], ".2f"),
         "slack": _fmt(row["slack_fraction"], ".2f"),
         "us": _fmt(row["us_per_step"], ".0f"),
