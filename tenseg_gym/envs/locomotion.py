@@ -13,7 +13,7 @@ from ..physics.structure import Structure
 from ..sensing.sensors import Sensor
 from .rendering import StructureRenderer
 from .shape_control import TensegrityShapeEnv, TensegrityShapeVectorEnv
-from .task import DIVERGED, STATUS_NAMES, ShapeTask
+from .task import DIVERGED, ShapeTask, status_names
 
 #: per-step figures of a locomotion env's info (zero after reset): the forward velocity
 #: (m/s) and the reward's terms, which sum to the reward
@@ -129,11 +129,11 @@ class RollTask(ShapeTask):
         contact_state: np.ndarray | None = None,
         features: np.ndarray | None = None,
         u_before: np.ndarray | None = None,
-    ) -> tuple[list[str | None], np.ndarray, np.ndarray]:
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
         """One control step of B copies in place (:meth:`advance_checked`) and the
         locomotion reward (:class:`RollWeights`). ``features`` (B, 3): the goal
         directions; ``u_before`` (B, k) m: the commands before this step (for the
-        actuator power). Returns (status list, reward (B,), e_rms (B,) m, step figures), as
+        actuator power). Returns (status (B,) names, reward (B,), e_rms (B,) m, step figures), as
         the shape task: the figures are :data:`ROLL_INFO_KEYS` -> (B,), the forward
         velocity m/s and the reward's terms, which sum to the reward."""
         batch = r.shape[0]
@@ -145,7 +145,7 @@ class RollTask(ShapeTask):
         terms = self.reward_terms(r, u, action, u_before, forward, codes == DIVERGED)
         reward = sum(terms.values())
         figures = {"forward_velocity": forward, **terms}
-        return [STATUS_NAMES[c] for c in codes], reward, e, figures
+        return status_names(codes), reward, e, figures
 
     def reward_terms(
         self,

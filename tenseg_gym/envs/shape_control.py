@@ -485,25 +485,20 @@ class TensegrityShapeVectorEnv(VectorEnv):
             self.estimation.reset(self._all)
             self.estimation.update(self._all, self._y)
         self._autoreset[:] = False
-        return self._observe(np.array([None] * self.num_envs, dtype=object))
+        return self._observe(np.full(self.num_envs, None, dtype=object))
 
     def step(self, actions):
         if not self._rngs:
             raise RuntimeError("call reset() before step()")
         actions = check_action(actions, self.action_space.shape)
         task = self.task
-        rewards = np.zeros(self.num_envs)
-        terms = {name: np.zeros(self.num_envs) for name in task.step_info_keys}
-        status = np.array([None] * self.num_envs, dtype=object)
         starting = np.flatnonzero(self._autoreset)
-        idx = np.flatnonzero(~self._autoreset)
-        if starting.size:
-            self._reset_copies(starting)
-        if idx.size == self.num_envs:  # no autoreset: whole arrays, no gathers
+        if starting.size == 0:  # no autoreset: whole arrays, no gathers
+            idx = self._all
             u_before = self._u
             self._u = task.command(actions, self._u)
             forces = task.process_forces(self._keys, self._steps)
-            step_status, rewards, self._errors, terms = task.transition(
+            status, rewards, self._errors, terms = task.transition(
                 self._r, self._v, self._u, actions, forces, self._contact,
                 features=self._features, u_before=u_before,
             )  # fmt: skip
@@ -512,8 +507,13 @@ class TensegrityShapeVectorEnv(VectorEnv):
                 self._r, self._v, self._keys, self._steps, u=self._u, contact_state=self._contact
             )
             self._hold(self._all)
-            status[:] = step_status
-        elif idx.size:
+        else:
+            idx = np.flatnonzero(~self._autoreset)
+            rewards = np.zeros(self.num_envs)
+            terms = {name: np.zeros(self.num_envs) for name in task.step_info_keys}
+            status = np.full(self.num_envs, None, dtype=object)
+            self._reset_copies(starting)
+        if starting.size and idx.size:
             u_before = self._u[idx]
             self._u[idx] = task.command(actions[idx], self._u[idx])
             forces = task.process_forces(self._keys[idx], self._steps[idx])
@@ -553,7 +553,7 @@ class TensegrityShapeVectorEnv(VectorEnv):
             if self.estimation is not None:
                 self.estimation.reset(ended)
                 self.estimation.update(ended, self._y[ended])
-            obs, infos = self._observe(np.array([None] * self.num_envs, dtype=object), terms)
+            obs, infos = self._observe(np.full(self.num_envs, None, dtype=object), terms)
             infos["final_obs"], infos["_final_obs"] = final_obs, done.copy()
             done[:] = False
         self._autoreset = done
@@ -579,6 +579,9 @@ class TensegrityShapeVectorEnv(VectorEnv):
     def _hold(self, idx: np.ndarray) -> None:
         """Observe the new readings of copies idx, each unsampled one (NaN) as its last
         sample (zero before the first), as the single env does."""
+        if idx.size == self.num_envs:  # every copy: in place, no gathers
+            np.copyto(self._held, self._y, where=~np.isnan(self._y))
+            return
         y = self._y[idx]
         self._held[idx] = np.where(np.isnan(y), self._held[idx], y)
 

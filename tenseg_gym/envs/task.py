@@ -62,10 +62,19 @@ REWARD_TERMS = ("reward_shape", "reward_rate", "reward_effort", "reward_divergen
 OK, COLLAPSED, DIVERGED = 0, 1, 2
 #: status code -> the name in info["terminated_by"]
 STATUS_NAMES = (None, "collapsed", "diverged")
+_STATUS_OBJECTS = np.array(STATUS_NAMES, dtype=object)
+
+
+def status_names(codes: np.ndarray) -> np.ndarray:
+    """(B,) object array of the names in ``info["terminated_by"]`` (None while running)
+    of status codes (B,) int (:data:`STATUS_NAMES`)."""
+    return _STATUS_OBJECTS[codes]
+
+
 _ZERO = np.zeros(1)  # the offset of sensor noise (it is added to the values after)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def evaluate_batch(
     r, v, pair_i, pair_j, distance_eq, pi, pj, member_length_eq, collapse_ratio, max_speed,
     position_limit,
@@ -76,59 +85,87 @@ def evaluate_batch(
     (B,) int: DIVERGED (non-finite, a node faster than max_speed or farther than
     position_limit m from the origin), COLLAPSED (a member shorter than collapse_ratio of
     its equilibrium length, or the RMS distance error above half the mean equilibrium
-    distance), else OK.
+    distance), else OK. A non-finite copy has e = e_rate = inf.
+
+    The copies are the innermost loop (so it vectorises); each copy's sums run over the
+    axes and the pairs in order, so its numbers do not depend on B.
     """
     batch, n, dim = r.shape
-    e = np.zeros(batch)
-    e_rate = np.zeros(batch)
-    status = np.zeros(batch, dtype=np.int64)
-    n_pairs = pair_i.shape[0]
-    mean_distance = np.mean(distance_eq)
+    r_t = np.empty((n, dim, batch))  # the copies innermost
+    v_t = np.empty((n, dim, batch))
     for b in range(batch):
-        finite = True
-        too_far = False
         for i in range(n):
-            speed2 = 0.0
             for a in range(dim):
-                if not (np.isfinite(r[b, i, a]) and np.isfinite(v[b, i, a])):
-                    finite = False
-                if abs(r[b, i, a]) > position_limit:
-                    too_far = True
-                speed2 += v[b, i, a] ** 2
-            if speed2 > max_speed**2:
-                too_far = True
-        if not finite:
+                r_t[i, a, b] = r[b, i, a]
+                v_t[i, a, b] = v[b, i, a]
+    finite = np.ones(batch, dtype=np.bool_)
+    too_far = np.zeros(batch, dtype=np.bool_)
+    speed2 = np.empty(batch)
+    for i in range(n):
+        speed2[:] = 0.0
+        for a in range(dim):
+            ra = r_t[i, a]
+            va = v_t[i, a]
+            for b in range(batch):
+                if not (np.isfinite(ra[b]) and np.isfinite(va[b])):
+                    finite[b] = False
+                if abs(ra[b]) > position_limit:
+                    too_far[b] = True
+                speed2[b] += va[b] ** 2
+        for b in range(batch):
+            if speed2[b] > max_speed**2:
+                too_far[b] = True
+    total = np.zeros(batch)
+    total_rate = np.zeros(batch)
+    length2 = np.empty(batch)
+    dot = np.empty(batch)
+    n_pairs = pair_i.shape[0]
+    for p in range(n_pairs):
+        i = pair_i[p]
+        j = pair_j[p]
+        length2[:] = 0.0
+        dot[:] = 0.0
+        for a in range(dim):
+            ri, rj, vi, vj = r_t[i, a], r_t[j, a], v_t[i, a], v_t[j, a]
+            for b in range(batch):
+                d = rj[b] - ri[b]
+                length2[b] += d * d
+                dot[b] += d * (vj[b] - vi[b])
+        target = distance_eq[p]
+        for b in range(batch):
+            length = np.sqrt(length2[b])
+            total[b] += (length - target) ** 2
+            total_rate[b] += (dot[b] / length) ** 2 if length > 0 else 0.0
+    e = np.empty(batch)
+    e_rate = np.empty(batch)
+    collapsed = np.empty(batch, dtype=np.bool_)
+    limit = 0.5 * np.mean(distance_eq)
+    for b in range(batch):
+        e[b] = np.sqrt(total[b] / n_pairs)
+        e_rate[b] = np.sqrt(total_rate[b] / n_pairs)
+        collapsed[b] = e[b] > limit
+    for k in range(pi.shape[0]):
+        i = pi[k]
+        j = pj[k]
+        length2[:] = 0.0
+        for a in range(dim):
+            ri, rj = r_t[i, a], r_t[j, a]
+            for b in range(batch):
+                d = rj[b] - ri[b]
+                length2[b] += d * d
+        shortest = collapse_ratio * member_length_eq[k]
+        for b in range(batch):
+            if np.sqrt(length2[b]) < shortest:
+                collapsed[b] = True
+    status = np.zeros(batch, dtype=np.int64)
+    for b in range(batch):
+        if not finite[b]:
             status[b] = DIVERGED
             e[b] = np.inf
             e_rate[b] = np.inf
-            continue
-        total = 0.0
-        total_rate = 0.0
-        for p in range(n_pairs):
-            i = pair_i[p]
-            j = pair_j[p]
-            length2 = 0.0
-            dot = 0.0
-            for a in range(dim):
-                d = r[b, j, a] - r[b, i, a]
-                length2 += d * d
-                dot += d * (v[b, j, a] - v[b, i, a])
-            length = np.sqrt(length2)
-            total += (length - distance_eq[p]) ** 2
-            total_rate += (dot / length) ** 2 if length > 0 else 0.0
-        e[b] = np.sqrt(total / n_pairs)
-        e_rate[b] = np.sqrt(total_rate / n_pairs)
-        collapsed = e[b] > 0.5 * mean_distance
-        for k in range(pi.shape[0]):
-            length2 = 0.0
-            for a in range(dim):
-                d = r[b, pj[k], a] - r[b, pi[k], a]
-                length2 += d * d
-            if np.sqrt(length2) < collapse_ratio * member_length_eq[k]:
-                collapsed = True
-        if too_far:
+        elif too_far[b]:
             status[b] = DIVERGED
-        elif collapsed:
+        elif collapsed[b]:
             status[b] = COLLAPSED
     return e, e_rate, status
 
@@ -395,7 +432,7 @@ class ShapeTask:
         contact_state: np.ndarray | None = None,
         features: np.ndarray | None = None,
         u_before: np.ndarray | None = None,
-    ) -> tuple[list[str | None], np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
         """One control step of B copies in place: :meth:`advance`, then status, reward and
         shape error from one :func:`evaluate_batch` pass. ``contact_state``
         (B, n, dim + 1): the copies' ground contact states, advanced in place;
@@ -404,7 +441,7 @@ class ShapeTask:
         regulation).
 
         A copy whose physics diverged is put back to its state before the step, so that
-        nothing non-finite ever leaves the task. Returns (status list, reward (B,),
+        nothing non-finite ever leaves the task. Returns (status (B,) names, reward (B,),
         e_rms (B,) m, reward terms): the terms are :data:`REWARD_TERMS` -> (B,), each
         minus one weighted part of the cost, and reward is exactly their sum.
         """
@@ -419,7 +456,7 @@ class ShapeTask:
             "reward_divergence": -(w.divergence * diverged),
         }
         reward = sum(terms.values())  # = -(cost), summed in the order of the terms
-        return [STATUS_NAMES[c] for c in codes], reward, e, terms
+        return status_names(codes), reward, e, terms
 
     def advance_checked(
         self,

@@ -347,8 +347,12 @@ def _scaled_normals_parallel(keys, steps, stream, offset, scale, out):
 
 
 #: draws of at least this many numbers in all are spread over the threads (the numbers
-#: do not change); smaller ones are not worth a parallel launch
-PARALLEL_DRAWS = 4096
+#: do not change). On this project's 2-core machine two threads were not faster than one
+#: below ~1e6 numbers (2026-12-21, 256 copies: 13.5 vs 51.5 ns a number at 6144, 9.8 vs
+#: 12.8 at 92160 -- an icosahedron control step of node forces --, 11.0 vs 11.3 at
+#: 921600, 10.1 vs 9.8 at 9216000; medians of 7 interleaved rounds), so an env step's
+#: draws run on one thread
+PARALLEL_DRAWS = 1 << 20
 
 
 def scaled_normals_batch(

@@ -38,6 +38,7 @@ from typing import Any
 from weakref import WeakKeyDictionary
 
 import numpy as np
+from numba import njit
 
 from ..physics.model import TensegrityModel
 
@@ -48,6 +49,21 @@ NodeRef = int | str
 READING_BOUND_FACTOR = 10.0
 #: absolute positions beyond this many structure sizes from the origin are not physical
 POSITION_BOUND_FACTOR = 1000.0
+
+
+@njit(cache=True)
+def member_lengths_batch(r, ends_i, ends_j, out):
+    """out[b, k] = |r[b, ends_j[k]] - r[b, ends_i[k]]| for r (B, n, dim) m, ends (p,) int,
+    out (B, p) m: the squares summed over the axes in order, as ``np.linalg.norm`` does
+    (the same numbers; a compiled loop instead of a gather and a reduction)."""
+    batch, _, dim = r.shape
+    for b in range(batch):
+        for k in range(ends_i.shape[0]):
+            total = 0.0
+            for a in range(dim):
+                d = r[b, ends_j[k], a] - r[b, ends_i[k], a]
+                total += d * d
+            out[b, k] = np.sqrt(total)
 
 
 def structure_size(model: TensegrityModel) -> float:
@@ -357,10 +373,16 @@ class CableLengthSensor(Sensor):
         return len(self._resolve(model))
 
     def value(self, model, r, v):
-        chosen = self._resolve(model)
+        ends_i, ends_j = self._ends(model)
         r = np.asarray(r, dtype=float)
-        delta = r[..., model.pj[chosen], :] - r[..., model.pi[chosen], :]
-        return np.linalg.norm(delta, axis=-1)
+        shape = (model.n_nodes, model.dim)
+        if r.ndim < 2 or r.shape[-2:] != shape:
+            expected = f"(..., {shape[0]}, {shape[1]})"
+            raise ValueError(f"{self.name}: r must have shape {expected}, got {r.shape}")
+        flat = np.ascontiguousarray(r.reshape((-1, *shape)))
+        out = np.empty((flat.shape[0], ends_i.shape[0]))
+        member_lengths_batch(flat, ends_i, ends_j, out)
+        return out.reshape((*r.shape[:-2], ends_i.shape[0]))
 
     def reading_bound(self, model: TensegrityModel) -> np.ndarray:
         """10 L (m) for every length (module docstring)."""

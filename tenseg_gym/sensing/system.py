@@ -71,7 +71,12 @@ def apply_state_maps(r_flat, v_flat, x_from_r, x_from_v):
     """x (B, d) = r_flat x_from_r^T + v_flat x_from_v^T for r_flat, v_flat (B, n*dim) and
     maps (d, n*dim), as loops, so that each row's numbers do not depend on B: every row
     sums its terms in the order c = 0, 1, ..., with the copies side by side (innermost,
-    in SIMD registers)."""
+    in SIMD registers).
+
+    A term with a zero weight is left out (x's position rows do not read v, its velocity
+    rows not r): for finite r, v that gives the numbers of the full sum, since adding
+    +-0 to a sum that starts at +0 changes no bit.
+    """
     batch, size = r_flat.shape
     d = x_from_r.shape[0]
     r_t = np.ascontiguousarray(r_flat.T)  # (size, B): the copies innermost
@@ -86,8 +91,15 @@ def apply_state_maps(r_flat, v_flat, x_from_r, x_from_v):
             wv = x_from_v[row, c]
             rc = r_t[c]
             vc = v_t[c]
-            for b in range(batch):
-                total[b] += wr * rc[b] + wv * vc[b]
+            if wr != 0.0 and wv != 0.0:
+                for b in range(batch):
+                    total[b] += wr * rc[b] + wv * vc[b]
+            elif wr != 0.0:
+                for b in range(batch):
+                    total[b] += wr * rc[b]
+            elif wv != 0.0:
+                for b in range(batch):
+                    total[b] += wv * vc[b]
         for b in range(batch):
             out[b, row] = total[b]
     return out
