@@ -30,7 +30,10 @@ def test_cable_lengths_are_numpys_norm_bit_for_bit(name, lead):
     values = sensor.value(model, r, np.zeros_like(r))
     assert values.shape == (*lead, chosen.size)
     np.testing.assert_array_equal(values, expected)
-    r_odd = np.asfortranarray(r) if r.ndim > 2 else r[::1]  # any layout reads the same
+    r_strided = np.repeat(r, 2, axis=-2)[..., ::2, :]  # a non-contiguous view, same values
+    assert not r_strided.flags.c_contiguous
+    np.testing.assert_array_equal(sensor.value(model, r_strided, r_strided), expected)
+    r_odd = np.asfortranarray(r)
     np.testing.assert_array_equal(sensor.value(model, r_odd, r_odd), expected)
 
 
@@ -64,7 +67,7 @@ def test_shape_errors_and_status_per_copy_do_not_depend_on_the_batch():
     env = gym.make("TensegGym/Icosahedron-v0")
     task = env.unwrapped.task
     rng = np.random.default_rng(6)
-    states = [task.initial_state(rng) for _ in range(6)]
+    states = [task.initial_state(rng) for _ in range(8)]
     r = np.array([s[0] for s in states])
     v = np.array([s[1] for s in states])
     r[1, 3, 0] = np.nan  # non-finite: diverged, errors inf
@@ -72,18 +75,22 @@ def test_shape_errors_and_status_per_copy_do_not_depend_on_the_batch():
     v[3, 0, 1] = 1e4  # faster than max_speed: diverged
     i, j = task.model.pi[0], task.model.pj[0]
     r[4, j] = r[4, i] + 1e-4 * (r[4, j] - r[4, i])  # member 0 nearly zero: collapsed
+    r[6, 2, 1], r[6, 4, 0] = np.inf, 2e3  # non-finite and too far: errors inf
+    r[7, 0, 0], r[7, j] = np.nan, r[7, i]  # non-finite and collapsed: errors inf
     e, e_rate, codes = task.evaluate(r, v)
-    assert codes.tolist() == [OK, DIVERGED, DIVERGED, DIVERGED, COLLAPSED, OK]
-    assert np.isinf(e[1]) and np.isinf(e_rate[1]) and np.isfinite(np.delete(e, 1)).all()
+    assert codes.tolist() == [OK, DIVERGED, DIVERGED, DIVERGED, COLLAPSED, OK, DIVERGED, DIVERGED]
+    bad = [1, 6, 7]
+    assert np.isinf(e[bad]).all() and np.isinf(e_rate[bad]).all()
+    assert np.isfinite(np.delete(e, bad)).all()
     for b in range(len(r)):
         one = task.evaluate(r[b : b + 1], v[b : b + 1])
         assert (one[0][0], one[1][0], one[2][0]) == (e[b], e_rate[b], codes[b])
+    ok = [0, 2, 3, 4, 5]  # the finite copies
     pair_i, pair_j = task.pair_i, task.pair_j
-    delta = r[:, pair_j] - r[:, pair_i]
+    delta = r[ok][:, pair_j] - r[ok][:, pair_i]
     length = np.linalg.norm(delta, axis=-1)
-    rate = np.einsum("bpa,bpa->bp", delta, v[:, pair_j] - v[:, pair_i]) / length
-    ok = [0, 2, 3, 4, 5]
+    rate = np.einsum("bpa,bpa->bp", delta, v[ok][:, pair_j] - v[ok][:, pair_i]) / length
     np.testing.assert_allclose(
-        e[ok], np.sqrt(np.mean((length - task.distance_eq) ** 2, axis=1))[ok], rtol=1e-13
+        e[ok], np.sqrt(np.mean((length - task.distance_eq) ** 2, axis=1)), rtol=1e-13
     )
-    np.testing.assert_allclose(e_rate[ok], np.sqrt(np.mean(rate**2, axis=1))[ok], rtol=1e-13)
+    np.testing.assert_allclose(e_rate[ok], np.sqrt(np.mean(rate**2, axis=1)), rtol=1e-13)
