@@ -122,6 +122,45 @@ def test_Q_matches_monte_carlo_of_the_injected_noise(sensor, rng):
     np.testing.assert_allclose(4 * (half.Q - floor), system.Q - floor, rtol=1e-6, atol=1e-15)
 
 
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "Q on the ground is built from the members' linearisation only (TensegritySystem "
+        "docstring): at rest it overstates the one-step spread (measured 2026-12-22: the "
+        "whitened samples' mean square 0.967 on IcosahedronRoll-v0 and 0.611 on "
+        "PrismRoll-v0 against the band 0.99-1.01, on the centre of mass's rows 0.86 and "
+        "0.52), since the ground's springs hold what Q lets wander; a Q that follows the "
+        "contact set would fix it (issue 14)"
+    ),
+)
+@pytest.mark.parametrize("env_id", ["TensegGym/IcosahedronRoll-v0", "TensegGym/PrismRoll-v0"])
+def test_Q_on_the_ground_matches_monte_carlo_at_rest(env_id, rng):
+    """As the test above, for a robot resting on the ground (the envs' own system and
+    reference state, the touching end caps stuck, the physics' contact law)."""
+    import gymnasium as gym
+
+    system = gym.make(env_id).unwrapped.control_view().system
+    model, N = system.model, 4000
+    r0, v0 = system.positions(system.reference_state)
+    r = np.broadcast_to(r0, (N, *r0.shape)).copy()
+    v = np.broadcast_to(v0, (N, *v0.shape)).copy()
+    contact = np.broadcast_to(model.initial_contact_state(r0), (N, model.n_nodes, model.dim + 1))
+    contact = contact.copy()
+    shape = (N, system.substeps, model.n_nodes, model.dim)
+    forces = model.external_forces + system.process_force_std * rng.standard_normal(shape)
+    model.step_batch(
+        r, v, None, system.physics_dt, substeps=system.substeps, forces=forces,
+        integrator=system.integrator, contact_state=contact,
+    )  # fmt: skip
+    mean = system.f(system.reference_state, np.zeros(system.dim_u))
+    w = np.linalg.solve(np.linalg.cholesky(system.Q), (system.states(r, v) - mean).T).T
+    n = system.dim_x
+    S = w.T @ w / N
+    assert np.linalg.norm(S - np.eye(n)) < 3.0 * np.sqrt(n * (n + 1) / N)
+    assert chi2.ppf(0.001, N * n) < np.sum(w**2) < chi2.ppf(0.999, N * n)
+
+
 # --------------------------------------------------- 3. the paper's linear case
 def _paper_plant(dt):
     structure = tg.load_structure("x-paper")
