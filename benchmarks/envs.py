@@ -10,10 +10,10 @@ native vector steps, ``sync_steps`` SyncVectorEnv steps and ``steps`` kernel-onl
 the physics alone, the floor of an env step). Actions: uniform in [-1, 1], drawn once
 before timing (one array per step, reused in every round). Every round gives a ratio
 native / SyncVectorEnv; the report gives the median and the range over the rounds, and
-how far the native step is above the floor (goal: within 2x). With the EKF in the loop
-the floor is also given with the filter's compiled calls in it (the batched step +
-Jacobian, covariance prediction, readings + Jacobian and Joseph update of all copies,
-timed alone in the same rounds): the physics alone does not do the filter's work.
+how far the native step is above the floor (goal: within 2x). With an estimator in the
+loop the floor is also given with the filter in it (one predict + update of all copies'
+batched filters, ``estimators.batch``, timed alone in the same rounds): the physics
+alone does not do the filter's work.
 
 Targets (at 256 copies): native >= 20x SyncVectorEnv on X-v0 and Icosahedron-v0, >= 10x
 with the EKF in the loop on X-v0. The machine is shared: ratios from interleaved rounds
@@ -76,30 +76,27 @@ def _kernel_only(native, n: int):
     return step
 
 
-def _filter_kernels_only(native):
-    """One predict + update of all copies' EKFs as the compiled calls alone (the batched
-    step + Jacobian, the covariance prediction, the readings + Jacobian and the Joseph
-    update, on the env's own arrays, copied): the filter's share of the floor; None for
-    a case without the batched EKF."""
-    from estimators._kalman_kernels import covariance_predict_batch, joseph_update_batch
-    from estimators.batch import BatchEKF
-
-    estimation = native.unwrapped.estimation
-    if estimation is None or not isinstance(estimation.filters, BatchEKF):
+def _filter_only(native, n: int):
+    """One predict + update of all n copies' batched filters alone (the env's
+    estimator, built again as the env builds it: ``VectorEstimation``), from the
+    equilibrium under zero control with fixed readings: the filter's share of the floor;
+    None for a case without an estimator."""
+    env = native.unwrapped
+    if env.estimation is None:
         return None
-    filters = estimation.filters
-    if filters.controlled is not None:
-        return None  # a sensor read under the held control: not timed here
-    system, Q, R = filters.system, filters.Q, filters.R
-    x_post, P_post = filters.x_post.copy(), filters.P_post.copy()
-    U = np.zeros((x_post.shape[0], native.unwrapped.task.n_controls))
-    Y = system.h_and_H_batch(x_post)[0]
+    from tenseg_gym.envs.vector_estimation import VectorEstimation
+
+    view = env.task.control_view()
+    estimation = VectorEstimation(view, n, env.estimation.name)
+    every = np.arange(n)
+    U = np.zeros((n, env.task.n_controls))
+    Y = np.broadcast_to(view.system.h(view.x_eq), (n, view.system.dim_y)).copy()
+    estimation.reset(every)
+    estimation.update(every, Y)  # as the env's reset: the first readings
 
     def step() -> None:
-        x_next, F = system.f_and_F_batch(x_post, U)
-        P = covariance_predict_batch(F, P_post, Q)
-        hx, H = system.h_and_H_batch(x_next)
-        joseph_update_batch(x_next, P, Y - hx, H, R)
+        estimation.predict(every, U)
+        estimation.update(every, Y)
 
     return step
 
@@ -121,7 +118,7 @@ def measure(case: str, n: int, rounds: int, steps: int, sync_steps: int) -> dict
         "sync": (_stepper(sync, actions), sync_steps),
         "kernel": (_kernel_only(native, n), steps),
     }
-    filter_step = _filter_kernels_only(native)
+    filter_step = _filter_only(native, n)
     if filter_step is not None:
         cases["filter"] = (filter_step, steps)
     for fn, _ in cases.values():  # warm-up (compiles, caches)
@@ -135,7 +132,7 @@ def measure(case: str, n: int, rounds: int, steps: int, sync_steps: int) -> dict
     ratios = [s / v for s, v in zip(times["sync"], times["native"], strict=True)]
     floors = [v / k for v, k in zip(times["native"], times["kernel"], strict=True)]
     extra = {}
-    if "filter" in times:  # the floor with the filter's compiled calls in it
+    if "filter" in times:  # the floor with the filter in it
         extra["filter_us"] = [1e6 * t for t in times["filter"]]
         extra["over_floor_with_filter"] = [
             v / (k + f)
@@ -208,7 +205,7 @@ def main() -> None:
         )
         if "filter_us" in res:
             print(
-                f"  {'':<18} with the filter's compiled calls "
+                f"  {'':<18} with the batched filter's predict + update "
                 f"{_spread(res['filter_us'], '.2f')} us in the floor: "
                 f"{_spread(res['over_floor_with_filter'], '.2f')}x"
             )

@@ -18,6 +18,7 @@ from numba import njit
 
 from ..physics.contact import Ground
 from ..physics.equilibrium import find_equilibrium
+from ..physics.kernel import member_lengths_batch
 from ..physics.library import load_structure
 from ..physics.model import TensegrityModel
 from ..physics.philox import READINGS, draw_key, scaled_normals_batch
@@ -144,18 +145,11 @@ def evaluate_batch(
         e[b] = np.sqrt(total[b] / n_pairs)
         e_rate[b] = np.sqrt(total_rate[b] / n_pairs)
         collapsed[b] = e[b] > limit
-    for k in range(pi.shape[0]):
-        i = pi[k]
-        j = pj[k]
-        length2[:] = 0.0
-        for a in range(dim):
-            ri, rj = r_t[i, a], r_t[j, a]
-            for b in range(batch):
-                d = rj[b] - ri[b]
-                length2[b] += d * d
-        shortest = collapse_ratio * member_length_eq[k]
-        for b in range(batch):
-            if np.sqrt(length2[b]) < shortest:
+    lengths = np.empty((batch, pi.shape[0]))
+    member_lengths_batch(r, pi, pj, lengths)
+    for b in range(batch):
+        for k in range(pi.shape[0]):
+            if lengths[b, k] < collapse_ratio * member_length_eq[k]:
                 collapsed[b] = True
     status = np.zeros(batch, dtype=np.int64)
     for b in range(batch):

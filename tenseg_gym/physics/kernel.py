@@ -169,6 +169,21 @@ def member_forces(
     return out
 
 
+@njit(cache=True)
+def member_lengths_batch(r, ends_i, ends_j, out):
+    """out[b, k] = |r[b, ends_j[k]] - r[b, ends_i[k]]| for r (B, n, dim) m, ends (p,) int,
+    out (B, p) m: the squares summed over the axes in order, as ``np.linalg.norm`` does
+    (the same numbers; a compiled loop instead of a gather and a reduction)."""
+    batch, _, dim = r.shape
+    for b in range(batch):
+        for k in range(ends_i.shape[0]):
+            total = 0.0
+            for a in range(dim):
+                d = r[b, ends_j[k], a] - r[b, ends_i[k], a]
+                total += d * d
+            out[b, k] = np.sqrt(total)
+
+
 @njit(cache=True, inline="always", error_model="numpy")
 def _node_forces_lanes(r, v, law, rest, out, lanes, force):
     """Net elastic node forces D^T f of L systems side by side, into ``out`` (n, dim, L)

@@ -38,8 +38,8 @@ from typing import Any
 from weakref import WeakKeyDictionary
 
 import numpy as np
-from numba import njit
 
+from ..physics.kernel import member_lengths_batch
 from ..physics.model import TensegrityModel
 
 NodeRef = int | str
@@ -49,21 +49,6 @@ NodeRef = int | str
 READING_BOUND_FACTOR = 10.0
 #: absolute positions beyond this many structure sizes from the origin are not physical
 POSITION_BOUND_FACTOR = 1000.0
-
-
-@njit(cache=True)
-def member_lengths_batch(r, ends_i, ends_j, out):
-    """out[b, k] = |r[b, ends_j[k]] - r[b, ends_i[k]]| for r (B, n, dim) m, ends (p,) int,
-    out (B, p) m: the squares summed over the axes in order, as ``np.linalg.norm`` does
-    (the same numbers; a compiled loop instead of a gather and a reduction)."""
-    batch, _, dim = r.shape
-    for b in range(batch):
-        for k in range(ends_i.shape[0]):
-            total = 0.0
-            for a in range(dim):
-                d = r[b, ends_j[k], a] - r[b, ends_i[k], a]
-                total += d * d
-            out[b, k] = np.sqrt(total)
 
 
 def structure_size(model: TensegrityModel) -> float:
