@@ -4,6 +4,7 @@ estimator in a shape env with its default sensor (cable lengths), as a user sees
     python benchmarks/shape_consistency.py --env TensegGym/X-v0 --estimator quotient-ekf
         [--episodes 20] [--steps 250] [--seed0 0] [--diagnose] [--modes]
         [--sensor NAME] [--reset-noise M] [--contact-anchors] [--contact-flags]
+        [--oracle-flags] [--feet]
 
 ``gym.make(env, estimator=...)``, seeded resets seed0..seed0+episodes-1, zero action; per
 step the shape NEES of ``info["estimate"]`` against ``info["state"]``
@@ -19,6 +20,17 @@ the filters still running, against the band of that many (printed when any faile
 ``--contact-flags`` (ground envs) also counts how often the physics' stuck/slip flags
 change per episode (``env.unwrapped.contact_state``) and, with ``--contact-anchors``, at
 what fraction of steps the filter's held flags differ from the truth's.
+``--oracle-flags`` (with ``--contact-anchors``) replaces the anchored filter's own flags
+(advanced along its mean) by the truth's: each predict starts from the truth's flags at
+the step's start and leaves the truth's at its end. It separates the stick/slip mode
+from the rest of the filter: if the ANEES barely moves, the flags are not what breaks it.
+``--feet`` (ground envs) follows the spread of the feet, the nodes touching the ground
+in the resting pose: g = the mean distance between every two of them (m). Per block of
+10 steps it prints the truth's g minus the resting one, the estimate's g minus the
+truth's (both means over the episodes, mm), and the mean of (error / the filter's sigma
+of g)^2 (a NEES of one dof, 1 when consistent; sigma^2 = w^T J P J^T w with J the shape
+map's Jacobian and w the averaging weights): a drift of the feet that the filter's f
+does not predict shows as a growing error and a NEES above 1.
 
 ``--diagnose`` (a filter on the slice, ``quotient-ekf``) separates the filter from the
 metric. Every 5th step it draws ``--draws`` states from the filter's own Gaussian on the
@@ -45,7 +57,7 @@ import numpy as np
 
 import tenseg_gym  # noqa: F401  (registers the envs)
 from estimators import anees_band
-from tenseg_gym.sensing import shape_nees
+from tenseg_gym.sensing import node_pairs, shape_map, shape_nees
 
 
 def _wrapper_of(env: gym.Env):
@@ -89,6 +101,35 @@ def _print_modes(env_id: str) -> None:
         print(f"  {freq:8.3f} Hz  decay {decay:8.3f} 1/s  |H v| {observed:.3g}")
 
 
+def _oracle_flags(env: gym.Env, estimator) -> None:
+    """Make the anchored ``estimator`` of ``env`` predict with the truth's stuck flags
+    (``--oracle-flags``): the wrapper steps the env before it predicts, so at each predict
+    the env's contact state holds the truth's flags at the step's end."""
+    unwrapped, plant, inner = env.unwrapped, estimator.plant, estimator.inner
+    held = {"start": unwrapped.contact_state[:, -1].copy()}
+
+    def predict(u: np.ndarray) -> None:
+        plant.contact_flags = held["start"]
+        inner.predict(u)
+        held["start"] = unwrapped.contact_state[:, -1].copy()
+        plant.contact_flags = held["start"]
+
+    estimator._predict = predict
+
+
+def _feet_weights(r_rest: np.ndarray, model) -> np.ndarray:
+    """(2 P,) the weights w of g = w . s (s the shape map: distances, then rates): the
+    mean distance between every two nodes touching the ground at r_rest (n, dim)."""
+    feet = np.flatnonzero(model.penetration(r_rest) > 0)
+    if feet.size < 2:
+        raise ValueError(f"--feet needs two or more nodes on the ground at rest, got {feet}")
+    pi, pj = node_pairs(model.n_nodes)  # the shape map's pair order
+    among = np.isin(pi, feet) & np.isin(pj, feet)
+    w = np.zeros(2 * pi.size)
+    w[: pi.size][among] = 1.0 / among.sum()
+    return w
+
+
 def _summary(values: np.ndarray, running: np.ndarray, dof: int):
     """(ANEES per step (T,) over the filters still running (NaN where none), and the
     fractions of steps inside, above and below the band of that many): values (M, T),
@@ -125,7 +166,11 @@ def main() -> None:
     parser.add_argument("--reset-noise", type=float, default=None, help="reset_noise_scale, m")
     parser.add_argument("--contact-anchors", action="store_true")
     parser.add_argument("--contact-flags", action="store_true")
+    parser.add_argument("--oracle-flags", action="store_true")
+    parser.add_argument("--feet", action="store_true")
     args = parser.parse_args()
+    if args.oracle_flags and not args.contact_anchors:
+        parser.error("--oracle-flags needs --contact-anchors (a filter that holds flags)")
     if args.modes:
         _print_modes(args.env)
         return
@@ -144,6 +189,7 @@ def main() -> None:
     flag_changes = np.zeros(args.episodes, dtype=int)
     flag_mismatch: list[float] = []
     own = np.full_like(shape, np.nan)
+    feet = np.full((3, args.episodes, args.steps), np.nan)  # drift, error, NEES of g
     slack = np.zeros_like(shape, dtype=bool)
     rng = np.random.default_rng(12345)
     dof = 0
@@ -161,6 +207,16 @@ def main() -> None:
         action = np.zeros(env.action_space.shape)
         watch = args.contact_flags and env.unwrapped.contact_state is not None
         flags = env.unwrapped.contact_state[:, -1] if watch else None
+        if args.oracle_flags:
+            if env.unwrapped.contact_state is None:
+                parser.error("--oracle-flags needs a ground env")
+            _oracle_flags(env, estimator)
+        if args.feet:
+            if model.ground is None:
+                parser.error("--feet needs a ground env")
+            r_rest, _ = system.positions(system.reference_state)
+            w = _feet_weights(r_rest, model)
+            g_rest = w @ shape_map(system, system.reference_state, jacobian=False)[0]
         for k in range(args.steps):
             try:
                 _, _, _, _, info = env.step(action)
@@ -177,6 +233,11 @@ def main() -> None:
                 if plant is not None:
                     flag_mismatch.append(float(np.any(plant.contact_flags != now)))
             shape[episode, k], dof = shape_nees(system, x_hat, P, x)
+            if args.feet:
+                s_hat, J = shape_map(system, x_hat)
+                g_true = w @ shape_map(system, x, jacobian=False)[0]
+                error = w @ s_hat - g_true
+                feet[:, episode, k] = g_true - g_rest, error, error**2 / (w @ J @ P @ J.T @ w)
             e = x_hat - x
             world[episode, k] = e @ np.linalg.solve(P, e)
             if args.diagnose:
@@ -212,6 +273,11 @@ def main() -> None:
         if flag_mismatch:
             share = np.mean(flag_mismatch)
             print(f"the filter's flags differed from the truth's at {share:.0%} of steps")
+    if args.feet:
+        drift, error, nees = (1e3 * feet[0], 1e3 * feet[1], feet[2])
+        print(f"feet: truth's spread - resting, mm:  {_blocks(np.nanmean(drift, axis=0))}")
+        print(f"feet: estimate - truth, mm:          {_blocks(np.nanmean(error, axis=0))}")
+        print(f"feet: NEES of the spread (dof 1):    {_blocks(np.nanmean(nees, axis=0))}")
     if args.diagnose:
         print(f"own-Gaussian ANEES per 10 steps: {_blocks(own.mean(axis=0))}")
         print(f"a cable of the truth slack at {slack.mean():.1%} of episode steps")

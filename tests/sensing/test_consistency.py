@@ -148,7 +148,7 @@ def test_contact_anchors_bring_the_ground_ekf_to_its_band():
     """With the anchors as states (``contact_anchors=True``) the EKF's accelerometer
     model is the physics': on a resting PrismRoll-v0 (robot's suite, 0.2 mm reset noise,
     seeds 0-19, 100 steps) its shape ANEES is centred in the band (measured: median 25.5
-    against 21.06-27.13, inside at 58 % of steps, 10-step means 19.7-27.5), where the
+    against 21.06-27.13, inside at 58-60 % of steps, 10-step means 19.7-28.1), where the
     plain EKF's is 8.7e4 (the 80 % criterion: the strict xfail below)."""
     anees, dof = _ground_shape_anees("TensegGym/PrismRoll-v0", True)
     assert dof == 24
@@ -176,9 +176,10 @@ def test_contact_anchors_make_the_icosahedron_robot_ekf_consistent():
 @pytest.mark.xfail(
     strict=True,
     reason="issue 14 open on the ground: on PrismRoll-v0 the anchored EKF is inside its "
-    "band at 58 % of steps, not 80 %: the physics' stuck/slip flags change 49-81 times an "
-    "episode at rest and the filter's own flags differ from the truth's at 37 % of steps "
-    "(README, 'Sensors and consistency')",
+    "band at 58-60 % of steps, not 80 %: the feet creep inward under the noise (stick-slip "
+    "along their loads, 0.5 mm in 100 steps), which the filter's f at the mean never "
+    "predicts; with the truth's stuck flags it is 63 % (README, 'Sensors and consistency', "
+    "benchmarks/shape_consistency.py --feet --oracle-flags)",
 )
 def test_contact_anchors_make_the_prism_robot_ekf_consistent():
     anees, dof = _ground_shape_anees("TensegGym/PrismRoll-v0", True)

@@ -9,8 +9,9 @@ import pytest
 import tenseg_gym  # noqa: F401 - registers the envs
 from estimators import available_estimators, make_estimator
 from tenseg_gym.physics import kernel
-from tenseg_gym.sensing import Accelerometer, ContactAnchorSystem
+from tenseg_gym.sensing import Accelerometer, ContactAnchorSystem, shape_map
 from tenseg_gym.sensing.anchors import AnchoredFilter
+from tests.tensegrity_helpers import load_benchmark_script
 
 
 def _resting(env_id="TensegGym/PrismRoll-v0", sensor="imu+contact", steps=30, seed=0):
@@ -365,3 +366,51 @@ def test_anchored_filter_is_the_marginal_of_the_filter_it_runs():
         est.reset(x)
     est.reset(None, view_P0)  # default: the reference state
     np.testing.assert_array_equal(est.x_post, system.reference_state)
+
+
+def test_feet_spread_weights_average_the_distances_between_resting_feet():
+    """``benchmarks/shape_consistency.py --feet``: w . s is the mean distance between
+    every two nodes touching the ground at rest (computed here from the positions), and
+    a pose with fewer than two feet is refused by name."""
+    script = load_benchmark_script("shape_consistency")
+    system = gym.make("TensegGym/PrismRoll-v0").unwrapped.control_view().system
+    model = system.model
+    r, _ = system.positions(system.reference_state)
+    w = script._feet_weights(r, model)
+    feet = np.flatnonzero(model.penetration(r) > 0)
+    assert feet.size == 3  # the prism rests on one triangle
+    pairs = [(a, b) for k, a in enumerate(feet) for b in feet[k + 1 :]]
+    direct = np.mean([np.linalg.norm(r[a] - r[b]) for a, b in pairs])
+    s, _ = shape_map(system, system.reference_state, jacobian=False)
+    assert w @ s == pytest.approx(direct, rel=1e-12)
+    assert np.all(w[s.size // 2 :] == 0)  # distances only, no rates
+    lifted = r.copy()
+    lifted[:, -1] += 1.0
+    with pytest.raises(ValueError, match="two or more nodes on the ground"):
+        script._feet_weights(lifted, model)
+
+
+def test_oracle_flags_make_the_filter_hold_the_truths_flags():
+    """``--oracle-flags``: after each step the anchored filter's held flags are the
+    physics' own; without it they differ at some steps (the filter advances its flags
+    along its mean), so the substitution is what makes them equal."""
+    script = load_benchmark_script("shape_consistency")
+
+    def mismatches(oracle: bool) -> int:
+        env = gym.make(
+            "TensegGym/PrismRoll-v0", estimator="ekf+anchors", sensor="imu+contact",
+            reset_noise_scale=2e-4,
+        )  # fmt: skip
+        env.reset(seed=0)
+        estimator = script._estimator_of(env)
+        if oracle:
+            script._oracle_flags(env, estimator)
+        count = 0
+        for _ in range(30):
+            env.step(np.zeros(env.action_space.shape))
+            truth = env.unwrapped.contact_state[:, -1]
+            count += int(np.any(estimator.plant.contact_flags != truth))
+        return count
+
+    assert mismatches(oracle=False) > 0
+    assert mismatches(oracle=True) == 0

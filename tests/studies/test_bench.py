@@ -21,6 +21,7 @@ from tenseg_gym.studies.bench import config as bench_config
 from tenseg_gym.studies.bench.report import efficiency_text
 from tenseg_gym.studies.bench.run import _setup, rolling_command
 from tests.studies.test_backends import ray_probe
+from tests.tensegrity_helpers import load_benchmark_script
 
 REQUIRED = (
     "structure",
@@ -480,23 +481,11 @@ def test_rolling_command_moves_superball_and_the_superball_preset():
     assert config.estimators[0] == "ukf"
 
 
-def _load_script(name: str):
-    """A script of ``benchmarks/`` (not a package) as a module."""
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[2] / "benchmarks" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_readme_table_script_puts_each_cell_on_one_line_in_its_anees_sense(quick, tmp_path):
     """``benchmarks/bench_markdown.py`` (the README's table): one line per cell with each
     estimator's RMSE as the JSON has it, and the EKF's ANEES in world coordinates where
     the sensor sees the pose, of the shape (marked ``s``) where it does not."""
-    module = _load_script("bench_markdown")
+    module = load_benchmark_script("bench_markdown")
     rows = [dict(row) for row in quick["rows"]]
     cell_of = lambda row: (row["structure"], row["sensor"], row["regime"])  # noqa: E731
     shape_cell = cell_of(rows[0])
