@@ -10,10 +10,14 @@ native vector steps, ``sync_steps`` SyncVectorEnv steps and ``steps`` kernel-onl
 the physics alone, the floor of an env step). Actions: uniform in [-1, 1], drawn once
 before timing (one array per step, reused in every round). Every round gives a ratio
 native / SyncVectorEnv; the report gives the median and the range over the rounds, and
-how far the native step is above the floor (goal: within 2x). With an estimator in the
-loop the floor is also given with the filter in it (one predict + update of all copies'
-batched filters, ``estimators.batch``, timed alone in the same rounds): the physics
-alone does not do the filter's work.
+how far the native step is above the floor (goal: within 2x). The floor is also given
+with the node-force draws in it (``ShapeTask.process_forces`` of all copies for one
+control step, Philox, compiled, timed alone in the same rounds): the compiled work a step
+cannot skip, as the issue moved the draws into compiled code; the rest of the step over
+that floor is the Python side. With an estimator in the loop the floor is also given
+with the draws and the filter in it (one predict + update of all copies' batched
+filters, ``estimators.batch``, timed alone in the same rounds): the physics alone does not
+do the filter's work.
 
 Targets (at 256 copies): native >= 20x SyncVectorEnv on X-v0 and Icosahedron-v0, >= 10x
 with the EKF in the loop on X-v0. The machine is shared: ratios from interleaved rounds
@@ -76,6 +80,19 @@ def _kernel_only(native, n: int):
     return step
 
 
+def _draws_only(native, n: int):
+    """The node-force draws of one control step for all n copies alone (the
+    ``process_forces`` call the env's step makes before the kernel)."""
+    task = native.unwrapped.task
+    keys = np.stack([np.array([i, 7], dtype=np.uint64) for i in range(n)])
+    steps = np.zeros(n, dtype=np.int64)
+
+    def step() -> None:
+        task.process_forces(keys, steps)
+
+    return step
+
+
 def _filter_only(native, n: int):
     """One predict + update of all n copies' batched filters alone (the env's
     estimator, built again as the env builds it: ``VectorEstimation``), from the
@@ -117,6 +134,7 @@ def measure(case: str, n: int, rounds: int, steps: int, sync_steps: int) -> dict
         "native": (_stepper(native, actions), steps),
         "sync": (_stepper(sync, actions), sync_steps),
         "kernel": (_kernel_only(native, n), steps),
+        "draws": (_draws_only(native, n), steps),
     }
     filter_step = _filter_only(native, n)
     if filter_step is not None:
@@ -131,12 +149,20 @@ def measure(case: str, n: int, rounds: int, steps: int, sync_steps: int) -> dict
     sync.close()
     ratios = [s / v for s, v in zip(times["sync"], times["native"], strict=True)]
     floors = [v / k for v, k in zip(times["native"], times["kernel"], strict=True)]
-    extra = {}
+    extra = {
+        "draws_us": [1e6 * t for t in times["draws"]],
+        "over_floor_with_draws": [
+            v / (k + d)
+            for v, k, d in zip(times["native"], times["kernel"], times["draws"], strict=True)
+        ],
+    }
     if "filter" in times:  # the floor with the filter in it
         extra["filter_us"] = [1e6 * t for t in times["filter"]]
         extra["over_floor_with_filter"] = [
-            v / (k + f)
-            for v, k, f in zip(times["native"], times["kernel"], times["filter"], strict=True)
+            v / (k + d + f)
+            for v, k, d, f in zip(
+                times["native"], times["kernel"], times["draws"], times["filter"], strict=True
+            )
         ]
     return {
         "case": case,
@@ -203,9 +229,14 @@ def main() -> None:
             f"{_spread(res['native_us'], '.2f')} us: {_spread(res['over_floor'], '.2f')}x "
             "the floor (goal <= 2x)"
         )
+        print(
+            f"  {'':<18} with the node-force draws "
+            f"{_spread(res['draws_us'], '.2f')} us in the floor: "
+            f"{_spread(res['over_floor_with_draws'], '.2f')}x"
+        )
         if "filter_us" in res:
             print(
-                f"  {'':<18} with the batched filter's predict + update "
+                f"  {'':<18} with the draws and the batched filter's predict + update "
                 f"{_spread(res['filter_us'], '.2f')} us in the floor: "
                 f"{_spread(res['over_floor_with_filter'], '.2f')}x"
             )
