@@ -12,12 +12,13 @@ before timing (one array per step, reused in every round). Every round gives a r
 native / SyncVectorEnv; the report gives the median and the range over the rounds, and
 how far the native step is above the floor (goal: within 2x). The floor is also given
 with the node-force draws in it (``ShapeTask.process_forces`` of all copies for one
-control step, Philox, compiled, timed alone in the same rounds): the compiled work a step
-cannot skip, as the issue moved the draws into compiled code; the rest of the step over
-that floor is the Python side. With an estimator in the loop the floor is also given
-with the draws and the filter in it (one predict + update of all copies' batched
-filters, ``estimators.batch``, timed alone in the same rounds): the physics alone does not
-do the filter's work.
+control step, Philox, compiled, timed alone in the same rounds): the compiled work of the
+physics and its noise; the rest of the step over that floor is the readings (with their
+own draws), the reward's pass and the Python side. Each floor is a sum of parts timed
+apart, so a round on a noisy host can fall below it (a ratio under 1). With an
+estimator in the loop the floor is also given with the draws and the filter in it (one
+predict + update of all copies' batched filters, ``estimators.batch``, timed alone in
+the same rounds): the physics alone does not do the filter's work.
 
 Targets (at 256 copies): native >= 20x SyncVectorEnv on X-v0 and Icosahedron-v0, >= 10x
 with the EKF in the loop on X-v0. The machine is shared: ratios from interleaved rounds
@@ -60,6 +61,11 @@ def _stepper(envs, actions: np.ndarray):
     return step
 
 
+def _noise_keys(n: int) -> np.ndarray:
+    """(n, 2) uint64 fixed Philox keys, one per copy, for the floors' draws."""
+    return np.stack([np.array([i, 7], dtype=np.uint64) for i in range(n)])
+
+
 def _kernel_only(native, n: int):
     """One control step of the physics alone for all n copies (forces drawn before)."""
     task = native.unwrapped.task
@@ -71,8 +77,7 @@ def _kernel_only(native, n: int):
         v0.append(v)
     r, v = np.array(r0), np.array(v0)
     u = np.zeros((n, task.n_controls))
-    keys = np.stack([np.array([i, 7], dtype=np.uint64) for i in range(n)])
-    forces = task.process_forces(keys, np.zeros(n, dtype=np.int64))
+    forces = task.process_forces(_noise_keys(n), np.zeros(n, dtype=np.int64))
 
     def step() -> None:
         task.advance(r, v, u, forces)
@@ -84,7 +89,7 @@ def _draws_only(native, n: int):
     """The node-force draws of one control step for all n copies alone (the
     ``process_forces`` call the env's step makes before the kernel)."""
     task = native.unwrapped.task
-    keys = np.stack([np.array([i, 7], dtype=np.uint64) for i in range(n)])
+    keys = _noise_keys(n)
     steps = np.zeros(n, dtype=np.int64)
 
     def step() -> None:
@@ -158,7 +163,7 @@ def measure(case: str, n: int, rounds: int, steps: int, sync_steps: int) -> dict
     }
     if "filter" in times:  # the floor with the filter in it
         extra["filter_us"] = [1e6 * t for t in times["filter"]]
-        extra["over_floor_with_filter"] = [
+        extra["over_floor_with_draws_and_filter"] = [
             v / (k + d + f)
             for v, k, d, f in zip(
                 times["native"], times["kernel"], times["draws"], times["filter"], strict=True
@@ -238,7 +243,7 @@ def main() -> None:
             print(
                 f"  {'':<18} with the draws and the batched filter's predict + update "
                 f"{_spread(res['filter_us'], '.2f')} us in the floor: "
-                f"{_spread(res['over_floor_with_filter'], '.2f')}x"
+                f"{_spread(res['over_floor_with_draws_and_filter'], '.2f')}x"
             )
     if args.json:
         payload = {"date": stamp, "cpus": os.cpu_count(), "results": results}

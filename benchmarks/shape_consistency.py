@@ -20,17 +20,20 @@ the filters still running, against the band of that many (printed when any faile
 ``--contact-flags`` (ground envs) also counts how often the physics' stuck/slip flags
 change per episode (``env.unwrapped.contact_state``) and, with ``--contact-anchors``, at
 what fraction of steps the filter's held flags differ from the truth's.
-``--oracle-flags`` (with ``--contact-anchors``) replaces the anchored filter's own flags
-(advanced along its mean) by the truth's: each predict starts from the truth's flags at
-the step's start and leaves the truth's at its end. It separates the stick/slip mode
-from the rest of the filter: if the ANEES barely moves, the flags are not what breaks it.
+``--oracle-flags`` (an anchored filter: ``--contact-anchors`` or ``NAME+anchors``)
+replaces the filter's own flags (advanced along its mean) by the truth's: after a reset,
+and at each predict, which starts from the truth's flags at the step's start and leaves
+the truth's at its end. It separates the stick/slip mode
+from the rest of the filter: if the ANEES barely moves, the flags are not what breaks it
+(with ``--contact-flags`` its "flags differed" line is then 0 % by construction).
 ``--feet`` (ground envs) follows the spread of the feet, the nodes touching the ground
 in the resting pose: g = the mean distance between every two of them (m). Per block of
-10 steps it prints the truth's g minus the resting one, the estimate's g minus the
-truth's (both means over the episodes, mm), and the mean of (error / the filter's sigma
-of g)^2 (a NEES of one dof, 1 when consistent; sigma^2 = w^T J P J^T w with J the shape
-map's Jacobian and w the averaging weights): a drift of the feet that the filter's f
-does not predict shows as a growing error and a NEES above 1.
+10 steps it prints the truth's g minus the resting one (the reset noise in it has zero
+mean), the estimate's g minus the truth's (both means over the episodes, mm), and the
+mean of (error / the filter's sigma of g)^2 (a NEES of one dof, 1 when consistent;
+sigma^2 = w^T J P J^T w with J the shape map's Jacobian and w the averaging weights): a
+drift of the feet that the filter's f does not predict shows as a growing error and a
+NEES above 1.
 
 ``--diagnose`` (a filter on the slice, ``quotient-ekf``) separates the filter from the
 metric. Every 5th step it draws ``--draws`` states from the filter's own Gaussian on the
@@ -57,7 +60,9 @@ import numpy as np
 
 import tenseg_gym  # noqa: F401  (registers the envs)
 from estimators import anees_band
+from tenseg_gym.physics.model import TensegrityModel
 from tenseg_gym.sensing import node_pairs, shape_map, shape_nees
+from tenseg_gym.sensing.anchors import AnchoredFilter
 
 
 def _wrapper_of(env: gym.Env):
@@ -101,26 +106,33 @@ def _print_modes(env_id: str) -> None:
         print(f"  {freq:8.3f} Hz  decay {decay:8.3f} 1/s  |H v| {observed:.3g}")
 
 
-def _oracle_flags(env: gym.Env, estimator) -> None:
-    """Make the anchored ``estimator`` of ``env`` predict with the truth's stuck flags
-    (``--oracle-flags``): the wrapper steps the env before it predicts, so at each predict
-    the env's contact state holds the truth's flags at the step's end."""
+def _oracle_flags(env: gym.Env, estimator: AnchoredFilter) -> None:
+    """Make the anchored ``estimator`` of ``env`` run on the truth's stuck flags
+    (``--oracle-flags``; install before the first reset). The wrapper resets and steps the
+    env before it resets or predicts the filter, so at each of those calls the env's
+    contact state holds the truth's flags: after a reset they replace the filter's own
+    (set from its prior mean); a predict starts from the flags it holds (the truth's at
+    the step's start) and leaves the truth's at the step's end for the update."""
     unwrapped, plant, inner = env.unwrapped, estimator.plant, estimator.inner
-    held = {"start": unwrapped.contact_state[:, -1].copy()}
+    reset = estimator._reset
+
+    def reset_to_truth(x0: np.ndarray, P0: np.ndarray) -> None:
+        reset(x0, P0)
+        plant.contact_flags = unwrapped.contact_state[:, -1]
 
     def predict(u: np.ndarray) -> None:
-        plant.contact_flags = held["start"]
         inner.predict(u)
-        held["start"] = unwrapped.contact_state[:, -1].copy()
-        plant.contact_flags = held["start"]
+        plant.contact_flags = unwrapped.contact_state[:, -1]
 
+    estimator._reset = reset_to_truth
     estimator._predict = predict
 
 
-def _feet_weights(r_rest: np.ndarray, model) -> np.ndarray:
-    """(2 P,) the weights w of g = w . s (s the shape map: distances, then rates): the
-    mean distance between every two nodes touching the ground at r_rest (n, dim)."""
-    feet = np.flatnonzero(model.penetration(r_rest) > 0)
+def _feet_weights(r_rest: np.ndarray, model: TensegrityModel) -> np.ndarray:
+    """(2 P,) the weights w of g = w . s (s the shape map: the P pair distances, then
+    their rates): the mean distance (m) between every two nodes touching the ground at
+    r_rest (n, dim)."""
+    feet = np.flatnonzero(model.in_contact(r_rest))
     if feet.size < 2:
         raise ValueError(f"--feet needs two or more nodes on the ground at rest, got {feet}")
     pi, pj = node_pairs(model.n_nodes)  # the shape map's pair order
@@ -169,8 +181,6 @@ def main() -> None:
     parser.add_argument("--oracle-flags", action="store_true")
     parser.add_argument("--feet", action="store_true")
     args = parser.parse_args()
-    if args.oracle_flags and not args.contact_anchors:
-        parser.error("--oracle-flags needs --contact-anchors (a filter that holds flags)")
     if args.modes:
         _print_modes(args.env)
         return
@@ -203,14 +213,17 @@ def main() -> None:
         ):
             parser.error("--diagnose needs a filter on the slice (quotient-ekf)")
         cables = model.one_sided
+        if args.oracle_flags:
+            if not isinstance(estimator, AnchoredFilter):
+                parser.error(
+                    "--oracle-flags needs an anchored filter (a ground env with "
+                    "--contact-anchors, or --estimator NAME+anchors)"
+                )
+            _oracle_flags(env, estimator)
         _, info = env.reset(seed=args.seed0 + episode)
         action = np.zeros(env.action_space.shape)
         watch = args.contact_flags and env.unwrapped.contact_state is not None
         flags = env.unwrapped.contact_state[:, -1] if watch else None
-        if args.oracle_flags:
-            if env.unwrapped.contact_state is None:
-                parser.error("--oracle-flags needs a ground env")
-            _oracle_flags(env, estimator)
         if args.feet:
             if model.ground is None:
                 parser.error("--feet needs a ground env")
@@ -237,7 +250,8 @@ def main() -> None:
                 s_hat, J = shape_map(system, x_hat)
                 g_true = w @ shape_map(system, x, jacobian=False)[0]
                 error = w @ s_hat - g_true
-                feet[:, episode, k] = g_true - g_rest, error, error**2 / (w @ J @ P @ J.T @ w)
+                wJ = w @ J
+                feet[:, episode, k] = g_true - g_rest, error, error**2 / (wJ @ P @ wJ)
             e = x_hat - x
             world[episode, k] = e @ np.linalg.solve(P, e)
             if args.diagnose:

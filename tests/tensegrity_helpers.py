@@ -22,6 +22,8 @@ def load_benchmark_script(name: str) -> ModuleType:
     """The script ``benchmarks/<name>.py`` (not a package) as a module."""
     path = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
     spec = importlib.util.spec_from_file_location(name, path)
+    if spec is None or spec.loader is None or not path.is_file():
+        raise FileNotFoundError(f"no benchmark script {path}")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module

@@ -158,7 +158,9 @@ class ContactAnchorSystem:
         self.contact_flags = self.model.initial_contact_state(r)[:, self.dim].copy()
         lift = np.vstack([np.eye(self.base_dim_x), self._anchors_from_x])
         Pa = lift @ P0 @ lift.T + self.base._q_floor * np.eye(self.dim_x)
-        return lift @ x0, 0.5 * (Pa + Pa.T)
+        # the anchors from the nodes' positions themselves (not lift @ x0, whose product
+        # rounds differently under another BLAS kernel): exactly at the nodes everywhere
+        return np.concatenate([x0, r[:, : self.dim - 1].ravel()]), 0.5 * (Pa + Pa.T)
 
     # ------------------------------------------------------------- dynamics
     def _step(self, xa, u, tangents):

@@ -370,19 +370,22 @@ def test_anchored_filter_is_the_marginal_of_the_filter_it_runs():
 
 def test_feet_spread_weights_average_the_distances_between_resting_feet():
     """``benchmarks/shape_consistency.py --feet``: w . s is the mean distance between
-    every two nodes touching the ground at rest (computed here from the positions), and
-    a pose with fewer than two feet is refused by name."""
+    every two nodes touching the ground at rest (the prism rests on the triangle of
+    nodes 0, 1, 2, the lowest ones), and a pose with fewer than two feet is refused by
+    name."""
     script = load_benchmark_script("shape_consistency")
-    system = gym.make("TensegGym/PrismRoll-v0").unwrapped.control_view().system
+    env = gym.make("TensegGym/PrismRoll-v0")
+    system = env.unwrapped.control_view().system
+    env.close()
     model = system.model
     r, _ = system.positions(system.reference_state)
+    np.testing.assert_array_equal(np.sort(np.argsort(r[:, -1])[:3]), [0, 1, 2])
     w = script._feet_weights(r, model)
-    feet = np.flatnonzero(model.penetration(r) > 0)
-    assert feet.size == 3  # the prism rests on one triangle
-    pairs = [(a, b) for k, a in enumerate(feet) for b in feet[k + 1 :]]
+    pairs = [(0, 1), (0, 2), (1, 2)]
     direct = np.mean([np.linalg.norm(r[a] - r[b]) for a, b in pairs])
     s, _ = shape_map(system, system.reference_state, jacobian=False)
     assert w @ s == pytest.approx(direct, rel=1e-12)
+    assert np.count_nonzero(w) == 3
     assert np.all(w[s.size // 2 :] == 0)  # distances only, no rates
     lifted = r.copy()
     lifted[:, -1] += 1.0
@@ -390,10 +393,11 @@ def test_feet_spread_weights_average_the_distances_between_resting_feet():
         script._feet_weights(lifted, model)
 
 
-def test_oracle_flags_make_the_filter_hold_the_truths_flags():
-    """``--oracle-flags``: after each step the anchored filter's held flags are the
-    physics' own; without it they differ at some steps (the filter advances its flags
-    along its mean), so the substitution is what makes them equal."""
+def test_oracle_flags_make_the_filter_run_on_the_truths_flags():
+    """``--oracle-flags``: after the reset the anchored filter holds the physics' flags,
+    each predict runs from the physics' flags at the step's start, and the update holds
+    those at its end; without it they differ at some steps (the filter advances its
+    flags along its mean), so the substitution is what makes them equal."""
     script = load_benchmark_script("shape_consistency")
 
     def mismatches(oracle: bool) -> int:
@@ -401,15 +405,28 @@ def test_oracle_flags_make_the_filter_hold_the_truths_flags():
             "TensegGym/PrismRoll-v0", estimator="ekf+anchors", sensor="imu+contact",
             reset_noise_scale=2e-4,
         )  # fmt: skip
-        env.reset(seed=0)
         estimator = script._estimator_of(env)
         if oracle:
             script._oracle_flags(env, estimator)
-        count = 0
+        used = []  # the flags each predict of the inner filter runs from
+        inner_predict = estimator.inner.predict
+
+        def recording(u):
+            used.append(estimator.plant.contact_flags.copy())
+            inner_predict(u)
+
+        estimator.inner.predict = recording
+        env.reset(seed=0)
+        truth = env.unwrapped.contact_state[:, -1].copy()
+        count = int(np.any(estimator.plant.contact_flags != truth))
         for _ in range(30):
+            start = truth
             env.step(np.zeros(env.action_space.shape))
-            truth = env.unwrapped.contact_state[:, -1]
+            truth = env.unwrapped.contact_state[:, -1].copy()
+            count += int(np.any(used[-1] != start))
             count += int(np.any(estimator.plant.contact_flags != truth))
+        env.close()
+        assert len(used) == 30
         return count
 
     assert mismatches(oracle=False) > 0
