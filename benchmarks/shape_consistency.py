@@ -4,7 +4,7 @@ estimator in a shape env with its default sensor (cable lengths), as a user sees
     python benchmarks/shape_consistency.py --env TensegGym/X-v0 --estimator quotient-ekf
         [--episodes 20] [--steps 250] [--seed0 0] [--diagnose] [--modes]
         [--sensor NAME] [--reset-noise M] [--contact-anchors] [--contact-flags]
-        [--oracle-flags] [--feet]
+        [--oracle-flags] [--feet] [--noise-samples M] [--members-q | --ground-q]
 
 ``gym.make(env, estimator=...)``, seeded resets seed0..seed0+episodes-1, zero action; per
 step the shape NEES of ``info["estimate"]`` against ``info["state"]``
@@ -26,6 +26,11 @@ and at each predict, which starts from the truth's flags at the step's start and
 the truth's at its end. It separates the stick/slip mode
 from the rest of the filter: if the ANEES barely moves, the flags are not what breaks it
 (with ``--contact-flags`` its "flags differed" line is then 0 % by construction).
+``--noise-samples M`` and ``--members-q`` (an anchored filter, as above) set the anchored
+filter's ``noise_samples`` (its predict's mean over M noise sequences; default its own)
+and ``ground_noise=False`` (the members-only Q; ``--ground-q``: True, the ground's springs
+in Q, the EKF's default, not the UKF's): ``--noise-samples 0 --members-q`` is the anchored
+EKF as it was before both (README, "Sensors and consistency").
 ``--feet`` (ground envs) follows the spread of the feet, the nodes touching the ground
 in the resting pose: g = the mean distance between every two of them (m). Per block of
 10 steps it prints the truth's g minus the resting one (the reset noise in it has zero
@@ -180,6 +185,9 @@ def main() -> None:
     parser.add_argument("--contact-flags", action="store_true")
     parser.add_argument("--oracle-flags", action="store_true")
     parser.add_argument("--feet", action="store_true")
+    parser.add_argument("--noise-samples", type=int, default=None)
+    parser.add_argument("--members-q", action="store_true")
+    parser.add_argument("--ground-q", action="store_true")
     args = parser.parse_args()
     if args.modes:
         _print_modes(args.env)
@@ -191,8 +199,19 @@ def main() -> None:
         options["sensor"] = args.sensor
     if args.reset_noise is not None:
         options["reset_noise_scale"] = args.reset_noise
-    if args.contact_anchors:
-        options["estimator_options"] = {"contact_anchors": True}
+    estimator_options: dict = {"contact_anchors": True} if args.contact_anchors else {}
+    if args.noise_samples is not None:
+        estimator_options["noise_samples"] = args.noise_samples
+    if args.members_q and args.ground_q:
+        parser.error("--members-q and --ground-q exclude each other")
+    if args.members_q or args.ground_q:
+        estimator_options["ground_noise"] = args.ground_q
+    anchored = args.contact_anchors or args.estimator.endswith("+anchors")
+    if "noise_samples" in estimator_options or "ground_noise" in estimator_options:
+        if not anchored:
+            parser.error("--noise-samples, --members-q and --ground-q need an anchored filter")
+    if estimator_options:
+        options["estimator_options"] = estimator_options
     shape = np.full((args.episodes, args.steps), np.nan)
     world = np.full_like(shape, np.nan)
     failed = 0

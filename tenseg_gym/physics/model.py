@@ -600,6 +600,45 @@ class TensegrityModel:
             raise ValueError("com_acceleration is the free-space one; with ground it depends on r")
         return self.external_forces.sum(axis=0) / self.masses.sum() + self.gravity
 
+    def acceleration_jacobians(
+        self,
+        r: np.ndarray,
+        v: np.ndarray | None = None,
+        u: np.ndarray | None = None,
+        contact_state: np.ndarray | None = None,
+        contact: bool = True,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(d a / d r, d a / d v), each (n, dim, n, dim) in 1/s^2 and 1/s: the exact
+        derivatives of :meth:`accelerations` at node positions r, velocities v (default 0),
+        rest-length change u: the members' forces and, with ground and ``contact``, the
+        contact forces at ``contact_state`` ((n, dim + 1), default the fresh one of r:
+        anchors at the nodes, touching nodes stuck) with its anchors, flags and contact
+        set held (``kernel.contact_acceleration_jacobians``)."""
+        r = np.ascontiguousarray(self._positions(r, "r"))
+        v = np.zeros_like(r) if v is None else np.ascontiguousarray(self._positions(v, "v"))
+        n, dim = self.n_nodes, self.dim
+        pi, pj = self.pi, self.pj
+        jd, jv, _ = kernel.member_jacobians(
+            r[pj] - r[pi], v[pj] - v[pi], self.law, self.rest_lengths(u)
+        )
+        da_dr = np.zeros((n, dim, n, dim))
+        da_dv = np.zeros_like(da_dr)
+        for m in range(self.n_members):
+            a, c = pi[m], pj[m]
+            for node, sign in ((c, 1.0), (a, -1.0)):
+                scale = sign * self.inv_mass[node]
+                da_dr[node, :, c] += scale * jd[m]
+                da_dr[node, :, a] -= scale * jd[m]
+                da_dv[node, :, c] += scale * jv[m]
+                da_dv[node, :, a] -= scale * jv[m]
+        if self.contact is None or not contact:
+            return da_dr, da_dv
+        state = self._contact_state(r, contact_state)
+        cr, cv = kernel.contact_acceleration_jacobians(
+            r, v, self.contact, state, self.inv_mass, False
+        )
+        return da_dr + cr.reshape(n, dim, n, dim), da_dv + cv.reshape(n, dim, n, dim)
+
     def linearize(
         self, r: np.ndarray, v: np.ndarray | None = None, u: np.ndarray | None = None
     ) -> Linearization:

@@ -28,14 +28,34 @@ nodes (the physics' fresh contact state): :meth:`ContactAnchorSystem.initial` ma
 (x0, P0) prior to (x_a0, P_a0) accordingly (a = the nodes' tangential positions, fully
 correlated with them) and sets the flags of x0.
 
-Process noise: the base system's Q on x, the base q_floor (m^2) on the anchors (a
-stuck anchor does not move; a slipping one, dragged by its node, gets the node's noise
-only through F: an approximation). Cost: dim_x grows by n (dim - 1) (12 on the prism, 24
-on the icosahedron); f and F are one compiled tangent step (``kernel.step_tangent_n``),
-h and H the sensors' own (plus the anchor columns of the accelerometers), and advancing
-the flags (:meth:`ContactAnchorSystem.end_flags`) one more plain step. Single filters
-only: the native vector env refuses it (each copy would need its own flags in the
-batched kernels).
+Process noise: on x the base system's Q *with the ground's springs*
+(:meth:`TensegritySystem.ground_process_noise`: at rest the stuck anchors and the normal
+springs hold what the members-only Q lets wander), the base q_floor (m^2) on the anchors
+(a stuck anchor does not move; a slipping one, dragged by its node, gets the node's noise
+only through F: an approximation).
+
+The mean motion under the noise (``noise_samples`` = M > 0): on the ground the noise
+enters through the friction cone, so the mean of the next state is not the next state of
+the mean. A resting light robot shows it: its feet slip now and then, always the way
+their loads push them, and creep (PrismRoll-v0's three feet move 0.5 mm inward in 100
+steps), while f at the mean, where every load is inside the cone, never slips. With M > 0
+f is the mean of the step over M fixed node-force noise sequences (M / 2 antithetic
+pairs, N(0, process_force_std^2) per node, axis and substep as the envs draw them, from a
+fixed Philox key: f stays a deterministic function; the pairs cancel the noise's linear
+part exactly, so what the mean adds is the nonlinear part: slips). F stays the exact
+Jacobian of the noise-free step; the flags advance along the noise-free step of the
+mean. Q does not use the samples (their spread, with M of order dim_x, is rank-poor).
+The sequences are fixed in world axes, so for one set of them f commutes with a turn
+about the vertical only in distribution (the noise is isotropic), not exactly: the
+quotient EKF predicts at the canonical heading and is unaffected; the EKF's predicted
+mean depends on its (unobservable) heading at the level of the samples' error.
+
+Cost: dim_x grows by n (dim - 1) (12 on the prism, 24 on the icosahedron); f and F are
+one compiled tangent step (``kernel.step_tangent_n``) plus, with samples, one batched
+plain step of M copies; h and H the sensors' own (plus the anchor columns of the
+accelerometers), and advancing the flags (:meth:`ContactAnchorSystem.end_flags`) one
+more plain step. Single filters only: the native vector env refuses it (each copy would
+need its own flags in the batched kernels).
 """
 
 from __future__ import annotations
@@ -45,8 +65,15 @@ import numpy as np
 from estimators import Estimator, make_estimator, register_estimator
 
 from ..physics import kernel
+from .rollout import process_forces
 from .rotation import best_rotation
 from .system import TensegritySystem
+
+#: the Philox key of the fixed noise sequences of ``noise_samples`` (sample j: step j)
+NOISE_KEY = np.array([0x5EED, 0xA2C40125], dtype=np.uint64)
+#: noise samples of the anchored EKF and quotient EKF by default (the UKF's f runs once
+#: a sigma point: there the default is 0, and its Q the members-only one)
+DEFAULT_NOISE_SAMPLES = 32
 
 #: d/d heading of a point: the generator of turns about the vertical
 _TURN = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
@@ -59,13 +86,20 @@ class ContactAnchorSystem:
 
     Args:
         system: the sampled system (its model must have a ground).
+        noise_samples: M, an even number >= 0: f is the mean of the step over M fixed
+            noise sequences (module docstring); 0 (default): the noise-free step.
+        ground_noise: Q on x with the ground's springs (default) or, False, the base
+            system's members-only Q (what the anchored filters used before; kept to show
+            the difference).
 
     Attributes: ``base`` the system, ``dim_x`` = base dim_x + n (dim - 1), ``dim_u``,
     ``dim_y``, ``dt``, ``Q``, ``R``, ``measurement_bound`` (the base's), ``contact_flags``
-    (n,) the held stuck flags.
+    (n,) the held stuck flags, ``noise_samples``.
     """
 
-    def __init__(self, system: TensegritySystem) -> None:
+    def __init__(
+        self, system: TensegritySystem, noise_samples: int = 0, ground_noise: bool = True
+    ) -> None:
         if not isinstance(system, TensegritySystem):
             raise TypeError(
                 f"ContactAnchorSystem needs a TensegritySystem, got {type(system).__name__}"
@@ -86,10 +120,26 @@ class ContactAnchorSystem:
         self.dt = system.dt
         self.R = system.R
         self.measurement_bound = system.measurement_bound
+        if (
+            isinstance(noise_samples, bool)
+            or not isinstance(noise_samples, int | np.integer)
+            or noise_samples < 0
+            or noise_samples % 2
+        ):
+            raise ValueError(
+                f"noise_samples must be an even whole number >= 0, got {noise_samples!r}"
+            )
+        if not isinstance(ground_noise, bool | np.bool_):
+            raise ValueError(f"ground_noise must be True or False, got {ground_noise!r}")
         floor = system._q_floor
         self.Q = np.zeros((self.dim_x, self.dim_x))
-        self.Q[: self.base_dim_x, : self.base_dim_x] = system.Q
+        self.ground_noise = bool(ground_noise)
+        on_x = system.ground_process_noise() if self.ground_noise else system.Q
+        self.Q[: self.base_dim_x, : self.base_dim_x] = on_x
         self.Q[self.base_dim_x :, self.base_dim_x :] = floor * np.eye(self.n_anchors)
+        # no noise, nothing to average: the plain step
+        self.noise_samples = int(noise_samples) if system.process_force_std > 0 else 0
+        self._noise_forces = self._fixed_noise_forces(self.noise_samples)
         #: node-major flat rows of the tangential axes (the anchors' rows in r)
         self._tangential = np.array(
             [i * self.dim + a for i in range(self.n_nodes) for a in range(self.dim - 1)]
@@ -108,6 +158,34 @@ class ContactAnchorSystem:
                 )
         self._flags = np.zeros(self.n_nodes)
         self._blind: np.ndarray | None = None  # which ground motions the sensor cannot see
+
+    def _fixed_noise_forces(self, samples: int) -> np.ndarray | None:
+        """(M, substeps, n, dim) node forces in N: the model's external forces plus
+        M / 2 antithetic pairs of N(0, process_force_std^2) noise from a fixed Philox key
+        (:data:`NOISE_KEY`); None for M = 0."""
+        if samples == 0:
+            return None
+        half = samples // 2  # the envs' own draws: sequence j is key NOISE_KEY at step j
+        drawn = process_forces(self.base, np.tile(NOISE_KEY, (half, 1)), np.arange(half))
+        mirrored = 2.0 * self.model.external_forces - drawn  # external - the same noise
+        return np.ascontiguousarray(np.concatenate([drawn, mirrored]))
+
+    def _noise_mean(self, xa: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """(dim_x,) the mean over the fixed noise sequences of x_a at the next sample
+        from x_a under u (m), with the state's anchors and the held flags."""
+        x, _ = self.split(xa)
+        base, model = self.base, self.model
+        M = self.noise_samples
+        r, v = base.positions(x)
+        rb = np.broadcast_to(r, (M, *r.shape)).copy()  # the copies, stepped in place
+        vb = np.broadcast_to(v, (M, *v.shape)).copy()
+        state = np.broadcast_to(self.contact_state(xa), (M, self.n_nodes, self.dim + 1)).copy()
+        model.step_batch(
+            rb, vb, u, base.physics_dt, substeps=base.substeps, forces=self._noise_forces,
+            integrator=base.integrator, contact_state=state,
+        )  # fmt: skip
+        X = np.hstack([base.states(rb, vb), state[:, :, : self.dim - 1].reshape(M, -1)])
+        return X.mean(axis=0)
 
     @property
     def contact_flags(self) -> np.ndarray:
@@ -166,8 +244,7 @@ class ContactAnchorSystem:
     def _step(self, xa, u, tangents):
         x, anchors = self.split(xa)
         model, base = self.model, self.base
-        u = model.check_control(u if u is not None else np.zeros(self.dim_u))
-        base.held_control = u
+        u = self._control(u)
         r, v = base.positions(x)
         r, v = np.ascontiguousarray(r), np.ascontiguousarray(v)
         state = self.contact_state(xa)
@@ -205,17 +282,29 @@ class ContactAnchorSystem:
 
     def f(self, xa: np.ndarray, u: np.ndarray) -> np.ndarray:
         """x_a at the next sample (dim_x,): the base step with the state's anchors and the
-        held flags; the anchors as the kernel's stick-slip law moves them."""
+        held flags; the anchors as the kernel's stick-slip law moves them. With
+        ``noise_samples`` > 0 the mean of that step over the fixed noise sequences."""
+        if self.noise_samples:
+            return self._noise_mean(xa, self._control(u))
         r, v, state, _ = self._step(xa, u, tangents=False)
         return self._next(r, v, state)
+
+    def _control(self, u: np.ndarray | None) -> np.ndarray:
+        """(dim_u,) u checked (None: zeros), held by the base for its sensors."""
+        u = self.model.check_control(u if u is not None else np.zeros(self.dim_u))
+        self.base.held_control = u
+        return u
 
     def F(self, xa: np.ndarray, u: np.ndarray) -> np.ndarray:
         """df/dx_a (dim_x, dim_x), exact (tangents through the same substeps)."""
         return self.f_and_F(xa, u)[1]
 
     def f_and_F(self, xa: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(f (dim_x,), F (dim_x, dim_x)) from one tangent step."""
+        """(f (dim_x,), F (dim_x, dim_x)) from one tangent step (F of the noise-free step;
+        f with ``noise_samples`` > 0 the samples' mean, as :meth:`f`)."""
         r, v, state, F = self._step(xa, u, tangents=True)
+        if self.noise_samples:
+            return self._noise_mean(xa, self._control(u)), F
         return self._next(r, v, state), F
 
     def end_flags(self, xa: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -391,6 +480,13 @@ class AnchoredFilter(Estimator):
         system: a grounded :class:`TensegritySystem`.
         x0: (dim_x,) prior of the base state (default its reference state).
         P0: (dim_x, dim_x) its covariance (required); the anchors start at the nodes.
+        noise_samples: the predict's mean over that many fixed noise sequences
+            (:class:`ContactAnchorSystem`); default :data:`DEFAULT_NOISE_SAMPLES` for the
+            EKF and the quotient EKF, 0 (the noise-free step) for the UKF.
+        ground_noise: Q with the ground's springs (:class:`ContactAnchorSystem`); default
+            True for the EKF and the quotient EKF, False for the UKF (on PrismRoll-v0 the
+            UKF with anchors is overconfident either way, and more so with it: shape
+            ANEES median 59.9 without, 420 with, 464 with the samples too; README).
         **options: for ``estimators.make_estimator(base, ...)``.
     """
 
@@ -400,6 +496,8 @@ class AnchoredFilter(Estimator):
         system: TensegritySystem,
         x0: np.ndarray | None = None,
         P0: np.ndarray | None = None,
+        noise_samples: int | None = None,
+        ground_noise: bool | None = None,
         **options,
     ) -> None:
         if base not in ANCHORED_BASES:
@@ -414,7 +512,11 @@ class AnchoredFilter(Estimator):
             )
         if P0 is None:
             raise ValueError(f"{base}+anchors needs P0, the prior covariance of the state")
-        self.plant = ContactAnchorSystem(system)
+        if noise_samples is None:
+            noise_samples = 0 if base == "ukf" else DEFAULT_NOISE_SAMPLES
+        if ground_noise is None:
+            ground_noise = base != "ukf"
+        self.plant = ContactAnchorSystem(system, noise_samples, ground_noise)
         self._reference = system.reference_state
         x0 = self._reference if x0 is None else x0
         xa0, Pa0 = self.plant.initial(x0, P0)

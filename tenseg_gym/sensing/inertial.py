@@ -402,30 +402,15 @@ class Accelerometer(_BarSensor):
         """(da/dr, da/dv) (n, dim, n, dim) of the node accelerations at one configuration:
         the members' part and, with ground, the contact forces' (flags held)."""
         n, dim = model.n_nodes, model.dim
-        pi, pj = model.pi, model.pj
-        jd, jv, _ = kernel.member_jacobians(
-            r[pj] - r[pi], v[pj] - v[pi], model.law, model.rest_lengths(u)
-        )
-        da_dr = np.zeros((n, dim, n, dim))
-        da_dv = np.zeros_like(da_dr)
-        for m in range(model.n_members):
-            a, c = pi[m], pj[m]
-            for node, sign in ((c, 1.0), (a, -1.0)):
-                scale = sign * model.inv_mass[node]
-                da_dr[node, :, c] += scale * jd[m]
-                da_dr[node, :, a] -= scale * jd[m]
-                da_dv[node, :, c] += scale * jv[m]
-                da_dv[node, :, a] -= scale * jv[m]
-        if model.contact is None:
-            return da_dr, da_dv
         unknown = contact_state is None
+        if model.contact is None or not unknown:  # the model's own, at the held state
+            return model.acceleration_jacobians(r, v, u, contact_state)
+        da_dr, da_dv = model.acceleration_jacobians(r, v, u, contact=False)  # the members'
         state = model._contact_state(r, contact_state)
         cr, cv = kernel.contact_acceleration_jacobians(
             r, v, model.contact, state, model.inv_mass, unknown
         )
         cr, cv = cr.reshape(n, dim, n, dim), cv.reshape(n, dim, n, dim)
-        if not unknown:
-            return da_dr + cr, da_dv + cv
         # unknown anchors (:meth:`_stuck`): the kernel's normal force, the quasi-static
         # friction in place of its tangential one
         da_dr[:, -1] += cr[:, -1]

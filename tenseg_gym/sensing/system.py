@@ -24,7 +24,9 @@ that choice too (the anchors move with x); or the owner sets ``system.contact_st
 to a held (n, dim + 1) array (e.g. the contact state of the trajectory it advanced
 along), which f reads and never changes, and F treats as data. Over one sample the
 anchors then evolve inside f as the kernel's stick-slip law says. Q (below) is built
-from the members' linearisation only: the ground's springs are not in it. A sensor that
+from the members' linearisation only: the ground's springs are not in it
+(:meth:`TensegritySystem.ground_process_noise` adds them; the anchored filters, whose
+state holds the anchors, use that one). A sensor that
 reads the contact forces (an accelerometer on the ground, ``uses_contact_state``) is read
 by h and H at the same contact state: the held one, or the fresh one of x.
 
@@ -830,9 +832,8 @@ class TensegritySystem:
     def _process_noise(self, q_floor: float) -> np.ndarray:
         self._q_floor = float(q_floor)
         n = self.dim_x
-        floor = self._q_floor * np.eye(n)
         if self.process_force_std == 0.0:
-            return floor
+            return self._q_floor * np.eye(n)
         A = np.zeros((n, n))
         x0 = self.reference_state
         r, v = self.positions(x0)
@@ -840,6 +841,39 @@ class TensegritySystem:
         if self.include_com:
             dim = self.model.dim
             A[2 * self.n_z : 2 * self.n_z + dim, 2 * self.n_z + dim :] = np.eye(dim)
+        return self._held_force_noise(A)
+
+    def ground_process_noise(self) -> np.ndarray:
+        """(dim_x, dim_x) Q with the ground's springs: the node-force noise through the
+        dynamics linearised at the reference configuration at rest *with* its contact
+        forces, at its resting contact set held (anchors at the nodes, touching nodes
+        stuck: :meth:`TensegrityModel.acceleration_jacobians`), the same substep
+        construction as ``Q`` (which has the members only). Without ground, ``Q``.
+
+        At rest a stuck node's tangential spring and every touching node's normal spring
+        hold what the members' Q lets wander (a Monte Carlo of one control step from the
+        resting pose, whitened by ``Q``, has mean square 0.61 on PrismRoll-v0):
+        the anchored filters (:class:`~tenseg_gym.sensing.ContactAnchorSystem`), whose
+        state carries the anchors, use this one."""
+        model = self.model
+        if model.ground is None or self.process_force_std == 0.0:
+            return self.Q.copy()
+        r, v = self.positions(self.reference_state)
+        size = r.size
+        da_dr, da_dv = model.acceleration_jacobians(r, v)
+        da_dx = da_dr.reshape(size, size) @ self._r_from_x + da_dv.reshape(size, size) @ (
+            self._v_from_x
+        )
+        # x' = x_from_r r' + x_from_v v' with r' = v = v_from_x x and v' = a(r, v)
+        A = self._x_from_r @ self._v_from_x + self._x_from_v @ da_dx
+        return self._held_force_noise(A)
+
+    def _held_force_noise(self, A: np.ndarray) -> np.ndarray:
+        """Q (dim_x, dim_x) of the node-force noise held over each physics substep, mapped
+        through x' = A x (A (dim_x, dim_x), 1/s) by the exact zero-order-hold maps of a
+        substep and summed over the substeps of a sample, plus the floor (and a shift
+        that keeps it positive semi-definite against round-off)."""
+        n = self.dim_x
         noise_in = self._noise_input_continuous()
         phi, gamma, _ = zoh(A, noise_in, np.zeros(n), self.physics_dt)
         single = self.process_force_std**2 * gamma @ gamma.T
@@ -849,7 +883,7 @@ class TensegritySystem:
         Q = 0.5 * (Q + Q.T)
         # guard against round-off making it indefinite
         lowest = scipy.linalg.eigvalsh(Q)[0]
-        return Q + floor + (max(0.0, -lowest) * np.eye(n))
+        return Q + self._q_floor * np.eye(n) + (max(0.0, -lowest) * np.eye(n))
 
     def __repr__(self) -> str:
         return (

@@ -345,3 +345,38 @@ def test_planar_structure_rests_on_the_line_y_equals_height():
         for a, b, c in zip(traj.r, traj.v, traj.contact_states, strict=True)
     ]
     assert np.diff(energies).max() < ENERGY_TOLERANCE
+
+
+@pytest.mark.parametrize("case", ["resting", "stuck-held", "moving"])
+def test_acceleration_jacobians_match_finite_differences_at_a_held_contact_state(superball, case):
+    """``TensegrityModel.acceleration_jacobians`` (members and contact forces, the
+    contact state held) against central differences of ``accelerations`` at the same
+    held state: at rest, with the anchors pulled off their nodes (stuck, inside the
+    friction cone) and with the nodes moving (the Hunt-Crossley and tangential dampers)."""
+    model, r = superball
+    v = np.zeros_like(r)
+    state = model.initial_contact_state(r)
+    if case == "stuck-held":
+        state[:, 0] += 1e-4  # 10 N from each anchor spring, well inside mu_s N
+    if case == "moving":
+        v = 0.01 * np.random.default_rng(3).standard_normal(r.shape)
+    da_dr, da_dv = model.acceleration_jacobians(r, v, contact_state=state)
+    size = r.size
+    eps = 1e-7
+    for wrt, analytic in (("r", da_dr), ("v", da_dv)):
+        fd = np.zeros((size, size))
+        for c in range(size):
+            step = np.zeros(size)
+            step[c] = eps
+            plus, minus = (r, v + step.reshape(r.shape)), (r, v - step.reshape(r.shape))
+            if wrt == "r":
+                plus, minus = (r + step.reshape(r.shape), v), (r - step.reshape(r.shape), v)
+            fd[:, c] = (
+                model.accelerations(*plus, contact_state=state)
+                - model.accelerations(*minus, contact_state=state)
+            ).ravel() / (2 * eps)
+        scale = np.abs(fd).max()
+        np.testing.assert_allclose(analytic.reshape(size, size), fd, atol=1e-7 * scale)
+    contact_rows = np.abs(da_dr[model.in_contact(r)]).max()
+    members_only, _ = model.acceleration_jacobians(r, v, contact_state=state, contact=False)
+    assert np.abs(members_only[model.in_contact(r)]).max() < contact_rows  # the ground counts

@@ -3,8 +3,8 @@ EKF's shape ANEES lies in its 95 % band at >= 80 % of steps on X-v0, Prism-v0 an
 Icosahedron-v0 with cable lengths (seeded, zero action), the first-order quotient EKF's on
 X-v0, and the quotient update never gains information along the rotation; the plain EKF
 fails both. On the ground (robot's suite, 0.2 mm reset noise) the contact anchors as
-states (ContactAnchorSystem) make the EKF consistent on IcosahedronRoll-v0 and centre it
-in its band on PrismRoll-v0, where the issue's 80 % is not met yet (strict xfail)."""
+states (ContactAnchorSystem, with Q from the ground's springs and the predict's mean over
+the noise) make the EKF consistent on IcosahedronRoll-v0 and PrismRoll-v0."""
 
 import gymnasium as gym
 import numpy as np
@@ -147,42 +147,30 @@ _GROUND_RUNS: dict = {}
 def test_contact_anchors_bring_the_ground_ekf_to_its_band():
     """With the anchors as states (``contact_anchors=True``) the EKF's accelerometer
     model is the physics': on a resting PrismRoll-v0 (robot's suite, 0.2 mm reset noise,
-    seeds 0-19, 100 steps) its shape ANEES is centred in the band (measured: median 25.5
-    against 21.06-27.13, inside at 58-60 % of steps, 10-step means 19.7-28.1), where the
-    plain EKF's is 8.7e4 (the 80 % criterion: the strict xfail below)."""
+    seeds 0-19, 100 steps) its shape ANEES is centred in the band (measured: median 23.9
+    against 21.06-27.13), where the plain EKF's is 8.7e4."""
     anees, dof = _ground_shape_anees("TensegGym/PrismRoll-v0", True)
     assert dof == 24
     lo, hi = anees_band(dof, 20)
     assert lo <= np.median(anees) <= hi
-    assert _inside(anees, dof, 20) >= 0.5
-    blocks = anees.reshape(10, 10).mean(axis=1)
-    assert np.all((blocks >= 0.8 * lo) & (blocks <= 1.2 * hi)), blocks
     plain, _ = _ground_shape_anees("TensegGym/PrismRoll-v0", False)
     assert np.median(plain) > 100 * hi
 
 
 @pytest.mark.slow
-def test_contact_anchors_make_the_icosahedron_robot_ekf_consistent():
-    """IcosahedronRoll-v0 (SUPERball, robot's suite, 0.2 mm reset noise, seeds 0-19, 100
-    steps): with the anchors the EKF's shape ANEES is inside its band at >= 80 % of
-    steps (measured 85 %, median 62.5 against 55.29-64.89; its end caps never slip at
-    rest, unlike the light prism's)."""
-    anees, dof = _ground_shape_anees("TensegGym/IcosahedronRoll-v0", True)
-    assert dof == 60
-    assert _inside(anees, dof, 20) >= 0.8
-
-
-@pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 14 open on the ground: on PrismRoll-v0 the anchored EKF is inside its "
-    "band at 58-60 % of steps, not 80 %: the feet creep inward under the noise (stick-slip "
-    "along their loads, 0.5 mm in 100 steps), which the filter's f at the mean never "
-    "predicts; with the truth's stuck flags it is 63 % (README, 'Sensors and consistency', "
-    "benchmarks/shape_consistency.py --feet --oracle-flags)",
+@pytest.mark.parametrize(
+    ("env_id", "dof"), [("TensegGym/IcosahedronRoll-v0", 60), ("TensegGym/PrismRoll-v0", 24)]
 )
-def test_contact_anchors_make_the_prism_robot_ekf_consistent():
-    anees, dof = _ground_shape_anees("TensegGym/PrismRoll-v0", True)
+def test_contact_anchors_make_the_robot_ekf_consistent(env_id, dof):
+    """The issue's criterion on the ground (robot's suite, 0.2 mm reset noise, seeds
+    0-19, 100 steps): with the anchors as states, Q with the ground's springs and the
+    predict's mean over the noise (``noise_samples``), the EKF's shape ANEES is inside
+    its band at >= 80 % of steps. Measured on 2026-12-22: IcosahedronRoll-v0 (SUPERball,
+    end caps that never slip at rest) 94 %, median 60.0 against 55.29-64.89;
+    PrismRoll-v0 (light end caps whose feet creep under the noise) 91 %, median 23.9
+    against 21.06-27.13 (58-60 % with the noise-free predict and the members-only Q)."""
+    anees, found = _ground_shape_anees(env_id, True)
+    assert found == dof
     assert _inside(anees, dof, 20) >= 0.8
 
 

@@ -10,7 +10,7 @@ import tenseg_gym  # noqa: F401 - registers the envs
 from estimators import available_estimators, make_estimator
 from tenseg_gym.physics import kernel
 from tenseg_gym.sensing import Accelerometer, ContactAnchorSystem, shape_map
-from tenseg_gym.sensing.anchors import AnchoredFilter
+from tenseg_gym.sensing.anchors import DEFAULT_NOISE_SAMPLES, AnchoredFilter
 from tests.tensegrity_helpers import load_benchmark_script
 
 
@@ -334,7 +334,8 @@ def test_anchored_filter_is_the_marginal_of_the_filter_it_runs():
     system, x, r, v, contact = _resting(steps=20)
     view_P0 = 1e-8 * np.eye(system.dim_x)
     est = make_estimator("ekf+anchors", system, x0=x, P0=view_P0)
-    plant = ContactAnchorSystem(system)
+    assert est.plant.noise_samples == DEFAULT_NOISE_SAMPLES > 0  # the EKF's default
+    plant = ContactAnchorSystem(system, noise_samples=DEFAULT_NOISE_SAMPLES)
     xa0, Pa0 = plant.initial(x, view_P0)
     ref = EKF(plant, x0=xa0, P0=Pa0)
     d = system.dim_x
@@ -431,3 +432,67 @@ def test_oracle_flags_make_the_filter_run_on_the_truths_flags():
 
     assert mismatches(oracle=False) > 0
     assert mismatches(oracle=True) == 0
+
+
+def test_noise_samples_average_the_step_over_antithetic_noise():
+    """``noise_samples`` = M: f (and f_and_F's value) is the mean over M fixed node-force
+    sequences, M / 2 antithetic pairs about the model's external forces, of the step each
+    would take alone (a one-copy kernel call per sequence here); F stays the noise-free
+    step's; a bad M is refused by name."""
+    system, x, r, v, contact = _resting(steps=20)
+    model = system.model
+    plant, xa = _anchored(system, x, contact)
+    sampled = ContactAnchorSystem(system, noise_samples=8)
+    sampled.contact_flags = plant.contact_flags
+    forces = sampled._noise_forces
+    assert forces.shape == (8, system.substeps, model.n_nodes, model.dim)
+    pairs = np.broadcast_to(2 * model.external_forces, forces[:4].shape)
+    np.testing.assert_allclose(forces[:4] + forces[4:], pairs, atol=1e-12)
+    assert np.std(forces - model.external_forces) > 0.5 * system.process_force_std
+    u = np.full(system.dim_u, 1e-3)
+    steps = []
+    for sequence in forces:
+        rb, vb = r[None].copy(), v[None].copy()
+        state = sampled.contact_state(xa)[None].copy()
+        model.step_batch(
+            rb, vb, u, system.physics_dt, substeps=system.substeps, forces=sequence[None],
+            integrator=system.integrator, contact_state=state,
+        )  # fmt: skip
+        steps.append(np.concatenate([system.state(rb[0], vb[0]), state[0, :, :-2].ravel()]))
+    mean = np.mean(steps, axis=0)
+    np.testing.assert_allclose(sampled.f(xa, u), mean, rtol=1e-13, atol=1e-15)
+    f, F = sampled.f_and_F(xa, u)
+    np.testing.assert_array_equal(f, sampled.f(xa, u))
+    np.testing.assert_array_equal(F, plant.F(xa, u))
+    for bad in (3, -2, True, 2.0):
+        with pytest.raises(ValueError, match="noise_samples must be an even whole number"):
+            ContactAnchorSystem(system, noise_samples=bad)
+
+
+def test_noise_mean_predicts_the_feet_creep_and_nothing_where_nothing_slips():
+    """On a resting PrismRoll-v0 the mean step under the noise moves the feet (the nodes
+    on the ground at rest) closer together than the noise-free step does: their slips go
+    the way the loads push (3 um a step measured); on IcosahedronRoll-v0, whose end caps
+    do not slip at rest, the antithetic pairs cancel the noise's linear part and the
+    mean is the noise-free step to far below the one-step spread (measured 1.8e-4 of it
+    at most; 3.5 on the prism, the creep)."""
+    cases = (("TensegGym/PrismRoll-v0", True), ("TensegGym/IcosahedronRoll-v0", False))
+    for env_id, creeps in cases:
+        system, x, r, v, contact = _resting(env_id=env_id, steps=30)
+        plant, xa = _anchored(system, x, contact)
+        sampled = ContactAnchorSystem(system, noise_samples=DEFAULT_NOISE_SAMPLES)
+        sampled.contact_flags = plant.contact_flags
+        u = np.zeros(system.dim_u)
+        still, mean = plant.f(xa, u), sampled.f(xa, u)
+        model = system.model
+        w = load_benchmark_script("shape_consistency")._feet_weights(
+            system.positions(system.reference_state)[0], model
+        )
+        d = system.dim_x
+        spread = [w @ shape_map(system, state[:d], jacobian=False)[0] for state in (still, mean)]
+        spread_of_noise = np.sqrt(np.diag(sampled.Q))
+        if creeps:
+            assert spread[1] - spread[0] < -1e-6
+        else:
+            assert abs(spread[1] - spread[0]) < 1e-9
+            assert np.max(np.abs(mean - still) / spread_of_noise) < 1e-3

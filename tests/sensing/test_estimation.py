@@ -122,26 +122,10 @@ def test_Q_matches_monte_carlo_of_the_injected_noise(sensor, rng):
     np.testing.assert_allclose(4 * (half.Q - floor), system.Q - floor, rtol=1e-6, atol=1e-15)
 
 
-@pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "Q on the ground is built from the members' linearisation only (TensegritySystem "
-        "docstring): at rest it overstates the one-step spread (measured 2026-12-22: the "
-        "whitened samples' mean square 0.967 on IcosahedronRoll-v0 and 0.611 on "
-        "PrismRoll-v0 against the band 0.99-1.01, on the centre of mass's rows 0.86 and "
-        "0.52), since the ground's springs hold what Q lets wander; a Q that follows the "
-        "contact set would fix it (issue 14)"
-    ),
-)
-@pytest.mark.parametrize("env_id", ["TensegGym/IcosahedronRoll-v0", "TensegGym/PrismRoll-v0"])
-def test_Q_on_the_ground_matches_monte_carlo_at_rest(env_id, rng):
-    """As the test above, for a robot resting on the ground (the envs' own system and
-    reference state, the touching end caps stuck, the physics' contact law)."""
-    import gymnasium as gym
-
-    system = gym.make(env_id).unwrapped.control_view().system
-    model, N = system.model, 4000
+def _monte_carlo_step_at_rest(system, rng, N=4000):
+    """(N, dim_x) states one control step after the resting reference, the envs'
+    contact law and node-force noise, and the noise-free step's state (dim_x,)."""
+    model = system.model
     r0, v0 = system.positions(system.reference_state)
     r = np.broadcast_to(r0, (N, *r0.shape)).copy()
     v = np.broadcast_to(v0, (N, *v0.shape)).copy()
@@ -153,12 +137,58 @@ def test_Q_on_the_ground_matches_monte_carlo_at_rest(env_id, rng):
         r, v, None, system.physics_dt, substeps=system.substeps, forces=forces,
         integrator=system.integrator, contact_state=contact,
     )  # fmt: skip
-    mean = system.f(system.reference_state, np.zeros(system.dim_u))
-    w = np.linalg.solve(np.linalg.cholesky(system.Q), (system.states(r, v) - mean).T).T
+    return system.states(r, v), system.f(system.reference_state, np.zeros(system.dim_u))
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "Q on the ground is built from the members' linearisation only (TensegritySystem "
+        "docstring): at rest it overstates the one-step spread (measured 2026-12-22: the "
+        "whitened samples' mean square 0.967 on IcosahedronRoll-v0 and 0.611 on "
+        "PrismRoll-v0 against the band 0.99-1.01, on the centre of mass's rows 0.86 and "
+        "0.52), since the ground's springs hold what Q lets wander; the anchored filters "
+        "use TensegritySystem.ground_process_noise instead (the test below)"
+    ),
+)
+@pytest.mark.parametrize("env_id", ["TensegGym/IcosahedronRoll-v0", "TensegGym/PrismRoll-v0"])
+def test_Q_on_the_ground_matches_monte_carlo_at_rest(env_id, rng):
+    """As the test above, for a robot resting on the ground (the envs' own system and
+    reference state, the touching end caps stuck, the physics' contact law)."""
+    import gymnasium as gym
+
+    system = gym.make(env_id).unwrapped.control_view().system
+    X, mean = _monte_carlo_step_at_rest(system, rng)
+    N = X.shape[0]
+    w = np.linalg.solve(np.linalg.cholesky(system.Q), (X - mean).T).T
     n = system.dim_x
     S = w.T @ w / N
     assert np.linalg.norm(S - np.eye(n)) < 3.0 * np.sqrt(n * (n + 1) / N)
     assert chi2.ppf(0.001, N * n) < np.sum(w**2) < chi2.ppf(0.999, N * n)
+
+
+@pytest.mark.slow
+def test_ground_process_noise_matches_monte_carlo_at_rest(rng):
+    """``TensegritySystem.ground_process_noise`` (the members and the ground's springs at
+    the resting contact set, what the anchored filters use): on IcosahedronRoll-v0, whose
+    end caps do not slip at rest, the one-step spread whitened by it has the identity's
+    covariance to the test above's Frobenius bound, which the members-only Q misses; on
+    PrismRoll-v0 (feet that slip now and then) it is far closer than Q in mean square."""
+    import gymnasium as gym
+
+    for env_id in ("TensegGym/IcosahedronRoll-v0", "TensegGym/PrismRoll-v0"):
+        system = gym.make(env_id).unwrapped.control_view().system
+        X, mean = _monte_carlo_step_at_rest(system, rng)
+        n, N = system.dim_x, X.shape[0]
+        fit = {}
+        for name, Q in (("members", system.Q), ("ground", system.ground_process_noise())):
+            w = np.linalg.solve(np.linalg.cholesky(Q), (X - mean).T).T
+            fit[name] = (np.linalg.norm(w.T @ w / N - np.eye(n)), np.sum(w**2) / (N * n))
+        bound = 3.0 * np.sqrt(n * (n + 1) / N)
+        if env_id == "TensegGym/IcosahedronRoll-v0":
+            assert fit["ground"][0] < bound < fit["members"][0], fit
+        assert abs(1 - fit["ground"][1]) < 0.1 * abs(1 - fit["members"][1]) + 0.02, fit
 
 
 # --------------------------------------------------- 3. the paper's linear case
