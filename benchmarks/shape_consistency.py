@@ -4,7 +4,8 @@ estimator in a shape env with its default sensor (cable lengths), as a user sees
     python benchmarks/shape_consistency.py --env TensegGym/X-v0 --estimator quotient-ekf
         [--episodes 20] [--steps 250] [--seed0 0] [--diagnose] [--modes]
         [--sensor NAME] [--reset-noise M] [--contact-anchors] [--contact-flags]
-        [--oracle-flags] [--feet] [--noise-samples M] [--members-q | --ground-q]
+        [--oracle-flags] [--feet] [--touching] [--noise-samples M]
+        [--members-q | --ground-q]
 
 ``gym.make(env, estimator=...)``, seeded resets seed0..seed0+episodes-1, zero action; per
 step the shape NEES of ``info["estimate"]`` against ``info["state"]``
@@ -39,6 +40,11 @@ mean of (error / the filter's sigma of g)^2 (a NEES of one dof, 1 when consisten
 sigma^2 = w^T J P J^T w with J the shape map's Jacobian and w the averaging weights): a
 drift of the feet that the filter's f does not predict shows as a growing error and a
 NEES above 1.
+``--touching`` (ground envs) checks the filter's contact mode where it has had 20 steps
+to settle: over steps 21 on, of the nodes the truth has on the ground (penetration > 0),
+the share the estimate puts more than 1 mm above it and the mean distance of the
+estimate's node from the ground plane (|penetration|, mm): a filter whose feet hover
+while the truth's rest has its contact forces, and so its dynamics, wrong there.
 
 ``--diagnose`` (a filter on the slice, ``quotient-ekf``) separates the filter from the
 metric. Every 5th step it draws ``--draws`` states from the filter's own Gaussian on the
@@ -147,6 +153,13 @@ def _feet_weights(r_rest: np.ndarray, model: TensegrityModel) -> np.ndarray:
     return w
 
 
+def touching_heights(model: TensegrityModel, r: np.ndarray, r_hat: np.ndarray) -> np.ndarray:
+    """(t,) m: the height above the ground (minus the penetration, as the physics reads
+    it) that the estimate r_hat (n, dim) gives each node the truth r (n, dim) has on the
+    ground (``--touching``), in node order; (0,) when none touches."""
+    return -model.penetration(r_hat)[model.in_contact(r)]
+
+
 def _summary(values: np.ndarray, running: np.ndarray, dof: int):
     """(ANEES per step (T,) over the filters still running (NaN where none), and the
     fractions of steps inside, above and below the band of that many): values (M, T),
@@ -170,24 +183,41 @@ def _blocks(values: np.ndarray) -> str:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--env", default="TensegGym/X-v0")
-    parser.add_argument("--estimator", default="quotient-ekf")
-    parser.add_argument("--episodes", type=int, default=20)
-    parser.add_argument("--steps", type=int, default=250)
-    parser.add_argument("--seed0", type=int, default=0)
-    parser.add_argument("--diagnose", action="store_true")
-    parser.add_argument("--draws", type=int, default=20)
-    parser.add_argument("--modes", action="store_true")
+    parser = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
+    parser.add_argument("--env", default="TensegGym/X-v0", help="a registered env id")
+    parser.add_argument("--estimator", default="quotient-ekf", help="the env's estimator= name")
+    parser.add_argument("--episodes", type=int, default=20, help="seeded episodes")
+    parser.add_argument("--steps", type=int, default=250, help="steps an episode")
+    parser.add_argument("--seed0", type=int, default=0, help="the first episode's seed")
+    parser.add_argument(
+        "--diagnose", action="store_true", help="the filter's own-Gaussian ANEES (quotient-ekf)"
+    )
+    parser.add_argument("--draws", type=int, default=20, help="draws a --diagnose check")
+    parser.add_argument("--modes", action="store_true", help="print the linear modes only")
     parser.add_argument("--sensor", default=None, help="the env's sensor (default its own)")
     parser.add_argument("--reset-noise", type=float, default=None, help="reset_noise_scale, m")
-    parser.add_argument("--contact-anchors", action="store_true")
-    parser.add_argument("--contact-flags", action="store_true")
-    parser.add_argument("--oracle-flags", action="store_true")
-    parser.add_argument("--feet", action="store_true")
-    parser.add_argument("--noise-samples", type=int, default=None)
-    parser.add_argument("--members-q", action="store_true")
-    parser.add_argument("--ground-q", action="store_true")
+    parser.add_argument(
+        "--contact-anchors", action="store_true", help="the anchored filter (ground envs)"
+    )
+    parser.add_argument(
+        "--contact-flags", action="store_true", help="count the stuck/slip flags' changes"
+    )
+    parser.add_argument(
+        "--oracle-flags", action="store_true", help="the truth's flags in an anchored filter"
+    )
+    parser.add_argument("--feet", action="store_true", help="the feet's spread and its 1-dof NEES")
+    parser.add_argument(
+        "--touching", action="store_true", help="how often the truth's feet hover in the estimate"
+    )
+    parser.add_argument(
+        "--noise-samples", type=int, default=None, help="an anchored filter's noise_samples"
+    )
+    parser.add_argument(
+        "--members-q", action="store_true", help="ground_noise=False (members-only Q)"
+    )
+    parser.add_argument(
+        "--ground-q", action="store_true", help="ground_noise=True (the ground's Q)"
+    )
     args = parser.parse_args()
     if args.modes:
         _print_modes(args.env)
@@ -220,6 +250,7 @@ def main() -> None:
     own = np.full_like(shape, np.nan)
     feet = np.full((3, args.episodes, args.steps), np.nan)  # drift, error, NEES of g
     slack = np.zeros_like(shape, dtype=bool)
+    touching: list[np.ndarray] = []  # the estimate's heights of the truth's touching nodes
     rng = np.random.default_rng(12345)
     dof = 0
     for episode in range(args.episodes):
@@ -271,6 +302,13 @@ def main() -> None:
                 error = w @ s_hat - g_true
                 wJ = w @ J
                 feet[:, episode, k] = g_true - g_rest, error, error**2 / (wJ @ P @ wJ)
+            if args.touching:
+                if model.ground is None:
+                    parser.error("--touching needs a ground env")
+                if k >= 20:
+                    r_true, _ = system.positions(x)
+                    r_hat, _ = system.positions(x_hat)
+                    touching.append(touching_heights(model, r_true, r_hat))
             e = x_hat - x
             world[episode, k] = e @ np.linalg.solve(P, e)
             if args.diagnose:
@@ -311,6 +349,16 @@ def main() -> None:
         print(f"feet: truth's spread - resting, mm:  {_blocks(np.nanmean(drift, axis=0))}")
         print(f"feet: estimate - truth, mm:          {_blocks(np.nanmean(error, axis=0))}")
         print(f"feet: NEES of the spread (dof 1):    {_blocks(np.nanmean(nees, axis=0))}")
+    if args.touching:
+        heights = np.concatenate(touching) if touching else np.zeros(0)
+        if heights.size:
+            print(
+                f"steps 21-{args.steps}: of the truth's {heights.size} touching node-steps the "
+                f"estimate puts {np.mean(heights > 1e-3):.1%} more than 1 mm above the ground; "
+                f"mean |height| {1e3 * np.mean(np.abs(heights)):.2f} mm"
+            )
+        else:
+            print(f"steps 21-{args.steps}: no node of the truth touched the ground")
     if args.diagnose:
         print(f"own-Gaussian ANEES per 10 steps: {_blocks(own.mean(axis=0))}")
         print(f"a cable of the truth slack at {slack.mean():.1%} of episode steps")

@@ -45,10 +45,11 @@ fixed Philox key: f stays a deterministic function; the pairs cancel the noise's
 part exactly, so what the mean adds is the nonlinear part: slips). F stays the exact
 Jacobian of the noise-free step; the flags advance along the noise-free step of the
 mean. Q does not use the samples (their spread, with M of order dim_x, is rank-poor).
-The sequences are fixed in world axes, so for one set of them f commutes with a turn
-about the vertical only in distribution (the noise is isotropic), not exactly: the
-quotient EKF predicts at the canonical heading and is unaffected; the EKF's predicted
-mean depends on its (unobservable) heading at the level of the samples' error.
+The sequences are fixed in the frame of the state's heading (3-D: turned about the
+vertical by the inverse of the state's :func:`~tenseg_gym.sensing.rotation.best_rotation`
+onto the base system's reference; the noise is isotropic, so each turned sequence has
+the same distribution), so f commutes with a turn of the state about the vertical, as the
+physics does: the predicted mean does not depend on the (unobservable) heading.
 
 Cost: dim_x grows by n (dim - 1) (12 on the prism, 24 on the icosahedron); f and F are
 one compiled tangent step (``kernel.step_tangent_n``) plus, with samples, one batched
@@ -140,6 +141,8 @@ class ContactAnchorSystem:
         # no noise, nothing to average: the plain step
         self.noise_samples = int(noise_samples) if system.process_force_std > 0 else 0
         self._noise_forces = self._fixed_noise_forces(self.noise_samples)
+        q_ref, _ = system.positions(system.reference_state)
+        self._reference_positions = q_ref  # (n, dim) m: where the noise's frame is aligned
         #: node-major flat rows of the tangential axes (the anchors' rows in r)
         self._tangential = np.array(
             [i * self.dim + a for i in range(self.n_nodes) for a in range(self.dim - 1)]
@@ -170,6 +173,20 @@ class ContactAnchorSystem:
         mirrored = 2.0 * self.model.external_forces - drawn  # external - the same noise
         return np.ascontiguousarray(np.concatenate([drawn, mirrored]))
 
+    def _heading_noise_forces(self, r: np.ndarray) -> np.ndarray:
+        """(M, substeps, n, dim) N: the fixed noise sequences turned about the vertical
+        into the heading of positions r (n, dim) m (the external forces, vertical, kept):
+        noise n_j becomes R^T n_j with R = best_rotation(r, reference) about z, so that a
+        state turned about the vertical is stepped with its noise turned alike. 2-D: as
+        drawn."""
+        forces = self._noise_forces
+        if self.dim != 3:
+            return forces
+        up = np.array([0.0, 0.0, 1.0])
+        R = best_rotation(r, self._reference_positions, self.model.masses, up)
+        external = self.model.external_forces
+        return external + (forces - external) @ R  # rows: (R^T n)^T = n^T R
+
     def _noise_mean(self, xa: np.ndarray, u: np.ndarray) -> np.ndarray:
         """(dim_x,) the mean over the fixed noise sequences of x_a at the next sample
         from x_a under u (m), with the state's anchors and the held flags."""
@@ -181,8 +198,9 @@ class ContactAnchorSystem:
         vb = np.broadcast_to(v, (M, *v.shape)).copy()
         state = np.broadcast_to(self.contact_state(xa), (M, self.n_nodes, self.dim + 1)).copy()
         model.step_batch(
-            rb, vb, u, base.physics_dt, substeps=base.substeps, forces=self._noise_forces,
-            integrator=base.integrator, contact_state=state,
+            rb, vb, u, base.physics_dt, substeps=base.substeps,
+            forces=self._heading_noise_forces(r), integrator=base.integrator,
+            contact_state=state,
         )  # fmt: skip
         X = np.hstack([base.states(rb, vb), state[:, :, : self.dim - 1].reshape(M, -1)])
         return X.mean(axis=0)

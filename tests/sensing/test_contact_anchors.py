@@ -369,17 +369,23 @@ def test_anchored_filter_is_the_marginal_of_the_filter_it_runs():
     np.testing.assert_array_equal(est.x_post, system.reference_state)
 
 
+def _shape_script_and_resting_prism():
+    """(benchmarks/shape_consistency.py as a module, PrismRoll-v0's system, its model, the
+    resting node positions (n, 3) m)."""
+    script = load_benchmark_script("shape_consistency")
+    env = gym.make("TensegGym/PrismRoll-v0")
+    system = env.unwrapped.control_view().system
+    env.close()
+    r, _ = system.positions(system.reference_state)
+    return script, system, system.model, r
+
+
 def test_feet_spread_weights_average_the_distances_between_resting_feet():
     """``benchmarks/shape_consistency.py --feet``: w . s is the mean distance between
     every two nodes touching the ground at rest (the prism rests on the triangle of
     nodes 0, 1, 2, the lowest ones), and a pose with fewer than two feet is refused by
     name."""
-    script = load_benchmark_script("shape_consistency")
-    env = gym.make("TensegGym/PrismRoll-v0")
-    system = env.unwrapped.control_view().system
-    env.close()
-    model = system.model
-    r, _ = system.positions(system.reference_state)
+    script, system, model, r = _shape_script_and_resting_prism()
     np.testing.assert_array_equal(np.sort(np.argsort(r[:, -1])[:3]), [0, 1, 2])
     w = script._feet_weights(r, model)
     pairs = [(0, 1), (0, 2), (1, 2)]
@@ -392,6 +398,22 @@ def test_feet_spread_weights_average_the_distances_between_resting_feet():
     lifted[:, -1] += 1.0
     with pytest.raises(ValueError, match="two or more nodes on the ground"):
         script._feet_weights(lifted, model)
+
+
+def test_touching_heights_read_the_estimates_height_of_the_truths_feet():
+    """``benchmarks/shape_consistency.py --touching``: for the nodes the truth has on the
+    ground (the resting prism's 0, 1, 2, sunk by their load), the estimate's height above
+    the ground plane: the truth's own (minus its penetration, < 0) when the estimate is
+    the truth, 2 mm more when the estimate is 2 mm higher; nothing when the truth is in
+    the air, whatever the estimate."""
+    script, system, model, r = _shape_script_and_resting_prism()
+    own = script.touching_heights(model, r, r)
+    np.testing.assert_allclose(own, -model.penetration(r)[[0, 1, 2]], rtol=0, atol=0)
+    assert own.shape == (3,) and np.all(own < 0)
+    hovering = r.copy()
+    hovering[:, -1] += 2e-3
+    np.testing.assert_allclose(script.touching_heights(model, r, hovering), own + 2e-3, atol=1e-15)
+    assert script.touching_heights(model, hovering + [0, 0, 1.0], r).shape == (0,)
 
 
 def test_oracle_flags_make_the_filter_run_on_the_truths_flags():
@@ -444,11 +466,18 @@ def test_noise_samples_average_the_step_over_antithetic_noise():
     plant, xa = _anchored(system, x, contact)
     sampled = ContactAnchorSystem(system, noise_samples=8)
     sampled.contact_flags = plant.contact_flags
-    forces = sampled._noise_forces
-    assert forces.shape == (8, system.substeps, model.n_nodes, model.dim)
+    drawn = sampled._noise_forces
+    forces = sampled._heading_noise_forces(r)  # as drawn, turned into the state's heading
     pairs = np.broadcast_to(2 * model.external_forces, forces[:4].shape)
-    np.testing.assert_allclose(forces[:4] + forces[4:], pairs, atol=1e-12)
-    assert np.std(forces - model.external_forces) > 0.5 * system.process_force_std
+    for sequences in (drawn, forces):
+        assert sequences.shape == (8, system.substeps, model.n_nodes, model.dim)
+        np.testing.assert_allclose(sequences[:4] + sequences[4:], pairs, atol=1e-12)
+        assert np.std(sequences - model.external_forces) > 0.5 * system.process_force_std
+    np.testing.assert_allclose(  # a turn about the vertical: the same norms, the same z
+        np.linalg.norm(forces - model.external_forces, axis=-1),
+        np.linalg.norm(drawn - model.external_forces, axis=-1), rtol=1e-12,
+    )  # fmt: skip
+    np.testing.assert_allclose(forces[..., 2], drawn[..., 2], rtol=0, atol=1e-12)
     u = np.full(system.dim_u, 1e-3)
     steps = []
     for sequence in forces:
@@ -467,6 +496,47 @@ def test_noise_samples_average_the_step_over_antithetic_noise():
     for bad in (3, -2, True, 2.0):
         with pytest.raises(ValueError, match="noise_samples must be an even whole number"):
             ContactAnchorSystem(system, noise_samples=bad)
+
+
+def _turned_about_the_vertical(system, xa, angle, com):
+    """x_a (state and anchors) turned by ``angle`` rad about the vertical through the
+    point ``com`` (3,) m: nodes, velocities and anchors alike."""
+    d = system.dim_x
+    r, v = system.positions(xa[:d])
+    c, s = np.cos(angle), np.sin(angle)
+    turn = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    anchors = xa[d:].reshape(-1, 2)
+    anchors = (anchors - com[:2]) @ turn[:2, :2].T + com[:2]
+    turned = system.state((r - com) @ turn.T + com, v @ turn.T)
+    return np.concatenate([turned, anchors.ravel()])
+
+
+def test_noise_mean_turns_with_the_state():
+    """The predict's mean over the noise commutes with a turn about the vertical, as the
+    physics does (the sequences are fixed in the state's heading, not in world axes):
+    f(turned x_a) = turned f(x_a) to rounding, on a resting PrismRoll-v0 whose feet slip
+    under the noise; with the sequences fixed in world axes (as drawn) it is off by far
+    more, so the turn is what makes them equal."""
+    system, x, r, v, contact = _resting(steps=30)
+    plant, xa = _anchored(system, x, contact)
+    sampled = ContactAnchorSystem(system, noise_samples=DEFAULT_NOISE_SAMPLES)
+    sampled.contact_flags = plant.contact_flags
+    u = np.zeros(system.dim_u)
+    scale = np.sqrt(np.diag(sampled.Q))  # one step's spread per entry
+    step = sampled.f(xa, u)
+    as_drawn = sampled._heading_noise_forces
+    com = np.average(r, axis=0, weights=system.model.masses)  # the axis: through x_a's
+    for angle in (0.7, -2.1, np.pi):
+        turned = _turned_about_the_vertical(system, xa, angle, com)
+        expected = _turned_about_the_vertical(system, step, angle, com)
+        error = np.max(np.abs(sampled.f(turned, u) - expected) / scale)
+        assert error < 1e-6
+        sampled._heading_noise_forces = lambda r: sampled._noise_forces  # world axes
+        try:
+            fixed_in_world = np.max(np.abs(sampled.f(turned, u) - expected) / scale)
+        finally:
+            sampled._heading_noise_forces = as_drawn
+        assert fixed_in_world > 1e-3
 
 
 def test_noise_mean_predicts_the_feet_creep_and_nothing_where_nothing_slips():
