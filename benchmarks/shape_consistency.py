@@ -192,7 +192,7 @@ def main() -> None:
     parser.add_argument(
         "--diagnose", action="store_true", help="the filter's own-Gaussian ANEES (quotient-ekf)"
     )
-    parser.add_argument("--draws", type=int, default=20, help="draws a --diagnose check")
+    parser.add_argument("--draws", type=int, default=20, help="draws per --diagnose check")
     parser.add_argument("--modes", action="store_true", help="print the linear modes only")
     parser.add_argument("--sensor", default=None, help="the env's sensor (default its own)")
     parser.add_argument("--reset-noise", type=float, default=None, help="reset_noise_scale, m")
@@ -224,6 +224,8 @@ def main() -> None:
         return
     if args.episodes < 1 or args.steps < 1 or args.draws < 1:
         parser.error("--episodes, --steps and --draws must be >= 1")
+    if args.touching and args.steps <= 20:
+        parser.error("--touching reads steps 21 on: it needs --steps > 20")
     options = {}
     if args.sensor is not None:
         options["sensor"] = args.sensor
@@ -274,6 +276,8 @@ def main() -> None:
         action = np.zeros(env.action_space.shape)
         watch = args.contact_flags and env.unwrapped.contact_state is not None
         flags = env.unwrapped.contact_state[:, -1] if watch else None
+        if args.touching and model.ground is None:
+            parser.error("--touching needs a ground env")
         if args.feet:
             if model.ground is None:
                 parser.error("--feet needs a ground env")
@@ -302,13 +306,10 @@ def main() -> None:
                 error = w @ s_hat - g_true
                 wJ = w @ J
                 feet[:, episode, k] = g_true - g_rest, error, error**2 / (wJ @ P @ wJ)
-            if args.touching:
-                if model.ground is None:
-                    parser.error("--touching needs a ground env")
-                if k >= 20:
-                    r_true, _ = system.positions(x)
-                    r_hat, _ = system.positions(x_hat)
-                    touching.append(touching_heights(model, r_true, r_hat))
+            if args.touching and k >= 20:
+                r_true, _ = system.positions(x)
+                r_hat, _ = system.positions(x_hat)
+                touching.append(touching_heights(model, r_true, r_hat))
             e = x_hat - x
             world[episode, k] = e @ np.linalg.solve(P, e)
             if args.diagnose:

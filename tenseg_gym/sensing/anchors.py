@@ -141,6 +141,10 @@ class ContactAnchorSystem:
         # no noise, nothing to average: the plain step
         self.noise_samples = int(noise_samples) if system.process_force_std > 0 else 0
         self._noise_forces = self._fixed_noise_forces(self.noise_samples)
+        #: the sequences' noise alone (the external forces taken out), what is turned
+        self._noise_part = (
+            None if self._noise_forces is None else self._noise_forces - model.external_forces
+        )
         q_ref, _ = system.positions(system.reference_state)
         self._reference_positions = q_ref  # (n, dim) m: where the noise's frame is aligned
         #: node-major flat rows of the tangential axes (the anchors' rows in r)
@@ -175,17 +179,22 @@ class ContactAnchorSystem:
 
     def _heading_noise_forces(self, r: np.ndarray) -> np.ndarray:
         """(M, substeps, n, dim) N: the fixed noise sequences turned about the vertical
-        into the heading of positions r (n, dim) m (the external forces, vertical, kept):
-        noise n_j becomes R^T n_j with R = best_rotation(r, reference) about z, so that a
-        state turned about the vertical is stepped with its noise turned alike. 2-D: as
-        drawn."""
-        forces = self._noise_forces
+        into the heading of positions r (n, dim) m, the model's external forces added
+        unturned: noise n_j becomes R^T n_j with R = best_rotation(r, reference) about z,
+        so that a state turned about the vertical is stepped with its noise turned alike.
+        f then commutes with such a turn where the physics does (gravity along -z,
+        external forces zero or vertical, as on every ground env). The heading is
+        atan2 of the mass-weighted match with the reference, which jumps where the
+        match vanishes (a pose far from the reference's): f jumps there by the samples'
+        error, which F does not see. Turned by plain products, not a matrix product, so
+        that no BLAS kernel rounds it. 2-D: as drawn."""
         if self.dim != 3:
-            return forces
+            return self._noise_forces
         up = np.array([0.0, 0.0, 1.0])
         R = best_rotation(r, self._reference_positions, self.model.masses, up)
-        external = self.model.external_forces
-        return external + (forces - external) @ R  # rows: (R^T n)^T = n^T R
+        n = self._noise_part  # rows: (R^T n)^T = n^T R = sum_k n_k R[k]
+        turned = n[..., 0:1] * R[0] + n[..., 1:2] * R[1] + n[..., 2:3] * R[2]
+        return self.model.external_forces + turned
 
     def _noise_mean(self, xa: np.ndarray, u: np.ndarray) -> np.ndarray:
         """(dim_x,) the mean over the fixed noise sequences of x_a at the next sample

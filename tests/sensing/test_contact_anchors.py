@@ -468,16 +468,27 @@ def test_noise_samples_average_the_step_over_antithetic_noise():
     sampled.contact_flags = plant.contact_flags
     drawn = sampled._noise_forces
     forces = sampled._heading_noise_forces(r)  # as drawn, turned into the state's heading
+    com = np.average(r, axis=0, weights=model.masses)
+    turned_pose = _turned_about_the_vertical(system, xa, 1.0, com)
+    turned = sampled._heading_noise_forces(system.positions(turned_pose[: system.dim_x])[0])
     pairs = np.broadcast_to(2 * model.external_forces, forces[:4].shape)
-    for sequences in (drawn, forces):
+    for sequences in (drawn, forces, turned):
         assert sequences.shape == (8, system.substeps, model.n_nodes, model.dim)
         np.testing.assert_allclose(sequences[:4] + sequences[4:], pairs, atol=1e-12)
         assert np.std(sequences - model.external_forces) > 0.5 * system.process_force_std
-    np.testing.assert_allclose(  # a turn about the vertical: the same norms, the same z
-        np.linalg.norm(forces - model.external_forces, axis=-1),
-        np.linalg.norm(drawn - model.external_forces, axis=-1), rtol=1e-12,
-    )  # fmt: skip
-    np.testing.assert_allclose(forces[..., 2], drawn[..., 2], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(  # a turn about the vertical: the same norms, the same z
+            np.linalg.norm(sequences - model.external_forces, axis=-1),
+            np.linalg.norm(drawn - model.external_forces, axis=-1), rtol=1e-12,
+        )  # fmt: skip
+        np.testing.assert_allclose(sequences[..., 2], drawn[..., 2], rtol=0, atol=1e-12)
+    noise, noise_turned = forces - model.external_forces, turned - model.external_forces
+    c, s = np.cos(1.0), np.sin(1.0)  # the pose turned by +1 rad: its noise turned alike
+    np.testing.assert_allclose(
+        noise_turned[..., 0], c * noise[..., 0] - s * noise[..., 1], atol=1e-9
+    )
+    np.testing.assert_allclose(
+        noise_turned[..., 1], s * noise[..., 0] + c * noise[..., 1], atol=1e-9
+    )
     u = np.full(system.dim_u, 1e-3)
     steps = []
     for sequence in forces:
@@ -514,18 +525,21 @@ def _turned_about_the_vertical(system, xa, angle, com):
 def test_noise_mean_turns_with_the_state():
     """The predict's mean over the noise commutes with a turn about the vertical, as the
     physics does (the sequences are fixed in the state's heading, not in world axes):
-    f(turned x_a) = turned f(x_a) to rounding, on a resting PrismRoll-v0 whose feet slip
-    under the noise; with the sequences fixed in world axes (as drawn) it is off by far
-    more, so the turn is what makes them equal."""
+    f(turned x_a) = turned f(x_a) to rounding, on a resting PrismRoll-v0 (turned 1 rad
+    away from the reference's heading first) whose feet slip under the noise; with the
+    sequences fixed in world axes (as drawn) it is off by far more, so the turn is what
+    makes them equal (measured: 1.5e-10 of the one-step spread at most, against 2.0-4.1
+    in world axes)."""
     system, x, r, v, contact = _resting(steps=30)
     plant, xa = _anchored(system, x, contact)
     sampled = ContactAnchorSystem(system, noise_samples=DEFAULT_NOISE_SAMPLES)
     sampled.contact_flags = plant.contact_flags
     u = np.zeros(system.dim_u)
     scale = np.sqrt(np.diag(sampled.Q))  # one step's spread per entry
+    com = np.average(r, axis=0, weights=system.model.masses)  # the axis: through x_a's
+    xa = _turned_about_the_vertical(system, xa, 1.0, com)  # start away from the reference
     step = sampled.f(xa, u)
     as_drawn = sampled._heading_noise_forces
-    com = np.average(r, axis=0, weights=system.model.masses)  # the axis: through x_a's
     for angle in (0.7, -2.1, np.pi):
         turned = _turned_about_the_vertical(system, xa, angle, com)
         expected = _turned_about_the_vertical(system, step, angle, com)
