@@ -28,8 +28,11 @@ check reports the smallest cable stretch to show that no cable goes slack in it.
 
 MuJoCo is timed two ways: ``mujoco.mj_step`` in a Python loop (one Python call per step)
 and ``mujoco.rollout`` (the stepping loop in C, single thread, in chunks); the faster is
-used for the ratio. Every timing is the best of 3 runs of >= 0.5 s (after a warm-up, so
-numba's JIT/cache load is not timed); ``simulate`` records only the first and last state.
+used for the ratio. Section 1 is timed in 5 interleaved rounds (tenseg, then each MuJoCo
+joint and way, each from the same state; each round's ratio against that round's fastest
+MuJoCo configuration; the median ratio and its range reported); section 3's timings are
+the best of 3 runs; every run lasts >= 0.5 s after a warm-up (numba's JIT and cache load
+are not timed); ``simulate`` records only the first and last state.
 
 4. The contact scene: SUPERball (``superball``: 12 nodes of 1.75 kg, 31 mm spheres, 24
    cables) under gravity on a ``Ground`` plane, resting (the ``find_equilibrium``
@@ -175,6 +178,8 @@ def rollout_runner(mj_model: Any, data: Any, roller: Any) -> Callable[[int], Non
 # ---------------------------------------------------------------- contact scene
 CONTACT_STRUCTURE = "superball"
 CONTACT_ROUNDS = 5
+#: interleaved rounds of the free structures' speed section (section 1)
+SPEED_ROUNDS = 5
 CONTACT_CHECK_TIME = 2.0  # s
 ROLL_SPEED = 1.0  # m/s of the centre of mass in the rolling scene
 
@@ -351,37 +356,68 @@ def correctness(structure: tg.Structure, joints: list[str]) -> dict[str, Any]:
 
 
 def speed(
-    structure: tg.Structure, joints: list[str], min_seconds: float, repeats: int
+    structure: tg.Structure, joints: list[str], min_seconds: float, rounds: int
 ) -> dict[str, Any]:
-    """Steps/s of simulate and of each MuJoCo configuration on ``structure``."""
+    """Steps/s of simulate and of each MuJoCo configuration on ``structure``, timed in
+    ``rounds`` interleaved rounds (tenseg, then every MuJoCo joint and way of stepping,
+    each from the same perturbed state; then the next round): each round's ratio is
+    tenseg over that round's fastest MuJoCo configuration, so load that comes and goes
+    hits both sides of a ratio; the median ratio and its spread are reported, and each
+    configuration's best round."""
     model = tg.TensegrityModel(structure, pairs="members", damping="axial")
     r0 = perturbed_state(structure)
+    tenseg_run = tenseg_runner(model, r0)
+    configs: list[tuple[str, str, Callable[[], Callable[[int], None]]]] = []
+    rollers = []
+    if mujoco is not None:
+        for joint in joints:
+            mj_model = mujoco_model(structure, joint)
+            data = mujoco.MjData(mj_model)
+            roller = mj_rollout.Rollout(nthread=0)
+            rollers.append(roller)
+
+            def fresh_step(mj_model=mj_model, data=data):
+                mujoco_set_state(mj_model, data, structure, r0)
+                return mj_step_runner(mj_model, data)
+
+            def fresh_rollout(mj_model=mj_model, data=data, roller=roller):
+                mujoco_set_state(mj_model, data, structure, r0)
+                return rollout_runner(mj_model, data, roller)
+
+            configs += [(joint, "mj_step", fresh_step), (joint, "rollout", fresh_rollout)]
+    tenseg_rates: list[float] = []
+    rates: dict[tuple[str, str], list[float]] = {(j, m): [] for j, m, _ in configs}
+    try:
+        for _ in range(rounds):
+            tenseg_rates.append(best_rate(tenseg_run, min_seconds, 1, **STEPS))
+            for joint, method, fresh in configs:
+                rates[joint, method].append(best_rate(fresh(), min_seconds, 1, **STEPS))
+    finally:
+        for roller in rollers:
+            roller.close()
     result: dict[str, Any] = {
         "nodes": structure.n_nodes,
         "members": structure.n_members,
-        "tenseg": best_rate(tenseg_runner(model, r0), min_seconds, repeats, **STEPS),
+        "rounds": rounds,
+        "tenseg": max(tenseg_rates),
+        "tenseg_steps_per_s": tenseg_rates,
         "mujoco": {},
     }
-    if mujoco is None:
+    if not configs:
         return result
-    for joint in joints:
-        mj_model = mujoco_model(structure, joint)
-        data = mujoco.MjData(mj_model)
-        mujoco_set_state(mj_model, data, structure, r0)
-        run = mj_step_runner(mj_model, data)
-        entry = {"mj_step": best_rate(run, min_seconds, repeats, **STEPS)}
-        mujoco_set_state(mj_model, data, structure, r0)
-        with mj_rollout.Rollout(nthread=0) as roller:
-            run = rollout_runner(mj_model, data, roller)
-            entry["rollout"] = best_rate(run, min_seconds, repeats, **STEPS)
-        result["mujoco"][joint] = entry
-    best_joint, best_method = max(
-        ((j, k) for j in result["mujoco"] for k in result["mujoco"][j]),
-        key=lambda jk: result["mujoco"][jk[0]][jk[1]],
-    )
-    best = result["mujoco"][best_joint][best_method]
+    for (joint, method), values in rates.items():
+        entry = result["mujoco"].setdefault(joint, {})
+        entry[method] = max(values)
+        entry[f"{method}_steps_per_s"] = values
+    best_joint, best_method = max(rates, key=lambda key: max(rates[key]))
+    best = max(rates[best_joint, best_method])
     result["mujoco_best"] = {"joint": best_joint, "method": best_method, "steps_per_s": best}
-    result["ratio"] = result["tenseg"] / best
+    mujoco_per_round = np.max(np.array(list(rates.values())), axis=0)
+    ratios = np.array(tenseg_rates) / mujoco_per_round
+    result["ratios"] = ratios.tolist()
+    result["ratio"] = float(np.median(ratios))
+    result["ratio_min"] = float(ratios.min())
+    result["ratio_max"] = float(ratios.max())
     result["meets_target"] = bool(result["ratio"] >= TARGET_RATIO)
     return result
 
@@ -421,11 +457,16 @@ def scaling(ks: list[int], min_seconds: float, repeats: int) -> dict[str, Any]:
 
 # -------------------------------------------------------------------------- report
 def print_speed(results: dict[str, dict[str, Any]], joints: list[str]) -> None:
-    print(f"\nSteps per second, RK4, dt = {DT:g} s (best of runs >= the minimum time)")
+    rounds = next(iter(results.values()))["rounds"] if results else 0
+    print(
+        f"\nSteps per second, RK4, dt = {DT:g} s ({rounds} interleaved rounds of runs >= the "
+        "minimum time; rates: the best round; ratio: the median of the rounds' ratios, with "
+        "their range)"
+    )
     columns = [f"mj {joint}/{method}" for joint in joints for method in ("mj_step", "rollout")]
     header = f"{'structure':<12} {'nodes':>5} {'members':>7} {'tenseg':>10}"
     header += "".join(f" {c:>16}" for c in columns)
-    header += f" {'best MuJoCo':>12} {'ratio':>7}  >=10x"
+    header += f" {'best MuJoCo':>12} {'ratio (min-max)':>20}  >=10x"
     print(header)
     print("-" * len(header))
     for name, res in results.items():
@@ -437,7 +478,8 @@ def print_speed(results: dict[str, dict[str, Any]], joints: list[str]) -> None:
         if "ratio" in res:
             best = res["mujoco_best"]["steps_per_s"]
             verdict = "yes" if res["meets_target"] else "NO"
-            line += f" {best:>12.0f} {res['ratio']:>6.2f}x  {verdict}"
+            spread = f"{res['ratio']:.2f}x ({res['ratio_min']:.2f}-{res['ratio_max']:.2f})"
+            line += f" {best:>12.0f} {spread:>20}  {verdict}"
         print(line)
 
 
@@ -496,7 +538,12 @@ def main(argv: list[str] | None = None) -> int:
         help="MuJoCo node joints in 3-D (default both; the faster is used for the ratio)",
     )
     parser.add_argument("--min-time", type=float, help="seconds per timing run (default 0.5)")
-    parser.add_argument("--repeats", type=int, help="timing runs, best taken (default 3)")
+    parser.add_argument(
+        "--repeats",
+        type=int,
+        help="interleaved rounds of the speed section (default 5) and timing runs of the "
+        "scaling section, best taken (default 3)",
+    )
     parser.add_argument(
         "--contact-only", action="store_true", help="only the contact scene (section 4)"
     )
@@ -511,6 +558,7 @@ def main(argv: list[str] | None = None) -> int:
 
     min_seconds = args.min_time or (0.05 if args.quick else 0.5)
     repeats = args.repeats or (1 if args.quick else 3)
+    speed_rounds = args.repeats or (1 if args.quick else SPEED_ROUNDS)
     if args.all_k:
         ks = list(range(1, args.kmax + 1))
     else:
@@ -541,6 +589,7 @@ def main(argv: list[str] | None = None) -> int:
         "damping": "axial",
         "min_seconds": min_seconds,
         "repeats": repeats,
+        "speed_rounds": speed_rounds,
         "mujoco_version": mujoco.__version__ if mujoco else None,
         "speed": {},
         "correctness": {},
@@ -558,7 +607,7 @@ def main(argv: list[str] | None = None) -> int:
         structure = tg.load_structure(name)
         joints = [] if mujoco is None else (joints_3d if structure.dim == 3 else ["slide"])
         joints_of[name] = joints
-        report["speed"][name] = speed(structure, joints, min_seconds, repeats)
+        report["speed"][name] = speed(structure, joints, min_seconds, speed_rounds)
         if mujoco is not None:
             report["correctness"][name] = correctness(structure, joints)
     all_joints = ["slide"] + (["free"] if "free" in joints_3d and mujoco else [])
