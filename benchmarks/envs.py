@@ -191,7 +191,7 @@ def _spread(values: list[float], fmt: str) -> str:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--case", action="append", default=None, help="ID[+estimator]")
     parser.add_argument("--num-envs", type=int, default=256)
     parser.add_argument("--rounds", type=int, default=5)

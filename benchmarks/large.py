@@ -112,7 +112,7 @@ def _ints(text: str) -> list[int]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--ks", type=_ints, default=[100, 300, 1000], help="tower sizes K")
     parser.add_argument("--maps", type=_ints, default=[], help="sizes K to time the maps at")
     parser.add_argument("--baseline", type=Path, help="another checkout, run side by side")

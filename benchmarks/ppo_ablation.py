@@ -57,7 +57,7 @@ def _lqg(episodes: int) -> dict:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seeds", type=int, default=2)
     parser.add_argument("--steps", type=int, default=60_000)
     parser.add_argument("--episodes", type=int, default=20)

@@ -183,7 +183,7 @@ def _blocks(values: np.ndarray) -> str:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--env", default="TensegGym/X-v0", help="a registered env id")
     parser.add_argument("--estimator", default="quotient-ekf", help="the env's estimator= name")
     parser.add_argument("--episodes", type=int, default=20, help="seeded episodes")
