@@ -269,7 +269,7 @@ class TensegritySystem:
         self._r_from_tangent = np.ascontiguousarray(self._seed_tangent[:size])
         self._v_from_tangent = np.ascontiguousarray(self._seed_tangent[size:])
         self._H_const: np.ndarray | None = None  # H of a sensor with a constant Jacobian
-        self._blind: tuple[np.ndarray, bool] | None = None  # unseen rigid motions (canonical)
+        self._blind: tuple[np.ndarray, list[int]] | None = None  # quotient's motions
         self._pair_maps: np.ndarray | None = None  # (P, dim, n_z), built on first use
         self._uses_control = bool(getattr(self.sensor, "uses_control", False))
         self._uses_contact_state = bool(getattr(self.sensor, "uses_contact_state", False))
@@ -426,10 +426,16 @@ class TensegritySystem:
         out = np.hstack([moved, spun])
         return out / np.linalg.norm(out, axis=0)
 
-    def _blind_motions(self) -> tuple[np.ndarray, bool]:
-        """(B (3, b) in 3-D / (1, b) in 2-D: the rotation axes the sensor cannot see, as
-        an orthonormal basis in axis space; whether it cannot see translations either),
-        found once from H at the reference state."""
+    def _blind_motions(self) -> tuple[np.ndarray, list[int]]:
+        """(B (3, b) in 3-D / (1, b) in 2-D: the rotation axes the quotient removes, as
+        an orthonormal basis in axis space; the translation axes it removes (indices into
+        the centre of mass, each unseen alone)), found once from H at the reference
+        state: the rigid motions the sensor cannot see that are also symmetries of the
+        dynamics. A free structure's dynamics is unchanged by every rigid motion; on a
+        level ground only by a turn about the vertical and a horizontal translation (the
+        tilt and the height change the contact forces), so there the unseen motions are
+        cut down to those: with cable lengths, the heading and the horizontal centre of
+        mass."""
         if getattr(self, "_blind", None) is None:
             x = self.reference_state
             D, _, names = self.rigid_motion_directions(x)
@@ -441,8 +447,20 @@ class TensegritySystem:
             s = np.concatenate([s, np.zeros(len(rot) - s.size)])
             axes = Vt[s <= tol].T
             moves = [k for k, name in enumerate(names) if name.startswith("translation")]
-            blind_moves = bool(moves) and np.linalg.norm(H @ D[:, moves]) <= tol
-            self._blind = (axes, blind_moves)
+            move_axes = [  # the axes along which the sensor cannot see a translation
+                axis for axis, k in enumerate(moves) if np.linalg.norm(H @ D[:, k]) <= tol
+            ]
+            if self.model.ground is not None:
+                up = self.model.dim - 1  # the ground's normal axis (z in 3-D, y in 2-D)
+                move_axes = [axis for axis in move_axes if axis != up]
+                if self.model.dim == 2:
+                    axes = axes[:, :0]  # the one rotation tilts the structure
+                else:  # the heading, if the sensor cannot see it
+                    vertical = np.zeros(3)
+                    vertical[up] = 1.0
+                    seen = np.linalg.norm(vertical - axes @ (axes.T @ vertical)) > 1e-6
+                    axes = np.zeros((3, 0)) if seen else vertical[:, None]
+            self._blind = (axes, move_axes)
         return self._blind
 
     # ------------------------------------------------------------- the shape
@@ -481,7 +499,10 @@ class TensegritySystem:
         configuration (``reference_state``) -- about every axis when the sensor sees no
         rotation (lengths), about the one unseen axis when it sees the others (heading,
         with a tilt sensor) -- and, when x holds a centre of mass the
-        sensor cannot see, moved to the reference's. N: the tangents at x_c of the
+        sensor cannot see, moved to the reference's. On a level ground only the motions
+        that leave its dynamics unchanged are removed: the turn about the vertical and
+        the horizontal translation (the height is kept; :meth:`_blind_motions`). N: the
+        tangents at x_c of the
         unseen rotations (x units per radian) and translations (per m). A: the
         first-order orbit coordinates, A N = I, zero on the slice's tangent: for the
         rotations, J^-1 [sum_i m_i (e x q_i) . dr_i for each unseen axis e], with q the
@@ -490,10 +511,10 @@ class TensegritySystem:
         when the sensor sees every rigid motion.
         """
         x = self._check_x(x)
-        axes, blind_moves = self._blind_motions()
+        axes, move_axes = self._blind_motions()
         model = self.model
         dim, masses = model.dim, model.masses
-        if axes.shape[1] == 0 and not blind_moves:
+        if axes.shape[1] == 0 and not move_axes:
             return x.copy(), np.zeros((self.dim_x, 0)), np.zeros((0, self.dim_x))
         r, v = self.positions(x)
         q_full, _ = self.positions(self.reference_state)
@@ -506,8 +527,9 @@ class TensegritySystem:
                 raise ValueError("canonical: the sensor cannot see two rotation axes of three")
             R = best_rotation(p, q, masses, None if full else axes[:, 0])
             p, v = p @ R.T, v @ R.T
-        if blind_moves:
-            com = np.average(q_full, axis=0, weights=masses)
+        if move_axes:
+            com = com.copy()
+            com[move_axes] = np.average(q_full, axis=0, weights=masses)[move_axes]
         x_c = self.states((p + com)[None], v[None])[0]
         tangents, readouts = [], []
         mass = np.repeat(masses, dim)
@@ -523,8 +545,8 @@ class TensegritySystem:
             rows = np.stack(readouts)
             rows = np.linalg.solve(rows @ np.stack(tangents, axis=1), rows)
             readouts = list(rows)
-        if blind_moves:
-            for axis in range(dim):
+        if move_axes:
+            for axis in move_axes:
                 shift = np.zeros_like(p)
                 shift[:, axis] = 1.0
                 tangents.append(self.states(shift[None], np.zeros_like(v)[None])[0])

@@ -103,6 +103,62 @@ def test_no_spurious_information_along_the_rotation(structure):
     assert shrink["ekf"] < -1e-3
 
 
+def _rigidly_moved(
+    system, x: np.ndarray, R: np.ndarray, shift: np.ndarray, pivot: np.ndarray
+) -> np.ndarray:
+    """x (dim_x,) with its nodes turned by R (3, 3) about the point ``pivot`` (3,) m and
+    moved by ``shift`` (3,) m, velocities turned alike."""
+    r, v = system.positions(x)
+    return system.states(((r - pivot) @ R.T + pivot + shift)[None], (v @ R.T)[None])[0]
+
+
+def _turn(axis: int, angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    b, d = (axis + 1) % 3, (axis + 2) % 3
+    R = np.eye(3)
+    R[b, b], R[b, d], R[d, b], R[d, d] = c, -s, s, c
+    return R
+
+
+def test_ground_quotient_removes_only_the_motions_the_ground_allows():
+    """On the ground the quotient filters remove the unseen rigid motions that leave the
+    dynamics unchanged, not every unseen one: with cable lengths (PrismRoll-v0's default)
+    the heading and the horizontal centre of mass, not the tilt or the height, which
+    change the contact forces (f commutes with the first, not with the second). Before,
+    canonical turned every rotation away, tilting the robot into the ground, and
+    quotient-ekf-2 failed in every one of 10 seeded episodes of 100 steps there (its
+    covariance checks); it runs now."""
+    env = gym.make("TensegGym/PrismRoll-v0")
+    system = env.unwrapped.control_view().system
+    _, info = env.reset(seed=4)
+    x = info["state"]
+    x_c, N, A = system.canonical(x)
+    assert N.shape == (system.dim_x, 3)  # heading, translation x, translation y
+    np.testing.assert_allclose(A @ N, np.eye(3), atol=1e-9)
+    u = np.zeros(system.dim_u)
+    r, _ = system.positions(x)
+    pivot = np.average(r, axis=0, weights=system.model.masses)
+    heading, shift = _turn(2, 0.7), np.array([0.3, -0.2, 0.0])
+    moved = _rigidly_moved(system, x, heading, shift, pivot)
+    np.testing.assert_allclose(system.canonical(moved)[0], x_c, atol=1e-9)
+    # the dynamics commutes with that motion ...
+    f_x = system.f(x, u)
+    gap = system.f(moved, u) - _rigidly_moved(system, f_x, heading, shift, pivot)
+    step = np.abs(f_x - x).max()
+    assert np.abs(gap).max() <= 1e-9 * step
+    # ... not with a tilt or a lift, which the quotient keeps
+    for R, shift in ((_turn(0, 0.05), np.zeros(3)), (np.eye(3), np.array([0.0, 0.0, 0.01]))):
+        other = _rigidly_moved(system, x, R, shift, pivot)
+        gap = system.f(other, u) - _rigidly_moved(system, f_x, R, shift, pivot)
+        assert np.abs(gap).max() > 1e-2 * step
+        assert np.abs(system.canonical(other)[0] - x_c).max() > 1e-3
+    env = gym.make("TensegGym/PrismRoll-v0", estimator="quotient-ekf-2")
+    env.reset(seed=4)  # this seed's filter failed at step 16 before
+    for _ in range(25):
+        _, _, terminated, _, info = env.step(np.zeros(env.action_space.shape))
+        assert not terminated and np.isfinite(info["estimate"]).all()
+
+
 def _roll_shape_anees(env_id: str, estimator: str, episodes: int, steps: int):
     """As :func:`_shape_anees` on a locomotion env with the robot's suite (imu+contact);
     an episode whose filter fails (a ValueError from its covariance checks) counts as
