@@ -4,7 +4,7 @@ estimator in a shape env with its default sensor (cable lengths), as a user sees
     python benchmarks/shape_consistency.py --env TensegGym/X-v0 --estimator quotient-ekf
         [--episodes 20] [--steps 250] [--seed0 0] [--diagnose] [--modes]
         [--sensor NAME] [--reset-noise M] [--contact-anchors] [--contact-flags]
-        [--oracle-flags] [--feet] [--touching] [--noise-samples M]
+        [--oracle-flags] [--feet] [--touching] [--residuals] [--noise-samples M]
         [--members-q | --ground-q]
 
 ``gym.make(env, estimator=...)``, seeded resets seed0..seed0+episodes-1, zero action; per
@@ -45,6 +45,13 @@ to settle: over steps 21 on, of the nodes the truth has on the ground (penetrati
 the share the estimate puts more than 1 mm above it and the mean distance of the
 estimate's node from the ground plane (|penetration|, mm): a filter whose feet hover
 while the truth's rest has its contact forces, and so its dynamics, wrong there.
+``--residuals`` checks the update against its own linearisation: after each step, the
+largest whitened residual of the readings the filter used at its posterior mean,
+max_i |y_i - h_i(x+)| / sqrt(R_ii) (h of the filter's own system: the anchored one for
+an anchored filter); the median over the episodes, averaged per block of 10 steps.
+Where h is linear over the update's move these are of the order of the innovations'
+(a few); far above that, the update has moved the mean to where h is not what its
+linearisation said (a contact switch crossed, a cable gone slack).
 
 ``--diagnose`` (a filter on the slice, ``quotient-ekf``) separates the filter from the
 metric. Every 5th step it draws ``--draws`` states from the filter's own Gaussian on the
@@ -160,6 +167,22 @@ def touching_heights(model: TensegrityModel, r: np.ndarray, r_hat: np.ndarray) -
     return -model.penetration(r_hat)[model.in_contact(r)]
 
 
+def posterior_residual(env: gym.Env, observation: np.ndarray, info: dict) -> float:
+    """max_i |y_i - h_i(x+)| / sqrt(R_ii) over the readings the env's filter used in its
+    last update (``--residuals``), h and R its own system's, x+ its posterior mean (an
+    anchored filter's: with the anchors); NaN when it used none."""
+    wrapper = _wrapper_of(env)
+    estimator = wrapper.estimator
+    plant = getattr(estimator, "plant", wrapper.system)
+    inner = getattr(estimator, "inner", estimator)
+    y = wrapper._reading(observation, info)
+    used = np.isfinite(y)
+    if not used.any():
+        return float("nan")
+    error = (y - plant.h(inner.x_post))[used] / np.sqrt(np.diag(plant.R)[used])
+    return float(np.abs(error).max())
+
+
 def _summary(values: np.ndarray, running: np.ndarray, dof: int):
     """(ANEES per step (T,) over the filters still running (NaN where none), and the
     fractions of steps inside, above and below the band of that many): values (M, T),
@@ -210,6 +233,9 @@ def main() -> None:
         "--touching", action="store_true", help="how often the truth's feet hover in the estimate"
     )
     parser.add_argument(
+        "--residuals", action="store_true", help="the readings' whitened residuals at x+"
+    )
+    parser.add_argument(
         "--noise-samples", type=int, default=None, help="an anchored filter's noise_samples"
     )
     parser.add_argument(
@@ -253,6 +279,7 @@ def main() -> None:
     feet = np.full((3, args.episodes, args.steps), np.nan)  # drift, error, NEES of g
     slack = np.zeros_like(shape, dtype=bool)
     touching: list[np.ndarray] = []  # the estimate's heights of the truth's touching nodes
+    residuals = np.full_like(shape, np.nan)  # the largest whitened residual at x+
     rng = np.random.default_rng(12345)
     dof = 0
     for episode in range(args.episodes):
@@ -286,7 +313,7 @@ def main() -> None:
             g_rest = w @ shape_map(system, system.reference_state, jacobian=False)[0]
         for k in range(args.steps):
             try:
-                _, _, _, _, info = env.step(action)
+                observation, _, _, _, info = env.step(action)
             except ValueError as exc:
                 failed += 1
                 print(f"episode {episode}: the filter failed at step {k + 1}: {exc}")
@@ -310,6 +337,8 @@ def main() -> None:
                 r_true, _ = system.positions(x)
                 r_hat, _ = system.positions(x_hat)
                 touching.append(touching_heights(model, r_true, r_hat))
+            if args.residuals:
+                residuals[episode, k] = posterior_residual(env, observation, info)
             e = x_hat - x
             world[episode, k] = e @ np.linalg.solve(P, e)
             if args.diagnose:
@@ -360,6 +389,10 @@ def main() -> None:
             )
         else:
             print(f"steps 21-{args.steps}: no node of the truth touched the ground")
+    if args.residuals:
+        with np.errstate(all="ignore"):
+            median = np.nanmedian(residuals, axis=0)
+        print(f"largest whitened residual at x+, median per 10 steps: {_blocks(median)}")
     if args.diagnose:
         print(f"own-Gaussian ANEES per 10 steps: {_blocks(own.mean(axis=0))}")
         print(f"a cable of the truth slack at {slack.mean():.1%} of episode steps")

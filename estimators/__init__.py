@@ -1,4 +1,5 @@
-"""Generic state estimation: Luenberger observer, steady-state Kalman, EKF, UKF, and the
+"""Generic state estimation: Luenberger observer, steady-state Kalman, EKF (and the
+iterated EKF, ``EKF(iterations=k)``), UKF, and the
 posterior Cramér-Rao bound (``pcrb``) that no estimator can beat.
 
 The package knows no tensegrity: it works on any :class:`LinearSystem` or
@@ -13,7 +14,7 @@ every process with one :class:`NumbaCacheWarning`, a damaged cache entry is reco
 from ._numba_cache import NumbaCacheWarning
 from .base import Estimator
 from .design import design_matrix, discrete_observer_gain, observer_gain
-from .ekf import EKF
+from .ekf import EKF, IEKF_ITERATIONS
 from .kalman import SteadyStateKalman, filter_gain_from_prior
 from .luenberger import Luenberger
 from .metrics import (
@@ -54,6 +55,7 @@ from .ukf import UKF
 
 __all__ = [
     "EKF",
+    "IEKF_ITERATIONS",
     "INVARIANT_RTOL",
     "UKF",
     "BatchedDynamics",

@@ -380,14 +380,15 @@ def batch_filter(
     factory: Callable[[], Estimator], num: int, x0: Array, P0: Array | None
 ) -> BatchFilter:
     """The :class:`BatchFilter` for ``num`` copies of ``factory()``'s estimator: the
-    registered kind for its exact type, :class:`BatchEKF` for an EKF whose system has the
-    fused batch protocols, else :class:`EstimatorArray`."""
+    registered kind for its exact type, :class:`BatchEKF` for an EKF (not iterated) whose
+    system has the fused batch protocols, else :class:`EstimatorArray`."""
     probe = factory()
     kind = type(probe)
     if kind in _BATCHES:
         return _BATCHES[kind](factory, num, x0, P0)
     if (
         kind is EKF
+        and probe.iterations == 1  # the batch runs the one-step update only
         and isinstance(probe.system, FusedBatchDynamics)
         and isinstance(probe.system, FusedBatchMeasurement)
     ):

@@ -17,6 +17,10 @@ may offer ``f_and_F(x, u) -> (f, F)`` and ``h_and_H(x) -> (h, H)``, each evaluat
 model once; the EKF then uses them (the results must equal f, F, h, H). With NaN
 dropouts the update uses only the finite rows: h(x)[rows], H(x)[rows], R[rows, rows].
 
+``iterations=k > 1`` makes it the iterated EKF (``estimators.iterated``): the update
+searches the posterior mode with up to k damped Gauss-Newton steps, relinearising h at each,
+and linearises the Joseph update at the mode found; for a linear h it equals the EKF.
+
 Robustness (``estimators.base``): readings beyond ``measurement_bound`` are dropped and
 counted; P is checked positive definite once a step, inside the compiled update (or after a
 predict that no update followed; round-off defects repaired and counted in ``repairs``,
@@ -34,9 +38,13 @@ from numpy.typing import ArrayLike
 from ._checks import Array, all_finite, as_covariance, as_matrix, as_vector
 from ._kalman_kernels import covariance_predict, joseph_update, lost_noise_row, positive_definite
 from .base import Estimator
+from .iterated import posterior_mode
 from .systems import FusedDynamics, FusedMeasurement, NonlinearSystem
 
-__all__ = ["EKF"]
+__all__ = ["EKF", "IEKF_ITERATIONS"]
+
+#: the Gauss-Newton steps of the iterated EKF registered as ``"iekf"``
+IEKF_ITERATIONS = 10
 
 
 def _check_system(system: object) -> NonlinearSystem:
@@ -96,6 +104,14 @@ class EKF(Estimator):
     measurement_bound : scalar or (dim_y,) largest plausible |y_i| (units of y); readings
         beyond it are rejected as dropouts (``estimators.base``). Default: the system's
         ``measurement_bound`` attribute if it has one, else no bound.
+    iterations : the Gauss-Newton steps of an update. 1 (default): the EKF, one full step
+        linearised at the prior. k > 1: the iterated EKF (``estimators.iterated``): up to
+        k steps on the MAP cost, each halved until the cost decreases, then x is the last
+        iterate and P's Joseph update is linearised there (``y_res`` and ``S`` are that
+        linearised update's: y - h(x_m) - H(x_m) (x^- - x_m) and H(x_m) P H(x_m)^T + R at
+        the mode x_m); ``last_steps`` is how many steps the last update took. Registered
+        as ``"iekf"`` (:data:`IEKF_ITERATIONS` steps). Cost: one h and H a step and a
+        line search trial, in Python.
 
     ``kf`` is the underlying filterpy object (its x is a column (dim_x, 1)).
     """
@@ -108,8 +124,19 @@ class EKF(Estimator):
         x0: ArrayLike | None = None,
         P0: ArrayLike | None = None,
         measurement_bound: ArrayLike | None = None,
+        iterations: int = 1,
     ) -> None:
         self.system = _check_system(system)
+        if (
+            isinstance(iterations, bool)
+            or not isinstance(iterations, int | np.integer)
+            or iterations < 1
+        ):
+            raise ValueError(f"iterations must be a whole number >= 1, got {iterations!r}")
+        self.iterations = int(iterations)
+        if self.iterations > 1 and type(self) is EKF:
+            self.name = "iekf"
+        self.last_steps = 0
         super().__init__(system.dim_x, system.dim_u, system.dim_y, measurement_bound, system)
         self.Q = as_covariance(system.Q, self.dim_x, "system.Q")
         self.R = as_covariance(system.R, self.dim_y, "system.R")
@@ -171,11 +198,9 @@ class EKF(Estimator):
         P, F = self._last_predict
         return P @ F.T
 
-    def _update(self, y: Array, rows: Array) -> None:
-        sys_, n, k = self.system, self.dim_x, rows.size
-        kf = self.kf
-        x = kf.x[:, 0]
-        full = k == self.dim_y
+    def _measure(self, x: Array, rows: Array) -> tuple[Array, Array]:
+        """(h(x)[rows], H(x)[rows]) at the estimate x (dim_x,), checked."""
+        sys_, n = self.system, self.dim_x
         if self._fused_h:
             hx, H = sys_.h_and_H(x)
             _check_fused(hx, H, (self.dim_y,), (self.dim_y, n), "system.h_and_H(x)", x)
@@ -185,11 +210,28 @@ class EKF(Estimator):
                 H = as_matrix(sys_.H(x), self.dim_y, n, "system.H(x)")
             except ValueError as exc:
                 raise ValueError(f"{exc}{_at(x)}") from None
-        if full:
-            R = self.R
+        if rows.size == self.dim_y:
+            return hx, H
+        return hx[rows], H[rows]
+
+    def _update(self, y: Array, rows: Array) -> None:
+        kf = self.kf
+        x = kf.x[:, 0]
+        R = self.R if rows.size == self.dim_y else self.R[np.ix_(rows, rows)]
+        if self.iterations == 1:
+            hx, H = self._measure(x, rows)
+            res = y - hx
+            self.last_steps = 1
         else:
-            hx, H, R = hx[rows], H[rows], self.R[np.ix_(rows, rows)]
-        res = y - hx
+            try:
+                mode, hx, H, self.last_steps = posterior_mode(
+                    x, kf.P, y, R, lambda point: self._measure(point, rows), self.iterations
+                )
+            except np.linalg.LinAlgError:
+                raise ValueError(
+                    f"{self.name}: the iterated update needs P and R positive definite"
+                ) from None
+            res = y - hx - H @ (x - mode)  # the reading's residual linearised at the mode
         try:
             x_post, P_post, S, SI, K, lost, healthy = joseph_update(x, kf.P, res, H, R)
         except np.linalg.LinAlgError:
@@ -206,6 +248,8 @@ class EKF(Estimator):
                 )
             P_post = self._healthy(P_post, "after the update", symmetric=True)  # repair or raise
         self._checked_since_predict = True
+        if self.iterations > 1:
+            x_post = mode  # the last iterate (the Joseph form's mean is one step beyond)
         kf.x = x_post.reshape(-1, 1)
         kf.P = P_post
         kf.y, kf.S, kf.SI, kf.K = res.reshape(-1, 1), S, SI, K

@@ -21,6 +21,9 @@ Built-ins and what they need:
 ``"ekf"`` -> :class:`~estimators.ekf.EKF`
     A NonlinearSystem, or a LinearSystem (continuous needs ``dt``) viewed through
     :func:`~estimators.systems.as_nonlinear`.
+``"iekf"`` -> :class:`~estimators.ekf.EKF` with ``iterations`` (default
+    :data:`~estimators.ekf.IEKF_ITERATIONS`): the iterated EKF (``estimators.iterated``).
+    ``"ekf"`` takes ``iterations`` too (default 1).
 ``"quotient-ekf"`` -> :class:`~estimators.quotient_ekf.QuotientEKF`
     A NonlinearSystem that also implements
     :class:`~estimators.quotient_ekf.Symmetry` (``canonical(x)``).
@@ -45,7 +48,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .base import Estimator
-from .ekf import EKF
+from .ekf import EKF, IEKF_ITERATIONS
 from .kalman import SteadyStateKalman
 from .luenberger import Luenberger
 from .quotient_ekf import QuotientEKF
@@ -183,6 +186,26 @@ def _extended_kalman_factory(cls: type) -> Factory:
     return make
 
 
+def _iterated_factory(default_iterations: int) -> Factory:
+    """The factory of :class:`EKF` with ``iterations`` (default ``default_iterations``)."""
+
+    def make(
+        system: Any,
+        *,
+        dt: float | None = None,
+        x0: ArrayLike | None = None,
+        P0: ArrayLike | None = None,
+        measurement_bound: ArrayLike | None = None,
+        iterations: int = default_iterations,
+    ) -> Estimator:
+        bound = _bound(system, measurement_bound)
+        return EKF(
+            _nonlinear(system, dt), x0=x0, P0=P0, measurement_bound=bound, iterations=iterations
+        )
+
+    return make
+
+
 def _make_ukf(
     system: Any,
     *,
@@ -202,7 +225,8 @@ def _make_ukf(
 
 register_estimator("luenberger", _make_luenberger)
 register_estimator("kalman", _make_kalman)
-register_estimator("ekf", _extended_kalman_factory(EKF))
+register_estimator("ekf", _iterated_factory(1))
+register_estimator("iekf", _iterated_factory(IEKF_ITERATIONS))
 register_estimator("quotient-ekf", _extended_kalman_factory(QuotientEKF))
 register_estimator("quotient-ekf-2", _extended_kalman_factory(SecondOrderQuotientEKF))
 register_estimator("ukf", _make_ukf)

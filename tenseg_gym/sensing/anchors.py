@@ -485,7 +485,7 @@ class ContactAnchorSystem:
 
 
 #: the filters that run on a ContactAnchorSystem; each is registered as "<name>+anchors"
-ANCHORED_BASES = ("ekf", "ukf", "quotient-ekf")
+ANCHORED_BASES = ("ekf", "iekf", "ukf", "quotient-ekf")
 
 
 class AnchoredFilter(Estimator):
@@ -498,9 +498,10 @@ class AnchoredFilter(Estimator):
     rejected by this filter (counted in ``rejected``); covariance repairs are the inner
     filter's (``inner.repairs``); x and P are read-only views of the inner filter's.
 
-    Registered as ``"ekf+anchors"``, ``"ukf+anchors"`` and ``"quotient-ekf+anchors"``
-    (``estimators.make_estimator``, ``tenseg_gym.sensing.build_estimator``, ``gym.make(...,
-    estimator=...)``, ``tenseg bench --estimators``).
+    Registered as ``"ekf+anchors"``, ``"iekf+anchors"``, ``"ukf+anchors"`` and
+    ``"quotient-ekf+anchors"`` (``estimators.make_estimator``,
+    ``tenseg_gym.sensing.build_estimator``, ``gym.make(..., estimator=...)``, ``tenseg bench
+    --estimators``).
 
     Args:
         base: the filter on the augmented state, one of :data:`ANCHORED_BASES`.

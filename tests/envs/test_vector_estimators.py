@@ -155,3 +155,11 @@ def test_vector_env_refuses_bad_estimator_options():
         gym.make_vec("TensegGym/X-v0", 2, estimator="ekf", frame="sky", **kwargs)
     with pytest.raises(TypeError, match="num_envs"):
         gym.make_vec("TensegGym/X-v0", 2.5, **kwargs)
+
+
+def test_iterated_ekf_runs_each_copys_own_filter_equal_to_single_envs():
+    """The batch runs the EKF's one-step update only: an iterated EKF ("iekf") runs as
+    one filter per copy, still equal to the single envs bit for bit."""
+    resets, base = _compare_runs("TensegGym/X-v0", 2, 12, 7, estimator="iekf")
+    assert resets >= 2
+    assert type(base.estimation.filters) is EstimatorArray
