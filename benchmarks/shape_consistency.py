@@ -169,16 +169,17 @@ def touching_heights(model: TensegrityModel, r: np.ndarray, r_hat: np.ndarray) -
 
 def posterior_residual(env: gym.Env, observation: np.ndarray, info: dict) -> float:
     """max_i |y_i - h_i(x+)| / sqrt(R_ii) over the readings the env's filter used in its
-    last update (``--residuals``), h and R its own system's, x+ its posterior mean (an
-    anchored filter's: with the anchors); NaN when it used none."""
+    last update (``est.rows``: finite and within its ``measurement_bound``;
+    ``--residuals``), h and R its own system's, x+ its posterior mean (an anchored
+    filter's: with the anchors); NaN when it used none."""
     wrapper = _wrapper_of(env)
     estimator = wrapper.estimator
     plant = getattr(estimator, "plant", wrapper.system)
     inner = getattr(estimator, "inner", estimator)
-    y = wrapper._reading(observation, info)
-    used = np.isfinite(y)
-    if not used.any():
+    if estimator.rows is None:  # no update ran (every reading dropped)
         return float("nan")
+    used = estimator.rows  # the readings it used: finite and within measurement_bound
+    y = wrapper._reading(observation, info)
     error = (y - plant.h(inner.x_post))[used] / np.sqrt(np.diag(plant.R)[used])
     return float(np.abs(error).max())
 

@@ -109,7 +109,8 @@ class EKF(Estimator):
         k steps on the MAP cost, each halved until the cost decreases, then x is the last
         iterate and P's Joseph update is linearised there (``y_res`` and ``S`` are that
         linearised update's: y - h(x_m) - H(x_m) (x^- - x_m) and H(x_m) P H(x_m)^T + R at
-        the mode x_m); ``last_steps`` is how many steps the last update took. Registered
+        the mode x_m); ``last_steps`` is how many steps the last update took (0 after a
+        reset, and when it stopped at the prior mean). Registered
         as ``"iekf"`` (:data:`IEKF_ITERATIONS` steps). Cost: one h and H a step and a
         line search trial, in Python.
 
@@ -173,6 +174,7 @@ class EKF(Estimator):
         self.kf.x_prior, self.kf.P_prior = self.kf.x.copy(), self.kf.P.copy()
         self._checked_since_predict = False
         self._last_predict: tuple[Array, Array] | None = None
+        self.last_steps = 0
 
     def _predict(self, u: Array) -> None:
         x_old = self.x  # a view: f and F must not change their input
@@ -199,7 +201,8 @@ class EKF(Estimator):
         return P @ F.T
 
     def _measure(self, x: Array, rows: Array) -> tuple[Array, Array]:
-        """(h(x)[rows], H(x)[rows]) at the estimate x (dim_x,), checked."""
+        """(h(x)[rows], H(x)[rows]) at x (dim_x,): the estimate, or a trial point of the
+        iterated update's search; checked (shapes, finite values: ValueError)."""
         sys_, n = self.system, self.dim_x
         if self._fused_h:
             hx, H = sys_.h_and_H(x)
@@ -223,14 +226,13 @@ class EKF(Estimator):
             res = y - hx
             self.last_steps = 1
         else:
-            try:
-                mode, hx, H, self.last_steps = posterior_mode(
-                    x, kf.P, y, R, lambda point: self._measure(point, rows), self.iterations
-                )
-            except np.linalg.LinAlgError:
-                raise ValueError(
-                    f"{self.name}: the iterated update needs P and R positive definite"
-                ) from None
+            # the search needs P's Cholesky factor: repaired (and counted) first where
+            # only round-off made it indefinite, as the Joseph kernel's check would
+            kf.P = self._healthy(kf.P, "before the update", symmetric=True)
+            mode, hx, H, costs = posterior_mode(
+                x, kf.P, y, R, lambda point: self._measure(point, rows), self.iterations
+            )
+            self.last_steps = len(costs) - 1
             res = y - hx - H @ (x - mode)  # the reading's residual linearised at the mode
         try:
             x_post, P_post, S, SI, K, lost, healthy = joseph_update(x, kf.P, res, H, R)

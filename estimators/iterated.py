@@ -50,7 +50,9 @@ def map_cost(
     return float(d @ d + e @ e)
 
 
-def gauss_newton_point(x0: Array, P: Array, y: Array, R: Array, xi: Array, hx: Array, H: Array):
+def gauss_newton_point(
+    x0: Array, P: Array, y: Array, R: Array, xi: Array, hx: Array, H: Array
+) -> Array:
     """x_gn(x_i) (n,) of the module docstring: the minimiser of J with h linearised at
     x_i (n,), where h(x_i) = ``hx`` (k,) and H(x_i) = ``H`` (k, n); x0 (n,), P (n, n) the
     prior, y (k,) the reading, R (k, k) its noise."""
@@ -60,41 +62,61 @@ def gauss_newton_point(x0: Array, P: Array, y: Array, R: Array, xi: Array, hx: A
     return x0 + PHt @ scipy.linalg.cho_solve(scipy.linalg.cho_factor(S), residual)
 
 
+def _trial(measure: Measure, x: Array) -> tuple[Array, Array] | None:
+    """measure(x) at a line-search trial x, or None where h or H is not finite there (or
+    the measurement refuses x with a ValueError): such a trial only shortens the step."""
+    try:
+        with np.errstate(over="ignore", invalid="ignore"):  # an overflow only rejects x
+            hx, H = measure(x)
+    except ValueError:
+        return None
+    if not (np.isfinite(hx).all() and np.isfinite(H).all()):
+        return None
+    return hx, H
+
+
 def posterior_mode(
     x0: Array, P: Array, y: Array, R: Array, measure: Measure, steps: int
-) -> tuple[Array, Array, Array, int]:
-    """(x (n,), h(x) (k,), H(x) (k, n), steps taken): at most ``steps`` damped
-    Gauss-Newton steps on J from the prior mean x0 (n,) (module docstring), P (n, n) and
-    R (k, k) positive definite, y (k,) the reading, ``measure(x) -> (h(x), H(x))``.
+) -> tuple[Array, Array, Array, list[float]]:
+    """(x (n,), h(x) (k,), H(x) (k, n), costs): at most ``steps`` damped Gauss-Newton
+    steps on J from the prior mean x0 (n,) (module docstring), P (n, n) and R (k, k)
+    positive definite, y (k,) the reading, ``measure(x) -> (h(x), H(x))``; ``costs`` the
+    J of every iterate, x0's first (so len(costs) - 1 steps were taken; strictly
+    decreasing).
 
-    Each step is halved up to :data:`MAX_HALVINGS` times until J decreases; the search
-    ends after ``steps`` steps, where the Gauss-Newton step (or the step taken) is shorter
-    than :data:`STEP_TOLERANCE` prior standard deviations, or where no halving decreases J
-    (a minimum along that line). A
-    P or R whose Cholesky factor does not exist raises ``numpy.linalg.LinAlgError``."""
+    Each step is halved up to :data:`MAX_HALVINGS` times until J decreases (a trial
+    where h or H is not finite, or which ``measure`` refuses with a ValueError, counts as
+    no decrease); the search ends after ``steps`` steps, where the Gauss-Newton step (or
+    the step taken) is shorter than :data:`STEP_TOLERANCE` prior standard deviations, or
+    where no halving decreases J (a minimum along that line). ``measure`` at x0 is not
+    guarded: its errors are the caller's. A P or R whose Cholesky factor does not exist
+    raises ``numpy.linalg.LinAlgError``."""
     prior_factor = np.linalg.cholesky(P)
     noise_factor = np.linalg.cholesky(R)
     xi = x0
     hx, H = measure(xi)
-    cost = map_cost(xi, x0, prior_factor, y, hx, noise_factor)
-    taken = 0
+    costs = [map_cost(xi, x0, prior_factor, y, hx, noise_factor)]
     for _ in range(steps):
         direction = gauss_newton_point(x0, P, y, R, xi, hx, H) - xi
-        length = scipy.linalg.solve_triangular(prior_factor, direction, lower=True)
-        if float(np.linalg.norm(length)) < STEP_TOLERANCE:
+        length = float(
+            np.linalg.norm(scipy.linalg.solve_triangular(prior_factor, direction, lower=True))
+        )
+        if not np.isfinite(length) or length < STEP_TOLERANCE:
             break  # at the mode (to the tolerance): no step to take
         alpha = 1.0
         for _ in range(MAX_HALVINGS + 1):
             trial = xi + alpha * direction
-            trial_hx, trial_H = measure(trial)
-            trial_cost = map_cost(trial, x0, prior_factor, y, trial_hx, noise_factor)
-            if trial_cost < cost:
-                break
+            measured = _trial(measure, trial)
+            if measured is not None:
+                with np.errstate(over="ignore", invalid="ignore"):  # inf: no decrease
+                    trial_cost = map_cost(trial, x0, prior_factor, y, measured[0], noise_factor)
+                if trial_cost < costs[-1]:
+                    break
             alpha *= 0.5
         else:
             break  # J does not decrease along the step: xi is a minimum on that line
-        taken += 1
-        xi, hx, H, cost = trial, trial_hx, trial_H, trial_cost
-        if alpha * float(np.linalg.norm(length)) < STEP_TOLERANCE:
+        xi, (hx, H) = trial, measured
+        costs.append(trial_cost)
+        if alpha * length < STEP_TOLERANCE:
             break
-    return xi, hx, H, taken
+    return xi, hx, H, costs

@@ -510,11 +510,13 @@ class AnchoredFilter(Estimator):
         P0: (dim_x, dim_x) its covariance (required); the anchors start at the nodes.
         noise_samples: the predict's mean over that many fixed noise sequences
             (:class:`ContactAnchorSystem`); default :data:`DEFAULT_NOISE_SAMPLES` for the
-            EKF and the quotient EKF, 0 (the noise-free step) for the UKF.
+            EKF, the iterated EKF and the quotient EKF, 0 (the noise-free step) for the
+            UKF.
         ground_noise: Q with the ground's springs (:class:`ContactAnchorSystem`); default
-            True for the EKF and the quotient EKF, False for the UKF (on PrismRoll-v0 the
-            UKF with anchors is overconfident either way, and more so with it: shape
-            ANEES median 59.9 without, 420 with, 464 with the samples too; README).
+            True for the EKF, the iterated EKF and the quotient EKF, False for the UKF (on
+            PrismRoll-v0 the UKF with anchors is overconfident either way, and more so
+            with it: shape ANEES median 59.9 without, 420 with, 464 with the samples too;
+            README).
         **options: for ``estimators.make_estimator(base, ...)``.
     """
 

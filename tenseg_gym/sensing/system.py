@@ -435,7 +435,8 @@ class TensegritySystem:
         level ground only by a turn about the vertical and a horizontal translation (the
         tilt and the height change the contact forces), so there the unseen motions are
         cut down to those: with cable lengths, the heading and the horizontal centre of
-        mass."""
+        mass. The turn only where gravity and the external node forces are vertical (as
+        on every ground env); a horizontal load fixes the heading."""
         if getattr(self, "_blind", None) is None:
             x = self.reference_state
             D, _, names = self.rigid_motion_directions(x)
@@ -455,11 +456,15 @@ class TensegritySystem:
                 move_axes = [axis for axis in move_axes if axis != up]
                 if self.model.dim == 2:
                     axes = axes[:, :0]  # the one rotation tilts the structure
-                else:  # the heading, if the sensor cannot see it
+                else:  # the heading, if the sensor cannot see it and the loads allow
                     vertical = np.zeros(3)
                     vertical[up] = 1.0
                     seen = np.linalg.norm(vertical - axes @ (axes.T @ vertical)) > 1e-6
-                    axes = np.zeros((3, 0)) if seen else vertical[:, None]
+                    level = not (
+                        np.any(self.model.gravity[:up])
+                        or np.any(self.model.external_forces[:, :up])
+                    )  # a turn about the vertical leaves gravity and the loads as they were
+                    axes = vertical[:, None] if level and not seen else np.zeros((3, 0))
             self._blind = (axes, move_axes)
         return self._blind
 

@@ -7,7 +7,7 @@ import pytest
 import scipy.optimize
 
 from estimators import EKF, IEKF_ITERATIONS, CallableSystem, as_nonlinear, make_estimator
-from estimators.iterated import map_cost
+from estimators.iterated import map_cost, posterior_mode
 from tests.estimators.est_helpers import spring_chain
 
 
@@ -44,7 +44,10 @@ def test_iterated_ekf_equals_the_ekf_on_a_linear_system():
             est.predict(u)
         np.testing.assert_allclose(iterated.x, plain.x, rtol=1e-10, atol=1e-12)
         np.testing.assert_allclose(iterated.P, plain.P, rtol=1e-10, atol=1e-14)
-    assert iterated.last_steps <= 2  # one Gauss-Newton step reaches the mode
+        if iterated.y_res is not None:  # the innovation and its covariance too
+            np.testing.assert_allclose(iterated.y_res, plain.y_res, rtol=1e-9, atol=1e-13)
+            np.testing.assert_allclose(iterated.S, plain.S, rtol=1e-12)
+            assert iterated.last_steps == 1  # one Gauss-Newton step reaches the mode
 
 
 def test_iterated_update_lands_on_the_posterior_mode():
@@ -64,6 +67,11 @@ def test_iterated_update_lands_on_the_posterior_mode():
     )
     np.testing.assert_allclose(iekf.x, best.x, atol=1e-6)
     assert iekf.last_steps > 1
+    # its innovation is the reading's, linearised at the mode x_m
+    H_m = system.H(iekf.x)
+    np.testing.assert_allclose(
+        iekf.y_res, y - system.h(iekf.x) - H_m @ (x0 - iekf.x), rtol=1e-12, atol=1e-12
+    )
     cost_prior = _cost(x0, x0, P0, y, system)
     cost_ekf = _cost(ekf.x, x0, P0, y, system)
     cost_iekf = _cost(iekf.x, x0, P0, y, system)
@@ -73,6 +81,41 @@ def test_iterated_update_lands_on_the_posterior_mode():
     expected = P0 - P0 @ H.T @ np.linalg.solve(H @ P0 @ H.T + system.R, H @ P0)
     np.testing.assert_allclose(iekf.P, expected, rtol=1e-9, atol=1e-12)
     assert np.abs(ekf.P - expected).max() > 1e-3
+
+
+def test_the_search_lowers_the_cost_at_every_step_past_an_overflowing_step():
+    """A reading so far out that the full Gauss-Newton step from the prior lands where h
+    overflows (the EKF's mean: x_0 ~ 995, exp(995) = inf): the line search halves it
+    until the cost falls, every iterate's cost is below the last, and the search ends at
+    scipy's minimiser of the cost."""
+    system = _curved_system()
+    x0, P0, y = np.zeros(2), np.eye(2), np.array([2000.0])
+    ekf = EKF(system, x0=x0, P0=P0)
+    ekf.update(y)
+    assert ekf.x[0] > 700  # exp overflows there
+    mode, _, _, costs = posterior_mode(
+        x0, P0, y, system.R, lambda x: (system.h(x), system.H(x)), IEKF_ITERATIONS
+    )
+    assert len(costs) > 2 and np.all(np.diff(costs) < 0)
+    best = scipy.optimize.minimize(
+        lambda x: _cost(x, x0, P0, y, system), mode, method="BFGS", options={"gtol": 1e-10}
+    )
+    np.testing.assert_allclose(mode, best.x, atol=1e-6)
+    iekf = make_estimator("iekf", system, x0=x0, P0=P0)
+    iekf.update(y)  # the filter takes the same search
+    np.testing.assert_array_equal(iekf.x, mode)
+    assert iekf.last_steps == len(costs) - 1
+
+
+def test_a_round_off_indefinite_prior_is_repaired_as_the_ekf_repairs_it():
+    system = _curved_system()
+    P0 = np.diag([1.0, -1e-12])  # indefinite by round-off only
+    ekf, iekf = EKF(system, P0=np.eye(2)), EKF(system, P0=np.eye(2), iterations=5)
+    for est in (ekf, iekf):
+        est.P = P0
+        est.update(np.array([1.5]))
+        assert est.repairs == 1
+        assert np.linalg.eigvalsh(est.P)[0] > 0
 
 
 @pytest.mark.parametrize("bad", [0, -1, 1.5, True, "3"])

@@ -159,6 +159,23 @@ def test_ground_quotient_removes_only_the_motions_the_ground_allows():
         assert not terminated and np.isfinite(info["estimate"]).all()
 
 
+@pytest.mark.parametrize(
+    ("options", "removed"),
+    [
+        ({"sensor": "imu"}, 3),  # the accelerometers see the tilt: heading, x, y
+        ({"sensor": "imu+contact"}, 3),  # the contact heights see the height too
+        ({"sensor": "node-position"}, 0),  # they see every rigid motion
+    ],
+)
+def test_ground_quotient_keeps_what_the_sensor_sees(options, removed):
+    env = gym.make("TensegGym/PrismRoll-v0", **options)
+    system = env.unwrapped.control_view().system
+    _, info = env.reset(seed=1)
+    _, N, A = system.canonical(info["state"])
+    assert N.shape == (system.dim_x, removed)
+    np.testing.assert_allclose(A @ N, np.eye(removed), atol=1e-9)
+
+
 def _roll_shape_anees(env_id: str, estimator: str, episodes: int, steps: int):
     """As :func:`_shape_anees` on a locomotion env with the robot's suite (imu+contact);
     an episode whose filter fails (a ValueError from its covariance checks) counts as
