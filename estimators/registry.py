@@ -167,10 +167,12 @@ def _nonlinear(system: Any, dt: float | None) -> NonlinearSystem:
     return as_nonlinear(system, dt) if isinstance(system, LinearSystem) else system
 
 
-def _extended_kalman_factory(cls: type) -> Factory:
+def _extended_kalman_factory(cls: type, iterations: int | None = None) -> Factory:
     """The factory of an EKF-family filter ``cls(system, x0=, P0=, measurement_bound=)``
     (EKF, QuotientEKF, SecondOrderQuotientEKF): a LinearSystem is wrapped with
-    :func:`as_nonlinear` (``dt``), the bound defaults to the system's."""
+    :func:`as_nonlinear` (``dt``), the bound defaults to the system's. With
+    ``iterations`` (the EKF's), the factory takes ``iterations=`` too, that by default."""
+    default_iterations = iterations
 
     def make(
         system: Any,
@@ -179,29 +181,18 @@ def _extended_kalman_factory(cls: type) -> Factory:
         x0: ArrayLike | None = None,
         P0: ArrayLike | None = None,
         measurement_bound: ArrayLike | None = None,
+        iterations: int | None = None,
     ) -> Estimator:
         bound = _bound(system, measurement_bound)
-        return cls(_nonlinear(system, dt), x0=x0, P0=P0, measurement_bound=bound)
-
-    return make
-
-
-def _iterated_factory(default_iterations: int) -> Factory:
-    """The factory of :class:`EKF` with ``iterations`` (default ``default_iterations``)."""
-
-    def make(
-        system: Any,
-        *,
-        dt: float | None = None,
-        x0: ArrayLike | None = None,
-        P0: ArrayLike | None = None,
-        measurement_bound: ArrayLike | None = None,
-        iterations: int = default_iterations,
-    ) -> Estimator:
-        bound = _bound(system, measurement_bound)
-        return EKF(
-            _nonlinear(system, dt), x0=x0, P0=P0, measurement_bound=bound, iterations=iterations
-        )
+        extra = {}
+        if default_iterations is not None:
+            extra["iterations"] = default_iterations if iterations is None else iterations
+        elif iterations is not None:
+            raise ValueError(
+                f"{cls.name} takes no iterations (the iterated update is the EKF's: 'ekf' "
+                "or 'iekf')"
+            )
+        return cls(_nonlinear(system, dt), x0=x0, P0=P0, measurement_bound=bound, **extra)
 
     return make
 
@@ -225,8 +216,8 @@ def _make_ukf(
 
 register_estimator("luenberger", _make_luenberger)
 register_estimator("kalman", _make_kalman)
-register_estimator("ekf", _iterated_factory(1))
-register_estimator("iekf", _iterated_factory(IEKF_ITERATIONS))
+register_estimator("ekf", _extended_kalman_factory(EKF, iterations=1))
+register_estimator("iekf", _extended_kalman_factory(EKF, iterations=IEKF_ITERATIONS))
 register_estimator("quotient-ekf", _extended_kalman_factory(QuotientEKF))
 register_estimator("quotient-ekf-2", _extended_kalman_factory(SecondOrderQuotientEKF))
 register_estimator("ukf", _make_ukf)

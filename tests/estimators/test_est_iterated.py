@@ -122,3 +122,10 @@ def test_a_round_off_indefinite_prior_is_repaired_as_the_ekf_repairs_it():
 def test_iterations_must_be_a_whole_number(bad):
     with pytest.raises(ValueError, match="iterations must be a whole number"):
         EKF(_curved_system(), x0=np.ones(2), iterations=bad)
+
+
+def test_only_the_ekf_takes_iterations():
+    system = _curved_system()
+    assert make_estimator("ekf", system, iterations=3).iterations == 3
+    with pytest.raises(ValueError, match="quotient-ekf takes no iterations"):
+        make_estimator("quotient-ekf", system, iterations=3)
