@@ -37,6 +37,7 @@ from numpy.typing import ArrayLike
 
 from ._checks import Array, all_finite, as_covariance, as_matrix, as_vector
 from ._kalman_kernels import covariance_predict, joseph_update, lost_noise_row, positive_definite
+from ._linalg import is_positive_definite
 from .base import Estimator
 from .iterated import posterior_mode
 from .systems import FusedDynamics, FusedMeasurement, NonlinearSystem
@@ -111,8 +112,9 @@ class EKF(Estimator):
         linearised update's: y - h(x_m) - H(x_m) (x^- - x_m) and H(x_m) P H(x_m)^T + R at
         the mode x_m); ``last_steps`` is how many steps the last update took (0 after a
         reset, and when it stopped at the prior mean). Registered
-        as ``"iekf"`` (:data:`IEKF_ITERATIONS` steps). Cost: one h and H a step and a
-        line search trial, in Python.
+        as ``"iekf"`` (:data:`IEKF_ITERATIONS` steps). Needs R positive definite (the
+        search weighs the readings by R^-1). Cost: one h and H a step and a line search
+        trial, in Python.
 
     ``kf`` is the underlying filterpy object (its x is a column (dim_x, 1)).
     """
@@ -141,6 +143,11 @@ class EKF(Estimator):
         super().__init__(system.dim_x, system.dim_u, system.dim_y, measurement_bound, system)
         self.Q = as_covariance(system.Q, self.dim_x, "system.Q")
         self.R = as_covariance(system.R, self.dim_y, "system.R")
+        if self.iterations > 1 and self.dim_y and not is_positive_definite(self.R):
+            raise ValueError(
+                "system.R must be positive definite for the iterated EKF (its search weighs "
+                "the readings by R^-1)"
+            )
         # imported here, not at the top: filterpy loads scipy.stats (~0.4 s), which the
         # package and the tenseg CLI should not pay before a filter is built
         from filterpy.kalman import ExtendedKalmanFilter

@@ -2,6 +2,8 @@
 on a curved h its update lands on the posterior mode (checked against scipy's minimiser
 of the MAP cost), where the EKF's single step can even raise the cost above the prior's."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import scipy.optimize
@@ -129,3 +131,10 @@ def test_only_the_ekf_takes_iterations():
     assert make_estimator("ekf", system, iterations=3).iterations == 3
     with pytest.raises(ValueError, match="quotient-ekf takes no iterations"):
         make_estimator("quotient-ekf", system, iterations=3)
+
+
+def test_the_iterated_ekf_needs_a_positive_definite_r():
+    system = dataclasses.replace(_curved_system(), R=np.zeros((1, 1)))  # a noise-free reading
+    EKF(system, x0=np.ones(2))
+    with pytest.raises(ValueError, match="system.R must be positive definite"):
+        EKF(system, x0=np.ones(2), iterations=2)
