@@ -167,3 +167,24 @@ def test_env_sensor_offsets_refuses_what_it_cannot_run():
             "TensegGym/X-v0", 2, vectorization_mode="vector_entry_point", sensor=suite,
             estimator="ekf", estimator_options={"sensor_offsets": True},
         )  # fmt: skip
+
+
+def test_iterated_ekf_carries_the_offsets_too():
+    """``sensor_offsets`` runs every filter of ANCHORED_BASES, the iterated EKF among them:
+    it searches its update's mode on the augmented state (biases included)."""
+    suite, _, view, rows = _x_with_biased_gyro()
+    env = gym.make(
+        "TensegGym/X-v0", sensor=suite, estimator="iekf",
+        estimator_options={"sensor_offsets": True},
+    )  # fmt: skip
+    wrapper = env
+    while not hasattr(wrapper, "offsets"):
+        wrapper = wrapper.env
+    est = wrapper.estimator
+    assert est.iterations > 1 and est.dim_x == view.system.dim_x + rows.size
+    env.reset(seed=2)
+    for _ in range(20):
+        _, _, _, _, info = env.step(np.zeros(env.action_space.shape))
+        assert est.last_steps >= 1  # the search moved from the prior mean
+    assert np.isfinite(info["sensor_offsets"]).all()
+    assert info["sensor_offsets"].shape == (rows.size,)
