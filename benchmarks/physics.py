@@ -65,7 +65,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from timing import best_rate
+from timing import best_rate, interleaved_rates
 
 import tenseg_gym as tg
 from tenseg_gym import outputs
@@ -244,17 +244,18 @@ def contact_benchmark(min_seconds: float, rounds: int) -> dict[str, Any]:
         def tenseg_run(n: int, r0=r0, v0=v0) -> None:
             tg.simulate(model, r0, v0, n * DT, DT, integrator="rk4", record_every=n)
 
-        tenseg_rates, step_rates, rollout_rates = [], [], []
+        def fresh_step(r0=r0, v0=v0):
+            return mj_step_runner(mj_model, _mujoco_contact_data(mj_model, r0, v0))
+
         with mj_rollout.Rollout(nthread=0) as roller:
-            for _ in range(rounds):
-                tenseg_rates.append(best_rate(tenseg_run, min_seconds, 1, **STEPS))
-                data = _mujoco_contact_data(mj_model, r0, v0)
-                step_rates.append(
-                    best_rate(mj_step_runner(mj_model, data), min_seconds, 1, **STEPS)
-                )
-                data = _mujoco_contact_data(mj_model, r0, v0)
-                run = rollout_runner(mj_model, data, roller)
-                rollout_rates.append(best_rate(run, min_seconds, 1, **STEPS))
+
+            def fresh_rollout(r0=r0, v0=v0, roller=roller):
+                return rollout_runner(mj_model, _mujoco_contact_data(mj_model, r0, v0), roller)
+
+            tenseg_rates, step_rates, rollout_rates = interleaved_rates(
+                [lambda run=tenseg_run: run, fresh_step, fresh_rollout],
+                rounds, min_seconds, **STEPS,
+            )  # fmt: skip
         # per round, the faster of MuJoCo's two ways of stepping
         mj_rates = np.maximum(step_rates, rollout_rates).tolist()
         ratios = np.array(tenseg_rates) / np.array(mj_rates)
@@ -385,16 +386,15 @@ def speed(
                 return rollout_runner(mj_model, data, roller)
 
             configs += [(joint, "mj_step", fresh_step), (joint, "rollout", fresh_rollout)]
-    tenseg_rates: list[float] = []
-    rates: dict[tuple[str, str], list[float]] = {(j, m): [] for j, m, _ in configs}
     try:
-        for _ in range(rounds):
-            tenseg_rates.append(best_rate(tenseg_run, min_seconds, 1, **STEPS))
-            for joint, method, fresh in configs:
-                rates[joint, method].append(best_rate(fresh(), min_seconds, 1, **STEPS))
+        tenseg_rates, *config_rates = interleaved_rates(
+            [lambda: tenseg_run] + [fresh for _, _, fresh in configs],
+            rounds, min_seconds, **STEPS,
+        )  # fmt: skip
     finally:
         for roller in rollers:
             roller.close()
+    rates = {(j, m): rate for (j, m, _), rate in zip(configs, config_rates, strict=True)}
     result: dict[str, Any] = {
         "nodes": structure.n_nodes,
         "members": structure.n_members,

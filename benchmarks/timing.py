@@ -10,7 +10,8 @@ fastest repetition is the one least disturbed by other load. Three ways to get o
 * :func:`interleaved`: seconds per call of several cases timed in rounds, every case
   once per round, best round per case: load hits all cases alike, so their ratios are
   steadier than their absolute times (:func:`interleaved_rounds` keeps every round,
-  for a median and a spread);
+  for a median and a spread; :func:`interleaved_rates` the same with :func:`best_rate`'s
+  calibrated runs, each round from a fresh start);
 * :func:`best_of`: the smallest of ``repeats`` measurements (durations measured
   elsewhere, e.g. in a fresh process).
 
@@ -96,6 +97,23 @@ def interleaved_rounds(
                 fn()
             times[index].append((time.perf_counter() - begin) / number)
     return times
+
+
+def interleaved_rates(
+    cases: Sequence[Callable[[], Callable[[int], None]]],
+    rounds: int,
+    min_seconds: float,
+    **options: int,
+) -> list[list[float]]:
+    """Items per second of each case in every one of ``rounds`` interleaved rounds: one
+    list per case, one entry per round. A case is a factory of ``run(n)``, called anew
+    for each of its timings (so each starts from its own fresh state), then timed by
+    :func:`best_rate` (``repeats=1``; ``options``: its keyword arguments)."""
+    rates: list[list[float]] = [[] for _ in cases]
+    for _ in range(rounds):
+        for index, fresh in enumerate(cases):
+            rates[index].append(best_rate(fresh(), min_seconds, 1, **options))
+    return rates
 
 
 def interleaved(cases: Sequence[tuple[Callable[[], object], int]], rounds: int) -> list[float]:
