@@ -533,7 +533,6 @@ class TensegritySystem:
             R = best_rotation(p, q, masses, None if full else axes[:, 0])
             p, v = p @ R.T, v @ R.T
         if move_axes:
-            com = com.copy()
             com[move_axes] = np.average(q_full, axis=0, weights=masses)[move_axes]
         x_c = self.states((p + com)[None], v[None])[0]
         tangents, readouts = [], []
