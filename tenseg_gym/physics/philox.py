@@ -11,7 +11,8 @@ function as NumPy's ``np.random.Philox``. NumPy increments its counter *before* 
 block, so ``np.random.Philox(key=k, counter=c).random_raw(4)`` is
 ``philox4x64(c + 1, k)`` (tested bit for bit). (Philox4x32-10 would give only 32-bit
 words and has no NumPy reference to test against; the 4x64 variant costs a 64x64->128-bit
-multiply, done here with four 32-bit products.)
+multiply, done here as one 128-bit integer product, which LLVM lowers to the CPU's
+widening multiply.)
 
 Stream layout: a copy's episode has a key (two uint64 words, drawn from the copy's
 ``np.random.Generator`` at reset: :func:`draw_key`); the normals for control step
@@ -111,30 +112,35 @@ _HALF_QUADRANT = np.int64(1 << 50)
 _QUADRANT_MASK = np.int64((1 << 51) - 1)
 
 
-@njit(cache=True, inline="always")
-def _mulhilo(a, b):
-    """(high, low) 64-bit words of the 128-bit product of uint64 a and b."""
-    a_lo = a & _LOW32
-    a_hi = a >> _S32
-    b_lo = b & _LOW32
-    b_hi = b >> _S32
-    t = a_lo * b_lo
-    u = a_hi * b_lo + (t >> _S32)
-    w = a_lo * b_hi + (u & _LOW32)
-    return a_hi * b_hi + (u >> _S32) + (w >> _S32), a * b
+@intrinsic
+def _multiply_high(typingctx, a, b):
+    """The high 64-bit word of the 128-bit product of uint64 a and b: one widening
+    multiply (x86-64 ``mul``/``mulx``, AArch64 ``umulh``), exact integer arithmetic."""
+    if a != types.uint64 or b != types.uint64:
+        return None
+
+    def codegen(context, builder, signature, args):
+        wide = ir.IntType(128)
+        product = builder.mul(builder.zext(args[0], wide), builder.zext(args[1], wide))
+        return builder.trunc(builder.lshr(product, ir.Constant(wide, 64)), ir.IntType(64))
+
+    return types.uint64(types.uint64, types.uint64), codegen
 
 
 @njit(cache=True, inline="always")
 def _round(c0, c1, c2, c3, k0, k1):
-    hi0, lo0 = _mulhilo(_M0, c0)
-    hi1, lo1 = _mulhilo(_M1, c2)
-    return hi1 ^ c1 ^ k0, lo1, hi0 ^ c3 ^ k1, lo0
+    """One Philox4x64 round of the counter under the round key (k0, k1)."""
+    return (
+        _multiply_high(_M1, c2) ^ c1 ^ k0,
+        _M1 * c2,
+        _multiply_high(_M0, c0) ^ c3 ^ k1,
+        _M0 * c0,
+    )
 
 
 @njit(cache=True, inline="always")
 def _rounds(c0, c1, c2, c3, k0, k1):
-    """The ten rounds, written out (straight-line code, so that a loop over copies around
-    it vectorises)."""
+    """The ten rounds of one block, written out (straight-line code)."""
     c0, c1, c2, c3 = _round(c0, c1, c2, c3, k0, k1)
     k0, k1 = k0 + _W0, k1 + _W1
     c0, c1, c2, c3 = _round(c0, c1, c2, c3, k0, k1)
@@ -286,16 +292,45 @@ def _scale_row(offset, scale, row):
             row[i] = offset[i % offset.shape[0]] + scale[i % scale.shape[0]] * row[i]
 
 
-#: copies whose Philox blocks and normal transforms are computed side by side (in SIMD
-#: registers)
+#: copies whose Philox blocks and normal transforms are computed side by side (the
+#: rounds interleaved across the copies, the transforms in SIMD registers)
 LANES = 16
 
 
+@njit(cache=True, inline="always")
+def _blocks_of_lanes(block, c1, c2, k0, k1, words, lanes):
+    """words[:, b] = philox4x64((block, c1[b], c2, 0), (k0[b], k1[b])) for b < lanes.
+
+    The same rounds as :func:`_rounds`, taken one round over all the lanes at a time:
+    the lanes' rounds are independent, so their multiplies overlap instead of waiting on
+    one another (a block's ten rounds are one chain).
+    """
+    zero = np.uint64(0)
+    for b in range(lanes):
+        words[0, b] = block
+        words[1, b] = c1[b]
+        words[2, b] = c2
+        words[3, b] = zero
+    for r in range(10):
+        for b in range(lanes):
+            w0, w1, w2, w3 = _round(
+                words[0, b],
+                words[1, b],
+                words[2, b],
+                words[3, b],
+                k0[b] + np.uint64(r) * _W0,
+                k1[b] + np.uint64(r) * _W1,
+            )
+            words[0, b] = w0
+            words[1, b] = w1
+            words[2, b] = w2
+            words[3, b] = w3
+
+
 @njit(cache=True, inline="always", error_model="numpy")
-def _scaled_group(keys, steps, stream, offset, scale, out, start, stop):
-    """Rows start..stop-1 of :func:`scaled_normals_batch`: each row exactly
+def _lanes_of_rows(keys, steps, stream, offset, scale, out, start, lanes):
+    """Rows start..start+lanes-1 of :func:`scaled_normals_batch`: each row exactly
     :func:`fill_normals` of its own key and step, then scaled (:func:`_scale_row`)."""
-    lanes = stop - start
     size = out.shape[1]
     k0 = np.empty(lanes, dtype=np.uint64)
     k1 = np.empty(lanes, dtype=np.uint64)
@@ -307,25 +342,27 @@ def _scaled_group(keys, steps, stream, offset, scale, out, start, stop):
     words = np.empty((4, lanes), dtype=np.uint64)
     block = np.empty((4, lanes))
     c2 = np.uint64(stream)
-    zero = np.uint64(0)
     for j in range((size + 3) // 4):
-        cj = np.uint64(j)
-        for b in range(lanes):  # the integer rounds, vectorised across the copies
-            w0, w1, w2, w3 = _rounds(cj, c1[b], c2, zero, k0[b], k1[b])
-            words[0, b] = w0
-            words[1, b] = w1
-            words[2, b] = w2
-            words[3, b] = w3
+        _blocks_of_lanes(np.uint64(j), c1, c2, k0, k1, words, lanes)
         for b in range(lanes):  # the transforms, vectorised across the copies
             block[0, b], block[1, b] = _normal_pair(words[0, b], words[1, b])
             block[2, b], block[3, b] = _normal_pair(words[2, b], words[3, b])
         base = 4 * j
-        for b in range(lanes):  # as fill_normals writes block j
-            row = out[start + b]
-            for i in range(min(4, size - base)):
-                row[base + i] = block[i, b]
+        for i in range(min(4, size - base)):  # as fill_normals writes block j
+            for b in range(lanes):
+                out[start + b, base + i] = block[i, b]
     for b in range(lanes):
         _scale_row(offset, scale, out[start + b])
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _scaled_group(keys, steps, stream, offset, scale, out, start, stop):
+    """Rows start..stop-1 (at most LANES) of :func:`scaled_normals_batch`; a full group
+    with the lane count a compile-time constant (fixed trip counts, unrolled)."""
+    if stop - start == LANES:
+        _lanes_of_rows(keys, steps, stream, offset, scale, out, start, LANES)
+    else:
+        _lanes_of_rows(keys, steps, stream, offset, scale, out, start, stop - start)
 
 
 @njit(cache=True, error_model="numpy")
@@ -351,7 +388,11 @@ def _scaled_normals_parallel(keys, steps, stream, offset, scale, out):
 #: below ~1e6 numbers (2026-12-21, 256 copies: 13.5 vs 51.5 ns a number at 6144, 9.8 vs
 #: 12.8 at 92160 -- an icosahedron control step of node forces --, 11.0 vs 11.3 at
 #: 921600, 10.1 vs 9.8 at 9216000; medians of 7 interleaved rounds), so an env step's
-#: draws run on one thread
+#: draws run on one thread. Hosts differ: on an AMD EPYC (Zen 3, AVX2) host two threads
+#: were faster at an env step's node forces (2026-12-22, after the widening multiply:
+#: 14.5 vs 21.7 ns a number at 20480, 13.7 vs 19.8 at 92160; `python
+#: benchmarks/kernel_revisions.py --rev worktree --draws`, 7 rounds); the threshold is
+#: not tuned per machine
 PARALLEL_DRAWS = 1 << 20
 
 
