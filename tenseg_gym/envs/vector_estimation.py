@@ -13,6 +13,7 @@ import numpy as np
 from estimators import Estimator
 from estimators.batch import BatchFilter, batch_filter
 
+from ..sensing.anchors import AnchoredFilter, anchored_name
 from ..sensing.estimation import build_estimator
 from ..sensing.frames import body_frame_state, goal_frame_state
 from .task import ControlView
@@ -54,12 +55,6 @@ def check_observation_options(
         raise TypeError(f"estimator must be a name or None, got {estimator!r}")
     if observation != "measurement":
         raise ValueError("an estimator needs observation='measurement'")
-    if (estimator_options or {}).get("contact_anchors") or str(estimator).endswith("+anchors"):
-        raise ValueError(
-            "contact anchors are for single envs (gym.make, or gym.make_vec with "
-            "vectorization_mode='sync'): the native vector env's batched filters would need "
-            "each copy's own contact flags"
-        )
     if (estimator_options or {}).get("sensor_offsets"):
         raise ValueError(
             "sensor_offsets is for single envs (gym.make, or gym.make_vec with "
@@ -75,7 +70,12 @@ def check_observation_options(
 class VectorEstimation:
     """The estimates of ``num`` copies (``estimator`` by name, built as the single env's
     wrapper builds it, with ``estimator_options``; ``P0`` there replaces the initial
-    covariance) and the observations made of them.
+    covariance; ``contact_anchors=True`` runs the name's anchored filter, as the wrapper
+    does) and the observations made of them.
+
+    An anchored filter (``"ekf+anchors"``, or ``contact_anchors=True``) carries each copy's
+    own stuck flags, so every copy runs its own single filter (``EstimatorArray``: a Python
+    loop, the single env's cost times ``num``); :meth:`anchors` gives their anchors.
 
     Per env step: :meth:`reset` the copies that start an episode, :meth:`predict` the
     stepped ones with their held rest-length command, :meth:`update` all with their new
@@ -94,6 +94,8 @@ class VectorEstimation:
         self.P0 = np.asarray(options.pop("P0", view.initial_covariance), dtype=float)
         system, x_eq, P0 = view.system, view.x_eq, self.P0
         self.name = str(estimator)
+        if options.pop("contact_anchors", False):
+            self.name = anchored_name(self.name, system)
         build_estimator(self.name, system, x_eq, P0, **dict(options))  # errors now, named
 
         def factory() -> Estimator:
@@ -103,6 +105,7 @@ class VectorEstimation:
         self.include_covariance = bool(include_covariance)
         self.has_covariance = self.filters.P_post is not None
         self.dim_x = system.dim_x
+        self.anchored = isinstance(self.filters.template, AnchoredFilter)
 
     @property
     def size(self) -> int:
@@ -117,6 +120,13 @@ class VectorEstimation:
 
     def update(self, idx: np.ndarray, Y: np.ndarray) -> None:
         self.filters.update(idx, Y)
+
+    def anchors(self) -> np.ndarray | None:
+        """(num, n, dim - 1) m, each copy's estimate of its contact anchors (its filter's
+        ``anchors``); None for a filter without them."""
+        if not self.anchored:
+            return None
+        return np.array([self.filters.slow[b].anchors for b in range(self.filters.num)])
 
     def observe(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """(obs (num, size), estimates (num, dim_x), covariances (num, dim_x, dim_x) or

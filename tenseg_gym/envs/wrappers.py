@@ -11,7 +11,7 @@ from gymnasium import spaces
 
 from estimators import Estimator, OffsetAugmented, make_estimator
 
-from ..sensing.anchors import ANCHORED_BASES, AnchoredFilter
+from ..sensing.anchors import ANCHORED_BASES, AnchoredFilter, anchored_name
 from ..sensing.estimation import build_estimator, measurement_bound
 from ..sensing.frames import body_frame_rotation, body_frame_state, goal_frame_state
 from .shape_control import TensegrityShapeEnv
@@ -94,21 +94,14 @@ class EstimatorWrapper(gym.Wrapper):
         self.x_eq = view.x_eq
         self.P0 = np.asarray(options.pop("P0", view.initial_covariance), dtype=float)
         self.offsets: OffsetAugmented | None = None
-        if contact_anchors or sensor_offsets:
-            option = "contact_anchors" if contact_anchors else "sensor_offsets"
-            if contact_anchors and sensor_offsets:
-                raise ValueError("contact_anchors and sensor_offsets do not combine yet")
-            if estimator not in ANCHORED_ESTIMATORS:
-                raise ValueError(
-                    f"{option} runs {ANCHORED_ESTIMATORS} (by name), got {estimator!r}"
-                )
+        if contact_anchors and sensor_offsets:
+            raise ValueError("contact_anchors and sensor_offsets do not combine yet")
+        if sensor_offsets and estimator not in ANCHORED_ESTIMATORS:
+            raise ValueError(
+                f"sensor_offsets runs {ANCHORED_ESTIMATORS} (by name), got {estimator!r}"
+            )
         if contact_anchors:
-            if self.system.model.ground is None:
-                raise ValueError(
-                    "contact_anchors=True needs an env on the ground (e.g. "
-                    "TensegGym/PrismRoll-v0, TensegGym/IcosahedronRoll-v0)"
-                )
-            estimator = f"{estimator}+anchors"
+            estimator = anchored_name(estimator, self.system)
         if sensor_offsets:
             self.offsets = self._offset_states()
             x0, P0 = self._initial()

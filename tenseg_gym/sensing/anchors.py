@@ -55,8 +55,9 @@ Cost: dim_x grows by n (dim - 1) (12 on the prism, 24 on the icosahedron); f and
 one compiled tangent step (``kernel.step_tangent_n``) plus, with samples, one batched
 plain step of M copies; h and H the sensors' own (plus the anchor columns of the
 accelerometers), and advancing the flags (:meth:`ContactAnchorSystem.end_flags`) one
-more plain step. Single filters only: the native vector env refuses it (each copy would
-need its own flags in the batched kernels).
+more plain step. In the native vector env each copy runs its own anchored filter (its own
+flags; ``estimators.batch.EstimatorArray``, a Python loop over the copies, no compiled
+batch), bit for bit the single env's.
 """
 
 from __future__ import annotations
@@ -488,6 +489,21 @@ class ContactAnchorSystem:
 ANCHORED_BASES = ("ekf", "iekf", "ukf", "quotient-ekf")
 
 
+def anchored_name(estimator: object, system: TensegritySystem) -> str:
+    """The registered name of ``estimator`` run on the contact anchors of ``system``
+    (``"ekf"`` -> ``"ekf+anchors"``): what ``contact_anchors=True`` asks of an env's
+    estimator. ValueError, naming the option, for a filter that does not run on the
+    anchors (by name, one of :data:`ANCHORED_BASES`) or a system off the ground."""
+    if estimator not in ANCHORED_BASES:
+        raise ValueError(f"contact_anchors runs {ANCHORED_BASES} (by name), got {estimator!r}")
+    if system.model.ground is None:
+        raise ValueError(
+            "contact_anchors=True needs an env on the ground (e.g. "
+            "TensegGym/PrismRoll-v0, TensegGym/IcosahedronRoll-v0)"
+        )
+    return f"{estimator}+anchors"
+
+
 class AnchoredFilter(Estimator):
     """A filter on the :class:`ContactAnchorSystem` of ``system`` that presents itself as
     a filter on ``system``: ``x``, ``P``, ``x_post``, ``P_post`` are the base state's (the
@@ -547,6 +563,9 @@ class AnchoredFilter(Estimator):
         if ground_noise is None:
             ground_noise = base != "ukf"
         self.plant = ContactAnchorSystem(system, noise_samples, ground_noise)
+        #: the system this filter presents itself on (the plant's base: what its x is of,
+        #: and whose ``held_control`` its accelerometers read under)
+        self.system = system
         self._reference = system.reference_state
         x0 = self._reference if x0 is None else x0
         xa0, Pa0 = self.plant.initial(x0, P0)

@@ -13,7 +13,7 @@ IDS = ["TensegGym/X-v0", "TensegGym/Prism-v0", "TensegGym/Icosahedron-v0"]
 ESTIMATORS = ["ekf", "kalman", "luenberger", "ukf"]
 INFO_KEYS = [
     "state", "com", "node_positions", "measurement", "rest_length_change", "shape_error",
-    "estimate",
+    "estimate", "contact_anchors",
 ]  # fmt: skip
 
 
@@ -163,3 +163,23 @@ def test_iterated_ekf_runs_each_copys_own_filter_equal_to_single_envs():
     resets, base = _compare_runs("TensegGym/X-v0", 2, 12, 7, estimator="iekf")
     assert resets >= 2
     assert type(base.estimation.filters) is EstimatorArray
+
+
+@pytest.mark.parametrize(
+    ("estimator", "options"),
+    [("ekf", {"contact_anchors": True}), ("quotient-ekf+anchors", None)],
+)
+def test_anchored_filters_run_each_copys_own_filter_equal_to_single_envs(estimator, options):
+    """On the ground an anchored filter carries each copy's own stuck flags: the vector env
+    runs one per copy, equal to the single envs bit for bit (estimates, covariances and
+    ``info["contact_anchors"]``), across resets, each copy reading its accelerometers
+    under its own held control."""
+    resets, base = _compare_runs(
+        "TensegGym/PrismRoll-v0", 2, 9, 4, estimator=estimator, estimator_options=options,
+        sensor="imu+contact", reset_noise_scale=2e-4,
+    )  # fmt: skip
+    assert resets >= 2
+    assert type(base.estimation.filters) is EstimatorArray
+    assert base.estimation.anchored
+    flags = [base.estimation.filters.slow[b].plant.contact_flags for b in range(2)]
+    assert flags[0] is not flags[1]  # each copy its own flags

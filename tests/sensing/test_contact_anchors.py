@@ -267,16 +267,19 @@ def test_contact_anchors_refuses_what_it_cannot_run(env_id, estimator, match):
         gym.make(env_id, estimator=estimator, estimator_options={"contact_anchors": True})
 
 
-def test_native_vector_env_refuses_contact_anchors():
-    with pytest.raises(ValueError, match="contact anchors are for single envs"):
+@pytest.mark.parametrize(
+    ("env_id", "estimator", "match"),
+    [
+        ("TensegGym/Prism-v0", "ekf", "needs an env on the ground"),
+        ("TensegGym/PrismRoll-v0", "kalman", "contact_anchors runs"),
+    ],
+)
+def test_native_vector_env_refuses_what_it_cannot_anchor(env_id, estimator, match):
+    """The native vector env's contact_anchors gives the single env's errors."""
+    with pytest.raises(ValueError, match=match):
         gym.make_vec(
-            "TensegGym/PrismRoll-v0", 2, vectorization_mode="vector_entry_point",
-            estimator="ekf", estimator_options={"contact_anchors": True},
-        )  # fmt: skip
-    with pytest.raises(ValueError, match="contact anchors are for single envs"):
-        gym.make_vec(
-            "TensegGym/PrismRoll-v0", 2, vectorization_mode="vector_entry_point",
-            estimator="ekf+anchors",
+            env_id, 2, vectorization_mode="vector_entry_point",
+            estimator=estimator, estimator_options={"contact_anchors": True},
         )  # fmt: skip
 
 
