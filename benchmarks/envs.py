@@ -11,14 +11,15 @@ the physics alone, the floor of an env step). Actions: uniform in [-1, 1], drawn
 before timing (one array per step, reused in every round). Every round gives a ratio
 native / SyncVectorEnv; the report gives the median and the range over the rounds, and
 how far the native step is above the floor (goal: within 2x). The floor is also given
-with the node-force draws in it (``ShapeTask.process_forces`` of all copies for one
-control step, Philox, compiled, timed alone in the same rounds): the compiled work of the
-physics and its noise; the rest of the step over that floor is the readings (with their
-own draws), the reward's pass and the Python side. Each floor is a sum of parts timed
-apart, so a round on a noisy host can fall below it (a ratio under 1). With an
-estimator in the loop the floor is also given with the draws and the filter in it (one
-predict + update of all copies' batched filters, ``estimators.batch``, timed alone in
-the same rounds): the physics alone does not do the filter's work.
+with the node-force draws in it, as the env's step makes them: ``ShapeTask.advance`` of
+all copies with ``ShapeTask.force_noise`` (the kernel's threads draw each lane group's
+forces, Philox, compiled, then step it), timed in the same rounds: the compiled work of
+the physics and its noise; the rest of the step over that floor is the readings (with
+their own draws), the reward's pass and the Python side. With an estimator in the loop
+the floor is also given with the draws and the filter in it (one predict + update of all
+copies' batched filters, ``estimators.batch``, timed alone in the same rounds): the
+physics alone does not do the filter's work. That floor is a sum of parts timed apart,
+so a round on a noisy host can fall below it (a ratio under 1).
 
 Targets (at 256 copies): native >= 20x SyncVectorEnv on X-v0 and Icosahedron-v0, >= 10x
 with the EKF in the loop on X-v0. The machine is shared: ratios from interleaved rounds
@@ -85,15 +86,19 @@ def _kernel_only(native, n: int):
     return step
 
 
-def _draws_only(native, n: int):
-    """The node-force draws of one control step for all n copies alone (the
-    ``process_forces`` call the env's step makes before the kernel)."""
+def _kernel_with_draws(native, n: int):
+    """One control step of the physics for all n copies with its node-force draws, as
+    the env's step makes them (``ShapeTask.force_noise``: drawn in the kernel's
+    threads)."""
     task = native.unwrapped.task
-    keys = _noise_keys(n)
-    steps = np.zeros(n, dtype=np.int64)
+    rng = np.random.default_rng(0)
+    states = [task.initial_state(rng) for _ in range(n)]
+    r, v = np.array([s[0] for s in states]), np.array([s[1] for s in states])
+    u = np.zeros((n, task.n_controls))
+    noise = task.force_noise(_noise_keys(n), np.zeros(n, dtype=np.int64))
 
     def step() -> None:
-        task.process_forces(keys, steps)
+        task.advance(r, v, u, noise)
 
     return step
 
@@ -139,7 +144,7 @@ def measure(case: str, n: int, rounds: int, steps: int, sync_steps: int) -> dict
         "native": (_stepper(native, actions), steps),
         "sync": (_stepper(sync, actions), sync_steps),
         "kernel": (_kernel_only(native, n), steps),
-        "draws": (_draws_only(native, n), steps),
+        "kernel+draws": (_kernel_with_draws(native, n), steps),
     }
     filter_step = _filter_only(native, n)
     if filter_step is not None:
@@ -155,19 +160,16 @@ def measure(case: str, n: int, rounds: int, steps: int, sync_steps: int) -> dict
     ratios = [s / v for s, v in zip(times["sync"], times["native"], strict=True)]
     floors = [v / k for v, k in zip(times["native"], times["kernel"], strict=True)]
     extra = {
-        "draws_us": [1e6 * t for t in times["draws"]],
+        "kernel_with_draws_us": [1e6 * t for t in times["kernel+draws"]],
         "over_floor_with_draws": [
-            v / (k + d)
-            for v, k, d in zip(times["native"], times["kernel"], times["draws"], strict=True)
+            v / d for v, d in zip(times["native"], times["kernel+draws"], strict=True)
         ],
     }
     if "filter" in times:  # the floor with the filter in it
         extra["filter_us"] = [1e6 * t for t in times["filter"]]
         extra["over_floor_with_draws_and_filter"] = [
-            v / (k + d + f)
-            for v, k, d, f in zip(
-                times["native"], times["kernel"], times["draws"], times["filter"], strict=True
-            )
+            v / (d + f)
+            for v, d, f in zip(times["native"], times["kernel+draws"], times["filter"], strict=True)
         ]
     return {
         "case": case,
@@ -235,8 +237,8 @@ def main() -> None:
             "the floor (goal <= 2x)"
         )
         print(
-            f"  {'':<18} with the node-force draws "
-            f"{_spread(res['draws_us'], '.2f')} us in the floor: "
+            f"  {'':<18} with the node-force draws in the floor (kernel and draws "
+            f"{_spread(res['kernel_with_draws_us'], '.2f')} us): "
             f"{_spread(res['over_floor_with_draws'], '.2f')}x"
         )
         if "filter_us" in res:

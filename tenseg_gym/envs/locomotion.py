@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from ..physics.contact import Ground
+from ..physics.model import ForceNoise
 from ..physics.structure import Structure
 from ..sensing.sensors import Sensor
 from .rendering import StructureRenderer
@@ -125,7 +126,7 @@ class RollTask(ShapeTask):
         v: np.ndarray,
         u: np.ndarray,
         action: np.ndarray,
-        forces: np.ndarray,
+        forces: np.ndarray | ForceNoise,
         contact_state: np.ndarray | None = None,
         features: np.ndarray | None = None,
         u_before: np.ndarray | None = None,

@@ -500,7 +500,7 @@ class TensegrityShapeVectorEnv(VectorEnv):
             idx = self._all
             u_before = self._u
             self._u = task.command(actions, self._u)
-            forces = task.process_forces(self._keys, self._steps)
+            forces = task.force_noise(self._keys, self._steps)  # drawn in the kernel
             status, rewards, self._errors, terms = task.transition(
                 self._r, self._v, self._u, actions, forces, self._contact,
                 features=self._features, u_before=u_before,
@@ -519,7 +519,7 @@ class TensegrityShapeVectorEnv(VectorEnv):
         if starting.size and idx.size:
             u_before = self._u[idx]
             self._u[idx] = task.command(actions[idx], self._u[idx])
-            forces = task.process_forces(self._keys[idx], self._steps[idx])
+            forces = task.force_noise(self._keys[idx], self._steps[idx])
             r, v, contact = self._r[idx], self._v[idx], self._contact[idx]
             step_status, rewards[idx], self._errors[idx], step_terms = task.transition(
                 r, v, self._u[idx], actions[idx], forces, contact,

@@ -20,11 +20,11 @@ from ..physics.contact import Ground
 from ..physics.equilibrium import find_equilibrium
 from ..physics.kernel import member_lengths_batch
 from ..physics.library import load_structure
-from ..physics.model import TensegrityModel
+from ..physics.model import ForceNoise, TensegrityModel
 from ..physics.philox import READINGS, draw_key, scaled_normals_batch
 from ..physics.stability import STABILITY_LIMIT, max_stable_step
 from ..physics.structure import Structure
-from ..sensing.rollout import process_forces
+from ..sensing.rollout import force_noise, process_forces
 from ..sensing.sensors import CableLengthSensor, NodeDistanceSensor, Sensor, make_sensor
 from ..sensing.suite import SensorSuite, as_suite
 from ..sensing.system import TensegritySystem
@@ -397,18 +397,27 @@ class ShapeTask:
         (:func:`tenseg_gym.sensing.rollout.process_forces`)."""
         return process_forces(self.system, keys, steps)
 
+    def force_noise(self, keys: np.ndarray, steps: np.ndarray) -> ForceNoise | np.ndarray:
+        """The forces of :meth:`process_forces`, to be drawn in the kernel's threads: a
+        ``ForceNoise`` that :meth:`advance` takes in place of the array (the same
+        numbers; without process noise, the array itself)."""
+        if self.system.process_force_std == 0:
+            return self.process_forces(keys, steps)
+        return force_noise(self.system, keys, steps)
+
     def advance(
         self,
         r: np.ndarray,
         v: np.ndarray,
         u: np.ndarray,
-        forces: np.ndarray,
+        forces: np.ndarray | ForceNoise,
         contact_state: np.ndarray | None = None,
     ) -> None:
         """Step r, v (B, n, dim) in place over one control step.
 
-        u (B, k) rest-length changes in m; forces (B, frame_skip, n, dim) node forces in N;
-        contact_state (B, n, dim + 1), advanced in place (needed with ground).
+        u (B, k) rest-length changes in m; forces (B, frame_skip, n, dim) node forces in N
+        (or :meth:`force_noise`'s ``ForceNoise``, drawn in the kernel); contact_state
+        (B, n, dim + 1), advanced in place (needed with ground).
         """
         self.model.step_batch(
             r, v, u, self.system.physics_dt, substeps=self.frame_skip, forces=forces,
@@ -422,7 +431,7 @@ class ShapeTask:
         v: np.ndarray,
         u: np.ndarray,
         action: np.ndarray,
-        forces: np.ndarray,
+        forces: np.ndarray | ForceNoise,
         contact_state: np.ndarray | None = None,
         features: np.ndarray | None = None,
         u_before: np.ndarray | None = None,
@@ -457,7 +466,7 @@ class ShapeTask:
         r: np.ndarray,
         v: np.ndarray,
         u: np.ndarray,
-        forces: np.ndarray,
+        forces: np.ndarray | ForceNoise,
         contact_state: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`advance` B copies in place, then judge them in one :func:`evaluate_batch`

@@ -71,6 +71,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import literally, njit, prange
 
+from .philox import FORCES, scaled_normals_rows
+
 RK4 = 0
 SYMPLECTIC_EULER = 1
 #: integrator name -> ``method`` code of the steppers
@@ -1011,6 +1013,47 @@ def step_batch_parallel(
     for g in prange((batch + LANES - 1) // LANES):
         start = g * LANES
         stop = min(batch, start + LANES)
+        _step_group(
+            r, v, start, stop, n_substeps, dt, method, law, rest, inv_mass, external, gravity,
+            contact, cstate,
+        )  # fmt: skip
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def step_batch_noisy_parallel(
+    r: np.ndarray,
+    v: np.ndarray,
+    n_substeps: int,
+    dt: float,
+    method: int,
+    law: MemberLaw,
+    rest: np.ndarray,
+    inv_mass: np.ndarray,
+    external: np.ndarray,
+    gravity: np.ndarray,
+    contact: ContactLaw | None,
+    cstate: np.ndarray,
+    keys: np.ndarray,
+    steps: np.ndarray,
+    offset: np.ndarray,
+    scale: np.ndarray,
+) -> None:
+    """:func:`step_batch_parallel` with the node forces drawn in the same threads.
+
+    Each thread first writes its lane group's forces into ``external`` (B, n_substeps,
+    n, dim), an output here: ``offset + scale * z`` with z copy b's standard normals of
+    Philox stream :data:`~tenseg_gym.physics.philox.FORCES` under its key ``keys[b]``
+    ((B, 2) uint64) at control step ``steps[b]`` ((B,) int64) (offset and scale as in
+    :func:`~tenseg_gym.physics.philox.scaled_normals_batch`, against a row of
+    n_substeps n dim numbers), then steps the group: the draws run on every thread, in
+    the region the physics opens anyway, with the same numbers as drawn apart.
+    """
+    batch = r.shape[0]
+    flat = external.reshape((batch, external.size // batch))
+    for g in prange((batch + LANES - 1) // LANES):
+        start = g * LANES
+        stop = min(batch, start + LANES)
+        scaled_normals_rows(keys, steps, FORCES, offset, scale, flat, start, stop)
         _step_group(
             r, v, start, stop, n_substeps, dt, method, law, rest, inv_mass, external, gravity,
             contact, cstate,

@@ -27,7 +27,7 @@ from typing import Literal
 import numpy as np
 import scipy.sparse
 
-from . import kernel
+from . import kernel, philox
 from .contact import Ground
 from .coordinates import (
     Basis,
@@ -80,6 +80,20 @@ class Linearization:
     def output_matrix(self, C1: np.ndarray, C2: np.ndarray | None = None) -> np.ndarray:
         """C = [C1 N, C2 N] for y = C1 delta + C2 delta_dot (eq. 17-21)."""
         return self.model.output_matrix(C1, C2)
+
+
+@dataclass(frozen=True)
+class ForceNoise:
+    """Node-force noise to draw where the forces are used: the model's external forces
+    plus N(0, std^2) N on every node, axis and substep, copy b's numbers from Philox
+    stream :data:`~tenseg_gym.physics.philox.FORCES` under its key ``keys[b]`` ((B, 2)
+    uint64) at control step ``steps[b]`` ((B,) int): the forces of
+    :meth:`TensegrityModel.noisy_forces` (and of ``sensing.process_forces``), which
+    :meth:`TensegrityModel.step_batch` can draw in its own threads."""
+
+    keys: np.ndarray
+    steps: np.ndarray
+    std: float
 
 
 class TensegrityModel:
@@ -412,6 +426,30 @@ class TensegrityModel:
         rest[:, self.actuated] += u
         return rest
 
+    def noisy_forces(self, noise: ForceNoise, substeps: int) -> np.ndarray:
+        """(B, substeps, n, dim) node forces in N: the model's external forces plus
+        ``noise`` (:class:`ForceNoise`), drawn in one compiled call for the B copies."""
+        keys, steps, offset, scale = self._force_noise_arrays(noise, substeps)
+        out = np.empty((keys.shape[0], offset.shape[0]))
+        philox.scaled_normals_batch(keys, steps, philox.FORCES, offset, scale, out)
+        return out.reshape(keys.shape[0], substeps, self.n_nodes, self.dim)
+
+    def _force_noise_arrays(
+        self, noise: ForceNoise, substeps: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(keys (B, 2) uint64, steps (B,) int64, offset (substeps n dim,), scale (1,)):
+        the arrays of the compiled draws of ``noise``."""
+        keys = np.ascontiguousarray(noise.keys, dtype=np.uint64).reshape(-1, 2)
+        steps = np.ascontiguousarray(noise.steps, dtype=np.int64).reshape(-1)
+        if steps.shape[0] != keys.shape[0]:
+            raise ValueError(
+                f"ForceNoise needs one step per key, got {steps.shape[0]} steps for "
+                f"{keys.shape[0]} keys"
+            )
+        per_substep = (substeps, self.n_nodes, self.dim)
+        offset = np.ascontiguousarray(np.broadcast_to(self.external_forces, per_substep))
+        return keys, steps, offset.ravel(), np.array([float(noise.std)])
+
     def step_batch(
         self,
         r: np.ndarray,
@@ -420,7 +458,7 @@ class TensegrityModel:
         dt: float,
         *,
         substeps: int = 1,
-        forces: np.ndarray | None = None,
+        forces: np.ndarray | ForceNoise | None = None,
         integrator: Literal["rk4", "symplectic-euler"] = "rk4",
         parallel: bool = False,
         contact_state: np.ndarray | None = None,
@@ -435,7 +473,10 @@ class TensegrityModel:
                 every copy or (B, k) per copy; not checked (see :meth:`check_control`).
             forces: (B, substeps, n, dim) node forces in N, row s held over substep s
                 (the model's external forces plus any noise); default the model's
-                external forces.
+                external forces. A :class:`ForceNoise` draws them here instead, the
+                numbers of :meth:`noisy_forces` (with ``parallel``, in the kernel's
+                threads, each before its copies' steps:
+                ``kernel.step_batch_noisy_parallel``).
             integrator: ``"rk4"`` or ``"symplectic-euler"``.
             parallel: spread the copies over threads (``kernel.step_batch_parallel``);
                 the numbers are the same either way.
@@ -456,6 +497,19 @@ class TensegrityModel:
                 f"integrator must be one of {tuple(kernel.METHODS)}, got {integrator!r}"
             )
         shape = (batch, substeps, self.n_nodes, self.dim)
+        if isinstance(forces, ForceNoise):
+            noise = self._force_noise_arrays(forces, substeps)
+            if noise[0].shape[0] != batch:
+                raise ValueError(f"ForceNoise has {noise[0].shape[0]} keys for {batch} copies")
+            if parallel:  # drawn in the kernel's threads
+                rest = self.batch_rest_lengths(u, batch)
+                cstate = self._batch_contact_state(r, contact_state)
+                kernel.step_batch_noisy_parallel(
+                    r, v, substeps, float(dt), method, self.law, rest, self.inv_mass,
+                    np.empty(shape), self.gravity, self.contact, cstate, *noise,
+                )  # fmt: skip
+                return
+            forces = self.noisy_forces(forces, substeps)
         if forces is None:
             forces = np.ascontiguousarray(np.broadcast_to(self.external_forces, shape))
         elif forces.shape != shape:

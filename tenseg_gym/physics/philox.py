@@ -365,6 +365,16 @@ def _scaled_group(keys, steps, stream, offset, scale, out, start, stop):
         _lanes_of_rows(keys, steps, stream, offset, scale, out, start, stop - start)
 
 
+@njit(cache=True, inline="always", error_model="numpy")
+def scaled_normals_rows(keys, steps, stream, offset, scale, out, start, stop):
+    """Rows start..stop-1 of :func:`scaled_normals_batch` (in lane groups from start), for
+    compiled code that draws inside its own loop over the copies (the physics kernel's
+    threads, ``kernel.step_batch_noisy_parallel``): each row is its own key's numbers
+    whatever the grouping."""
+    for first in range(start, stop, LANES):
+        _scaled_group(keys, steps, stream, offset, scale, out, first, min(stop, first + LANES))
+
+
 @njit(cache=True, error_model="numpy")
 def _scaled_normals_serial(keys, steps, stream, offset, scale, out):
     batch = out.shape[0]

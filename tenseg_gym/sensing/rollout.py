@@ -11,7 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..physics.philox import FORCES, draw_key, scaled_normals_batch
+from ..physics.model import ForceNoise
+from ..physics.philox import draw_key
 from .suite import as_suite
 from .system import TensegritySystem
 
@@ -42,14 +43,16 @@ def process_forces(system: TensegritySystem, keys: np.ndarray, steps: np.ndarray
     """
     model = system.model
     keys = np.asarray(keys, dtype=np.uint64).reshape(-1, 2)
-    shape = (keys.shape[0], system.substeps, model.n_nodes, model.dim)
     if system.process_force_std == 0:
+        shape = (keys.shape[0], system.substeps, model.n_nodes, model.dim)
         return np.broadcast_to(model.external_forces, shape).copy()
-    out = np.empty((shape[0], int(np.prod(shape[1:]))))
-    offset = np.ascontiguousarray(np.broadcast_to(model.external_forces, shape[1:])).ravel()
-    scale = np.array([system.process_force_std])
-    scaled_normals_batch(keys, steps, FORCES, offset, scale, out)
-    return out.reshape(shape)
+    return model.noisy_forces(force_noise(system, keys, steps), system.substeps)
+
+
+def force_noise(system: TensegritySystem, keys: np.ndarray, steps: np.ndarray) -> ForceNoise:
+    """The node-force noise of :func:`process_forces` as a ``ForceNoise``, for
+    ``TensegrityModel.step_batch`` to draw in the kernel's threads (the same numbers)."""
+    return ForceNoise(keys, steps, system.process_force_std)
 
 
 def rollout(

@@ -203,3 +203,45 @@ def test_a_lone_planar_system_with_slack_cables_equals_it_among_lanes(integrator
     for c, (r, v) in enumerate(lone):
         np.testing.assert_array_equal(rl[..., c], r)
         np.testing.assert_array_equal(vl[..., c], v)
+
+
+@pytest.mark.parametrize("env_id", ["TensegGym/Icosahedron-v0", "TensegGym/PrismRoll-v0"])
+def test_force_noise_drawn_in_the_kernel_equals_the_forces_drawn_apart(env_id):
+    """A ``ForceNoise``: the parallel kernel draws each lane group's node forces in its
+    own thread (``kernel.step_batch_noisy_parallel``), the serial path draws them first;
+    both step exactly as the forces of ``process_forces`` do, over a batch with a
+    partial lane group, on the ground too (contact states advanced alike)."""
+    import gymnasium as gym
+
+    from tenseg_gym.physics.model import ForceNoise
+    from tenseg_gym.physics.philox import draw_key
+
+    task = gym.make(env_id).unwrapped.task
+    model, rng, batch = task.model, np.random.default_rng(2), kernel.LANES + 5
+    states = [task.initial_state(rng) for _ in range(batch)]
+    r0, v0 = np.array([s[0] for s in states]), np.array([s[1] for s in states])
+    keys = np.stack([draw_key(rng) for _ in range(batch)])
+    steps = rng.integers(0, 500, batch)
+    u = 0.002 * rng.uniform(-1, 1, (batch, task.n_controls))
+    forces, noise = task.process_forces(keys, steps), task.force_noise(keys, steps)
+    assert isinstance(noise, ForceNoise)
+
+    def step(f, parallel):
+        r, v = r0.copy(), v0.copy()
+        contact = task.initial_contact_state(r0)
+        model.step_batch(
+            r, v, u, task.system.physics_dt, substeps=task.frame_skip, forces=f,
+            integrator=task.system.integrator, parallel=parallel, contact_state=contact,
+        )  # fmt: skip
+        return r, v, contact
+
+    apart = step(forces, False)
+    for f, parallel in ((forces, True), (noise, False), (noise, True)):
+        for got, want in zip(step(f, parallel), apart, strict=True):
+            np.testing.assert_array_equal(got, want)
+    assert not np.array_equal(step(None, True)[0], apart[0])  # the noise moved the nodes
+    with pytest.raises(ValueError, match="ForceNoise has 36 keys for 37 copies"):
+        model.step_batch(
+            r0.copy(), v0.copy(), u, 1e-3, forces=ForceNoise(keys[1:], steps[1:], 1.0),
+            parallel=True,
+        )  # fmt: skip
