@@ -1003,47 +1003,21 @@ def step_batch_parallel(
     gravity: np.ndarray,
     contact: ContactLaw | None,
     cstate: np.ndarray,
+    keys: np.ndarray | None = None,
+    steps: np.ndarray | None = None,
+    offset: np.ndarray | None = None,
+    scale: np.ndarray | None = None,
 ) -> None:
     """:func:`step_batch` with the lane groups spread over threads (numba prange).
 
     Each copy runs exactly the same arithmetic, so the numbers do not depend on which
     function or how many threads stepped it. Worth it for B >= ~16.
-    """
-    batch = r.shape[0]
-    for g in prange((batch + LANES - 1) // LANES):
-        start = g * LANES
-        stop = min(batch, start + LANES)
-        _step_group(
-            r, v, start, stop, n_substeps, dt, method, law, rest, inv_mass, external, gravity,
-            contact, cstate,
-        )  # fmt: skip
 
-
-@njit(cache=True, parallel=True, error_model="numpy")
-def step_batch_noisy_parallel(
-    r: np.ndarray,
-    v: np.ndarray,
-    n_substeps: int,
-    dt: float,
-    method: int,
-    law: MemberLaw,
-    rest: np.ndarray,
-    inv_mass: np.ndarray,
-    external: np.ndarray,
-    gravity: np.ndarray,
-    contact: ContactLaw | None,
-    cstate: np.ndarray,
-    keys: np.ndarray,
-    steps: np.ndarray,
-    offset: np.ndarray,
-    scale: np.ndarray,
-) -> None:
-    """:func:`step_batch_parallel` with the node forces drawn in the same threads.
-
-    Each thread first writes its lane group's forces into ``external`` (B, n_substeps,
-    n, dim), an output here: ``offset + scale * z`` with z copy b's standard normals of
-    Philox stream :data:`~tenseg_gym.physics.philox.FORCES` under its key ``keys[b]``
-    ((B, 2) uint64) at control step ``steps[b]`` ((B,) int64) (offset and scale as in
+    With ``keys`` the node forces are drawn in the same threads: each thread first writes
+    its lane group's forces into ``external`` (then an output), ``offset + scale * z``
+    with z copy b's standard normals of Philox stream
+    :data:`~tenseg_gym.physics.philox.FORCES` under its key ``keys[b]`` ((B, 2) uint64)
+    at control step ``steps[b]`` ((B,) int64) (offset and scale as in
     :func:`~tenseg_gym.physics.philox.scaled_normals_batch`, against a row of
     n_substeps n dim numbers), then steps the group: the draws run on every thread, in
     the region the physics opens anyway, with the same numbers as drawn apart.
@@ -1053,7 +1027,8 @@ def step_batch_noisy_parallel(
     for g in prange((batch + LANES - 1) // LANES):
         start = g * LANES
         stop = min(batch, start + LANES)
-        scaled_normals_rows(keys, steps, FORCES, offset, scale, flat, start, stop)
+        if keys is not None:
+            scaled_normals_rows(keys, steps, FORCES, offset, scale, flat, start, stop)
         _step_group(
             r, v, start, stop, n_substeps, dt, method, law, rest, inv_mass, external, gravity,
             contact, cstate,

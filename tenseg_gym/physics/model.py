@@ -476,7 +476,7 @@ class TensegrityModel:
                 external forces. A :class:`ForceNoise` draws them here instead, the
                 numbers of :meth:`noisy_forces` (with ``parallel``, in the kernel's
                 threads, each before its copies' steps:
-                ``kernel.step_batch_noisy_parallel``).
+                ``kernel.step_batch_parallel`` with keys).
             integrator: ``"rk4"`` or ``"symplectic-euler"``.
             parallel: spread the copies over threads (``kernel.step_batch_parallel``);
                 the numbers are the same either way.
@@ -504,7 +504,7 @@ class TensegrityModel:
             if parallel:  # drawn in the kernel's threads
                 rest = self.batch_rest_lengths(u, batch)
                 cstate = self._batch_contact_state(r, contact_state)
-                kernel.step_batch_noisy_parallel(
+                kernel.step_batch_parallel(
                     r, v, substeps, float(dt), method, self.law, rest, self.inv_mass,
                     np.empty(shape), self.gravity, self.contact, cstate, *noise,
                 )  # fmt: skip

@@ -369,7 +369,7 @@ def _scaled_group(keys, steps, stream, offset, scale, out, start, stop):
 def scaled_normals_rows(keys, steps, stream, offset, scale, out, start, stop):
     """Rows start..stop-1 of :func:`scaled_normals_batch` (in lane groups from start), for
     compiled code that draws inside its own loop over the copies (the physics kernel's
-    threads, ``kernel.step_batch_noisy_parallel``): each row is its own key's numbers
+    threads, ``kernel.step_batch_parallel`` with keys): each row is its own key's numbers
     whatever the grouping."""
     for first in range(start, stop, LANES):
         _scaled_group(keys, steps, stream, offset, scale, out, first, min(stop, first + LANES))

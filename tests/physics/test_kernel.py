@@ -208,7 +208,7 @@ def test_a_lone_planar_system_with_slack_cables_equals_it_among_lanes(integrator
 @pytest.mark.parametrize("env_id", ["TensegGym/Icosahedron-v0", "TensegGym/PrismRoll-v0"])
 def test_force_noise_drawn_in_the_kernel_equals_the_forces_drawn_apart(env_id):
     """A ``ForceNoise``: the parallel kernel draws each lane group's node forces in its
-    own thread (``kernel.step_batch_noisy_parallel``), the serial path draws them first;
+    own thread (``kernel.step_batch_parallel`` with keys), the serial path draws them first;
     both step exactly as the forces of ``process_forces`` do, over a batch with a
     partial lane group, on the ground too (contact states advanced alike)."""
     import gymnasium as gym
