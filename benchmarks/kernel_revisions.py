@@ -77,6 +77,9 @@ def _load(rev: str, source: str, folder: Path, file: str = KERNEL, needs: str = 
     """The module of ``file`` at revision ``rev`` from its ``source``, compiled without the
     disk cache; a clear exit if it has no ``needs`` to time."""
     path = folder / f"{Path(file).stem}_{len(list(folder.iterdir()))}.py"
+    # a kernel that draws node forces imports the package's philox (these modes time no
+    # draws; --draws loads each revision's philox.py itself)
+    source = source.replace("from .philox import", "from tenseg_gym.physics.philox import")
     path.write_text(source.replace("cache=True", "cache=False"))
     spec = importlib.util.spec_from_file_location(path.stem, path)
     module = importlib.util.module_from_spec(spec)

@@ -25,6 +25,13 @@ It wraps three numba methods (``Dispatcher.enable_caching``, ``Cache.load_overlo
 get the same fallback; a method numba no longer has is left alone. Everything else
 (where the cache lives, what invalidates it) stays numba's.
 
+A kernel that calls njit functions of other source files compiles them in, but numba
+keys its cache entries on the kernel's own file only: after an edit to the other file
+alone it would load the stale machine code. :func:`declare_source_dependencies` names
+those files (before the file's kernels are decorated); its entries then also carry the
+content hashes of the files it depends on (transitively), so any edit there is a cache
+miss.
+
 Compilation is announced: the first time in a process that numba actually compiles a
 kernel of a watched package (a cache miss: a cold or invalidated cache; cache hits are
 silent), one line goes to stderr (:func:`announce_compilation` sets its text and the
@@ -45,7 +52,14 @@ from typing import Any
 from numba.core import caching, dispatcher
 from numba.core import event as numba_event
 
-__all__ = ["CompileAnnouncer", "NumbaCacheWarning", "announce_compilation", "install"]
+__all__ = [
+    "CompileAnnouncer",
+    "NumbaCacheWarning",
+    "announce_compilation",
+    "declare_source_dependencies",
+    "dependency_stamp",
+    "install",
+]
 
 # The parallel kernels (numba prange, OpenMP threading layer) meet at a barrier after
 # every loop; GNU OpenMP's default there is to spin. On a machine shared with other work
@@ -204,9 +218,57 @@ def announce_compilation(message: str, packages: tuple[str, ...]) -> None:
     ANNOUNCER.packages.update(packages)
 
 
+#: absolute path of a source file -> the source files whose njit functions its kernels
+#: call (compile in)
+_DEPENDENCIES: dict[str, tuple[str, ...]] = {}
+
+
+def declare_source_dependencies(source_file: str, *dependencies: str) -> None:
+    """The kernels of ``source_file`` call njit functions of ``dependencies`` (paths of
+    Python source files): their cache entries are stale when any of those (or what they
+    depend on) changes. Call it at the top of ``source_file`` (``__file__``), before its
+    ``@njit(cache=True)`` functions are defined."""
+    _DEPENDENCIES[os.path.abspath(source_file)] = tuple(os.path.abspath(d) for d in dependencies)
+
+
+def _content_hash(path: str) -> object:
+    st = os.stat(path)
+    hash_file = getattr(caching, "_hash_source_file", None)  # numba's own (>= 0.60)
+    if hash_file is None:
+        return (st.st_mtime, st.st_size)
+    return hash_file(path, st.st_mtime, st.st_size)
+
+
+def dependency_stamp(source_file: str) -> tuple:
+    """((file name, content hash), ...) of what ``source_file`` depends on, transitively
+    (empty when it declared nothing)."""
+    seen, order, todo = {os.path.abspath(source_file)}, [], [os.path.abspath(source_file)]
+    while todo:
+        for dependency in _DEPENDENCIES.get(todo.pop(), ()):
+            if dependency not in seen:
+                seen.add(dependency)
+                order.append(dependency)
+                todo.append(dependency)
+    return tuple((os.path.basename(d), _content_hash(d)) for d in order)
+
+
+def _get_source_stamp(original: Any) -> Any:
+    def get_source_stamp(self: Any) -> Any:
+        stamp = original(self)
+        path = getattr(self, "_py_file", None)
+        if path is None or os.path.abspath(path) not in _DEPENDENCIES:
+            return stamp
+        return (stamp, dependency_stamp(path))
+
+    return get_source_stamp
+
+
 def install() -> None:
     """Install the fallbacks described in the module docstring (idempotent)."""
     _wrap(dispatcher.Dispatcher, "enable_caching", _enable_caching)
+    for locator in vars(caching).values():  # every locator that stamps its source file
+        if isinstance(locator, type) and "get_source_stamp" in vars(locator):
+            _wrap(locator, "get_source_stamp", _get_source_stamp)
     _wrap(caching.Cache, "load_overload", _load_overload)
     index_file = getattr(caching, "IndexDataCacheFile", None) or getattr(
         caching, "_IndexDataCacheFile", None

@@ -212,3 +212,38 @@ def test_a_terminal_sees_which_kernel_compiles_and_the_line_is_erased(monkeypatc
     assert text.count("compiling, first run only\n") == 1
     assert text.count("\r  compiling tests.test_numba_cache.") == 2 and announcer.compiled == 2
     assert text.endswith("\r\033[K")  # the status line is gone when compiling ends
+
+
+def test_a_kernel_is_recompiled_when_a_file_it_declared_changes(tmp_path):
+    """numba keys a cached kernel on its own file: one calling an njit function of another
+    file loads stale code after that file alone changes (the control, which declared
+    nothing), unless ``declare_source_dependencies`` named the file."""
+    package = tmp_path / "deps_probe"
+    package.mkdir()
+    (package / "__init__.py").write_text("")
+    dep = "from numba import njit\n\n@njit\ndef g(x):\n    return x + {}\n"
+    (package / "dep.py").write_text(dep.format(1))
+    header = "from numba import njit\nfrom estimators import _numba_cache\nfrom . import dep\n"
+    body = "\n@njit(cache=True)\ndef f(x):\n    return dep.g(x)\n"
+    declared = "_numba_cache.declare_source_dependencies(__file__, dep.__file__)\n"
+    (package / "declared.py").write_text(header + declared + body)
+    (package / "control.py").write_text(header + body)
+    probe = "from deps_probe import declared, control; print(declared.f(1), control.f(1))"
+    env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
+    env.update(
+        NUMBA_CACHE_DIR=str(tmp_path / "cache"),
+        PYTHONPATH=os.pathsep.join([str(tmp_path), str(ROOT)]),
+        PYTHONDONTWRITEBYTECODE="1",
+    )
+
+    def run() -> str:
+        done = subprocess.run(
+            [sys.executable, "-c", probe], env=env, cwd=tmp_path, capture_output=True, text=True
+        )
+        assert done.returncode == 0, done.stderr[-3000:]
+        return done.stdout.split()
+
+    assert run() == ["2", "2"]
+    assert run() == ["2", "2"]  # from the cache
+    (package / "dep.py").write_text(dep.format(2))
+    assert run() == ["3", "2"]  # the declared kernel recompiled; the control is stale

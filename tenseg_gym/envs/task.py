@@ -16,6 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from estimators._numba_cache import declare_source_dependencies
+
+from ..physics import kernel
 from ..physics.contact import Ground
 from ..physics.equilibrium import find_equilibrium
 from ..physics.kernel import member_lengths_batch
@@ -28,6 +31,9 @@ from ..sensing.rollout import force_noise, process_forces
 from ..sensing.sensors import CableLengthSensor, NodeDistanceSensor, Sensor, make_sensor
 from ..sensing.suite import SensorSuite, as_suite
 from ..sensing.system import TensegritySystem
+
+# evaluate_batch compiles in the kernel's member_lengths_batch: its cache depends on it
+declare_source_dependencies(__file__, kernel.__file__)
 
 #: sensor units (m); noise of the sensors the env builds itself
 DEFAULT_MEASUREMENT_NOISE = 0.002

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from estimators import Estimator
-from estimators.batch import BatchFilter, batch_filter
+from estimators.batch import BatchFilter, EstimatorArray, batch_filter
 
 from ..sensing.anchors import AnchoredFilter, anchored_name
 from ..sensing.estimation import build_estimator
@@ -126,6 +126,8 @@ class VectorEstimation:
         ``anchors``); None for a filter without them."""
         if not self.anchored:
             return None
+        if not isinstance(self.filters, EstimatorArray):  # every copy its own filter
+            raise TypeError(f"anchors need one filter per copy, got {type(self.filters).__name__}")
         return np.array([self.filters.slow[b].anchors for b in range(self.filters.num)])
 
     def observe(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:

@@ -71,7 +71,13 @@ from typing import NamedTuple
 import numpy as np
 from numba import literally, njit, prange
 
+from estimators._numba_cache import declare_source_dependencies
+
+from . import philox
 from .philox import FORCES, scaled_normals_rows
+
+# the parallel stepper compiles in philox's draws: its cache entries depend on that file
+declare_source_dependencies(__file__, philox.__file__)
 
 RK4 = 0
 SYMPLECTIC_EULER = 1
@@ -1023,11 +1029,11 @@ def step_batch_parallel(
     the region the physics opens anyway, with the same numbers as drawn apart.
     """
     batch = r.shape[0]
-    flat = external.reshape((batch, external.size // batch))
     for g in prange((batch + LANES - 1) // LANES):
         start = g * LANES
         stop = min(batch, start + LANES)
-        if keys is not None:
+        if keys is not None:  # (external C-contiguous here: the model's own buffer)
+            flat = external.reshape((batch, external.size // batch))
             scaled_normals_rows(keys, steps, FORCES, offset, scale, flat, start, stop)
         _step_group(
             r, v, start, stop, n_substeps, dt, method, law, rest, inv_mass, external, gravity,

@@ -20,6 +20,7 @@ positive: a u with rest + u <= 0 is refused (ValueError naming the member).
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Literal
@@ -82,7 +83,7 @@ class Linearization:
         return self.model.output_matrix(C1, C2)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class ForceNoise:
     """Node-force noise to draw where the forces are used: the model's external forces
     plus N(0, std^2) N on every node, axis and substep, copy b's numbers from Philox
@@ -94,6 +95,13 @@ class ForceNoise:
     keys: np.ndarray
     steps: np.ndarray
     std: float
+
+    def __post_init__(self) -> None:
+        std = self.std
+        if isinstance(std, bool) or not isinstance(std, numbers.Real) or not std >= 0:
+            raise ValueError(f"ForceNoise std must be a real number >= 0 (N), got {std!r}")
+        if not np.isfinite(std):
+            raise ValueError(f"ForceNoise std must be finite, got {std!r}")
 
 
 class TensegrityModel:

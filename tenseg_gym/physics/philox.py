@@ -68,8 +68,6 @@ _M0 = np.uint64(0xD2E7470EE14C6C93)
 _M1 = np.uint64(0xCA5A826395121157)
 _W0 = np.uint64(0x9E3779B97F4A7C15)
 _W1 = np.uint64(0xBB67AE8584CAA73B)
-_LOW32 = np.uint64(0xFFFFFFFF)
-_S32 = np.uint64(32)
 _S11 = np.uint64(11)
 _TWO_M53 = 1.0 / 9007199254740992.0
 _TWO_M51 = 4.0 * _TWO_M53
@@ -397,12 +395,13 @@ def _scaled_normals_parallel(keys, steps, stream, offset, scale, out):
 #: do not change). On this project's 2-core machine two threads were not faster than one
 #: below ~1e6 numbers (2026-12-21, 256 copies: 13.5 vs 51.5 ns a number at 6144, 9.8 vs
 #: 12.8 at 92160 -- an icosahedron control step of node forces --, 11.0 vs 11.3 at
-#: 921600, 10.1 vs 9.8 at 9216000; medians of 7 interleaved rounds), so an env step's
-#: draws run on one thread. Hosts differ: on an AMD EPYC (Zen 3, AVX2) host two threads
-#: were faster at an env step's node forces (2026-12-22, after the widening multiply:
-#: 14.5 vs 21.7 ns a number at 20480, 13.7 vs 19.8 at 92160; `python
-#: benchmarks/kernel_revisions.py --rev worktree --draws`, 7 rounds); the threshold is
-#: not tuned per machine
+#: 921600, 10.1 vs 9.8 at 9216000; medians of 7 interleaved rounds), so the readings of
+#: an env step are drawn on one thread (its node forces are drawn in the physics
+#: kernel's threads, ``kernel.step_batch_parallel`` with keys). Hosts differ: on an AMD
+#: EPYC (Zen 3, AVX2) host two threads were faster at an env step's node forces
+#: (2026-12-22, after the widening multiply: 14.5 vs 21.7 ns a number at 20480, 13.7 vs
+#: 19.8 at 92160; `python benchmarks/kernel_revisions.py --rev worktree --draws`, 7
+#: rounds); the threshold is not tuned per machine
 PARALLEL_DRAWS = 1 << 20
 
 
@@ -436,7 +435,8 @@ def draw_key(rng: np.random.Generator) -> np.ndarray:
 
 def normals(key: np.ndarray, step: int, stream: int, size: int) -> np.ndarray:
     """(size,) standard normals of one key (2,) uint64, step and stream (a convenience
-    for tests and single draws; the envs call :func:`scaled_normals_batch`)."""
+    for tests and single draws; the envs call :func:`scaled_normals_batch` and, inside the
+    physics kernel, :func:`scaled_normals_rows`)."""
     out = np.empty(size)
     fill_normals(np.uint64(key[0]), np.uint64(key[1]), int(step), int(stream), out)
     return out

@@ -422,14 +422,18 @@ class ContactAnchorSystem:
         """(2,) bool: whether the sensor cannot see (heading, horizontal translation) of
         the nodes with their anchors, to first order at the base system's reference (its
         H, with the reference's flags, against the motions' tangents; relative tolerance
-        1e-7), found once."""
+        1e-7; under no rest-length change, whatever control the shared base holds: the
+        same answer for every copy of a vector env), found once."""
         if self._blind is None:
             base = self.base
             r, v = base.positions(base.reference_state)
-            flags = self._flags
+            flags, held_control = self._flags, base.held_control
             self._flags = self.model.initial_contact_state(r)[:, self.dim].copy()
-            H = self.H(np.concatenate([base.reference_state, r[:, : self.dim - 1].ravel()]))
-            self._flags = flags
+            base.held_control = np.zeros(self.dim_u)
+            try:
+                H = self.H(np.concatenate([base.reference_state, r[:, : self.dim - 1].ravel()]))
+            finally:
+                self._flags, base.held_control = flags, held_control
             com = np.average(r, axis=0, weights=self.model.masses)
             held = np.zeros_like(r)
             held[:, :2] = r[:, :2] - com[:2]

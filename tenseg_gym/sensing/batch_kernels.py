@@ -13,7 +13,13 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from estimators._numba_cache import declare_source_dependencies
+
+from ..physics import kernel
 from ..physics.kernel import LANES, lengths_and_jacobian, sampled_steps_jacobians_lanes
+
+# these drivers compile in the kernel's functions: their cache entries depend on it
+declare_source_dependencies(__file__, kernel.__file__)
 
 #: numbers in one lane group's tangents (n*dim x d per lane) the batched EKF step allows:
 #: groups wide enough for the lane loops to vectorise, yet bounded in memory (4096 left

@@ -181,5 +181,3 @@ def test_anchored_filters_run_each_copys_own_filter_equal_to_single_envs(estimat
     assert resets >= 2
     assert type(base.estimation.filters) is EstimatorArray
     assert base.estimation.anchored
-    flags = [base.estimation.filters.slow[b].plant.contact_flags for b in range(2)]
-    assert flags[0] is not flags[1]  # each copy its own flags

@@ -240,6 +240,21 @@ def test_force_noise_drawn_in_the_kernel_equals_the_forces_drawn_apart(env_id):
         for got, want in zip(step(f, parallel), apart, strict=True):
             np.testing.assert_array_equal(got, want)
     assert not np.array_equal(step(None, True)[0], apart[0])  # the noise moved the nodes
+    # given forces need not be contiguous on the parallel path (a broadcast array)
+    r, v = r0.copy(), v0.copy()
+    model.step_batch(
+        r, v, u, task.system.physics_dt, substeps=task.frame_skip, parallel=True,
+        forces=np.broadcast_to(forces[:1], forces.shape), integrator=task.system.integrator,
+        contact_state=task.initial_contact_state(r0),
+    )  # fmt: skip
+    assert np.isfinite(r).all()
+    for std, match in (
+        (-1.0, "a real number >= 0"),
+        (np.nan, "a real number >= 0"),
+        (np.inf, "finite"),
+    ):
+        with pytest.raises(ValueError, match=f"ForceNoise std must be {match}"):
+            ForceNoise(keys, steps, std)
     with pytest.raises(ValueError, match="ForceNoise has 36 keys for 37 copies"):
         model.step_batch(
             r0.copy(), v0.copy(), u, 1e-3, forces=ForceNoise(keys[1:], steps[1:], 1.0),
