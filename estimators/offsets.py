@@ -80,6 +80,26 @@ class OffsetAugmented:
             #: the wrapped system's bound (``estimators.BoundedMeasurement``)
             self.measurement_bound = bound
 
+    # ------------------------------------------- the wrapped system's held control
+    @property
+    def held_control(self) -> Array:
+        """(dim_u,) the control the wrapped system's ``h`` reads under, when it reads one
+        (``estimators.batch.ControlledMeasurement``: a batch of filters sets each copy's
+        before its update); AttributeError when the wrapped system has none."""
+        return self.system.held_control
+
+    @held_control.setter
+    def held_control(self, u: Array) -> None:
+        if not hasattr(self.system, "held_control"):
+            raise AttributeError(f"{type(self.system).__name__} holds no control")
+        self.system.held_control = u
+
+    @property
+    def measurement_uses_control(self) -> bool:
+        """Whether the wrapped system's ``h`` reads its held control (AttributeError when
+        it has no such flag)."""
+        return self.system.measurement_uses_control
+
     # ----------------------------------------------------------- conversions
     def split(self, x_a: ArrayLike) -> tuple[Array, Array]:
         """(x (dim_x of the system,), b (k,)) of an augmented state x_a (dim_x,)."""

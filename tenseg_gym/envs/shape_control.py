@@ -358,8 +358,9 @@ class TensegrityShapeVectorEnv(VectorEnv):
     exactly as a single env reset with that seed (same random streams, same physics
     code), bit for bit: observations, rewards, flags and infos. With ``estimator=`` all
     copies' filters advance in compiled batch calls (``estimators.batch``; the UKF, the
-    iterated EKF and the anchored filters, ``estimator_options={"contact_anchors": True}``
-    or ``"ekf+anchors"`` etc., run one filter per copy) and each copy's estimate equals
+    iterated EKF, the anchored filters, ``estimator_options={"contact_anchors": True}``
+    or ``"ekf+anchors"`` etc., and the filters with ``sensor_offsets=True`` run one filter
+    per copy) and each copy's estimate equals
     that of a single env with the
     :class:`~tenseg_gym.envs.wrappers.EstimatorWrapper`; ``frame="body"`` rotates state
     observations as :class:`~tenseg_gym.envs.wrappers.BodyFrameObservation` does, and
@@ -377,7 +378,8 @@ class TensegrityShapeVectorEnv(VectorEnv):
     what stable-baselines3 expects: ``agents.native_vec_env``). ``info`` holds
     arrays (num_envs, ...) with ``_key`` masks, as SyncVectorEnv gives them (with an
     estimator also ``estimate`` and ``covariance``, with an anchored one
-    ``contact_anchors`` (num_envs, n, dim - 1); after a step also the reward's parts,
+    ``contact_anchors`` (num_envs, n, dim - 1), with ``sensor_offsets=True``
+    ``sensor_offsets`` (num_envs, k); after a step also the reward's parts,
     ``reward_shape`` ... ``reward_divergence``, 0 for a copy that was reset, which sum
     to the rewards). ``dt``: the control period, s.
     """
@@ -629,9 +631,11 @@ class TensegrityShapeVectorEnv(VectorEnv):
             info["covariance"] = (
                 np.full(self.num_envs, None, dtype=object) if covariance is None else covariance
             )
-            anchors = self.estimation.anchors()
+            anchors, offsets = self.estimation.anchors(), self.estimation.offsets()
             if anchors is not None:
                 info["contact_anchors"] = anchors
+            if offsets is not None:
+                info["sensor_offsets"] = offsets
         elif self.observation_mode == "measurement":
             obs = self._held.copy()  # unsampled readings held (info["sampled"] False)
         else:

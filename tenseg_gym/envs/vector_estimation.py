@@ -14,7 +14,7 @@ from estimators import Estimator
 from estimators.batch import BatchFilter, EstimatorArray, batch_filter
 
 from ..sensing.anchors import AnchoredFilter, anchored_name
-from ..sensing.estimation import build_estimator
+from ..sensing.estimation import build_estimator, build_offset_estimator
 from ..sensing.frames import body_frame_state, goal_frame_state
 from .task import ControlView
 
@@ -55,12 +55,9 @@ def check_observation_options(
         raise TypeError(f"estimator must be a name or None, got {estimator!r}")
     if observation != "measurement":
         raise ValueError("an estimator needs observation='measurement'")
-    if (estimator_options or {}).get("sensor_offsets"):
-        raise ValueError(
-            "sensor_offsets is for single envs (gym.make, or gym.make_vec with "
-            "vectorization_mode='sync'): the native vector env's batched filters run on the "
-            "env's own system"
-        )
+    options = estimator_options or {}
+    if options.get("contact_anchors") and options.get("sensor_offsets"):
+        raise ValueError("contact_anchors and sensor_offsets do not combine yet")
     if frame == "body" and include_covariance:
         raise ValueError("frame='body' does not rotate covariances: drop include_covariance")
     if frame == "goal" and include_covariance:
@@ -75,7 +72,11 @@ class VectorEstimation:
 
     An anchored filter (``"ekf+anchors"``, or ``contact_anchors=True``) carries each copy's
     own stuck flags, so every copy runs its own single filter (``EstimatorArray``: a Python
-    loop, the single env's cost times ``num``); :meth:`anchors` gives their anchors.
+    loop, the single env's cost times ``num``); :meth:`anchors` gives their anchors. With
+    ``sensor_offsets=True`` each copy's filter carries the readings' constant offsets
+    (:func:`~tenseg_gym.sensing.estimation.build_offset_estimator`, one filter per copy as
+    well); the estimates and covariances are the env's state's (the offsets marginalised
+    out) and :meth:`offsets` gives the offsets' estimates.
 
     Per env step: :meth:`reset` the copies that start an episode, :meth:`predict` the
     stepped ones with their held rest-length command, :meth:`update` all with their new
@@ -96,15 +97,26 @@ class VectorEstimation:
         self.name = str(estimator)
         if options.pop("contact_anchors", False):
             self.name = anchored_name(self.name, system)
-        build_estimator(self.name, system, x_eq, P0, **dict(options))  # errors now, named
+        self.dim_x = system.dim_x
+        #: the offsets' states carried by each copy's filter (``sensor_offsets=True``)
+        self.n_offsets = 0
+        if options.pop("sensor_offsets", False):
+            probe, _, x0, P0 = build_offset_estimator(self.name, system, x_eq, P0, **options)
+            self.n_offsets = probe.dim_x - self.dim_x
 
-        def factory() -> Estimator:
-            return build_estimator(self.name, system, x_eq, P0, **dict(options))
+            def factory() -> Estimator:
+                return build_offset_estimator(self.name, system, x_eq, self.P0, **options)[0]
 
-        self.filters: BatchFilter = batch_filter(factory, num, x_eq, P0)
+        else:
+            x0 = x_eq
+            build_estimator(self.name, system, x_eq, P0, **dict(options))  # errors now, named
+
+            def factory() -> Estimator:
+                return build_estimator(self.name, system, x_eq, P0, **dict(options))
+
+        self.filters: BatchFilter = batch_filter(factory, num, x0, P0)
         self.include_covariance = bool(include_covariance)
         self.has_covariance = self.filters.P_post is not None
-        self.dim_x = system.dim_x
         self.anchored = isinstance(self.filters.template, AnchoredFilter)
 
     @property
@@ -130,14 +142,22 @@ class VectorEstimation:
             raise TypeError(f"anchors need one filter per copy, got {type(self.filters).__name__}")
         return np.array([self.filters.slow[b].anchors for b in range(self.filters.num)])
 
+    def offsets(self) -> np.ndarray | None:
+        """(num, k) each copy's estimate of its readings' constant offsets, in the readings'
+        units (``sensor_offsets=True``); None without them."""
+        if not self.n_offsets:
+            return None
+        return self.filters.x_post[:, self.dim_x :].copy()
+
     def observe(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """(obs (num, size), estimates (num, dim_x), covariances (num, dim_x, dim_x) or
         None); RuntimeError for a non-finite estimate, as the single wrapper."""
-        x = self.filters.x_post.copy()
+        d = self.dim_x  # the env's state (offsets, if carried, marginalised out)
+        x = self.filters.x_post[:, :d].copy()
         if not np.isfinite(x).all():
             b = int(np.flatnonzero(~np.isfinite(x).all(axis=1))[0])
             raise RuntimeError(f"copy {b}: {self.name} produced a non-finite estimate")
-        P = None if self.filters.P_post is None else self.filters.P_post.copy()
+        P = None if self.filters.P_post is None else self.filters.P_post[:, :d, :d].copy()
         obs = x.copy()
         if self.include_covariance:
             diag = np.zeros_like(x) if P is None else np.diagonal(P, axis1=1, axis2=2)

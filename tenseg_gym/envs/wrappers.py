@@ -9,10 +9,10 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from estimators import Estimator, OffsetAugmented, make_estimator
+from estimators import Estimator, OffsetAugmented
 
 from ..sensing.anchors import ANCHORED_BASES, AnchoredFilter, anchored_name
-from ..sensing.estimation import build_estimator, measurement_bound
+from ..sensing.estimation import build_estimator, build_offset_estimator
 from ..sensing.frames import body_frame_rotation, body_frame_state, goal_frame_state
 from .shape_control import TensegrityShapeEnv
 from .task import OBSERVATION_BOUND
@@ -94,20 +94,15 @@ class EstimatorWrapper(gym.Wrapper):
         self.x_eq = view.x_eq
         self.P0 = np.asarray(options.pop("P0", view.initial_covariance), dtype=float)
         self.offsets: OffsetAugmented | None = None
+        self._prior = (self.x_eq, self.P0)  # (x0, P0) of every reset
         if contact_anchors and sensor_offsets:
             raise ValueError("contact_anchors and sensor_offsets do not combine yet")
-        if sensor_offsets and estimator not in ANCHORED_ESTIMATORS:
-            raise ValueError(
-                f"sensor_offsets runs {ANCHORED_ESTIMATORS} (by name), got {estimator!r}"
-            )
         if contact_anchors:
             estimator = anchored_name(estimator, self.system)
         if sensor_offsets:
-            self.offsets = self._offset_states()
-            x0, P0 = self._initial()
-            self.estimator = make_estimator(str(estimator), self.offsets, x0=x0, P0=P0, **options)
-            if options.get("measurement_bound") is None:
-                self.estimator.measurement_bound = measurement_bound(self.system)
+            self.estimator, self.offsets, *self._prior = build_offset_estimator(
+                estimator, self.system, self.x_eq, self.P0, **options
+            )
         elif isinstance(estimator, Estimator):
             if (estimator.dim_x, estimator.dim_y) != (self.system.dim_x, self.system.dim_y):
                 raise ValueError(
@@ -125,30 +120,9 @@ class EstimatorWrapper(gym.Wrapper):
         bound = OBSERVATION_BOUND
         self.observation_space = spaces.Box(-bound, bound, (size,), dtype=np.float64)
 
-    def _offset_states(self) -> OffsetAugmented:
-        """The system with its readings' constant offsets as states (``sensor_offsets``)."""
-        std = self.system.sensor.offset_std(self.system.model)
-        rows = np.flatnonzero(std > 0)
-        if rows.size == 0:
-            raise ValueError(
-                f"sensor_offsets: {self.system.sensor.name} has no offsets (every offset_std "
-                "is 0: give a Gyroscope a bias_std)"
-            )
-        self._offset_std = std[rows]
-        return OffsetAugmented(self.system, rows)
-
-    def _initial(self) -> tuple[np.ndarray, np.ndarray]:
-        """(x0, P0) of the filter at an episode start: the env's, lifted to the offset
-        states (N(0, offset_std^2)) when it carries them (an anchored filter lifts its
-        own)."""
-        if self.offsets is not None:
-            P0 = self.offsets.initial_covariance(self.P0, self._offset_std)
-            return self.offsets.join(self.x_eq), P0
-        return self.x_eq, self.P0
-
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         observation, info = self.env.reset(seed=seed, options=options)
-        self.estimator.reset(*self._initial())
+        self.estimator.reset(*self._prior)
         # the first reading is taken under no rest-length change (an accelerometer's h
         # reads the held control: not the last episode's)
         self.system.held_control = np.zeros(self.system.dim_u)

@@ -14,8 +14,15 @@ from estimators import (
     Estimator,
     LinearizableSystem,
     LinearSystem,
+    OffsetAugmented,
     make_estimator,
 )
+
+from .anchors import ANCHORED_BASES
+
+#: the filters that carry a sensor's constant offsets as states (``sensor_offsets``), by
+#: name: those that run on an augmented system
+OFFSET_ESTIMATORS = ANCHORED_BASES
 
 
 @runtime_checkable
@@ -78,3 +85,30 @@ def build_estimator(
     if options.get("measurement_bound") is None:  # set here: any registered factory works
         est.measurement_bound = measurement_bound(system)
     return est
+
+
+def build_offset_estimator(
+    name: str, system: Any, x_eq: np.ndarray, P0: np.ndarray, **options: Any
+) -> tuple[Estimator, OffsetAugmented, np.ndarray, np.ndarray]:
+    """The estimator ``name`` (one of :data:`OFFSET_ESTIMATORS`) carrying the constant
+    offsets of ``system``'s readings (a gyroscope's bias, ``Gyroscope(bias_std=...)``) as
+    extra states: ``estimators.OffsetAugmented`` on the reading rows whose ``offset_std``
+    is > 0, started at [x_eq, 0] with blockdiag(P0, diag(offset_std^2)) (what
+    ``sensor_offsets=True`` runs). Returns (estimator, augmented system, x0 (dim_x + k,),
+    P0 (dim_x + k, dim_x + k)). Readings beyond the sensor's range are rejected as in
+    :func:`build_estimator`. ValueError for another name or a sensor without offsets."""
+    if name not in OFFSET_ESTIMATORS:
+        raise ValueError(f"sensor_offsets runs {OFFSET_ESTIMATORS} (by name), got {name!r}")
+    std = system.sensor.offset_std(system.model)
+    rows = np.flatnonzero(std > 0)
+    if rows.size == 0:
+        raise ValueError(
+            f"sensor_offsets: {system.sensor.name} has no offsets (every offset_std "
+            "is 0: give a Gyroscope a bias_std)"
+        )
+    offsets = OffsetAugmented(system, rows)
+    x0, P0_offsets = offsets.join(x_eq), offsets.initial_covariance(P0, std[rows])
+    est = make_estimator(name, offsets, x0=x0, P0=P0_offsets, **options)
+    if options.get("measurement_bound") is None:
+        est.measurement_bound = measurement_bound(system)
+    return est, offsets, x0, P0_offsets

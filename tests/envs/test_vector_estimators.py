@@ -13,7 +13,7 @@ IDS = ["TensegGym/X-v0", "TensegGym/Prism-v0", "TensegGym/Icosahedron-v0"]
 ESTIMATORS = ["ekf", "kalman", "luenberger", "ukf"]
 INFO_KEYS = [
     "state", "com", "node_positions", "measurement", "rest_length_change", "shape_error",
-    "estimate", "contact_anchors",
+    "estimate", "contact_anchors", "sensor_offsets",
 ]  # fmt: skip
 
 
@@ -181,3 +181,27 @@ def test_anchored_filters_run_each_copys_own_filter_equal_to_single_envs(estimat
     assert resets >= 2
     assert type(base.estimation.filters) is EstimatorArray
     assert base.estimation.anchored
+
+
+@pytest.mark.parametrize("estimator", ["ekf", "quotient-ekf"])
+def test_sensor_offsets_run_each_copys_own_filter_equal_to_single_envs(estimator):
+    """``sensor_offsets=True`` (a gyroscope's constant bias as filter states): one filter
+    per copy on the augmented system, equal to the single envs bit for bit (estimates,
+    covariances of the env's state and ``info["sensor_offsets"]``), across resets, each
+    copy's accelerometers read under its own held control (``OffsetAugmented`` passes it
+    to the wrapped system)."""
+    from tenseg_gym.sensing import Accelerometer, CableLengthSensor, Gyroscope, SensorSuite
+
+    suite = SensorSuite([
+        CableLengthSensor(noise_std=0.002), Gyroscope(noise_std=0.01, bias_std=0.05),
+        Accelerometer(noise_std=0.05),
+    ])  # fmt: skip
+    resets, base = _compare_runs(
+        "TensegGym/X-v0", 2, 12, 5, sensor=suite, estimator=estimator,
+        estimator_options={"sensor_offsets": True},
+    )  # fmt: skip
+    assert resets >= 2
+    estimation = base.estimation
+    assert type(estimation.filters) is EstimatorArray
+    assert estimation.filters.controlled is not None  # each copy read under its own control
+    assert estimation.offsets().shape == (2, estimation.n_offsets) and estimation.n_offsets > 0

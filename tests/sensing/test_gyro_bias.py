@@ -162,10 +162,17 @@ def test_env_sensor_offsets_refuses_what_it_cannot_run():
             "TensegGym/X-v0", sensor=suite, estimator="kalman",
             estimator_options={"sensor_offsets": True},
         )  # fmt: skip
-    with pytest.raises(ValueError, match="sensor_offsets is for single envs"):
+    vector = dict(vectorization_mode="vector_entry_point", sensor=suite)
+    for name, options, match in (
+        ("kalman", {"sensor_offsets": True}, "sensor_offsets runs"),
+        ("ekf", {"sensor_offsets": True, "contact_anchors": True}, "do not combine"),
+    ):  # the native vector env gives the single env's errors
+        with pytest.raises(ValueError, match=match):
+            gym.make_vec("TensegGym/X-v0", 2, estimator=name, estimator_options=options, **vector)
+    with pytest.raises(ValueError, match="has no offsets"):
         gym.make_vec(
-            "TensegGym/X-v0", 2, vectorization_mode="vector_entry_point", sensor=suite,
-            estimator="ekf", estimator_options={"sensor_offsets": True},
+            "TensegGym/X-v0", 2, vectorization_mode="vector_entry_point", estimator="ekf",
+            estimator_options={"sensor_offsets": True},
         )  # fmt: skip
 
 
