@@ -1,6 +1,7 @@
 """Physics: structures (library, YAML files, force-density prestress), node-distance
 coordinates, the compiled kernel, the model and its linearisation, simulation and
-equilibria. Knows nothing of sensors, estimators or environments."""
+equilibria. Knows nothing of sensors, estimators or environments (of ``estimators`` it
+uses only the guard of numba's cache, ``estimators._numba_cache``)."""
 
 from .contact import Ground
 from .equilibrium import find_equilibrium
