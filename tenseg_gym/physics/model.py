@@ -437,7 +437,11 @@ class TensegrityModel:
     def noisy_forces(self, noise: ForceNoise, substeps: int) -> np.ndarray:
         """(B, substeps, n, dim) node forces in N: the model's external forces plus
         ``noise`` (:class:`ForceNoise`), drawn in one compiled call for the B copies."""
-        keys, steps, offset, scale = self._force_noise_arrays(noise, substeps)
+        return self._drawn_forces(self._force_noise_arrays(noise, substeps), substeps)
+
+    def _drawn_forces(self, arrays: tuple, substeps: int) -> np.ndarray:
+        """The forces of :meth:`noisy_forces` from :meth:`_force_noise_arrays`' arrays."""
+        keys, steps, offset, scale = arrays
         out = np.empty((keys.shape[0], offset.shape[0]))
         philox.scaled_normals_batch(keys, steps, philox.FORCES, offset, scale, out)
         return out.reshape(keys.shape[0], substeps, self.n_nodes, self.dim)
@@ -505,19 +509,15 @@ class TensegrityModel:
                 f"integrator must be one of {tuple(kernel.METHODS)}, got {integrator!r}"
             )
         shape = (batch, substeps, self.n_nodes, self.dim)
+        draws: tuple = ()  # the parallel kernel's draw arguments (keys, steps, offset, scale)
         if isinstance(forces, ForceNoise):
-            noise = self._force_noise_arrays(forces, substeps)
-            if noise[0].shape[0] != batch:
-                raise ValueError(f"ForceNoise has {noise[0].shape[0]} keys for {batch} copies")
-            if parallel:  # drawn in the kernel's threads
-                rest = self.batch_rest_lengths(u, batch)
-                cstate = self._batch_contact_state(r, contact_state)
-                kernel.step_batch_parallel(
-                    r, v, substeps, float(dt), method, self.law, rest, self.inv_mass,
-                    np.empty(shape), self.gravity, self.contact, cstate, *noise,
-                )  # fmt: skip
-                return
-            forces = self.noisy_forces(forces, substeps)
+            arrays = self._force_noise_arrays(forces, substeps)
+            if arrays[0].shape[0] != batch:
+                raise ValueError(f"ForceNoise has {arrays[0].shape[0]} keys for {batch} copies")
+            if parallel:  # drawn in the kernel's threads, into this buffer
+                draws, forces = arrays, np.empty(shape)
+            else:
+                forces = self._drawn_forces(arrays, substeps)
         if forces is None:
             forces = np.ascontiguousarray(np.broadcast_to(self.external_forces, shape))
         elif forces.shape != shape:
@@ -527,7 +527,7 @@ class TensegrityModel:
         stepper = kernel.step_batch_parallel if parallel else kernel.step_batch
         stepper(
             r, v, substeps, float(dt), method, self.law, rest, self.inv_mass, forces, self.gravity,
-            self.contact, cstate,
+            self.contact, cstate, *draws,
         )  # fmt: skip
 
     def _batch_contact_state(self, r: np.ndarray, contact_state: np.ndarray | None) -> np.ndarray:

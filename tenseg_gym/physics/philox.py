@@ -375,11 +375,7 @@ def scaled_normals_rows(keys, steps, stream, offset, scale, out, start, stop):
 
 @njit(cache=True, error_model="numpy")
 def _scaled_normals_serial(keys, steps, stream, offset, scale, out):
-    batch = out.shape[0]
-    for g in range((batch + LANES - 1) // LANES):
-        _scaled_group(
-            keys, steps, stream, offset, scale, out, g * LANES, min(batch, (g + 1) * LANES)
-        )
+    scaled_normals_rows(keys, steps, stream, offset, scale, out, 0, out.shape[0])
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
