@@ -31,8 +31,13 @@ integer operations only, not by the C library: glibc's log, sin and cos have FMA
 non-FMA variants chosen by the CPU, and other systems ship other libms, so draws through
 libm could differ in the last bit between machines. These do not (numba compiles without
 fast-math, so nothing is fused or reordered), and a loop of them over the copies
-vectorises. Accuracy (tested against mpmath): ln within 1 ulp; each normal z within 3
-ulp of max(1, |z|) of the exact transform of the same uniforms (an ulp of 1 is 2.2e-16).
+vectorises: the batched draws take the transform in stages over a lane group (the
+radii, then the angles), and every int64 -> float64 conversion is an exact integer
+trick (``_exact_float``): before AVX-512 there is no vector instruction for it, and
+with the conversions the lane loops stayed scalar (the transform alone: 14 ns a normal
+before, 5 ns after, one thread, Zen 3, an ad hoc timing; the same bits). Accuracy
+(tested against mpmath): ln within 1 ulp; each normal z within 3 ulp of max(1, |z|) of
+the exact transform of the same uniforms (an ulp of 1 is 2.2e-16).
 
 - ln s: s = 2**e m with m in [sqrt(2)/2, sqrt(2)) read from the bits of s, f = m - 1
   (exact), t = f / (2 + f) and ln m = 2 atanh t = f - (f^2/2 - t (f^2/2 + R(t^2))), with R
@@ -106,6 +111,11 @@ _COS_SERIES = (
     6.565963114979473e-11,
     -5.294400200734623e-13,
 )
+# _exact_float: the bits of 1.5 2**52 and that number; _radius splits a 53-bit integer
+_MAGIC_BITS = np.int64(0x4338000000000000)
+_MAGIC = 6755399441055744.0
+_TWO_26 = 67108864.0
+_LOW_26 = np.int64((1 << 26) - 1)
 _HALF_QUADRANT = np.int64(1 << 50)
 _QUADRANT_MASK = np.int64((1 << 51) - 1)
 
@@ -192,6 +202,15 @@ def _bits_float(typingctx, x):
 
 
 @njit(cache=True, inline="always")
+def _exact_float(x):
+    """The float64 of an int64 |x| < 2**51, exactly: x added into the significand of
+    1.5 2**52 (integer addition on the bits), then 1.5 2**52 subtracted. Integer
+    operations and one subtraction, where an int64 -> float64 conversion has no vector
+    instruction before AVX-512 (so the lane loops of the transform did not vectorise)."""
+    return _bits_float(x + _MAGIC_BITS) - _MAGIC
+
+
+@njit(cache=True, inline="always")
 def _horner(x, coefficients):
     """sum_i coefficients[i] x^i by Horner's rule, from the last coefficient down (a
     tuple of float64)."""
@@ -216,7 +235,7 @@ def _log_unit(s):
     z = t * t
     r = z * _horner(z, _ATANH_SERIES)
     half_f2 = 0.5 * f * f
-    ef = np.float64(e)
+    ef = _exact_float(e)
     return ef * _LN2_HI + (f - (half_f2 - (t * (half_f2 + r) + ef * _LN2_LO)))
 
 
@@ -226,7 +245,7 @@ def _cos_sin_turn(k):
     arithmetic (module docstring)."""
     shifted = k + _HALF_QUADRANT
     quadrant = (shifted >> 51) & 3
-    t = ((shifted & _QUADRANT_MASK) - _HALF_QUADRANT) * _TWO_M51  # in [-1/2, 1/2)
+    t = _exact_float((shifted & _QUADRANT_MASK) - _HALF_QUADRANT) * _TWO_M51  # [-1/2, 1/2)
     t2 = t * t
     sin_t = t * _horner(t2, _SIN_SERIES)
     cos_t = _horner(t2, _COS_SERIES)
@@ -239,10 +258,16 @@ def _cos_sin_turn(k):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
+def _radius(w1):
+    """sqrt(-2 ln s) of s = 1 - (w1 >> 11) 2**-53 in (0, 1], for a uint64 word w1."""
+    k = np.int64(w1 >> _S11)  # < 2**53: as two exact halves of 27 and 26 bits
+    k_float = _exact_float(k >> 26) * _TWO_26 + _exact_float(k & _LOW_26)
+    return np.sqrt(-2.0 * _log_unit(1.0 - k_float * _TWO_M53))
+
+
+@njit(cache=True, inline="always", error_model="numpy")
 def _normal_pair(w1, w2):
-    # w >> 11 < 2**53 converts exactly through int64 (a cheaper conversion than uint64's)
-    s = 1.0 - np.int64(w1 >> _S11) * _TWO_M53
-    radius = np.sqrt(-2.0 * _log_unit(s))
+    radius = _radius(w1)
     cos_a, sin_a = _cos_sin_turn(np.int64(w2 >> _S11))
     return radius * cos_a, radius * sin_a
 
@@ -339,12 +364,17 @@ def _lanes_of_rows(keys, steps, stream, offset, scale, out, start, lanes):
         c1[b] = np.uint64(steps[start + b])
     words = np.empty((4, lanes), dtype=np.uint64)
     block = np.empty((4, lanes))
+    radius = np.empty(lanes)
     c2 = np.uint64(stream)
     for j in range((size + 3) // 4):
         _blocks_of_lanes(np.uint64(j), c1, c2, k0, k1, words, lanes)
-        for b in range(lanes):  # the transforms, vectorised across the copies
-            block[0, b], block[1, b] = _normal_pair(words[0, b], words[1, b])
-            block[2, b], block[3, b] = _normal_pair(words[2, b], words[3, b])
+        for pair in range(2):  # the transforms, in stages vectorised across the copies
+            for b in range(lanes):
+                radius[b] = _radius(words[2 * pair, b])
+            for b in range(lanes):
+                cos_a, sin_a = _cos_sin_turn(np.int64(words[2 * pair + 1, b] >> _S11))
+                block[2 * pair, b] = radius[b] * cos_a
+                block[2 * pair + 1, b] = radius[b] * sin_a
         base = 4 * j
         for i in range(min(4, size - base)):  # as fill_normals writes block j
             for b in range(lanes):
