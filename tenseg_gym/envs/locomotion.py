@@ -14,7 +14,7 @@ from ..physics.structure import Structure
 from ..sensing.sensors import Sensor
 from .rendering import StructureRenderer
 from .shape_control import TensegrityShapeEnv, TensegrityShapeVectorEnv
-from .task import DIVERGED, ShapeTask, status_names
+from .task import DIVERGED, ShapeTask, action_effort, status_names
 
 #: per-step figures of a locomotion env's info (zero after reset): the forward velocity
 #: (m/s) and the reward's terms, which sum to the reward
@@ -160,7 +160,7 @@ class RollTask(ShapeTask):
         """The reward's signed terms (B,) each (they sum to the reward): ``reward_forward``
         (weight x v_goal), ``reward_effort``, ``reward_energy``, ``reward_divergence``."""
         w = self.roll_cost
-        effort = np.mean(np.clip(action, -1.0, 1.0) ** 2, axis=-1)
+        effort = action_effort(action)
         power = self.actuator_power(r, u, u_before)
         return {
             "reward_forward": w.forward * forward,

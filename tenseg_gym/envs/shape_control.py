@@ -213,18 +213,11 @@ class TensegrityShapeEnv(gym.Env):
             obs, info = self._ended
             ended = {**info, **dict.fromkeys(self.task.step_info_keys, 0.0)}
             return obs.copy(), 0.0, True, False, ended
-        task = self.task
-        u_before = self._u
-        self._u = task.command(action[None], self._u)
-        forces = task.process_forces(self._key, self._steps)
-        status, reward, error, terms = task.transition(
-            self._r, self._v, self._u, action[None], forces, self._contact,
-            features=self._features, u_before=u_before,
+        self._u, status, reward, error, terms, y = self.task.control_step(
+            self._r, self._v, self._u, action[None], self._key, self._steps, self._contact,
+            features=self._features,
         )  # fmt: skip
-        self._steps += 1
-        y = task.measure(
-            self._r, self._v, self._key, self._steps, u=self._u, contact_state=self._contact
-        )[0]
+        y = y[0]
         obs, info = self._observe(y, status[0], float(error[0]))
         info.update({name: float(value[0]) for name, value in terms.items()})
         if status[0] is not None:
@@ -346,6 +339,10 @@ def check_action(action, shape: tuple[int, ...]) -> np.ndarray:
     if not np.all(np.isfinite(array)):
         raise ValueError(f"action must be finite, got {array}")
     return array
+
+
+#: the copies index of a step without autoresets
+_NO_COPIES = np.zeros(0, dtype=np.intp)
 
 
 class TensegrityShapeVectorEnv(VectorEnv):
@@ -497,20 +494,13 @@ class TensegrityShapeVectorEnv(VectorEnv):
             raise RuntimeError("call reset() before step()")
         actions = check_action(actions, self.action_space.shape)
         task = self.task
-        starting = np.flatnonzero(self._autoreset)
+        starting = np.flatnonzero(self._autoreset) if self._autoreset.any() else _NO_COPIES
         if starting.size == 0:  # no autoreset: whole arrays, no gathers
             idx = self._all
-            u_before = self._u
-            self._u = task.command(actions, self._u)
-            forces = task.force_noise(self._keys, self._steps)  # drawn in the kernel
-            status, rewards, self._errors, terms = task.transition(
-                self._r, self._v, self._u, actions, forces, self._contact,
-                features=self._features, u_before=u_before,
+            self._u, status, rewards, self._errors, terms, self._y = task.control_step(
+                self._r, self._v, self._u, actions, self._keys, self._steps, self._contact,
+                features=self._features,
             )  # fmt: skip
-            self._steps += 1
-            self._y = task.measure(
-                self._r, self._v, self._keys, self._steps, u=self._u, contact_state=self._contact
-            )
             self._hold(self._all)
         else:
             idx = np.flatnonzero(~self._autoreset)
@@ -519,21 +509,16 @@ class TensegrityShapeVectorEnv(VectorEnv):
             status = np.full(self.num_envs, None, dtype=object)
             self._reset_copies(starting)
         if starting.size and idx.size:
-            u_before = self._u[idx]
-            self._u[idx] = task.command(actions[idx], self._u[idx])
-            forces = task.force_noise(self._keys[idx], self._steps[idx])
             r, v, contact = self._r[idx], self._v[idx], self._contact[idx]
-            step_status, rewards[idx], self._errors[idx], step_terms = task.transition(
-                r, v, self._u[idx], actions[idx], forces, contact,
-                features=self._features[idx], u_before=u_before,
+            steps = self._steps[idx]
+            u, step_status, rewards[idx], self._errors[idx], step_terms, y = task.control_step(
+                r, v, self._u[idx], actions[idx], self._keys[idx], steps, contact,
+                features=self._features[idx],
             )  # fmt: skip
             for name, values in step_terms.items():
                 terms[name][idx] = values
             self._r[idx], self._v[idx], self._contact[idx] = r, v, contact
-            self._steps[idx] += 1
-            self._y[idx] = task.measure(
-                r, v, self._keys[idx], self._steps[idx], u=self._u[idx], contact_state=contact
-            )
+            self._u[idx], self._steps[idx], self._y[idx] = u, steps, y
             self._hold(idx)
             status[idx] = step_status
         if self.estimation is not None:
@@ -546,7 +531,8 @@ class TensegrityShapeVectorEnv(VectorEnv):
         truncated = np.zeros(self.num_envs, dtype=bool)
         if self.max_episode_steps is not None:
             truncated = ~terminated & (self._steps >= self.max_episode_steps)
-            truncated[starting] = False
+            if starting.size:
+                truncated[starting] = False
         done = terminated | truncated
         obs, infos = self._observe(status, terms)
         if self.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP and done.any():
@@ -597,11 +583,11 @@ class TensegrityShapeVectorEnv(VectorEnv):
         for i in idx:
             r, v, key = self.task.new_episode(self._rngs[i])
             self._r[i], self._v[i], self._keys[i] = r, v, key
-            self._contact[i] = self.task.model.initial_contact_state(r)
             self._features[i] = self.task.episode_features(self._rngs[i])
         self._u[idx] = 0.0
         self._steps[idx] = 0
         r, v = self._r[idx], self._v[idx]
+        self._contact[idx] = self.task.initial_contact_state(r)
         self._y[idx] = self.task.measure(
             r, v, self._keys[idx], self._steps[idx], u=self._u[idx],
             contact_state=self._contact[idx],
@@ -652,9 +638,10 @@ class TensegrityShapeVectorEnv(VectorEnv):
         elif self.frame == "goal":  # as GoalFrameObservation
             obs = goal_frame_states(self._view, obs, features)
             features = np.broadcast_to([1.0, 0.0, 0.0], features.shape)
-        obs = np.concatenate([obs, features], axis=1)
-        mask = np.ones(self.num_envs, dtype=bool)
-        info.update({f"_{key}": mask.copy() for key in list(info)})
+        if features.shape[1]:  # the task entries after the observation
+            obs = np.concatenate([obs, features], axis=1)
+        keys = [f"_{key}" for key in info]  # every entry is there for every copy
+        info.update(zip(keys, np.ones((len(keys), self.num_envs), dtype=bool), strict=True))
         return obs, info
 
 

@@ -18,13 +18,13 @@ from numba import njit
 
 from estimators._numba_cache import declare_source_dependencies
 
-from ..physics import kernel
+from ..physics import kernel, philox
 from ..physics.contact import Ground
 from ..physics.equilibrium import find_equilibrium
 from ..physics.kernel import member_lengths_batch
 from ..physics.library import load_structure
 from ..physics.model import ForceNoise, TensegrityModel
-from ..physics.philox import READINGS, draw_key, scaled_normals_batch
+from ..physics.philox import READINGS, draw_key, scaled_normals_batch, scaled_normals_rows
 from ..physics.stability import STABILITY_LIMIT, max_stable_step
 from ..physics.structure import Structure
 from ..sensing.rollout import force_noise, process_forces
@@ -32,8 +32,9 @@ from ..sensing.sensors import CableLengthSensor, NodeDistanceSensor, Sensor, mak
 from ..sensing.suite import SensorSuite, as_suite
 from ..sensing.system import TensegritySystem
 
-# evaluate_batch compiles in the kernel's member_lengths_batch: its cache depends on it
-declare_source_dependencies(__file__, kernel.__file__)
+# evaluate_batch and noisy_lengths_batch compile in the kernel's member_lengths_batch and
+# philox's draws: their cache depends on those files
+declare_source_dependencies(__file__, kernel.__file__, philox.__file__)
 
 #: sensor units (m); noise of the sensors the env builds itself
 DEFAULT_MEASUREMENT_NOISE = 0.002
@@ -81,6 +82,21 @@ def status_names(codes: np.ndarray) -> np.ndarray:
 _ZERO = np.zeros(1)  # the offset of sensor noise (it is added to the values after)
 
 
+@njit(cache=True)
+def copies_innermost(x):
+    """(n, dim, B) copy of x (B, n, dim) (C-contiguous): the copies innermost, for loops
+    that vectorise across them. Written entry by entry along the output's rows (the
+    faster order: contiguous stores)."""
+    batch, n, dim = x.shape
+    out = np.empty((n, dim, batch))
+    flat = x.reshape((batch, n * dim))
+    rows = out.reshape((n * dim, batch))
+    for c in range(n * dim):
+        for b in range(batch):
+            rows[c, b] = flat[b, c]
+    return out
+
+
 @njit(cache=True, error_model="numpy")
 def evaluate_batch(
     r, v, pair_i, pair_j, distance_eq, pi, pj, member_length_eq, collapse_ratio, max_speed,
@@ -88,6 +104,7 @@ def evaluate_batch(
 ):  # fmt: skip
     """Shape errors and status of B copies in one pass.
 
+    r, v (B, n, dim): positions m and velocities m/s, C-contiguous float64.
     Returns e (B,) RMS distance error m, e_rate (B,) RMS distance rate m/s and status
     (B,) int: DIVERGED (non-finite, a node faster than max_speed or farther than
     position_limit m from the origin), COLLAPSED (a member shorter than collapse_ratio of
@@ -98,15 +115,14 @@ def evaluate_batch(
     axes and the pairs in order, so its numbers do not depend on B.
     """
     batch, n, dim = r.shape
-    r_t = np.empty((n, dim, batch))  # the copies innermost
-    v_t = np.empty((n, dim, batch))
-    for b in range(batch):
-        for i in range(n):
-            for a in range(dim):
-                r_t[i, a, b] = r[b, i, a]
-                v_t[i, a, b] = v[b, i, a]
-    finite = np.ones(batch, dtype=np.bool_)
-    too_far = np.zeros(batch, dtype=np.bool_)
+    r_t = copies_innermost(r)
+    v_t = copies_innermost(v)
+    # branch-free checks (so that they vectorise): a non-finite entry makes x * 0 NaN, and
+    # a NaN stays in the sum; the farthest coordinate and the fastest node of each copy
+    # (compared with the limits once; a copy with a NaN is non-finite whatever they say)
+    poison = np.zeros(batch)
+    farthest = np.zeros(batch)
+    fastest2 = np.zeros(batch)
     speed2 = np.empty(batch)
     for i in range(n):
         speed2[:] = 0.0
@@ -114,14 +130,12 @@ def evaluate_batch(
             ra = r_t[i, a]
             va = v_t[i, a]
             for b in range(batch):
-                if not (np.isfinite(ra[b]) and np.isfinite(va[b])):
-                    finite[b] = False
-                if abs(ra[b]) > position_limit:
-                    too_far[b] = True
-                speed2[b] += va[b] ** 2
+                poison[b] += ra[b] * 0.0 + va[b] * 0.0
+                x = abs(ra[b])
+                farthest[b] = x if x > farthest[b] else farthest[b]
+                speed2[b] += va[b] * va[b]
         for b in range(batch):
-            if speed2[b] > max_speed**2:
-                too_far[b] = True
+            fastest2[b] = speed2[b] if speed2[b] > fastest2[b] else fastest2[b]
     total = np.zeros(batch)
     total_rate = np.zeros(batch)
     length2 = np.empty(batch)
@@ -139,10 +153,12 @@ def evaluate_batch(
                 length2[b] += d * d
                 dot[b] += d * (vj[b] - vi[b])
         target = distance_eq[p]
-        for b in range(batch):
-            length = np.sqrt(length2[b])
-            total[b] += (length - target) ** 2
-            total_rate[b] += (dot[b] / length) ** 2 if length > 0 else 0.0
+        for b in range(batch):  # squares as products, the quotient outside the select:
+            length = np.sqrt(length2[b])  # the same numbers, and the loop vectorises
+            deviation = length - target
+            total[b] += deviation * deviation
+            rate = dot[b] / length
+            total_rate[b] += rate * rate if length > 0 else 0.0
     e = np.empty(batch)
     e_rate = np.empty(batch)
     collapsed = np.empty(batch, dtype=np.bool_)
@@ -151,12 +167,23 @@ def evaluate_batch(
         e[b] = np.sqrt(total[b] / n_pairs)
         e_rate[b] = np.sqrt(total_rate[b] / n_pairs)
         collapsed[b] = e[b] > limit
-    lengths = np.empty((batch, pi.shape[0]))
-    member_lengths_batch(r, pi, pj, lengths)
-    for b in range(batch):
-        for k in range(pi.shape[0]):
-            if lengths[b, k] < collapse_ratio * member_length_eq[k]:
+    # member lengths as member_lengths_batch sums them (the squares over the axes in
+    # order, then the root), the copies innermost
+    for k in range(pi.shape[0]):
+        i = pi[k]
+        j = pj[k]
+        length2[:] = 0.0
+        for a in range(dim):
+            ri, rj = r_t[i, a], r_t[j, a]
+            for b in range(batch):
+                d = rj[b] - ri[b]
+                length2[b] += d * d
+        shortest = collapse_ratio * member_length_eq[k]
+        for b in range(batch):
+            if np.sqrt(length2[b]) < shortest:
                 collapsed[b] = True
+    finite = poison == 0.0
+    too_far = (farthest > position_limit) | (fastest2 > max_speed**2)
     status = np.zeros(batch, dtype=np.int64)
     for b in range(batch):
         if not finite[b]:
@@ -168,6 +195,21 @@ def evaluate_batch(
         elif collapsed[b]:
             status[b] = COLLAPSED
     return e, e_rate, status
+
+
+@njit(cache=True, error_model="numpy")
+def noisy_lengths_batch(r, ends_i, ends_j, keys, steps, scale, out):
+    """out (B, p) m = |r[b, ends_j] - r[b, ends_i]| + scale * (copy b's standard normals
+    of stream READINGS at control step steps[b] under key keys[b]), for r (B, n, dim) m,
+    ends (p,) int, keys (B, 2) uint64, steps (B,) int64, scale (p,) or (1,) m: the numbers
+    of the sensor's value plus :func:`~tenseg_gym.physics.philox.scaled_normals_batch`'s
+    noise (offset 0), in one pass."""
+    member_lengths_batch(r, ends_i, ends_j, out)
+    noise = np.empty(out.shape)
+    scaled_normals_rows(keys, steps, READINGS, _ZERO, scale, noise, 0, out.shape[0])
+    for b in range(out.shape[0]):
+        for k in range(out.shape[1]):
+            out[b, k] += noise[b, k]
 
 
 @dataclass(frozen=True, eq=False)
@@ -200,9 +242,147 @@ def rate_limited_command(
     action: np.ndarray, u: np.ndarray, max_change: np.ndarray, max_rate_step: np.ndarray
 ) -> np.ndarray:
     """The env's command rule: rest-length changes (..., k) m moved from u (..., k) m
-    towards clip(action, -1, 1) * max_change (k,) m by at most max_rate_step (k,) m."""
-    target = np.clip(action, -1.0, 1.0) * max_change
-    return u + np.clip(target - u, -max_rate_step, max_rate_step)
+    towards clip(action, -1, 1) * max_change (k,) m by at most max_rate_step (k,) m.
+
+    action and u broadcast against each other; a NaN in either stays NaN. One compiled
+    pass over the rows (:func:`_command_rows`), so a batch costs one call."""
+    action = np.asarray(action, dtype=np.float64)
+    u = np.asarray(u, dtype=np.float64)
+    max_change = np.ascontiguousarray(max_change, dtype=np.float64)
+    max_rate_step = np.ascontiguousarray(max_rate_step, dtype=np.float64)
+    k = max_change.shape[-1]
+    if (
+        action.shape != u.shape
+        or action.ndim != 2
+        or not (action.flags.c_contiguous and u.flags.c_contiguous)
+    ):  # anything but two (B, k) rows arrays: broadcast, then the same pass
+        shape = np.broadcast_shapes(action.shape, u.shape, (k,))
+        out = np.empty(shape)
+        flat = out.reshape(-1, k)
+        _command_rows(
+            np.ascontiguousarray(np.broadcast_to(action, shape)).reshape(-1, k),
+            np.ascontiguousarray(np.broadcast_to(u, shape)).reshape(-1, k),
+            max_change, max_rate_step, flat,
+        )  # fmt: skip
+        return out
+    if action.shape[1] != k or max_rate_step.shape != (k,):
+        raise ValueError(
+            f"action and u must have {k} entries per row (one per actuated member), got "
+            f"{action.shape}"
+        )
+    out = np.empty(action.shape)
+    _command_rows(action, u, max_change, max_rate_step, out)
+    return out
+
+
+@njit(cache=True)
+def _command_rows(action, u, max_change, max_rate_step, out):
+    """out (B, k) = u + clip(clip(action, -1, 1) max_change - u, -max_rate_step,
+    max_rate_step), entry by entry as NumPy's clip (NaN passes through)."""
+    for b in range(action.shape[0]):
+        for c in range(action.shape[1]):
+            a = action[b, c]
+            if a < -1.0:
+                a = -1.0
+            elif a > 1.0:
+                a = 1.0
+            move = a * max_change[c] - u[b, c]
+            if move < -max_rate_step[c]:
+                move = -max_rate_step[c]
+            elif move > max_rate_step[c]:
+                move = max_rate_step[c]
+            out[b, c] = u[b, c] + move
+
+
+@njit(cache=True)
+def _effort_rows(action, out):
+    """out (B,) = mean over each row of action (B, k) of clip(action, -1, 1)^2, the terms
+    summed in order."""
+    k = action.shape[1]
+    for b in range(action.shape[0]):
+        total = 0.0
+        for c in range(k):
+            a = action[b, c]
+            if a < -1.0:
+                a = -1.0
+            elif a > 1.0:
+                a = 1.0
+            total += a * a
+        out[b] = total / k
+
+
+def action_effort(action: np.ndarray) -> np.ndarray:
+    """(B,) the effort of actions (B, k) (in [-1, 1] after clipping): the mean of the
+    squared clipped entries of each row, dimensionless; the effort term of every task's
+    reward."""
+    action = np.ascontiguousarray(action, dtype=np.float64)
+    if action.ndim != 2:
+        raise ValueError(f"actions must have shape (B, k), got {action.shape}")
+    out = np.empty(action.shape[0])
+    _effort_rows(action, out)
+    return out
+
+
+@njit(cache=True)
+def _shape_reward_rows(e, e_rate, effort, codes, weights, terms, reward):
+    """terms (4, B): minus the weighted shape, rate, effort and divergence costs
+    (weights (4,) as :class:`CostWeights`), and reward (B,) their sum, added in that
+    order from 0 (the numbers of ``sum`` over the terms)."""
+    for b in range(e.shape[0]):
+        terms[0, b] = -(weights[0] * (e[b] * e[b]))
+        terms[1, b] = -(weights[1] * (e_rate[b] * e_rate[b]))
+        terms[2, b] = -(weights[2] * effort[b])
+        terms[3, b] = -(weights[3] * (1.0 if codes[b] == DIVERGED else 0.0))
+        total = 0.0
+        for t in range(4):
+            total += terms[t, b]
+        reward[b] = total
+
+
+@njit(cache=True, error_model="numpy")
+def judge_and_read_batch(
+    r, v, cstate, r_before, v_before, c_before, action, keys, steps,
+    pair_i, pair_j, distance_eq, pi, pj, member_length_eq, collapse_ratio, max_speed,
+    position_limit, weights, ends_i, ends_j, sensor_scale,
+    e_out, codes_out, terms, reward, y,
+):  # fmt: skip
+    """What the shape task does after the physics of a control step, for B copies in one
+    compiled call: the composition, in order, of the pieces the step calls one by one
+    otherwise (the same functions, so the same numbers).
+
+    :func:`evaluate_batch` of r, v (B, n, dim); a diverged copy put back to its state
+    before the step (r_before, v_before, c_before: r, v and cstate (B, n, dim + 1)) and
+    all copies judged again (as :meth:`ShapeTask.advance_checked`); the reward
+    (:func:`_effort_rows` of action (B, k), :func:`_shape_reward_rows`: terms (4, B),
+    reward (B,)); steps (B,) int64 incremented; :func:`noisy_lengths_batch` of the new
+    state into y (B, p). e_out (B,) m and codes_out (B,) int64: the shape errors and
+    status codes.
+    """
+    batch = r.shape[0]
+    e, e_rate, codes = evaluate_batch(
+        r, v, pair_i, pair_j, distance_eq, pi, pj, member_length_eq, collapse_ratio,
+        max_speed, position_limit,
+    )  # fmt: skip
+    diverged = False
+    for b in range(batch):
+        if codes[b] == DIVERGED:
+            diverged = True
+            r[b] = r_before[b]
+            v[b] = v_before[b]
+            cstate[b] = c_before[b]
+    if diverged:
+        e, e_rate, _ = evaluate_batch(
+            r, v, pair_i, pair_j, distance_eq, pi, pj, member_length_eq, collapse_ratio,
+            max_speed, position_limit,
+        )  # fmt: skip
+    effort = np.empty(batch)
+    _effort_rows(action, effort)
+    _shape_reward_rows(e, e_rate, effort, codes, weights, terms, reward)
+    for b in range(batch):
+        e_out[b] = e[b]
+        codes_out[b] = codes[b]
+        steps[b] += 1
+    noisy_lengths_batch(r, ends_i, ends_j, keys, steps, sensor_scale, y)
 
 
 def default_sensor(structure: Structure) -> Sensor:
@@ -334,6 +514,32 @@ class ShapeTask:
             np.broadcast_to(self.sensor_std, (self.dim_y,)), dtype=np.float64
         )
         self.dim_x = self.system.dim_x
+        #: (i, j) node indices (p,) of a plain sensor that reads member lengths
+        #: (``Sensor.length_ends``), else None: then :meth:`measure` reads and noises
+        #: them in one compiled call (:func:`noisy_lengths_batch`)
+        self._length_ends = None
+        if self._suite is None:
+            ends = sensor.length_ends(model)
+            if ends is not None:
+                self._length_ends = tuple(np.ascontiguousarray(e, dtype=np.intp) for e in ends)
+        #: whether :meth:`control_step` may take its compiled path (see there); a subclass
+        #: that changes a step of the task takes the methods
+        self._fusable = (
+            self._length_ends is not None
+            and not self.falls
+            and self.system.process_force_std > 0
+            and all(
+                getattr(type(self), name) is getattr(ShapeTask, name)
+                for name in (
+                    "command",
+                    "advance",
+                    "transition",
+                    "advance_checked",
+                    "evaluate",
+                    "measure",
+                )
+            )
+        )
 
     # ------------------------------------------------------------- episodes
     def new_episode(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -372,7 +578,10 @@ class ShapeTask:
         return features
 
     def initial_contact_state(self, r: np.ndarray) -> np.ndarray:
-        """(B, n, dim + 1) contact states of B configurations r (B, n, dim)."""
+        """(B, n, dim + 1) contact states of B configurations r (B, n, dim)
+        (:meth:`TensegrityModel.initial_contact_state` of each; zeros without ground)."""
+        if self.model.ground is None:
+            return np.zeros((r.shape[0], self.model.n_nodes, self.model.dim + 1))
         return np.stack([self.model.initial_contact_state(rb) for rb in r])
 
     def initial_covariance(self) -> np.ndarray:
@@ -410,6 +619,89 @@ class ShapeTask:
         if self.system.process_force_std == 0:
             return self.process_forces(keys, steps)
         return force_noise(self.system, keys, steps)
+
+    def control_step(
+        self,
+        r: np.ndarray,
+        v: np.ndarray,
+        u: np.ndarray,
+        action: np.ndarray,
+        keys: np.ndarray,
+        steps: np.ndarray,
+        contact_state: np.ndarray,
+        features: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict, np.ndarray]:
+        """One control step of B copies, what an env's ``step`` does to its state.
+
+        :meth:`command` (from u (B, k) m, the commands before, and action (B, k) float64,
+        checked), the physics with the node-force noise of copy b's key ``keys[b]``
+        ((B, 2) uint64) at step ``steps[b]`` (:meth:`force_noise`, :meth:`transition`:
+        r, v (B, n, dim) and contact_state (B, n, dim + 1) advanced in place), then
+        ``steps`` ((B,) int64) incremented in place and the readings of the new state
+        (:meth:`measure`). Returns (u_new (B, k) m, status (B,) names, reward (B,),
+        e_rms (B,) m, step figures (:data:`step_info_keys` -> (B,)), readings (B, p)).
+
+        For the shape task with cable lengths (a sensor with ``length_ends``), process
+        noise and no free fall, all that comes after the physics is one compiled call
+        (:func:`judge_and_read_batch`: the same functions in the same order, so the same
+        numbers); otherwise the methods are called in turn.
+        """
+        if self._fuses(r, v, u, action, keys, steps, contact_state):
+            return self._fused_control_step(r, v, u, action, keys, steps, contact_state)
+        u_new = self.command(action, u)
+        forces = self.force_noise(keys, steps)
+        status, reward, e, figures = self.transition(
+            r, v, u_new, action, forces, contact_state, features=features, u_before=u
+        )
+        steps += 1
+        y = self.measure(r, v, keys, steps, u=u_new, contact_state=contact_state)
+        return u_new, status, reward, e, figures, y
+
+    #: set False to step through the methods one by one (tests compare the two paths)
+    fused_step = True
+
+    def _fuses(self, r, v, u, action, keys, steps, contact_state) -> bool:
+        """Whether :meth:`control_step` can take the compiled path for these arrays."""
+        if not (self.fused_step and self._fusable):
+            return False
+        batch = r.shape[0]
+        k = self.n_controls
+        shapes = (
+            (r, (batch, *self.r_eq.shape), np.float64),
+            (v, (batch, *self.r_eq.shape), np.float64),
+            (u, (batch, k), np.float64),
+            (action, (batch, k), np.float64),
+            (keys, (batch, 2), np.uint64),
+            (steps, (batch,), np.int64),
+            (contact_state, (batch, self.model.n_nodes, self.model.dim + 1), np.float64),
+        )
+        return all(
+            a is not None and a.shape == shape and a.dtype == dtype and a.flags.c_contiguous
+            for a, shape, dtype in shapes
+        )
+
+    def _fused_control_step(self, r, v, u, action, keys, steps, contact_state):
+        """:meth:`control_step` in three compiled calls: the command, the physics
+        (:meth:`advance` with the node-force draws in the kernel), the rest
+        (:func:`judge_and_read_batch`)."""
+        batch = r.shape[0]
+        model, w = self.model, self.cost
+        u_new = self.command(action, u)
+        r_before, v_before, c_before = r.copy(), v.copy(), contact_state.copy()
+        self.advance(r, v, u_new, self.force_noise(keys, steps), contact_state)
+        e, codes = np.empty(batch), np.empty(batch, dtype=np.int64)
+        terms, reward = np.empty((4, batch)), np.empty(batch)
+        y = np.empty((batch, self.dim_y))
+        ends_i, ends_j = self._length_ends
+        judge_and_read_batch(
+            r, v, contact_state, r_before, v_before, c_before, action, keys, steps,
+            self.pair_i, self.pair_j, self.distance_eq, model.pi, model.pj,
+            self.member_length_eq, self.collapse_ratio, self.max_speed, POSITION_LIMIT,
+            np.array([w.shape, w.rate, w.effort, w.divergence]), ends_i, ends_j,
+            self._sensor_scale, e, codes, terms, reward, y,
+        )  # fmt: skip
+        figures = dict(zip(REWARD_TERMS, terms, strict=True))
+        return u_new, status_names(codes), reward, e, figures, y
 
     def advance(
         self,
@@ -456,15 +748,10 @@ class ShapeTask:
         """
         codes, e, e_rate = self.advance_checked(r, v, u, forces, contact_state)
         w = self.cost
-        effort = np.mean(np.clip(action, -1.0, 1.0) ** 2, axis=-1)
-        diverged = codes == DIVERGED
-        terms = {
-            "reward_shape": -(w.shape * e**2),
-            "reward_rate": -(w.rate * e_rate**2),
-            "reward_effort": -(w.effort * effort),
-            "reward_divergence": -(w.divergence * diverged),
-        }
-        reward = sum(terms.values())  # = -(cost), summed in the order of the terms
+        weights = np.array([w.shape, w.rate, w.effort, w.divergence])
+        terms_array, reward = np.empty((4, e.shape[0])), np.empty(e.shape[0])
+        _shape_reward_rows(e, e_rate, action_effort(action), codes, weights, terms_array, reward)
+        terms = dict(zip(REWARD_TERMS, terms_array, strict=True))
         return status_names(codes), reward, e, terms
 
     def advance_checked(
@@ -484,11 +771,11 @@ class ShapeTask:
         self.advance(r, v, u, forces, contact_state)
         e, e_rate, codes = self.evaluate(r, v)
         diverged = codes == DIVERGED
-        for b in np.flatnonzero(diverged):
-            r[b], v[b] = r_before[b], v_before[b]
-            if contact_state is not None:
-                contact_state[b] = c_before[b]
         if diverged.any():
+            for b in np.flatnonzero(diverged):
+                r[b], v[b] = r_before[b], v_before[b]
+                if contact_state is not None:
+                    contact_state[b] = c_before[b]
             e, e_rate, _ = self.evaluate(r, v)
         return codes, e, e_rate
 
@@ -516,6 +803,20 @@ class ShapeTask:
         if self._suite is not None:
             held = contact_state if self.model.ground is not None else None
             return self._suite.read(self.model, r, v, keys, steps, self.dt, u=u, contact_state=held)
+        if self._length_ends is not None and r.shape[1:] == self.r_eq.shape:
+            # member lengths (cable lengths): read and noised in one compiled call
+            out = np.empty((r.shape[0], self.dim_y))
+            keys = np.ascontiguousarray(keys, dtype=np.uint64).reshape(-1, 2)
+            steps = np.ascontiguousarray(steps, dtype=np.int64).reshape(-1)
+            if keys.shape[0] != r.shape[0] or steps.shape[0] != r.shape[0]:
+                raise ValueError(
+                    f"measure needs one key and one step per copy: {r.shape[0]} copies, "
+                    f"{keys.shape[0]} keys, {steps.shape[0]} steps"
+                )
+            ends_i, ends_j = self._length_ends
+            r = np.ascontiguousarray(r, dtype=np.float64)
+            noisy_lengths_batch(r, ends_i, ends_j, keys, steps, self._sensor_scale, out)
+            return out
         values = self.sensor.value(self.model, r, v)
         noise = np.empty(values.shape)
         scaled_normals_batch(keys, steps, READINGS, _ZERO, self._sensor_scale, noise)
@@ -530,6 +831,7 @@ class ShapeTask:
         if self.falls:  # judge the motion in the falling frame of the centre of mass
             r = r - self.model.com(r)[:, None, :]
             v = v - self.model.com(v)[:, None, :]
+        r, v = np.ascontiguousarray(r, dtype=np.float64), np.ascontiguousarray(v, dtype=np.float64)
         return evaluate_batch(
             r, v, self.pair_i, self.pair_j, self.distance_eq, self.model.pi, self.model.pj,
             self.member_length_eq, self.collapse_ratio, self.max_speed, POSITION_LIMIT,

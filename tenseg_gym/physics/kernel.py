@@ -178,6 +178,18 @@ def member_forces(
 
 
 @njit(cache=True)
+def rest_lengths_batch(rest_length, actuated, u, out):
+    """out (B, m) m = rest_length (m,) on every row, plus u[b, c] on member actuated[c]
+    (u (B, k) m, actuated (k,) int, distinct): the rest lengths of B copies under their
+    rest-length changes, one addition per actuated entry."""
+    for b in range(out.shape[0]):
+        for j in range(rest_length.shape[0]):
+            out[b, j] = rest_length[j]
+        for c in range(actuated.shape[0]):
+            out[b, actuated[c]] = rest_length[actuated[c]] + u[b, c]
+
+
+@njit(cache=True)
 def member_lengths_batch(r, ends_i, ends_j, out):
     """out[b, k] = |r[b, ends_j[k]] - r[b, ends_i[k]]| for r (B, n, dim) m, ends (p,) int,
     out (B, p) m: the squares summed over the axes in order, as ``np.linalg.norm`` does

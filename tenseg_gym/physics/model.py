@@ -204,6 +204,8 @@ class TensegrityModel:
             external_forces=external_forces, basis=basis,
         )  # fmt: skip
         self._idle_states: dict[int, np.ndarray] = {}
+        #: substeps -> the external forces of every substep, flat (the draws' offset)
+        self._force_offsets: dict[int, np.ndarray] = {}
 
         # node-distance coordinates and minimal coordinates: built on first use (below)
         if basis not in ("canonical", "orth"):
@@ -430,8 +432,16 @@ class TensegrityModel:
             rest = self.rest_length.copy()
             rest[self.actuated] += u
             return np.broadcast_to(rest, shape).copy()
-        rest = np.broadcast_to(self.rest_length, shape).copy()
-        rest[:, self.actuated] += u
+        u = np.ascontiguousarray(u, dtype=np.float64)
+        if u.shape == (1, self.n_controls):  # one row for every copy, as NumPy broadcasts
+            return self.batch_rest_lengths(u[0], batch)
+        if u.shape != (batch, self.n_controls):
+            raise ValueError(
+                f"u must have shape ({self.n_controls},) or ({batch}, {self.n_controls}), "
+                f"got {u.shape}"
+            )
+        rest = np.empty(shape)
+        kernel.rest_lengths_batch(self.rest_length, self.actuated, u, rest)
         return rest
 
     def noisy_forces(self, noise: ForceNoise, substeps: int) -> np.ndarray:
@@ -458,9 +468,13 @@ class TensegrityModel:
                 f"ForceNoise needs one step per key, got {steps.shape[0]} steps for "
                 f"{keys.shape[0]} keys"
             )
-        per_substep = (substeps, self.n_nodes, self.dim)
-        offset = np.ascontiguousarray(np.broadcast_to(self.external_forces, per_substep))
-        return keys, steps, offset.ravel(), np.array([float(noise.std)])
+        offset = self._force_offsets.get(substeps)
+        if offset is None:  # the external forces of every substep, flat; built once
+            per_substep = (substeps, self.n_nodes, self.dim)
+            offset = np.ascontiguousarray(np.broadcast_to(self.external_forces, per_substep))
+            offset = self._force_offsets[substeps] = offset.ravel()
+            offset.flags.writeable = False
+        return keys, steps, offset, np.array([float(noise.std)])
 
     def step_batch(
         self,
@@ -829,11 +843,15 @@ def _gravity_vector(gravity: float | np.ndarray | None, dim: int) -> np.ndarray:
 
 
 def _external(forces: np.ndarray | None, n: int, dim: int) -> np.ndarray:
+    """The model's (n, dim) external forces in N: a read-only copy (the draws' offsets
+    are built from it once)."""
     if forces is None:
-        return np.zeros((n, dim))
-    forces = np.ascontiguousarray(forces, dtype=float)
-    if forces.shape != (n, dim) or not np.all(np.isfinite(forces)):
-        raise ValueError(
-            f"external_forces must be finite with shape ({n}, {dim}), got {forces.shape}"
-        )
+        forces = np.zeros((n, dim))
+    else:
+        forces = np.array(forces, dtype=float, order="C")  # a copy: the caller's stays theirs
+        if forces.shape != (n, dim) or not np.all(np.isfinite(forces)):
+            raise ValueError(
+                f"external_forces must be finite with shape ({n}, {dim}), got {forces.shape}"
+            )
+    forces.flags.writeable = False
     return forces

@@ -1,0 +1,135 @@
+"""ShapeTask.control_step: the compiled path after the physics equals the task's methods
+called one by one, bit for bit; the command and rest-length rules it is built from."""
+
+import numpy as np
+import pytest
+
+from tenseg_gym.envs.locomotion import RollTask
+from tenseg_gym.envs.task import ShapeTask, rate_limited_command
+from tenseg_gym.physics.library import load_structure
+from tenseg_gym.physics.model import TensegrityModel
+
+
+def _copies(task: ShapeTask, batch: int) -> dict:
+    """B copies of a reset: states, zero commands, keys, counters, contact states; copy
+    3 moves at 2 km/s (it diverges every step and is put back)."""
+    r = np.stack([task.initial_state(np.random.default_rng(i))[0] for i in range(batch)])
+    v = np.stack([task.initial_state(np.random.default_rng(i))[1] for i in range(batch)])
+    v[3] = 2.0e3
+    keys = np.array([[i, 99] for i in range(batch)], dtype=np.uint64)
+    return {
+        "r": r,
+        "v": v,
+        "u": np.zeros((batch, task.n_controls)),
+        "keys": keys,
+        "steps": np.zeros(batch, dtype=np.int64),
+        "contact": task.initial_contact_state(r),
+    }
+
+
+@pytest.mark.parametrize("structure", ["x", "icosahedron"])
+@pytest.mark.parametrize("batch", [5, 37])  # one thread; lane groups on threads, one partial
+def test_fused_control_step_equals_the_methods_one_by_one(structure, batch):
+    fused, apart = ShapeTask(structure), ShapeTask(structure)
+    apart.fused_step = False
+    copies = [_copies(fused, batch), _copies(apart, batch)]
+    args = [copies[0][k] for k in ("r", "v", "u")]
+    action = np.zeros((batch, fused.n_controls))
+    assert fused._fuses(*args, action, copies[0]["keys"], copies[0]["steps"], copies[0]["contact"])
+    assert not apart._fuses(
+        *args, action, copies[1]["keys"], copies[1]["steps"], copies[1]["contact"]
+    )
+    rng = np.random.default_rng(5)
+    statuses = set()
+    for _ in range(12):
+        action = rng.uniform(-1.5, 1.5, (batch, fused.n_controls))  # some beyond the clip
+        outputs = []
+        for task, c in zip((fused, apart), copies, strict=True):
+            out = task.control_step(
+                c["r"], c["v"], c["u"], action, c["keys"], c["steps"], c["contact"]
+            )
+            c["u"] = out[0]
+            outputs.append(out)
+        (u1, s1, rew1, e1, f1, y1), (u2, s2, rew2, e2, f2, y2) = outputs
+        for got, expected in ((u1, u2), (rew1, rew2), (e1, e2), (y1, y2)):
+            np.testing.assert_array_equal(got, expected)
+        assert list(s1) == list(s2)
+        assert f1.keys() == f2.keys()
+        for name in f1:
+            np.testing.assert_array_equal(f1[name], f2[name])
+        for name in ("r", "v", "contact", "steps"):
+            np.testing.assert_array_equal(copies[0][name], copies[1][name])
+        statuses.update(s1)
+    assert "diverged" in statuses and None in statuses
+    assert np.all(np.isfinite(copies[0]["r"])) and copies[0]["steps"][0] == 12
+
+
+def test_control_step_calls_the_methods_where_it_cannot_fuse():
+    batch = 4
+    cases = {
+        "a sensor that reads no lengths": ShapeTask("x", sensor="node-positions"),
+        "a sensor suite": ShapeTask("prism", sensor="imu"),
+        "no process noise": ShapeTask("x", process_noise=0.0),
+        "free fall": ShapeTask("x", gravity=9.81),
+        "a task with its own reward": RollTask("prism-robot"),
+    }
+    for name, task in cases.items():
+        c = _copies(task, batch)
+        c["v"][3] = 0.0
+        action = np.zeros((batch, task.n_controls))
+        fuses = task._fuses(c["r"], c["v"], c["u"], action, c["keys"], c["steps"], c["contact"])
+        assert not fuses, name
+        features = np.stack([task.episode_features(np.random.default_rng(b)) for b in range(batch)])
+        out = task.control_step(
+            c["r"], c["v"], c["u"], action, c["keys"], c["steps"], c["contact"], features
+        )
+        assert out[5].shape == (batch, task.dim_y) and np.all(c["steps"] == 1), name
+    # arrays the env does not hold (float32 actions, strided states): the methods, too
+    task = ShapeTask("x")
+    c = _copies(task, batch)
+    action32 = np.zeros((batch, task.n_controls), dtype=np.float32)
+    assert not task._fuses(c["r"], c["v"], c["u"], action32, c["keys"], c["steps"], c["contact"])
+
+
+def test_rate_limited_command_is_the_clip_rule_for_any_shapes():
+    rng = np.random.default_rng(0)
+    k = 4
+    max_change, max_rate = rng.uniform(0.05, 0.2, k), rng.uniform(0.001, 0.02, k)
+
+    def rule(a, u):  # the documented rule, in NumPy
+        a = np.asarray(a, dtype=float)
+        return u + np.clip(np.clip(a, -1.0, 1.0) * max_change - u, -max_rate, max_rate)
+
+    u = rng.uniform(-0.1, 0.1, (6, k))
+    for action in (rng.uniform(-2, 2, (6, k)), rng.uniform(-2, 2, k), rng.uniform(-2, 2, (1, k))):
+        np.testing.assert_array_equal(
+            rate_limited_command(action, u, max_change, max_rate), rule(action, u)
+        )
+    one = rng.uniform(-2, 2, k)
+    got = rate_limited_command(one, np.zeros(k), max_change, max_rate)
+    assert got.shape == (k,)
+    np.testing.assert_array_equal(got, rule(one, np.zeros(k)))
+    strided = rng.uniform(-2, 2, (6, 2 * k))[:, ::2]
+    np.testing.assert_array_equal(
+        rate_limited_command(strided, u, max_change, max_rate), rule(strided, u)
+    )
+    nan = np.array([[np.nan, 0.5, 0.0, 2.0]])
+    assert np.isnan(rate_limited_command(nan, np.zeros((1, k)), max_change, max_rate)[0, 0])
+    with pytest.raises(ValueError, match="4 entries per row"):
+        rate_limited_command(np.zeros((6, 3)), np.zeros((6, 3)), max_change, max_rate)
+
+
+def test_batch_rest_lengths_add_each_copys_changes_to_the_actuated_members():
+    model = TensegrityModel(load_structure("prism"))
+    rng = np.random.default_rng(1)
+    u = rng.uniform(-0.01, 0.01, (5, model.n_controls))
+    expected = np.tile(model.rest_length, (5, 1))
+    expected[:, model.actuated] += u
+    np.testing.assert_array_equal(model.batch_rest_lengths(u, 5), expected)
+    np.testing.assert_array_equal(model.batch_rest_lengths(u[:1], 5), np.tile(expected[0], (5, 1)))
+    np.testing.assert_array_equal(model.batch_rest_lengths(u[0], 5), np.tile(expected[0], (5, 1)))
+    np.testing.assert_array_equal(
+        model.batch_rest_lengths(None, 2), np.tile(model.rest_length, (2, 1))
+    )
+    with pytest.raises(ValueError, match=r"u must have shape"):
+        model.batch_rest_lengths(u, 4)
