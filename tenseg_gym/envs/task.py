@@ -32,8 +32,8 @@ from ..sensing.sensors import CableLengthSensor, NodeDistanceSensor, Sensor, mak
 from ..sensing.suite import SensorSuite, as_suite
 from ..sensing.system import TensegritySystem
 
-# evaluate_batch and noisy_lengths_batch compile in the kernel's member_lengths_batch and
-# philox's draws: their cache depends on those files
+# noisy_lengths_batch compiles in the kernel's member_lengths_batch and philox's draws:
+# this file's cache depends on those files
 declare_source_dependencies(__file__, kernel.__file__, philox.__file__)
 
 #: sensor units (m); noise of the sensors the env builds itself
@@ -244,83 +244,42 @@ def rate_limited_command(
     """The env's command rule: rest-length changes (..., k) m moved from u (..., k) m
     towards clip(action, -1, 1) * max_change (k,) m by at most max_rate_step (k,) m.
 
-    action and u broadcast against each other; a NaN in either stays NaN. One compiled
-    pass over the rows (:func:`_command_rows`), so a batch costs one call."""
-    action = np.asarray(action, dtype=np.float64)
-    u = np.asarray(u, dtype=np.float64)
-    max_change = np.ascontiguousarray(max_change, dtype=np.float64)
-    max_rate_step = np.ascontiguousarray(max_rate_step, dtype=np.float64)
-    k = max_change.shape[-1]
-    if (
-        action.shape != u.shape
-        or action.ndim != 2
-        or not (action.flags.c_contiguous and u.flags.c_contiguous)
-    ):  # anything but two (B, k) rows arrays: broadcast, then the same pass
-        shape = np.broadcast_shapes(action.shape, u.shape, (k,))
-        out = np.empty(shape)
-        flat = out.reshape(-1, k)
-        _command_rows(
-            np.ascontiguousarray(np.broadcast_to(action, shape)).reshape(-1, k),
-            np.ascontiguousarray(np.broadcast_to(u, shape)).reshape(-1, k),
-            max_change, max_rate_step, flat,
-        )  # fmt: skip
-        return out
-    if action.shape[1] != k or max_rate_step.shape != (k,):
-        raise ValueError(
-            f"action and u must have {k} entries per row (one per actuated member), got "
-            f"{action.shape}"
-        )
-    out = np.empty(action.shape)
-    _command_rows(action, u, max_change, max_rate_step, out)
+    All four broadcast against each other as in NumPy; a NaN stays NaN. One compiled
+    pass over the entries (:func:`_command_entries`), so a batch costs one call."""
+    arrays = np.broadcast_arrays(
+        *(np.asarray(a, dtype=np.float64) for a in (action, u, max_change, max_rate_step))
+    )
+    flat = [np.ascontiguousarray(a).reshape(-1) for a in arrays]
+    out = np.empty(arrays[0].shape)
+    _command_entries(*flat, out.reshape(-1))
     return out
 
 
 @njit(cache=True)
-def _command_rows(action, u, max_change, max_rate_step, out):
-    """out (B, k) = u + clip(clip(action, -1, 1) max_change - u, -max_rate_step,
-    max_rate_step), entry by entry as NumPy's clip (NaN passes through)."""
-    for b in range(action.shape[0]):
-        for c in range(action.shape[1]):
-            a = action[b, c]
-            if a < -1.0:
-                a = -1.0
-            elif a > 1.0:
-                a = 1.0
-            move = a * max_change[c] - u[b, c]
-            if move < -max_rate_step[c]:
-                move = -max_rate_step[c]
-            elif move > max_rate_step[c]:
-                move = max_rate_step[c]
-            out[b, c] = u[b, c] + move
-
-
-@njit(cache=True)
-def _effort_rows(action, out):
-    """out (B,) = mean over each row of action (B, k) of clip(action, -1, 1)^2, the terms
-    summed in order."""
-    k = action.shape[1]
-    for b in range(action.shape[0]):
-        total = 0.0
-        for c in range(k):
-            a = action[b, c]
-            if a < -1.0:
-                a = -1.0
-            elif a > 1.0:
-                a = 1.0
-            total += a * a
-        out[b] = total / k
+def _command_entries(action, u, max_change, max_rate_step, out):
+    """out = u + clip(clip(action, -1, 1) max_change - u, -max_rate_step,
+    max_rate_step), entry by entry (1-D arrays of one length) as NumPy's clip (NaN
+    passes through)."""
+    for c in range(out.shape[0]):
+        a = action[c]
+        if a < -1.0:
+            a = -1.0
+        elif a > 1.0:
+            a = 1.0
+        move = a * max_change[c] - u[c]
+        if move < -max_rate_step[c]:
+            move = -max_rate_step[c]
+        elif move > max_rate_step[c]:
+            move = max_rate_step[c]
+        out[c] = u[c] + move
 
 
 def action_effort(action: np.ndarray) -> np.ndarray:
-    """(B,) the effort of actions (B, k) (in [-1, 1] after clipping): the mean of the
-    squared clipped entries of each row, dimensionless; the effort term of every task's
-    reward."""
-    action = np.ascontiguousarray(action, dtype=np.float64)
-    if action.ndim != 2:
-        raise ValueError(f"actions must have shape (B, k), got {action.shape}")
-    out = np.empty(action.shape[0])
-    _effort_rows(action, out)
-    return out
+    """(...,) the effort of actions (..., k) (in [-1, 1] after clipping): the mean of the
+    squared clipped entries over the last axis, dimensionless; the effort term of every
+    task's reward (NumPy's mean: its pairwise sums, so the reward's bits stay those of
+    this formula)."""
+    return np.mean(np.clip(action, -1.0, 1.0) ** 2, axis=-1)
 
 
 @njit(cache=True)
@@ -341,7 +300,7 @@ def _shape_reward_rows(e, e_rate, effort, codes, weights, terms, reward):
 
 @njit(cache=True, error_model="numpy")
 def judge_and_read_batch(
-    r, v, cstate, r_before, v_before, c_before, action, keys, steps,
+    r, v, cstate, r_before, v_before, c_before, effort, keys, steps,
     pair_i, pair_j, distance_eq, pi, pj, member_length_eq, collapse_ratio, max_speed,
     position_limit, weights, ends_i, ends_j, sensor_scale,
     e_out, codes_out, terms, reward, y,
@@ -353,7 +312,7 @@ def judge_and_read_batch(
     :func:`evaluate_batch` of r, v (B, n, dim); a diverged copy put back to its state
     before the step (r_before, v_before, c_before: r, v and cstate (B, n, dim + 1)) and
     all copies judged again (as :meth:`ShapeTask.advance_checked`); the reward
-    (:func:`_effort_rows` of action (B, k), :func:`_shape_reward_rows`: terms (4, B),
+    (effort (B,), :func:`action_effort`; :func:`_shape_reward_rows`: terms (4, B),
     reward (B,)); steps (B,) int64 incremented; :func:`noisy_lengths_batch` of the new
     state into y (B, p). e_out (B,) m and codes_out (B,) int64: the shape errors and
     status codes.
@@ -375,8 +334,6 @@ def judge_and_read_batch(
             r, v, pair_i, pair_j, distance_eq, pi, pj, member_length_eq, collapse_ratio,
             max_speed, position_limit,
         )  # fmt: skip
-    effort = np.empty(batch)
-    _effort_rows(action, effort)
     _shape_reward_rows(e, e_rate, effort, codes, weights, terms, reward)
     for b in range(batch):
         e_out[b] = e[b]
@@ -633,10 +590,11 @@ class ShapeTask:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict, np.ndarray]:
         """One control step of B copies, what an env's ``step`` does to its state.
 
-        :meth:`command` (from u (B, k) m, the commands before, and action (B, k) float64,
-        checked), the physics with the node-force noise of copy b's key ``keys[b]``
-        ((B, 2) uint64) at step ``steps[b]`` (:meth:`force_noise`, :meth:`transition`:
-        r, v (B, n, dim) and contact_state (B, n, dim + 1) advanced in place), then
+        :meth:`command` (from u (B, k) m, the commands before, and action (B, k), float64
+        as the envs' ``check_action`` gives it), the physics with the node-force noise of
+        copy b's key ``keys[b]`` ((B, 2) uint64) at step ``steps[b]`` (:meth:`force_noise`,
+        :meth:`transition`: r, v (B, n, dim) and contact_state (B, n, dim + 1) advanced
+        in place), then
         ``steps`` ((B,) int64) incremented in place and the readings of the new state
         (:meth:`measure`). Returns (u_new (B, k) m, status (B,) names, reward (B,),
         e_rms (B,) m, step figures (:data:`step_info_keys` -> (B,)), readings (B, p)).
@@ -681,9 +639,9 @@ class ShapeTask:
         )
 
     def _fused_control_step(self, r, v, u, action, keys, steps, contact_state):
-        """:meth:`control_step` in three compiled calls: the command, the physics
-        (:meth:`advance` with the node-force draws in the kernel), the rest
-        (:func:`judge_and_read_batch`)."""
+        """:meth:`control_step` as the command (:meth:`command`), the physics
+        (:meth:`advance`, the node-force draws in the kernel) and one compiled call for
+        the rest (:func:`judge_and_read_batch`)."""
         batch = r.shape[0]
         model, w = self.model, self.cost
         u_new = self.command(action, u)
@@ -694,7 +652,7 @@ class ShapeTask:
         y = np.empty((batch, self.dim_y))
         ends_i, ends_j = self._length_ends
         judge_and_read_batch(
-            r, v, contact_state, r_before, v_before, c_before, action, keys, steps,
+            r, v, contact_state, r_before, v_before, c_before, action_effort(action), keys, steps,
             self.pair_i, self.pair_j, self.distance_eq, model.pi, model.pj,
             self.member_length_eq, self.collapse_ratio, self.max_speed, POSITION_LIMIT,
             np.array([w.shape, w.rate, w.effort, w.divergence]), ends_i, ends_j,
@@ -803,12 +761,13 @@ class ShapeTask:
         if self._suite is not None:
             held = contact_state if self.model.ground is not None else None
             return self._suite.read(self.model, r, v, keys, steps, self.dt, u=u, contact_state=held)
-        if self._length_ends is not None and r.shape[1:] == self.r_eq.shape:
+        r = np.asarray(r)
+        if self._length_ends is not None and r.ndim == 3 and r.shape[1:] == self.r_eq.shape:
             # member lengths (cable lengths): read and noised in one compiled call
             out = np.empty((r.shape[0], self.dim_y))
-            keys = np.ascontiguousarray(keys, dtype=np.uint64).reshape(-1, 2)
+            keys = np.ascontiguousarray(keys, dtype=np.uint64)
             steps = np.ascontiguousarray(steps, dtype=np.int64).reshape(-1)
-            if keys.shape[0] != r.shape[0] or steps.shape[0] != r.shape[0]:
+            if keys.shape != (r.shape[0], 2) or steps.shape[0] != r.shape[0]:
                 raise ValueError(
                     f"measure needs one key and one step per copy: {r.shape[0]} copies, "
                     f"{keys.shape[0]} keys, {steps.shape[0]} steps"

@@ -204,8 +204,6 @@ class TensegrityModel:
             external_forces=external_forces, basis=basis,
         )  # fmt: skip
         self._idle_states: dict[int, np.ndarray] = {}
-        #: substeps -> the external forces of every substep, flat (the draws' offset)
-        self._force_offsets: dict[int, np.ndarray] = {}
 
         # node-distance coordinates and minimal coordinates: built on first use (below)
         if basis not in ("canonical", "orth"):
@@ -432,6 +430,10 @@ class TensegrityModel:
             rest = self.rest_length.copy()
             rest[self.actuated] += u
             return np.broadcast_to(rest, shape).copy()
+        if np.iscomplexobj(u):
+            raise TypeError(f"u must be real rest-length changes in m, got {u!r}")
+        if np.ndim(u) == 0:  # one change for every actuated member of every copy
+            return self.batch_rest_lengths(np.full(self.n_controls, float(u)), batch)
         u = np.ascontiguousarray(u, dtype=np.float64)
         if u.shape == (1, self.n_controls):  # one row for every copy, as NumPy broadcasts
             return self.batch_rest_lengths(u[0], batch)
@@ -468,13 +470,9 @@ class TensegrityModel:
                 f"ForceNoise needs one step per key, got {steps.shape[0]} steps for "
                 f"{keys.shape[0]} keys"
             )
-        offset = self._force_offsets.get(substeps)
-        if offset is None:  # the external forces of every substep, flat; built once
-            per_substep = (substeps, self.n_nodes, self.dim)
-            offset = np.ascontiguousarray(np.broadcast_to(self.external_forces, per_substep))
-            offset = self._force_offsets[substeps] = offset.ravel()
-            offset.flags.writeable = False
-        return keys, steps, offset, np.array([float(noise.std)])
+        per_substep = (substeps, self.n_nodes, self.dim)
+        offset = np.ascontiguousarray(np.broadcast_to(self.external_forces, per_substep))
+        return keys, steps, offset.ravel(), np.array([float(noise.std)])
 
     def step_batch(
         self,
@@ -843,15 +841,11 @@ def _gravity_vector(gravity: float | np.ndarray | None, dim: int) -> np.ndarray:
 
 
 def _external(forces: np.ndarray | None, n: int, dim: int) -> np.ndarray:
-    """The model's (n, dim) external forces in N: a read-only copy (the draws' offsets
-    are built from it once)."""
     if forces is None:
-        forces = np.zeros((n, dim))
-    else:
-        forces = np.array(forces, dtype=float, order="C")  # a copy: the caller's stays theirs
-        if forces.shape != (n, dim) or not np.all(np.isfinite(forces)):
-            raise ValueError(
-                f"external_forces must be finite with shape ({n}, {dim}), got {forces.shape}"
-            )
-    forces.flags.writeable = False
+        return np.zeros((n, dim))
+    forces = np.ascontiguousarray(forces, dtype=float)
+    if forces.shape != (n, dim) or not np.all(np.isfinite(forces)):
+        raise ValueError(
+            f"external_forces must be finite with shape ({n}, {dim}), got {forces.shape}"
+        )
     return forces

@@ -5,17 +5,23 @@ import numpy as np
 import pytest
 
 from tenseg_gym.envs.locomotion import RollTask
-from tenseg_gym.envs.task import ShapeTask, rate_limited_command
+from tenseg_gym.envs.task import ShapeTask, action_effort, rate_limited_command
+from tenseg_gym.physics.contact import Ground
 from tenseg_gym.physics.library import load_structure
 from tenseg_gym.physics.model import TensegrityModel
 
 
 def _copies(task: ShapeTask, batch: int) -> dict:
     """B copies of a reset: states, zero commands, keys, counters, contact states; copy
-    3 moves at 2 km/s (it diverges every step and is put back)."""
+    3 moves at 2 km/s (it diverges every step and is put back), copy 4 has a cable
+    folded to 1e-3 of its length (collapsed)."""
     r = np.stack([task.initial_state(np.random.default_rng(i))[0] for i in range(batch)])
     v = np.stack([task.initial_state(np.random.default_rng(i))[1] for i in range(batch)])
     v[3] = 2.0e3
+    cables = np.flatnonzero(task.model.one_sided)
+    member = cables[0] if cables.size else 0  # a slack cable: no force, it stays folded
+    i, j = task.model.pi[member], task.model.pj[member]
+    r[4, j] = r[4, i] + 1e-3 * (r[4, j] - r[4, i])
     keys = np.array([[i, 99] for i in range(batch)], dtype=np.uint64)
     return {
         "r": r,
@@ -27,10 +33,18 @@ def _copies(task: ShapeTask, batch: int) -> dict:
     }
 
 
-@pytest.mark.parametrize("structure", ["x", "icosahedron"])
+CASES = {  # structure and task options; the prism on the ground: contact states too
+    "x": ("x", {}),
+    "icosahedron": ("icosahedron", {}),
+    "prism on the ground": ("prism", {"gravity": 9.81, "ground": Ground()}),
+}
+
+
+@pytest.mark.parametrize("case", CASES)
 @pytest.mark.parametrize("batch", [5, 37])  # one thread; lane groups on threads, one partial
-def test_fused_control_step_equals_the_methods_one_by_one(structure, batch):
-    fused, apart = ShapeTask(structure), ShapeTask(structure)
+def test_fused_control_step_equals_the_methods_one_by_one(case, batch):
+    structure, options = CASES[case]
+    fused, apart = ShapeTask(structure, **options), ShapeTask(structure, **options)
     apart.fused_step = False
     copies = [_copies(fused, batch), _copies(apart, batch)]
     args = [copies[0][k] for k in ("r", "v", "u")]
@@ -60,12 +74,16 @@ def test_fused_control_step_equals_the_methods_one_by_one(structure, batch):
         for name in ("r", "v", "contact", "steps"):
             np.testing.assert_array_equal(copies[0][name], copies[1][name])
         statuses.update(s1)
-    assert "diverged" in statuses and None in statuses
+    # (on the ground the folded cable's node lands inside the floor: it diverges too)
+    seen = {"diverged", None} if fused.model.ground is not None else {"diverged", "collapsed", None}
+    assert seen <= statuses
     assert np.all(np.isfinite(copies[0]["r"])) and copies[0]["steps"][0] == 12
+    if fused.model.ground is not None:  # the contact states moved (and were put back)
+        assert np.any(copies[0]["contact"] != fused.initial_contact_state(copies[0]["r"]))
 
 
 def test_control_step_calls_the_methods_where_it_cannot_fuse():
-    batch = 4
+    batch = 6
     cases = {
         "a sensor that reads no lengths": ShapeTask("x", sensor="node-positions"),
         "a sensor suite": ShapeTask("prism", sensor="imu"),
@@ -76,6 +94,7 @@ def test_control_step_calls_the_methods_where_it_cannot_fuse():
     for name, task in cases.items():
         c = _copies(task, batch)
         c["v"][3] = 0.0
+        c["r"][4] = task.initial_state(np.random.default_rng(4))[0]
         action = np.zeros((batch, task.n_controls))
         fuses = task._fuses(c["r"], c["v"], c["u"], action, c["keys"], c["steps"], c["contact"])
         assert not fuses, name
@@ -84,11 +103,29 @@ def test_control_step_calls_the_methods_where_it_cannot_fuse():
             c["r"], c["v"], c["u"], action, c["keys"], c["steps"], c["contact"], features
         )
         assert out[5].shape == (batch, task.dim_y) and np.all(c["steps"] == 1), name
-    # arrays the env does not hold (float32 actions, strided states): the methods, too
+    # arrays the envs do not hold (float32 actions, strided states): the methods, with
+    # the numbers of the compiled path on the env's own arrays
     task = ShapeTask("x")
-    c = _copies(task, batch)
-    action32 = np.zeros((batch, task.n_controls), dtype=np.float32)
-    assert not task._fuses(c["r"], c["v"], c["u"], action32, c["keys"], c["steps"], c["contact"])
+    c, same = _copies(task, batch), _copies(task, batch)
+    action = np.random.default_rng(2).uniform(-1, 1, (batch, task.n_controls))
+    wide = np.zeros((batch, *task.r_eq.shape[:-1], 2 * task.r_eq.shape[-1]))
+    strided = wide[..., ::2]
+    strided[...] = c["r"]
+    for r, a in ((strided, action), (c["r"], action.astype(np.float32))):
+        assert not task._fuses(r, c["v"], c["u"], a, c["keys"], c["steps"], c["contact"])
+    out = task.control_step(strided, c["v"], c["u"], action, c["keys"], c["steps"], c["contact"])
+    expected = task.control_step(
+        same["r"], same["v"], same["u"], action, same["keys"], same["steps"], same["contact"]
+    )
+    np.testing.assert_array_equal(out[5], expected[5])
+    np.testing.assert_array_equal(strided, same["r"])
+
+
+@pytest.mark.parametrize("k", [3, 8, 24])  # NumPy sums 8 or more terms pairwise
+def test_action_effort_is_numpys_mean_of_the_clipped_squares(k):
+    action = np.random.default_rng(k).uniform(-1.5, 1.5, (200, k))
+    expected = np.mean(np.clip(action, -1.0, 1.0) ** 2, axis=-1)
+    np.testing.assert_array_equal(action_effort(action), expected)
 
 
 def test_rate_limited_command_is_the_clip_rule_for_any_shapes():
@@ -113,9 +150,19 @@ def test_rate_limited_command_is_the_clip_rule_for_any_shapes():
     np.testing.assert_array_equal(
         rate_limited_command(strided, u, max_change, max_rate), rule(strided, u)
     )
+    # limits broadcast too: a scalar rate limit, per-copy limits (B, k)
+    np.testing.assert_array_equal(
+        rate_limited_command(u, u, max_change, 0.01),
+        u + np.clip(np.clip(u, -1, 1) * max_change - u, -0.01, 0.01),
+    )
+    per_copy = rng.uniform(0.05, 0.2, (6, k))
+    np.testing.assert_array_equal(
+        rate_limited_command(u, u, per_copy, max_rate),
+        u + np.clip(np.clip(u, -1, 1) * per_copy - u, -max_rate, max_rate),
+    )
     nan = np.array([[np.nan, 0.5, 0.0, 2.0]])
     assert np.isnan(rate_limited_command(nan, np.zeros((1, k)), max_change, max_rate)[0, 0])
-    with pytest.raises(ValueError, match="4 entries per row"):
+    with pytest.raises(ValueError, match="broadcast"):
         rate_limited_command(np.zeros((6, 3)), np.zeros((6, 3)), max_change, max_rate)
 
 
@@ -131,5 +178,11 @@ def test_batch_rest_lengths_add_each_copys_changes_to_the_actuated_members():
     np.testing.assert_array_equal(
         model.batch_rest_lengths(None, 2), np.tile(model.rest_length, (2, 1))
     )
+    np.testing.assert_array_equal(
+        model.batch_rest_lengths(0.01, 2),
+        model.batch_rest_lengths(np.full(model.n_controls, 0.01), 2),
+    )
     with pytest.raises(ValueError, match=r"u must have shape"):
         model.batch_rest_lengths(u, 4)
+    with pytest.raises(TypeError, match="real"):
+        model.batch_rest_lengths(u + 1j, 5)
