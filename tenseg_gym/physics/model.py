@@ -426,22 +426,15 @@ class TensegrityModel:
         shape = (batch, self.n_members)
         if u is None:
             return np.broadcast_to(self.rest_length, shape).copy()
-        if np.ndim(u) == 1:  # one control: add once, then copy the row (the same numbers)
-            rest = self.rest_length.copy()
-            rest[self.actuated] += u
-            return np.broadcast_to(rest, shape).copy()
         if np.iscomplexobj(u):
             raise TypeError(f"u must be real rest-length changes in m, got {u!r}")
-        if np.ndim(u) == 0:  # one change for every actuated member of every copy
-            return self.batch_rest_lengths(np.full(self.n_controls, float(u)), batch)
-        u = np.ascontiguousarray(u, dtype=np.float64)
-        if u.shape == (1, self.n_controls):  # one row for every copy, as NumPy broadcasts
-            return self.batch_rest_lengths(u[0], batch)
-        if u.shape != (batch, self.n_controls):
+        k = self.n_controls
+        try:  # a scalar, (k,) or (1, k): the same changes for every copy, as NumPy broadcasts
+            u = np.ascontiguousarray(np.broadcast_to(np.asarray(u, dtype=np.float64), (batch, k)))
+        except ValueError:
             raise ValueError(
-                f"u must have shape ({self.n_controls},) or ({batch}, {self.n_controls}), "
-                f"got {u.shape}"
-            )
+                f"u must have shape ({k},) or ({batch}, {k}), got {np.shape(u)}"
+            ) from None
         rest = np.empty(shape)
         kernel.rest_lengths_batch(self.rest_length, self.actuated, u, rest)
         return rest
