@@ -336,7 +336,7 @@ def check_action(action, shape: tuple[int, ...]) -> np.ndarray:
     array = np.asarray(action, dtype=np.float64)
     if array.shape != shape:
         raise ValueError(f"action must have shape {shape}, got {array.shape}")
-    if not np.all(np.isfinite(array)):
+    if not np.isfinite(array).all():
         raise ValueError(f"action must be finite, got {array}")
     return array
 

@@ -245,7 +245,17 @@ def rate_limited_command(
     towards clip(action, -1, 1) * max_change (k,) m by at most max_rate_step (k,) m.
 
     All four broadcast against each other as in NumPy; a NaN stays NaN. One compiled
-    pass over the entries (:func:`_command_entries`), so a batch costs one call."""
+    pass over the entries (:func:`_command_entry`), so a batch costs one call: the rows
+    of action and u as they come when they are C-contiguous float64 of one shape and the
+    limits (k,) (an env's step), NumPy's broadcast otherwise (the same numbers)."""
+    if _rows_as_given(action, u, max_change, max_rate_step):
+        out = np.empty(action.shape)
+        k = action.shape[-1]
+        _command_rows(
+            action.reshape(-1, k), u.reshape(-1, k), max_change, max_rate_step,
+            out.reshape(-1, k),
+        )  # fmt: skip
+        return out
     arrays = np.broadcast_arrays(
         *(np.asarray(a, dtype=np.float64) for a in (action, u, max_change, max_rate_step))
     )
@@ -255,31 +265,76 @@ def rate_limited_command(
     return out
 
 
+def _rows_as_given(action, u, max_change, max_rate_step) -> bool:
+    """Whether :func:`rate_limited_command` can pass its arguments as they are: action
+    and u C-contiguous float64 arrays of one shape (..., k), k >= 1, the limits
+    C-contiguous float64 (k,)."""
+    for a in (action, u, max_change, max_rate_step):  # a loop: this runs every env step
+        if type(a) is not np.ndarray or a.dtype != np.float64 or not a.flags.c_contiguous:
+            return False
+    shape = action.shape
+    return (
+        len(shape) >= 1
+        and shape[-1] >= 1
+        and u.shape == shape
+        and max_change.shape == max_rate_step.shape == shape[-1:]
+    )
+
+
+@njit(cache=True, inline="always")
+def _command_entry(action, u, max_change, max_rate_step):
+    """u + clip(clip(action, -1, 1) max_change - u, -max_rate_step, max_rate_step) for
+    one entry, as NumPy's clip (a NaN passes through)."""
+    a = action
+    if a < -1.0:
+        a = -1.0
+    elif a > 1.0:
+        a = 1.0
+    move = a * max_change - u
+    if move < -max_rate_step:
+        move = -max_rate_step
+    elif move > max_rate_step:
+        move = max_rate_step
+    return u + move
+
+
 @njit(cache=True)
 def _command_entries(action, u, max_change, max_rate_step, out):
-    """out = u + clip(clip(action, -1, 1) max_change - u, -max_rate_step,
-    max_rate_step), entry by entry (1-D arrays of one length) as NumPy's clip (NaN
-    passes through)."""
+    """:func:`_command_entry` entry by entry (1-D arrays of one length)."""
+    for c in range(out.shape[0]):
+        out[c] = _command_entry(action[c], u[c], max_change[c], max_rate_step[c])
+
+
+@njit(cache=True)
+def _command_rows(action, u, max_change, max_rate_step, out):
+    """:func:`_command_entry` of rows action, u (B, k) under limits (k,) into out (B, k)."""
+    for b in range(out.shape[0]):
+        for c in range(out.shape[1]):
+            out[b, c] = _command_entry(action[b, c], u[b, c], max_change[c], max_rate_step[c])
+
+
+def action_effort(action: np.ndarray) -> np.ndarray:
+    """(...,) the effort of actions (..., k) (in [-1, 1] after clipping): the mean of the
+    squared clipped entries over the last axis, dimensionless; the effort term of every
+    task's reward. NumPy's mean of ``np.clip(action, -1, 1) ** 2`` (its pairwise sums, so
+    the reward's bits stay those of this formula), written as its sum
+    (``np.add.reduce``) over k, the squares from one compiled pass."""
+    action = np.asarray(action, dtype=np.float64)
+    squares = np.empty(action.shape)
+    _clipped_squares(action.reshape(-1), squares.reshape(-1))
+    return np.add.reduce(squares, axis=-1) / action.shape[-1]
+
+
+@njit(cache=True)
+def _clipped_squares(action, out):
+    """out = clip(action, -1, 1) ** 2 entry by entry (1-D; a NaN passes through)."""
     for c in range(out.shape[0]):
         a = action[c]
         if a < -1.0:
             a = -1.0
         elif a > 1.0:
             a = 1.0
-        move = a * max_change[c] - u[c]
-        if move < -max_rate_step[c]:
-            move = -max_rate_step[c]
-        elif move > max_rate_step[c]:
-            move = max_rate_step[c]
-        out[c] = u[c] + move
-
-
-def action_effort(action: np.ndarray) -> np.ndarray:
-    """(...,) the effort of actions (..., k) (in [-1, 1] after clipping): the mean of the
-    squared clipped entries over the last axis, dimensionless; the effort term of every
-    task's reward (NumPy's mean: its pairwise sums, so the reward's bits stay those of
-    this formula)."""
-    return np.mean(np.clip(action, -1.0, 1.0) ** 2, axis=-1)
+        out[c] = a * a
 
 
 @njit(cache=True)
@@ -633,10 +688,10 @@ class ShapeTask:
             (steps, (batch,), np.int64),
             (contact_state, (batch, self.model.n_nodes, self.model.dim + 1), np.float64),
         )
-        return all(
-            a is not None and a.shape == shape and a.dtype == dtype and a.flags.c_contiguous
-            for a, shape, dtype in shapes
-        )
+        for a, shape, dtype in shapes:  # a loop: this runs every env step
+            if a is None or a.shape != shape or a.dtype != dtype or not a.flags.c_contiguous:
+                return False
+        return True
 
     def _fused_control_step(self, r, v, u, action, keys, steps, contact_state):
         """:meth:`control_step` as the command (:meth:`command`), the physics

@@ -190,6 +190,20 @@ def rest_lengths_batch(rest_length, actuated, u, out):
 
 
 @njit(cache=True)
+def weighted_node_sums(r, weights, out):
+    """out[b, a] = sum_i weights[i] r[b, i, a], the nodes added in order from 0, for r
+    (B, n, dim) and weights (n,): with the mass fractions, the centre of mass of each
+    copy (``model.centre_of_mass``)."""
+    batch, n, dim = r.shape
+    for b in range(batch):
+        for a in range(dim):
+            total = 0.0
+            for i in range(n):
+                total += weights[i] * r[b, i, a]
+            out[b, a] = total
+
+
+@njit(cache=True)
 def member_lengths_batch(r, ends_i, ends_j, out):
     """out[b, k] = |r[b, ends_j[k]] - r[b, ends_i[k]]| for r (B, n, dim) m, ends (p,) int,
     out (B, p) m: the squares summed over the axes in order, as ``np.linalg.norm`` does

@@ -426,9 +426,18 @@ class TensegrityModel:
         shape = (batch, self.n_members)
         if u is None:
             return np.broadcast_to(self.rest_length, shape).copy()
+        k = self.n_controls
+        if (
+            type(u) is np.ndarray
+            and u.dtype == np.float64
+            and u.shape == (batch, k)
+            and u.flags.c_contiguous
+        ):  # the envs' (B, k): as it is
+            rest = np.empty(shape)
+            kernel.rest_lengths_batch(self.rest_length, self.actuated, u, rest)
+            return rest
         if np.iscomplexobj(u):
             raise TypeError(f"u must be real rest-length changes in m, got {u!r}")
-        k = self.n_controls
         try:  # a scalar, (k,) or (1, k): the same changes for every copy, as NumPy broadcasts
             u = np.ascontiguousarray(np.broadcast_to(np.asarray(u, dtype=np.float64), (batch, k)))
         except ValueError:
@@ -463,9 +472,9 @@ class TensegrityModel:
                 f"ForceNoise needs one step per key, got {steps.shape[0]} steps for "
                 f"{keys.shape[0]} keys"
             )
-        per_substep = (substeps, self.n_nodes, self.dim)
-        offset = np.ascontiguousarray(np.broadcast_to(self.external_forces, per_substep))
-        return keys, steps, offset.ravel(), np.array([float(noise.std)])
+        offset = np.empty((substeps, self.n_nodes, self.dim))
+        offset[...] = self.external_forces  # (n, dim) on every substep
+        return keys, steps, offset.reshape(-1), np.array([float(noise.std)])
 
     def step_batch(
         self,
@@ -805,8 +814,19 @@ class TensegrityModel:
 
 def centre_of_mass(r: np.ndarray, masses: np.ndarray) -> np.ndarray:
     """Mass-weighted mean (..., dim) of node positions r (..., n, dim) with masses (n,) kg:
-    the one centre-of-mass formula (velocities give its velocity)."""
-    return np.einsum("n,...na->...a", masses / masses.sum(), r)
+    the one centre-of-mass formula (velocities give its velocity).
+
+    sum_i (m_i / sum m) r_i, the terms added over the nodes in order
+    (:func:`~tenseg_gym.physics.kernel.weighted_node_sums`, one compiled pass; the
+    numbers of ``np.einsum("n,...na->...a", m / m.sum(), r)``)."""
+    r = np.asarray(r, dtype=np.float64)
+    if r.ndim < 2 or r.shape[-2] != masses.shape[0]:
+        raise ValueError(f"r must have shape (..., {masses.shape[0]}, dim), got {r.shape}")
+    n, dim = r.shape[-2:]
+    rows = np.ascontiguousarray(r).reshape(-1, n, dim)
+    out = np.empty((rows.shape[0], dim))
+    kernel.weighted_node_sums(rows, masses / masses.sum(), out)
+    return out.reshape(r.shape[:-2] + (dim,))
 
 
 def _gravity_vector(gravity: float | np.ndarray | None, dim: int) -> np.ndarray:

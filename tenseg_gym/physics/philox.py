@@ -295,26 +295,6 @@ def fill_normals(k0, k1, step, stream, out):
             out[base + 3] = z3
 
 
-@njit(cache=True, inline="always")
-def _scale_row(offset, scale, row):
-    """row = offset + scale * row in place (offset, scale (m,) or (1,))."""
-    size = row.shape[0]
-    if offset.shape[0] == size and scale.shape[0] == size:
-        for i in range(size):
-            row[i] = offset[i] + scale[i] * row[i]
-    elif offset.shape[0] == size and scale.shape[0] == 1:
-        s = scale[0]
-        for i in range(size):
-            row[i] = offset[i] + s * row[i]
-    elif offset.shape[0] == 1 and scale.shape[0] == 1:
-        o, s = offset[0], scale[0]
-        for i in range(size):
-            row[i] = o + s * row[i]
-    else:  # offset (1,), scale (m,)
-        for i in range(size):
-            row[i] = offset[i % offset.shape[0]] + scale[i % scale.shape[0]] * row[i]
-
-
 #: copies whose Philox blocks and normal transforms are computed side by side (the
 #: rounds interleaved across the copies, the transforms in SIMD registers)
 LANES = 16
@@ -351,20 +331,18 @@ def _blocks_of_lanes(block, c1, c2, k0, k1, words, lanes):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _lanes_of_rows(keys, steps, stream, offset, scale, out, start, lanes):
+def _lanes_of_rows(keys, steps, stream, offset, scale, out, start, lanes, scratch):
     """Rows start..start+lanes-1 of :func:`scaled_normals_batch`: each row exactly
-    :func:`fill_normals` of its own key and step, then scaled (:func:`_scale_row`)."""
+    :func:`fill_normals` of its own key and step, each number scaled as it is written:
+    ``offset[c] + scale[c] * z`` (offset, scale (m,) or (1,): entry c or the one entry).
+    ``scratch``: :func:`_lane_scratch`'s arrays (allocated once per call of
+    :func:`scaled_normals_rows`, not once per lane group)."""
     size = out.shape[1]
-    k0 = np.empty(lanes, dtype=np.uint64)
-    k1 = np.empty(lanes, dtype=np.uint64)
-    c1 = np.empty(lanes, dtype=np.uint64)
+    k0, k1, c1, words, block, radius = scratch
     for b in range(lanes):
         k0[b] = keys[start + b, 0]
         k1[b] = keys[start + b, 1]
         c1[b] = np.uint64(steps[start + b])
-    words = np.empty((4, lanes), dtype=np.uint64)
-    block = np.empty((4, lanes))
-    radius = np.empty(lanes)
     c2 = np.uint64(stream)
     for j in range((size + 3) // 4):
         _blocks_of_lanes(np.uint64(j), c1, c2, k0, k1, words, lanes)
@@ -376,21 +354,37 @@ def _lanes_of_rows(keys, steps, stream, offset, scale, out, start, lanes):
                 block[2 * pair, b] = radius[b] * cos_a
                 block[2 * pair + 1, b] = radius[b] * sin_a
         base = 4 * j
-        for i in range(min(4, size - base)):  # as fill_normals writes block j
+        for i in range(min(4, size - base)):  # as fill_normals writes block j, scaled
+            c = base + i
+            o = offset[c] if offset.shape[0] == size else offset[0]
+            s = scale[c] if scale.shape[0] == size else scale[0]
             for b in range(lanes):
-                out[start + b, base + i] = block[i, b]
-    for b in range(lanes):
-        _scale_row(offset, scale, out[start + b])
+                out[start + b, c] = o + s * block[i, b]
+
+
+@njit(cache=True, inline="always")
+def _lane_scratch():
+    """The working arrays of a lane group (:func:`_lanes_of_rows`): keys k0, k1 and step
+    counters (LANES,) uint64, Philox words (4, LANES) uint64, a block of normals
+    (4, LANES) and the radii (LANES,)."""
+    return (
+        np.empty(LANES, dtype=np.uint64),
+        np.empty(LANES, dtype=np.uint64),
+        np.empty(LANES, dtype=np.uint64),
+        np.empty((4, LANES), dtype=np.uint64),
+        np.empty((4, LANES)),
+        np.empty(LANES),
+    )
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _scaled_group(keys, steps, stream, offset, scale, out, start, stop):
+def _scaled_group(keys, steps, stream, offset, scale, out, start, stop, scratch):
     """Rows start..stop-1 (at most LANES) of :func:`scaled_normals_batch`; a full group
     with the lane count a compile-time constant (fixed trip counts, unrolled)."""
     if stop - start == LANES:
-        _lanes_of_rows(keys, steps, stream, offset, scale, out, start, LANES)
+        _lanes_of_rows(keys, steps, stream, offset, scale, out, start, LANES, scratch)
     else:
-        _lanes_of_rows(keys, steps, stream, offset, scale, out, start, stop - start)
+        _lanes_of_rows(keys, steps, stream, offset, scale, out, start, stop - start, scratch)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -399,8 +393,11 @@ def scaled_normals_rows(keys, steps, stream, offset, scale, out, start, stop):
     compiled code that draws inside its own loop over the copies (the physics kernel's
     threads, ``kernel.step_batch_parallel`` with keys): each row is its own key's numbers
     whatever the grouping."""
+    scratch = _lane_scratch()
     for first in range(start, stop, LANES):
-        _scaled_group(keys, steps, stream, offset, scale, out, first, min(stop, first + LANES))
+        _scaled_group(
+            keys, steps, stream, offset, scale, out, first, min(stop, first + LANES), scratch
+        )
 
 
 @njit(cache=True, error_model="numpy")
@@ -412,7 +409,7 @@ def _scaled_normals_serial(keys, steps, stream, offset, scale, out):
 def _scaled_normals_parallel(keys, steps, stream, offset, scale, out):
     batch = out.shape[0]
     for g in prange((batch + LANES - 1) // LANES):
-        _scaled_group(
+        scaled_normals_rows(
             keys, steps, stream, offset, scale, out, g * LANES, min(batch, (g + 1) * LANES)
         )
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from tenseg_gym.envs.locomotion import RollTask
-from tenseg_gym.envs.task import ShapeTask, action_effort, rate_limited_command
+from tenseg_gym.envs.task import ShapeTask, _rows_as_given, action_effort, rate_limited_command
 from tenseg_gym.physics.contact import Ground
 from tenseg_gym.physics.library import load_structure
 from tenseg_gym.physics.model import TensegrityModel
@@ -121,11 +121,20 @@ def test_control_step_calls_the_methods_where_it_cannot_fuse():
     np.testing.assert_array_equal(strided, same["r"])
 
 
-@pytest.mark.parametrize("k", [3, 8, 24])  # NumPy sums 8 or more terms pairwise
+@pytest.mark.parametrize("k", [1, 3, 8, 24])  # NumPy sums 8 or more terms pairwise
 def test_action_effort_is_numpys_mean_of_the_clipped_squares(k):
     action = np.random.default_rng(k).uniform(-1.5, 1.5, (200, k))
     expected = np.mean(np.clip(action, -1.0, 1.0) ** 2, axis=-1)
     np.testing.assert_array_equal(action_effort(action), expected)
+    # one action (k,), a strided batch, and a NaN entry (it stays NaN)
+    np.testing.assert_array_equal(action_effort(action[0]), expected[0])
+    strided = np.random.default_rng(k).uniform(-1.5, 1.5, (50, 2 * k))[:, ::2]
+    np.testing.assert_array_equal(
+        action_effort(strided), np.mean(np.clip(strided, -1.0, 1.0) ** 2, axis=-1)
+    )
+    action[3, 0] = np.nan
+    effort = action_effort(action)
+    assert np.isnan(effort[3]) and np.isfinite(np.delete(effort, 3)).all()
 
 
 def test_rate_limited_command_is_the_clip_rule_for_any_shapes():
@@ -142,6 +151,16 @@ def test_rate_limited_command_is_the_clip_rule_for_any_shapes():
         np.testing.assert_array_equal(
             rate_limited_command(action, u, max_change, max_rate), rule(action, u)
         )
+    # an env's step, (B, k) C-contiguous float64 with (k,) limits, takes the rows as they
+    # are (the same numbers as the broadcast path); a NaN passes through there too
+    action = rng.uniform(-2, 2, (6, k))
+    action[2, 1] = np.nan
+    assert _rows_as_given(action, u, max_change, max_rate)
+    assert not _rows_as_given(action[:, ::-1], u, max_change, max_rate)
+    assert not _rows_as_given(action.astype(np.float32), u, max_change, max_rate)
+    got = rate_limited_command(action, u, max_change, max_rate)
+    np.testing.assert_array_equal(got, rule(action, u))
+    assert np.isnan(got[2, 1]) and np.isfinite(np.delete(got.ravel(), 2 * k + 1)).all()
     one = rng.uniform(-2, 2, k)
     got = rate_limited_command(one, np.zeros(k), max_change, max_rate)
     assert got.shape == (k,)

@@ -235,3 +235,29 @@ def test_negative_or_zero_rest_length_is_refused():
     ):
         with pytest.raises(ValueError, match=r"u\[1\] = .*rest lengths must stay > 0"):
             call()
+
+
+def test_centre_of_mass_is_the_mass_weighted_mean_for_any_leading_axes(rng):
+    """The compiled formula (nodes added in order) against the weighted mean written
+    out, to the bit (the numbers of the einsum it replaced), for every batch shape, a
+    strided array and integer input; a wrong node count is a clear error."""
+    from tenseg_gym.physics.model import centre_of_mass
+
+    masses = rng.uniform(0.1, 2.0, 7)
+    weights = masses / masses.sum()
+    for shape in [(7, 3), (5, 7, 3), (2, 4, 7, 2), (0, 7, 3)]:
+        r = rng.normal(size=shape) * 10.0
+        expected = np.einsum("n,...na->...a", weights, r)
+        got = centre_of_mass(r, masses)
+        assert got.shape == shape[:-2] + shape[-1:]
+        np.testing.assert_array_equal(got, expected)
+    strided = rng.normal(size=(6, 14, 3))[:, ::2]
+    np.testing.assert_array_equal(
+        centre_of_mass(strided, masses), np.einsum("n,...na->...a", weights, strided)
+    )
+    whole = np.arange(21).reshape(7, 3)
+    np.testing.assert_array_equal(
+        centre_of_mass(whole, masses), np.einsum("n,na->a", weights, whole.astype(float))
+    )
+    with pytest.raises(ValueError, match=r"r must have shape \(\.\.\., 7, dim\)"):
+        centre_of_mass(np.zeros((5, 6, 3)), masses)
