@@ -7,7 +7,8 @@ control step's f(x, u) and its Jacobian F of one estimate (revisions since groun
 contact, whose signature it has); with ``--draws``, the envs' noise draws instead:
 ``philox.py``'s batched normals (``_scaled_normals_serial`` and ``_parallel``) for 256
 copies x each env's node forces of one control step (substeps x nodes x axes numbers a
-copy), in ns per normal.
+copy), and on one thread its readings' noise (the sensor's p numbers a copy, each with its
+own scale), in ns per normal.
 
     python benchmarks/kernel_revisions.py [--rev acfecdd] [--rev HEAD] [--rev worktree]
                                           [--rounds 7] [--env X-v0 --env Icosahedron-v0]
@@ -163,23 +164,32 @@ def _ekf_cases(env_ids: list[str]) -> list[tuple[str, str, tuple, bool]]:
     return cases
 
 
-def _draw_cases(env_ids: list[str]) -> list[tuple[str, int, tuple]]:
-    """(env, numbers a copy, arguments of the batched draw) per env: DRAW_COPIES copies'
-    node forces of one control step (as ``sensing.rollout.process_forces`` draws them)."""
+def _draw_cases(env_ids: list[str]) -> list[tuple[str, str, int, tuple, tuple]]:
+    """(env, what, numbers a copy, arguments of the batched draw, paths) per env and
+    purpose: DRAW_COPIES copies' node forces of one control step (as
+    ``sensing.rollout.process_forces`` draws them: offset (1,), scale (1,); both paths)
+    and their readings' noise (the env's sensor, cable lengths by default: offset 0 and
+    the sensor's scale (p,), as ``task.noisy_lengths_batch`` draws it, on one thread)."""
     cases = []
     for env_id in env_ids:
         env = gym.make(f"TensegGym/{env_id}")
         task = env.unwrapped.task
         size = task.frame_skip * task.model.n_nodes * task.model.dim
+        readings, scale = task.dim_y, np.array(task.sensor_std, dtype=np.float64).reshape(-1)
         env.close()
         rng = np.random.default_rng(0)
         keys = np.stack([philox.draw_key(rng) for _ in range(DRAW_COPIES)])
-        arguments = (
-            keys, np.zeros(DRAW_COPIES, dtype=np.int64), 0, np.zeros(1), np.ones(1),
-            np.empty((DRAW_COPIES, size)),
-        )  # fmt: skip
-        cases.append((env_id, size, arguments))
+        steps = np.zeros(DRAW_COPIES, dtype=np.int64)
+        forces = (keys, steps, 0, np.zeros(1), np.ones(1), np.empty((DRAW_COPIES, size)))
+        cases.append((env_id, "forces", size, forces, PATHS))
+        scale = np.ascontiguousarray(np.broadcast_to(scale, (readings,)))
+        noise = (keys, steps, 1, np.zeros(1), scale, np.empty((DRAW_COPIES, readings)))
+        cases.append((env_id, "readings", readings, noise, PATHS[:1]))
     return cases
+
+
+#: the batched draws timed: one thread, and over the threads
+PATHS = ("_scaled_normals_serial", "_scaled_normals_parallel")
 
 
 def _run_draws(args, revisions, sources, provenance, env_ids: list[str], folder) -> int:
@@ -189,9 +199,8 @@ def _run_draws(args, revisions, sources, provenance, env_ids: list[str], folder)
         for rev, text in zip(revisions, sources, strict=True)
     ]
     cases = _draw_cases(env_ids)
-    paths = ("_scaled_normals_serial", "_scaled_normals_parallel")
     timed, rows = [], []
-    for env_id, size, arguments in cases:
+    for env_id, what, size, arguments, paths in cases:
         for path in paths:
             for k, module in enumerate(modules):
                 call = getattr(module, path, None)
@@ -199,7 +208,7 @@ def _run_draws(args, revisions, sources, provenance, env_ids: list[str], folder)
                     raise SystemExit(f"kernel_revisions: {revisions[k]} has no {path}")
                 values = _copy(arguments, len(arguments))
                 timed.append((lambda call=call, values=values: call(*values), 20))
-                rows.append((env_id, size, path, k))
+                rows.append((env_id, what, size, path, k))
     seconds = timing.interleaved_rounds(timed, args.rounds)
     stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     print(
@@ -208,22 +217,24 @@ def _run_draws(args, revisions, sources, provenance, env_ids: list[str], folder)
         f"{', '.join(revisions)}"
     )
     report, first = [], {}
-    cells: dict[tuple[str, str], list[str]] = {}
-    for (env_id, size, path, k), values in zip(rows, seconds, strict=True):
+    cells: dict[tuple[str, str, int, str], list[str]] = {}
+    for (env_id, what, size, path, k), values in zip(rows, seconds, strict=True):
         ns = [t / (DRAW_COPIES * size) * 1e9 for t in values]
         median = statistics.median(ns)
-        first.setdefault((env_id, path), median)
-        ratio = median / first[(env_id, path)]
-        cells.setdefault((env_id, path), []).append(
+        cell = (env_id, what, size, path)
+        first.setdefault(cell, median)
+        ratio = median / first[cell]
+        cells.setdefault(cell, []).append(
             f"{revisions[k]}: {min(ns):.2f} / {median:.2f} ({ratio:.2f}x)"
         )
         report.append(
-            {"env": env_id, "numbers_per_copy": size, "path": path, "revision": revisions[k],
-             **provenance[k], "min_ns": min(ns), "median_ns": median, "per_round_ns": ns}
+            {"env": env_id, "draws": what, "numbers_per_copy": size, "path": path,
+             "revision": revisions[k], **provenance[k], "min_ns": min(ns), "median_ns": median,
+             "per_round_ns": ns}
         )  # fmt: skip
-    for (env_id, path), texts in cells.items():
+    for (env_id, what, size, path), texts in cells.items():
         label = "serial  " if path.endswith("serial") else "parallel"
-        print(f"  {env_id:16s} {label} " + "   ".join(texts))
+        print(f"  {env_id:16s} {what:8s} {size:4d} {label} " + "   ".join(texts))
     if args.json is not None:
         outputs.write_json(
             args.json, {"date": stamp, "rounds": args.rounds, "timed": "draws", "cases": report}

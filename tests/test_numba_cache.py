@@ -247,3 +247,37 @@ def test_a_kernel_is_recompiled_when_a_file_it_declared_changes(tmp_path):
     assert run() == ["2", "2"]  # from the cache
     (package / "dep.py").write_text(dep.format(2))
     assert run() == ["3", "2"]  # the declared kernel recompiled; the control is stale
+
+
+#: an env step of each kind, from the package's own cache (warm once the suite has run
+#: them): the native vector env's fused step, a single env on the ground, the effort's
+#: pairwise sum across its splits
+STEP_PROBE = textwrap.dedent(
+    """
+    import numpy as np, gymnasium as gym, tenseg_gym
+    from tenseg_gym.envs.task import action_effort
+    envs = gym.make_vec("TensegGym/X-v0", 4, vectorization_mode="vector_entry_point")
+    envs.reset(seed=0)
+    for _ in range(3):
+        envs.step(np.full((4, 4), 0.5, dtype=np.float32))
+    env = gym.make("TensegGym/PrismRoll-v0")
+    env.reset(seed=0)
+    for _ in range(3):
+        env.step(env.action_space.sample())
+    assert np.isfinite(action_effort(np.full((2, 300), 0.3))).all()
+    print("ok")
+    """
+)
+
+
+def test_an_env_step_runs_again_from_the_disk_cache():
+    """The second process loads every compiled function of an env step from numba's
+    disk cache and runs it (a recursive njit function, compiled fine in the first
+    process, crashed the second when loaded from there)."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
+    env.update(PYTHONPATH=str(ROOT))
+    for _ in range(2):
+        done = subprocess.run(
+            [sys.executable, "-c", STEP_PROBE], env=env, cwd=ROOT, capture_output=True, text=True
+        )
+        assert done.returncode == 0 and done.stdout.strip() == "ok", done.stderr[-3000:]

@@ -313,28 +313,114 @@ def _command_rows(action, u, max_change, max_rate_step, out):
             out[b, c] = _command_entry(action[b, c], u[b, c], max_change[c], max_rate_step[c])
 
 
-def action_effort(action: np.ndarray) -> np.ndarray:
+def action_effort(action: np.ndarray) -> np.ndarray | np.float64:
     """(...,) the effort of actions (..., k) (in [-1, 1] after clipping): the mean of the
     squared clipped entries over the last axis, dimensionless; the effort term of every
-    task's reward. NumPy's mean of ``np.clip(action, -1, 1) ** 2`` (its pairwise sums, so
-    the reward's bits stay those of this formula), written as its sum
-    (``np.add.reduce``) over k, the squares from one compiled pass."""
+    task's reward.
+
+    The numbers of NumPy's ``np.mean(np.clip(action, -1, 1) ** 2, axis=-1)`` (float64),
+    in one compiled pass (:func:`_effort_rows`): NumPy sums a row pairwise
+    (:func:`_pairwise_sum`, its order), then divides by k. A scalar for one action (k,).
+    """
     action = np.asarray(action, dtype=np.float64)
-    squares = np.empty(action.shape)
-    _clipped_squares(action.reshape(-1), squares.reshape(-1))
-    return np.add.reduce(squares, axis=-1) / action.shape[-1]
+    if action.ndim == 0 or action.shape[-1] == 0:
+        raise ValueError(f"action must have shape (..., k) with k >= 1, got {action.shape}")
+    k = action.shape[-1]
+    rows = np.ascontiguousarray(action).reshape(-1, k)
+    out = np.empty(rows.shape[0])
+    _effort_rows(rows, out)
+    return out.reshape(action.shape[:-1])[()]
 
 
 @njit(cache=True)
-def _clipped_squares(action, out):
-    """out = clip(action, -1, 1) ** 2 entry by entry (1-D; a NaN passes through)."""
-    for c in range(out.shape[0]):
-        a = action[c]
-        if a < -1.0:
-            a = -1.0
-        elif a > 1.0:
-            a = 1.0
-        out[c] = a * a
+def _effort_rows(action, out):
+    """out[b] = the mean of clip(action[b], -1, 1) ** 2 (action (B, k)), its sum taken as
+    NumPy takes it (:func:`_pairwise_sum`); a NaN passes through."""
+    k = action.shape[1]
+    squares = np.empty(k)
+    for b in range(action.shape[0]):
+        for c in range(k):
+            a = action[b, c]
+            if a < -1.0:
+                a = -1.0
+            elif a > 1.0:
+                a = 1.0
+            squares[c] = a * a
+        out[b] = (0.0 + _pairwise_sum(squares, 0, k)) / k
+
+
+@njit(cache=True)
+def _pairwise_sum(values, start, n):
+    """The sum of values[start:start + n] in the order of NumPy's pairwise summation
+    (``pairwise_sum`` in NumPy's ``loops_utils.h.src``, the float64 ``add.reduce`` of a
+    row, added to the reduction's initial 0): up to 128 terms as :func:`_pairwise_block`;
+    more split in two at a multiple of 8 below the half, each part summed so, left +
+    right. The splits are walked with an explicit stack (a recursive function in numba's
+    disk cache crashes the process that loads it). Tested against ``np.mean`` for 1 to 40
+    terms and across the splits."""
+    if n <= 128:
+        return _pairwise_block(values, start, n)
+    starts = np.empty(64, dtype=np.int64)  # depth <= log2(n / 128) + 1 < 64
+    counts = np.empty(64, dtype=np.int64)
+    stage = np.empty(64, dtype=np.int64)  # 0: fresh, 1: left summed, 2: right summed
+    left = np.empty(64)
+    top = 0
+    starts[0], counts[0], stage[0] = start, n, 0
+    value = 0.0  # the sum the last finished part returned
+    while top >= 0:
+        count = counts[top]
+        if count <= 128:
+            value = _pairwise_block(values, starts[top], count)
+            top -= 1
+            continue
+        half = count // 2
+        half -= half % 8
+        if stage[top] == 0:
+            stage[top] = 1
+            starts[top + 1], counts[top + 1], stage[top + 1] = starts[top], half, 0
+            top += 1
+        elif stage[top] == 1:
+            left[top] = value
+            stage[top] = 2
+            starts[top + 1], counts[top + 1] = starts[top] + half, count - half
+            stage[top + 1] = 0
+            top += 1
+        else:
+            value = left[top] + value
+            top -= 1
+    return value
+
+
+@njit(cache=True, inline="always")
+def _pairwise_block(values, start, n):
+    """NumPy's pairwise sum of at most 128 terms: fewer than 8 in order; else 8 running
+    sums, combined as ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7)), then the rest in
+    order."""
+    if n < 8:
+        total = 0.0
+        for i in range(n):
+            total += values[start + i]
+        return total
+    r0, r1, r2, r3 = values[start], values[start + 1], values[start + 2], values[start + 3]
+    r4, r5, r6, r7 = values[start + 4], values[start + 5], values[start + 6], values[start + 7]
+    i = 8
+    stop = n - n % 8
+    while i < stop:
+        base = start + i
+        r0 += values[base]
+        r1 += values[base + 1]
+        r2 += values[base + 2]
+        r3 += values[base + 3]
+        r4 += values[base + 4]
+        r5 += values[base + 5]
+        r6 += values[base + 6]
+        r7 += values[base + 7]
+        i += 8
+    total = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        total += values[start + i]
+        i += 1
+    return total
 
 
 @njit(cache=True)

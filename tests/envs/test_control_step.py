@@ -121,7 +121,8 @@ def test_control_step_calls_the_methods_where_it_cannot_fuse():
     np.testing.assert_array_equal(strided, same["r"])
 
 
-@pytest.mark.parametrize("k", [1, 3, 8, 24])  # NumPy sums 8 or more terms pairwise
+# NumPy sums 8 or more terms pairwise, in 8 running sums up to 128, splitting above
+@pytest.mark.parametrize("k", [*range(1, 41), 127, 128, 129, 200, 300, 1031])
 def test_action_effort_is_numpys_mean_of_the_clipped_squares(k):
     action = np.random.default_rng(k).uniform(-1.5, 1.5, (200, k))
     expected = np.mean(np.clip(action, -1.0, 1.0) ** 2, axis=-1)
@@ -132,9 +133,16 @@ def test_action_effort_is_numpys_mean_of_the_clipped_squares(k):
     np.testing.assert_array_equal(
         action_effort(strided), np.mean(np.clip(strided, -1.0, 1.0) ** 2, axis=-1)
     )
+    assert isinstance(action_effort(action[0]), np.float64)
+    np.testing.assert_array_equal(  # leading axes kept, an empty batch
+        action_effort(action[:12].reshape(3, 4, k)), expected[:12].reshape(3, 4)
+    )
+    assert action_effort(np.zeros((0, k))).shape == (0,)
     action[3, 0] = np.nan
     effort = action_effort(action)
     assert np.isnan(effort[3]) and np.isfinite(np.delete(effort, 3)).all()
+    with pytest.raises(ValueError, match="k >= 1"):
+        action_effort(np.zeros((4, 0)))
 
 
 def test_rate_limited_command_is_the_clip_rule_for_any_shapes():
