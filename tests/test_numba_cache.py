@@ -265,19 +265,23 @@ STEP_PROBE = textwrap.dedent(
     for _ in range(3):
         env.step(env.action_space.sample())
     assert np.isfinite(action_effort(np.full((2, 300), 0.3))).all()
-    print("ok")
+    from tenseg_gym.envs.task import _effort_rows, judge_and_read_batch
+    hits = [sum(f.stats.cache_hits.values()) for f in (_effort_rows, judge_and_read_batch)]
+    print("ok", min(hits))
     """
 )
 
 
+@pytest.mark.slow
 def test_an_env_step_runs_again_from_the_disk_cache():
-    """The second process loads every compiled function of an env step from numba's
-    disk cache and runs it (a recursive njit function, compiled fine in the first
-    process, crashed the second when loaded from there)."""
-    env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
-    env.update(PYTHONPATH=str(ROOT))
+    """The second process loads the compiled functions of an env step from numba's disk
+    cache (the suite's own: the environment as it is) and runs them (a recursive njit
+    function, compiled fine in the first process, crashed the second when loaded from
+    there)."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
     for _ in range(2):
         done = subprocess.run(
             [sys.executable, "-c", STEP_PROBE], env=env, cwd=ROOT, capture_output=True, text=True
         )
-        assert done.returncode == 0 and done.stdout.strip() == "ok", done.stderr[-3000:]
+        assert done.returncode == 0 and done.stdout.startswith("ok"), done.stderr[-3000:]
+    assert int(done.stdout.split()[1]) >= 1  # the second run loaded them from the cache

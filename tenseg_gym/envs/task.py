@@ -282,14 +282,20 @@ def _rows_as_given(action, u, max_change, max_rate_step) -> bool:
 
 
 @njit(cache=True, inline="always")
+def _clipped_action(a):
+    """clip(a, -1, 1) of one action entry, as NumPy's clip (a NaN passes through)."""
+    if a < -1.0:
+        return -1.0
+    if a > 1.0:
+        return 1.0
+    return a
+
+
+@njit(cache=True, inline="always")
 def _command_entry(action, u, max_change, max_rate_step):
     """u + clip(clip(action, -1, 1) max_change - u, -max_rate_step, max_rate_step) for
     one entry, as NumPy's clip (a NaN passes through)."""
-    a = action
-    if a < -1.0:
-        a = -1.0
-    elif a > 1.0:
-        a = 1.0
+    a = _clipped_action(action)
     move = a * max_change - u
     if move < -max_rate_step:
         move = -max_rate_step
@@ -318,10 +324,15 @@ def action_effort(action: np.ndarray) -> np.ndarray | np.float64:
     squared clipped entries over the last axis, dimensionless; the effort term of every
     task's reward.
 
-    The numbers of NumPy's ``np.mean(np.clip(action, -1, 1) ** 2, axis=-1)`` (float64),
-    in one compiled pass (:func:`_effort_rows`): NumPy sums a row pairwise
-    (:func:`_pairwise_sum`, its order), then divides by k. A scalar for one action (k,).
+    In one compiled pass (:func:`_effort_rows`), with the numbers of NumPy's
+    ``np.mean(np.clip(action, -1, 1) ** 2, axis=-1)`` of the action as float64 in C order
+    (every env's): NumPy sums a row pairwise (:func:`_pairwise_sum`, its order), then
+    divides by k. These numbers do not depend on the array's memory layout (NumPy's own
+    mean of a column-major array adds its rows in another order); a float32 action is
+    taken as float64. A scalar for one action (k,); TypeError for a complex one.
     """
+    if np.iscomplexobj(action):
+        raise TypeError(f"action must be real, got complex values {action!r}")
     action = np.asarray(action, dtype=np.float64)
     if action.ndim == 0 or action.shape[-1] == 0:
         raise ValueError(f"action must have shape (..., k) with k >= 1, got {action.shape}")
@@ -340,11 +351,7 @@ def _effort_rows(action, out):
     squares = np.empty(k)
     for b in range(action.shape[0]):
         for c in range(k):
-            a = action[b, c]
-            if a < -1.0:
-                a = -1.0
-            elif a > 1.0:
-                a = 1.0
+            a = _clipped_action(action[b, c])
             squares[c] = a * a
         out[b] = (0.0 + _pairwise_sum(squares, 0, k)) / k
 
@@ -360,7 +367,8 @@ def _pairwise_sum(values, start, n):
     terms and across the splits."""
     if n <= 128:
         return _pairwise_block(values, start, n)
-    starts = np.empty(64, dtype=np.int64)  # depth <= log2(n / 128) + 1 < 64
+    # each level at most halves the part, plus 8: under 60 levels for any int64 n
+    starts = np.empty(64, dtype=np.int64)
     counts = np.empty(64, dtype=np.int64)
     stage = np.empty(64, dtype=np.int64)  # 0: fresh, 1: left summed, 2: right summed
     left = np.empty(64)

@@ -351,6 +351,8 @@ class TensegrityModel:
     def com(self, r: np.ndarray) -> np.ndarray:
         """Centre of mass (..., dim) of node positions r (..., n, dim) (or of velocities: its
         velocity); leading batch axes are kept."""
+        if np.iscomplexobj(r):
+            raise TypeError("r must be real positions (or velocities), got complex values")
         r = np.asarray(r, dtype=float)
         if r.shape[-2:] != (self.n_nodes, self.dim):
             raise ValueError(f"r must have shape (..., {self.n_nodes}, {self.dim}), got {r.shape}")
@@ -817,8 +819,12 @@ def centre_of_mass(r: np.ndarray, masses: np.ndarray) -> np.ndarray:
     the one centre-of-mass formula (velocities give its velocity).
 
     sum_i (m_i / sum m) r_i, the terms added over the nodes in order
-    (:func:`~tenseg_gym.physics.kernel.weighted_node_sums`, one compiled pass; the
-    numbers of ``np.einsum("n,...na->...a", m / m.sum(), r)``)."""
+    (:func:`~tenseg_gym.physics.kernel.weighted_node_sums`, one compiled pass): the
+    numbers of ``np.einsum("n,...na->...a", m / m.sum(), r)`` for C-ordered r with 2 or
+    3 axes (every model's; einsum's own order differs for other layouts and dim 1,
+    these numbers do not depend on the layout). TypeError for complex r."""
+    if np.iscomplexobj(r):
+        raise TypeError("r must be real positions (or velocities), got complex values")
     r = np.asarray(r, dtype=np.float64)
     if r.ndim < 2 or r.shape[-2] != masses.shape[0]:
         raise ValueError(f"r must have shape (..., {masses.shape[0]}, dim), got {r.shape}")

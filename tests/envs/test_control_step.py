@@ -134,6 +134,12 @@ def test_action_effort_is_numpys_mean_of_the_clipped_squares(k):
         action_effort(strided), np.mean(np.clip(strided, -1.0, 1.0) ** 2, axis=-1)
     )
     assert isinstance(action_effort(action[0]), np.float64)
+    # the numbers do not depend on the layout (a column-major copy), float32 is float64
+    np.testing.assert_array_equal(action_effort(np.asfortranarray(action)), expected)
+    single = action.astype(np.float32)
+    np.testing.assert_array_equal(action_effort(single), action_effort(single.astype(float)))
+    with pytest.raises(TypeError, match="real"):
+        action_effort(action + 0j)
     np.testing.assert_array_equal(  # leading axes kept, an empty batch
         action_effort(action[:12].reshape(3, 4, k)), expected[:12].reshape(3, 4)
     )

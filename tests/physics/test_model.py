@@ -259,5 +259,11 @@ def test_centre_of_mass_is_the_mass_weighted_mean_for_any_leading_axes(rng):
     np.testing.assert_array_equal(
         centre_of_mass(whole, masses), np.einsum("n,na->a", weights, whole.astype(float))
     )
+    layouts = rng.normal(size=(5, 7, 3))  # the numbers do not depend on the layout
+    np.testing.assert_array_equal(
+        centre_of_mass(np.asfortranarray(layouts), masses), centre_of_mass(layouts, masses)
+    )
+    with pytest.raises(TypeError, match="real"):
+        centre_of_mass(layouts + 0j, masses)
     with pytest.raises(ValueError, match=r"r must have shape \(\.\.\., 7, dim\)"):
         centre_of_mass(np.zeros((5, 6, 3)), masses)
