@@ -350,10 +350,9 @@ class TensegrityModel:
 
     def com(self, r: np.ndarray) -> np.ndarray:
         """Centre of mass (..., dim) of node positions r (..., n, dim) (or of velocities: its
-        velocity); leading batch axes are kept."""
-        if np.iscomplexobj(r):
-            raise TypeError("r must be real positions (or velocities), got complex values")
-        r = np.asarray(r, dtype=float)
+        velocity); leading batch axes are kept. TypeError for complex r
+        (:func:`centre_of_mass`, which converts it)."""
+        r = np.asarray(r)
         if r.shape[-2:] != (self.n_nodes, self.dim):
             raise ValueError(f"r must have shape (..., {self.n_nodes}, {self.dim}), got {r.shape}")
         return centre_of_mass(r, self.masses)
@@ -429,23 +428,23 @@ class TensegrityModel:
         if u is None:
             return np.broadcast_to(self.rest_length, shape).copy()
         k = self.n_controls
-        if (
+        envs_rows = (  # the envs' (B, k) float64 rows go to the kernel as they are
             type(u) is np.ndarray
             and u.dtype == np.float64
             and u.shape == (batch, k)
             and u.flags.c_contiguous
-        ):  # the envs' (B, k): as it is
-            rest = np.empty(shape)
-            kernel.rest_lengths_batch(self.rest_length, self.actuated, u, rest)
-            return rest
-        if np.iscomplexobj(u):
-            raise TypeError(f"u must be real rest-length changes in m, got {u!r}")
-        try:  # a scalar, (k,) or (1, k): the same changes for every copy, as NumPy broadcasts
-            u = np.ascontiguousarray(np.broadcast_to(np.asarray(u, dtype=np.float64), (batch, k)))
-        except ValueError:
-            raise ValueError(
-                f"u must have shape ({k},) or ({batch}, {k}), got {np.shape(u)}"
-            ) from None
+        )
+        if not envs_rows:
+            if np.iscomplexobj(u):
+                raise TypeError(f"u must be real rest-length changes in m, got {u!r}")
+            try:  # a scalar, (k,) or (1, k): the same changes for every copy, as NumPy broadcasts
+                u = np.ascontiguousarray(
+                    np.broadcast_to(np.asarray(u, dtype=np.float64), (batch, k))
+                )
+            except ValueError:
+                raise ValueError(
+                    f"u must have shape ({k},) or ({batch}, {k}), got {np.shape(u)}"
+                ) from None
         rest = np.empty(shape)
         kernel.rest_lengths_batch(self.rest_length, self.actuated, u, rest)
         return rest
